@@ -1,0 +1,16 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from .common import WireModel
+
+Role = Literal["admin", "operator", "ingest"]
+ROLES: tuple[Role, ...] = ("admin", "operator", "ingest")
+
+
+class Identity(WireModel):
+    """Who a key belongs to: answered by ``GET /api/me``."""
+
+    key_id: str
+    role: Role
+    sensor_ids: list[str]

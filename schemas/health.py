@@ -1,0 +1,10 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from .common import WireModel
+
+
+class Health(WireModel):
+    status: Literal["ok"]
+    version: str

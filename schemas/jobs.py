@@ -1,0 +1,25 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .common import WireModel
+from .errors import ErrorInfo
+
+JobState = Literal["queued", "running", "succeeded", "failed"]
+JobKind = Literal["build_map"]
+
+
+class JobPublic(WireModel):
+    id: str
+    map_id: str | None
+    kind: JobKind
+    state: JobState
+    stage: str = Field(description="the pipeline stage running or last run, e.g. 'tiles'")
+    progress: float = Field(ge=0.0, le=1.0)
+    error: ErrorInfo | None = None
+    attempts: int = Field(ge=0, description="how many times a worker has claimed this job")
+    created_at: str
+    started_at: str | None = None
+    finished_at: str | None = None

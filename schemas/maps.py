@@ -1,0 +1,48 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from .common import Bounds, Vec3, WireModel
+from .jobs import JobPublic
+
+MapState = Literal["processing", "ready", "failed"]
+Units = Literal["m", "ft", "us-ft"]
+UNIT_SCALES: dict[str, float] = {"m": 1.0, "ft": 0.3048, "us-ft": 1200.0 / 3937.0}
+
+
+class FaceCounts(WireModel):
+    fine: int | None = None
+    medium: int | None = None
+    coarse: int | None = None
+
+
+class MapCreated(WireModel):
+    map_id: str
+    job_id: str
+
+
+class MapPublic(WireModel):
+    id: str
+    name: str
+    state: MapState
+    created_at: str
+    source_format: str = Field(description="las, laz, ply, pcd, xyz, csv or npy")
+    source_bytes: int
+    units: Units = Field(description="units of the uploaded coordinates")
+    unit_scale: float = Field(description="metres per input unit: local = input * unit_scale - origin")
+    origin: Vec3
+    bounds: Bounds = Field(description="axis-aligned bounds of the points in the map-local frame")
+    points: int = Field(description="points kept from the upload")
+    dropped_points: int = Field(0, description="points of the upload without a return (NaN in organised clouds)")
+    planes: int | None = Field(None, description="planar features, once extracted")
+    cells: int | None = Field(None, description="navigation cells, once decomposed")
+    faces: FaceCounts = Field(default_factory=FaceCounts)
+    tileset_url: str | None = Field(None, description="the map's 3D Tiles 1.1 tileset, once built")
+    tileset_bytes: int | None = None
+    job: JobPublic | None = Field(None, description="the map's latest job")
+
+
+class MapsPublic(WireModel):
+    maps: list[MapPublic]
