@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .common import WireModel
+from schemas.common import WireModel
 
 Role = Literal["admin", "operator", "ingest"]
 ROLES: tuple[Role, ...] = ("admin", "operator", "ingest")

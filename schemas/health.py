@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .common import WireModel
+from schemas.common import WireModel
 
 
 class Health(WireModel):

@@ -4,8 +4,8 @@ from typing import Literal
 
 from pydantic import Field
 
-from .common import WireModel
-from .errors import ErrorInfo
+from schemas.common import WireModel
+from schemas.errors import ErrorInfo
 
 JobState = Literal["queued", "running", "succeeded", "failed"]
 JobKind = Literal["build_map"]

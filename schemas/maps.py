@@ -4,8 +4,8 @@ from typing import Literal
 
 from pydantic import Field
 
-from .common import Bounds, Vec3, WireModel
-from .jobs import JobPublic
+from schemas.common import Bounds, Vec3, WireModel
+from schemas.jobs import JobPublic
 
 MapState = Literal["processing", "ready", "failed"]
 Units = Literal["m", "ft", "us-ft"]

@@ -1,0 +1,262 @@
+"""The ``navtiles`` command: serve, worker, build, demo-city, keys, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from schemas.errors import NavtilesError
+from server.settings import Settings
+from server.version import VERSION
+
+DEMO_NAME = "Demo city"
+REPO = Path(__file__).resolve().parent.parent
+
+
+class Bar:
+    """A tqdm bar fed with ``progress(stage, fraction)`` calls; silent when ``enabled`` is False."""
+
+    def __init__(self, desc: str, enabled: bool = True):
+        self.bar = tqdm(total=1000, desc=desc, unit="‰", disable=not enabled, leave=True,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}")
+        self.done = 0
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        target = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        self.bar.set_description_str(stage)
+        if target > self.done:
+            self.bar.update(target - self.done)
+            self.done = target
+
+    def fraction(self, stage: str):
+        return lambda f: self(stage, f)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _settings(args: argparse.Namespace) -> Settings:
+    overrides = {}
+    for name in ("data_dir", "host", "port", "workers"):
+        value = getattr(args, name, None)
+        if value is not None:
+            overrides[name] = value
+    if getattr(args, "demo", False):
+        overrides["demo"] = True
+    return Settings(**overrides)
+
+
+def _demo_key(settings: Settings, db) -> str:
+    from server.auth import create_key, hash_key
+
+    if settings.bootstrap_key:
+        return settings.bootstrap_key.get_secret_value()
+    path = settings.data_dir / "demo.key"
+    if path.exists():
+        key = path.read_text().strip()
+        with db.connect() as conn:
+            if conn.execute("SELECT 1 FROM api_keys WHERE key_hash = ? AND revoked_at IS NULL",
+                            (hash_key(key),)).fetchone():
+                return key
+    with db.transaction() as conn:
+        key, _ = create_key(conn, "admin", label="demo viewer")
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key + "\n")
+    return key
+
+
+def _ensure_demo_map(settings: Settings, db) -> None:
+    from server.ingest import create_map_from_file
+    from workers.democity import CityParams, generate_city
+    from workers.io.writers import write_point_cloud
+
+    with db.connect() as conn:
+        if conn.execute("SELECT 1 FROM maps WHERE name = ?", (DEMO_NAME,)).fetchone():
+            return
+    bar = Bar("demo city")
+    city = generate_city(CityParams(seed=settings.demo_seed, points=settings.demo_points), progress=bar.fraction("demo city"))
+    bar.close()
+    settings.tmp_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=settings.tmp_dir) as tmp:
+        path = Path(tmp) / "demo-city.npy"
+        write_point_cloud(path, city.xyz, city.rgb)
+        created = create_map_from_file(settings, db, path, path.name, DEMO_NAME, "m")
+    print(f"demo city queued: map {created.map_id}, job {created.job_id}", flush=True)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import create_app
+    from server.db import Database
+
+    settings = _settings(args)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    db = Database(settings.db_path)
+    db.migrate()
+    base = f"http://{settings.host}:{settings.port}"
+    if settings.demo:
+        _ensure_demo_map(settings, db)
+        key = _demo_key(settings, db)
+        print(f"navtiles {VERSION}: open the viewer at {base}/?token={key}", flush=True)
+    else:
+        print(f"navtiles {VERSION}: serving on {base}/ (create a key with `navtiles keys create --role admin`)", flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    from server.db import Database
+    from server.jobs import WorkerPool
+
+    settings = _settings(args)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    db = Database(settings.db_path)
+    db.migrate()
+    pool = WorkerPool(settings, db, max(1, settings.workers))
+    print(f"navtiles worker on {settings.db_path} with {len(pool.runners)} thread(s)", flush=True)
+    try:
+        pool.run_forever()
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from workers.ingest import Limits, prepare_cloud
+    from workers.io import read_point_cloud
+    from workers.pipeline import build_map, save_cloud
+
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    bar = Bar("read", enabled=not args.json)
+    cloud = read_point_cloud(Path(args.input), max_points=Limits().max_points, progress=bar.fraction("read"))
+    local = prepare_cloud(cloud, args.units)
+    t_read = time.perf_counter() - t0
+    save_cloud(local, out)
+    result = build_map(out, bar)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    report = {
+        "input": str(args.input), "out": str(out), "points": result.points, "dropped_points": local.dropped,
+        "units": local.units, "origin": list(local.origin), "tiles": result.tiles,
+        "tileset_bytes": result.tileset_bytes, "read_s": round(t_read, 3), "total_s": round(elapsed, 3),
+        "points_per_s": round(result.points / elapsed),
+        "tileset": str(out / "tiles" / "tileset.json"),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k, v in report.items():
+            print(f"{k:>16}: {v}")
+    return 0
+
+
+def cmd_demo_city(args: argparse.Namespace) -> int:
+    from workers.democity import CityParams, write_demo_city
+
+    bar = Bar("demo city", enabled=not args.json)
+    summary = write_demo_city(Path(args.out), CityParams(seed=args.seed, points=args.points), progress=bar.fraction("demo city"))
+    bar.close()
+    print(json.dumps(summary, default=str) if args.json else "\n".join(f"{k:>10}: {v}" for k, v in summary.items()))
+    return 0
+
+
+def cmd_keys_create(args: argparse.Namespace) -> int:
+    from server.auth import create_key
+    from server.db import Database
+
+    settings = _settings(args)
+    db = Database(settings.db_path)
+    db.migrate()
+    with db.transaction() as conn:
+        key, identity = create_key(conn, args.role, sensor_ids=args.sensor, label=args.label)
+    if args.json:
+        print(json.dumps({"key": key, **identity.model_dump()}))
+    else:
+        print(key)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    script = REPO / "bench" / f"{args.name}.py"
+    if not script.is_file():
+        names = sorted(p.stem for p in (REPO / "bench").glob("*.py") if not p.stem.startswith("_"))
+        print(f"no benchmark {args.name!r}; choose one of: {', '.join(names) or '(none found)'}", file=sys.stderr)
+        return 2
+    cmd = [sys.executable, str(script)] + (["--json"] if args.json else []) + args.rest
+    return subprocess.call(cmd, cwd=REPO)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="navtiles", description=__doc__)
+    p.add_argument("--version", action="version", version=f"navtiles {VERSION}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="run the HTTP API, the viewer and an embedded worker pool")
+    s.add_argument("--host")
+    s.add_argument("--port", type=int)
+    s.add_argument("--data-dir", type=Path)
+    s.add_argument("--workers", type=int, help="embedded worker threads (0: leave jobs to `navtiles worker`)")
+    s.add_argument("--demo", action="store_true", help="ingest the demo city on first start and print a login URL")
+    s.set_defaults(func=cmd_serve)
+
+    w = sub.add_parser("worker", help="claim and run jobs from the data directory's database")
+    w.add_argument("--data-dir", type=Path)
+    w.add_argument("--workers", type=int, help="threads in this process")
+    w.set_defaults(func=cmd_worker)
+
+    b = sub.add_parser("build", help="build a map's artefacts from a point cloud file, without a server")
+    b.add_argument("input")
+    b.add_argument("--out", required=True)
+    b.add_argument("--units", choices=["m", "ft", "us-ft"])
+    b.add_argument("--report", action="store_true", help="print the storage report (default output)")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_build)
+
+    d = sub.add_parser("demo-city", help="write the procedural training village and its ground truth")
+    d.add_argument("--out", required=True)
+    d.add_argument("--seed", type=int, default=7)
+    d.add_argument("--points", type=int, default=1_000_000)
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_demo_city)
+
+    k = sub.add_parser("keys", help="manage API keys")
+    ksub = k.add_subparsers(dest="keys_command", required=True)
+    kc = ksub.add_parser("create", help="print a new API key")
+    kc.add_argument("--role", required=True, choices=["admin", "operator", "ingest"])
+    kc.add_argument("--sensor", action="append", default=[], help="sensor id an ingest key may report for (repeatable)")
+    kc.add_argument("--label")
+    kc.add_argument("--data-dir", type=Path)
+    kc.add_argument("--json", action="store_true")
+    kc.set_defaults(func=cmd_keys_create)
+
+    be = sub.add_parser("bench", help="run a benchmark of bench/ and print its JSON")
+    be.add_argument("name")
+    be.add_argument("--json", action="store_true")
+    be.add_argument("rest", nargs=argparse.REMAINDER)
+    be.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except NavtilesError as exc:
+        print(f"navtiles: {exc.code}: {exc.message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Turn an uploaded file into a map: validate it fully, store the prepared cloud, queue the build job.
+
+Validation happens before anything is stored, so a rejected upload leaves no map, job or file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from schemas.errors import InputError
+from schemas.maps import MapCreated
+from server.db import Database, utcnow
+from server.jobs import enqueue, new_id
+from server.settings import Settings
+from workers.ingest import Limits, prepare_cloud
+from workers.io import detect_format, read_point_cloud
+from workers.pipeline import save_cloud
+
+MAX_NAME = 200
+
+
+def clean_name(name: str | None, filename: str) -> str:
+    name = (name or "").strip() or Path(filename).stem or "map"
+    if len(name) > MAX_NAME:
+        raise InputError(f"the map name has {len(name)} characters; use at most {MAX_NAME}", code="name_too_long")
+    return name
+
+
+def create_map_from_file(
+    settings: Settings, db: Database, upload: Path, filename: str, name: str | None, units: str | None
+) -> MapCreated:
+    """Validate ``upload`` (named ``filename`` by the client), store the map and queue its build.
+
+    ``upload`` is the caller's temporary file; it is never moved into the data directory.
+    Raises InputError/TooLargeError; on any failure nothing stays behind.
+    """
+    fmt = detect_format(filename)
+    name = clean_name(name, filename)
+    size = upload.stat().st_size
+    cloud = read_point_cloud(upload, fmt=fmt, max_points=settings.max_points)
+    local = prepare_cloud(cloud, units, limits=Limits(max_points=settings.max_points))
+    del cloud
+
+    map_id = new_id("map")
+    staging = settings.tmp_dir / f"{map_id}.staging"
+    final = settings.maps_dir / map_id
+    try:
+        meta = save_cloud(local, staging)
+        settings.maps_dir.mkdir(parents=True, exist_ok=True)
+        staging.rename(final)
+        with db.transaction() as conn:
+            conn.execute(
+                "INSERT INTO maps (id, name, state, created_at, source_format, source_bytes, units, unit_scale, "
+                "origin, bounds, points, dropped_points) VALUES (?, ?, 'processing', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    map_id, name, utcnow(), meta.source_format, size, meta.units, meta.unit_scale,
+                    json.dumps(list(meta.origin)),
+                    json.dumps({"min": list(meta.bounds_min), "max": list(meta.bounds_max)}),
+                    meta.points, meta.dropped,
+                ),
+            )
+            job_id = enqueue(conn, "build_map", map_id)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        shutil.rmtree(final, ignore_errors=True)
+        raise
+    return MapCreated(map_id=map_id, job_id=job_id)

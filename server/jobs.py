@@ -1,0 +1,220 @@
+"""Jobs in the database: enqueue, claim with a lease, heartbeat, finish, and the pool of workers running them.
+
+A worker claims the oldest queued job (or a running one whose lease expired because its worker died),
+renews the lease with every progress report, and writes the outcome. So a job survives a server restart:
+the next worker to look claims it again. Embedded threads (``serve``) and separate processes
+(``navtiles worker``) use the same queue.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import socket
+import sqlite3
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+
+from schemas.errors import ErrorInfo, NavtilesError
+from server.db import Database, utcnow
+from server.settings import Settings
+from workers.base import Cancelled
+from workers.pipeline import build_map
+
+log = logging.getLogger("navtiles.jobs")
+
+
+def new_id(prefix: str) -> str:
+    return f"{prefix}_{uuid.uuid4().hex[:16]}"
+
+
+def enqueue(conn: sqlite3.Connection, kind: str, map_id: str | None) -> str:
+    """Queue a job inside the caller's transaction; returns its id."""
+    job_id = new_id("job")
+    conn.execute(
+        "INSERT INTO jobs (id, map_id, kind, state, stage, progress, created_at) VALUES (?, ?, ?, 'queued', 'queued', 0, ?)",
+        (job_id, map_id, kind, utcnow()),
+    )
+    return job_id
+
+
+@dataclass
+class Claimed:
+    id: str
+    kind: str
+    map_id: str | None
+    attempts: int
+
+
+class JobQueue:
+    def __init__(self, db: Database, *, lease_s: float, max_attempts: int):
+        self.db = db
+        self.lease_s = lease_s
+        self.max_attempts = max_attempts
+
+    def claim(self, owner: str) -> Claimed | None:
+        """Take the oldest runnable job, or None. Jobs claimed too often are failed instead of run again."""
+        now = time.time()
+        with self.db.transaction() as conn:
+            while True:
+                row = conn.execute(
+                    "SELECT id, kind, map_id, attempts FROM jobs WHERE state = 'queued' "
+                    "OR (state = 'running' AND lease_expires < ?) ORDER BY created_at, id LIMIT 1",
+                    (now,),
+                ).fetchone()
+                if row is None:
+                    return None
+                if row["attempts"] < self.max_attempts:
+                    break
+                self._fail(conn, row["id"], row["map_id"], ErrorInfo(code="job_abandoned", message=(
+                    f"the job's worker stopped {row['attempts']} times before finishing; "
+                    "check the server log, then upload the map again")))
+            conn.execute(
+                "UPDATE jobs SET state = 'running', lease_owner = ?, lease_expires = ?, attempts = attempts + 1, "
+                "started_at = COALESCE(started_at, ?) WHERE id = ?",
+                (owner, now + self.lease_s, utcnow(), row["id"]),
+            )
+            return Claimed(row["id"], row["kind"], row["map_id"], row["attempts"] + 1)
+
+    def heartbeat(self, job_id: str, owner: str, stage: str, progress: float) -> bool:
+        """Record progress and renew the lease; False when the job is gone or another worker owns it."""
+        with self.db.connect() as conn:
+            cur = conn.execute(
+                "UPDATE jobs SET stage = ?, progress = ?, lease_expires = ? "
+                "WHERE id = ? AND lease_owner = ? AND state = 'running'",
+                (stage, max(0.0, min(1.0, progress)), time.time() + self.lease_s, job_id, owner),
+            )
+            return cur.rowcount == 1
+
+    def succeed(self, conn: sqlite3.Connection, job_id: str, owner: str) -> bool:
+        cur = conn.execute(
+            "UPDATE jobs SET state = 'succeeded', progress = 1, finished_at = ?, lease_expires = NULL "
+            "WHERE id = ? AND lease_owner = ? AND state = 'running'",
+            (utcnow(), job_id, owner),
+        )
+        return cur.rowcount == 1
+
+    def fail(self, job_id: str, map_id: str | None, error: ErrorInfo) -> None:
+        with self.db.transaction() as conn:
+            self._fail(conn, job_id, map_id, error)
+
+    @staticmethod
+    def _fail(conn: sqlite3.Connection, job_id: str, map_id: str | None, error: ErrorInfo) -> None:
+        conn.execute(
+            "UPDATE jobs SET state = 'failed', error = ?, finished_at = ?, lease_expires = NULL WHERE id = ?",
+            (error.model_dump_json(), utcnow(), job_id),
+        )
+        if map_id is not None:
+            conn.execute("UPDATE maps SET state = 'failed' WHERE id = ?", (map_id,))
+
+
+class Runner:
+    """Runs claimed jobs; one instance per worker thread or process."""
+
+    def __init__(self, settings: Settings, db: Database, queue: JobQueue, name: str):
+        self.settings = settings
+        self.db = db
+        self.queue = queue
+        self.owner = f"{socket.gethostname()}:{os.getpid()}:{name}:{uuid.uuid4().hex[:6]}"
+
+    def run_once(self) -> bool:
+        """Claim and run one job; False when there was nothing to do."""
+        job = self.queue.claim(self.owner)
+        if job is None:
+            return False
+        log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.owner, job.attempts)
+        try:
+            if job.kind == "build_map":
+                self._build_map(job)
+            else:
+                self.queue.fail(job.id, job.map_id, ErrorInfo(code="unknown_job_kind", message=f"no handler for {job.kind!r}"))
+        except Cancelled:
+            log.info("job %s cancelled", job.id)
+            self._cleanup_if_deleted(job)
+        except NavtilesError as exc:
+            self.queue.fail(job.id, job.map_id, exc.body().error)
+        except Exception as exc:  # a bug or a resource failure: the job fails visibly, the worker lives on
+            log.exception("job %s failed", job.id)
+            self.queue.fail(job.id, job.map_id, ErrorInfo(
+                code="internal_error", message=f"{type(exc).__name__}: {exc}", details={"stage": "build_map"}))
+        return True
+
+    def _build_map(self, job: Claimed) -> None:
+        map_dir = self.settings.maps_dir / str(job.map_id)
+        last = [0.0]
+
+        def progress(stage: str, fraction: float) -> None:
+            now = time.monotonic()
+            if now - last[0] < 0.2 and fraction < 1.0:
+                return
+            last[0] = now
+            if not self.queue.heartbeat(job.id, self.owner, stage, fraction):
+                raise Cancelled(job.id)
+
+        progress("tiles", 0.0)
+        result = build_map(map_dir, progress)
+        with self.db.transaction() as conn:
+            if not self.queue.succeed(conn, job.id, self.owner):
+                raise Cancelled(job.id)
+            conn.execute(
+                "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ? WHERE id = ?",
+                (result.tiles, result.tileset_bytes, job.map_id),
+            )
+
+    def _cleanup_if_deleted(self, job: Claimed) -> None:
+        if job.map_id is None:
+            return
+        with self.db.connect() as conn:
+            exists = conn.execute("SELECT 1 FROM maps WHERE id = ?", (job.map_id,)).fetchone()
+        if not exists:
+            shutil.rmtree(self.settings.maps_dir / job.map_id, ignore_errors=True)
+
+
+class WorkerPool:
+    """``n`` threads claiming and running jobs until stopped."""
+
+    def __init__(self, settings: Settings, db: Database, n: int):
+        self.settings = settings
+        self.queue = JobQueue(db, lease_s=settings.job_lease_s, max_attempts=settings.job_max_attempts)
+        self.runners = [Runner(settings, db, self.queue, f"w{i}") for i in range(n)]
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> None:
+        for runner in self.runners:
+            t = threading.Thread(target=self._loop, args=(runner,), name=runner.owner, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _loop(self, runner: Runner) -> None:
+        while not self._stop.is_set():
+            try:
+                busy = runner.run_once()
+            except sqlite3.OperationalError:
+                log.exception("worker %s: database busy", runner.owner)
+                busy = False
+            if not busy:
+                self._stop.wait(self.settings.job_poll_s)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout)
+        self._threads.clear()
+
+    def run_forever(self) -> None:
+        """For ``navtiles worker``: run in this thread until interrupted."""
+        self.start()
+        try:
+            while not self._stop.is_set():
+                self._stop.wait(1.0)
+        finally:
+            self.stop()
+
+
+def job_error(raw: str | None) -> dict | None:
+    return json.loads(raw) if raw else None

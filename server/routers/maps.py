@@ -1,0 +1,96 @@
+from __future__ import annotations
+
+import shutil
+import uuid
+from pathlib import Path
+
+from fastapi import APIRouter, Request, Response
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+
+from schemas.errors import ErrorBody, InputError, TooLargeError
+from schemas.maps import UNIT_SCALES, MapCreated, MapPublic, MapsPublic
+from server.dependencies import Admin, DbDep, MapRow, Reader, StateDep
+from server.ingest import create_map_from_file
+from server.views import map_public
+
+router = APIRouter(prefix="/api/maps", tags=["maps"])
+
+_ERRORS = {400: {"model": ErrorBody}, 401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 413: {"model": ErrorBody}}
+_CHUNK = 1 << 20
+
+
+@router.post(
+    "", status_code=202, response_model=MapCreated, responses=_ERRORS,
+    openapi_extra={"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
+        "type": "object", "required": ["file"], "properties": {
+            "file": {"type": "string", "format": "binary",
+                     "description": "point cloud: LAS, LAZ, PLY, PCD, XYZ/CSV or NPY"},
+            "name": {"type": "string"},
+            "units": {"type": "string", "enum": list(UNIT_SCALES),
+                      "description": "units of the coordinates; default: the file's CRS units, else m"},
+        }}}}}},
+)
+async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreated:
+    """Upload a point cloud; it is validated at once, then built in the background (see the job)."""
+    limit = state.settings.max_upload_bytes
+    declared = request.headers.get("content-length")
+    if declared and declared.isdigit() and int(declared) > limit + 64 * 1024:
+        raise TooLargeError(f"the upload has {int(declared)} bytes; the limit is {limit}",
+                            code="file_too_large", details={"bytes": int(declared), "limit": limit})
+    form = await request.form(max_files=1, max_fields=10)
+    try:
+        upload = form.get("file")
+        if not isinstance(upload, UploadFile):
+            raise InputError("send the point cloud as the multipart field 'file'", code="missing_file")
+        name = form.get("name")
+        units = form.get("units")
+        if units is not None and (not isinstance(units, str) or units not in UNIT_SCALES):
+            raise InputError(f"unknown units {units!r}; use one of {', '.join(UNIT_SCALES)}",
+                             code="unknown_units", details={"allowed": list(UNIT_SCALES)})
+        filename = upload.filename or ""
+        settings = state.settings
+        settings.tmp_dir.mkdir(parents=True, exist_ok=True)
+        tmp = settings.tmp_dir / f"upload_{uuid.uuid4().hex}{Path(filename).suffix.lower()[:8]}"
+        try:
+            await run_in_threadpool(_copy_limited, upload, tmp, limit)
+            return await run_in_threadpool(
+                create_map_from_file, settings, state.db, tmp, filename,
+                name if isinstance(name, str) else None, units or None,
+            )
+        finally:
+            tmp.unlink(missing_ok=True)
+    finally:
+        await form.close()
+
+
+def _copy_limited(upload: UploadFile, dest: Path, limit: int) -> None:
+    upload.file.seek(0)
+    written = 0
+    with open(dest, "wb") as out:
+        while chunk := upload.file.read(_CHUNK):
+            written += len(chunk)
+            if written > limit:
+                raise TooLargeError(f"the upload is over the limit of {limit} bytes", code="file_too_large",
+                                    details={"limit": limit})
+            out.write(chunk)
+
+
+@router.get("", response_model=MapsPublic)
+def list_maps(db: DbDep, _who: Reader) -> MapsPublic:
+    rows = db.execute("SELECT * FROM maps ORDER BY created_at, id").fetchall()
+    return MapsPublic(maps=[map_public(db, r) for r in rows])
+
+
+@router.get("/{map_id}", response_model=MapPublic, responses={404: {"model": ErrorBody}})
+def get_map(row: MapRow, db: DbDep) -> MapPublic:
+    return map_public(db, row)
+
+
+@router.delete("/{map_id}", status_code=204, response_class=Response, responses={404: {"model": ErrorBody}})
+def delete_map(row: MapRow, state: StateDep, _who: Admin) -> Response:
+    """Delete the map, its jobs (a running one stops) and all its files."""
+    with state.db.transaction() as conn:
+        conn.execute("DELETE FROM maps WHERE id = ?", (row["id"],))
+    shutil.rmtree(state.settings.maps_dir / row["id"], ignore_errors=True)
+    return Response(status_code=204)

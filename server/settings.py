@@ -1,0 +1,43 @@
+"""Typed settings, read from ``NAVTILES_*`` environment variables (and CLI flags that override them)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="NAVTILES_", extra="ignore")
+
+    data_dir: Path = Field(Path("var"), description="sqlite database, uploads and built tiles live here")
+    host: str = "127.0.0.1"
+    port: int = 8000
+    bootstrap_key: SecretStr | None = Field(None, description="an admin key accepted without being stored")
+
+    max_upload_bytes: int = Field(2 * 1024**3, description="uploads above this size are refused with 413")
+    max_points: int = Field(50_000_000, description="point clouds above this count are refused with 413")
+
+    workers: int = Field(1, ge=0, description="embedded worker threads claiming jobs; 0 leaves jobs to `navtiles worker`")
+    job_lease_s: float = Field(30.0, gt=0, description="a running job whose lease is older than this is claimed again")
+    job_poll_s: float = Field(0.5, gt=0)
+    job_max_attempts: int = Field(3, ge=1)
+
+    demo: bool = Field(False, description="generate and ingest the demo city on first start")
+    demo_points: int = Field(1_000_000, ge=100_000, le=5_000_000)
+    demo_seed: int = 7
+
+    web_dist: Path | None = Field(None, description="built viewer to serve at /; default web/dist of the checkout")
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "navtiles.sqlite3"
+
+    @property
+    def maps_dir(self) -> Path:
+        return self.data_dir / "maps"
+
+    @property
+    def tmp_dir(self) -> Path:
+        return self.data_dir / "tmp"

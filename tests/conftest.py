@@ -1,0 +1,77 @@
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.auth import create_key
+from server.db import Database
+from server.settings import Settings
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = ROOT.parent / "shared"
+BOOTSTRAP = "nt_test_bootstrap_key_0123456789"
+
+
+def shared_path(rel: str) -> Path:
+    """A file of ../shared; skips the test when absent, except under CI=true where that is a failure."""
+    path = SHARED / rel
+    if not path.exists():
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{path} is missing: CI needs ../shared beside the checkout")
+        pytest.skip(f"{path} is not here (../shared beside the checkout holds the real test data)")
+    return path
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    return Settings(data_dir=tmp_path / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05,
+                    max_points=2_000_000, max_upload_bytes=200 * 1024**2)
+
+
+@pytest.fixture
+def client(settings: Settings) -> Iterator[TestClient]:
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+@pytest.fixture
+def admin() -> dict[str, str]:
+    return {"Authorization": f"Bearer {BOOTSTRAP}"}
+
+
+def make_key(settings: Settings, role: str, sensors: list[str] | None = None) -> dict[str, str]:
+    db = Database(settings.db_path)
+    db.migrate()
+    with db.transaction() as conn:
+        key, _ = create_key(conn, role, sensor_ids=sensors)
+    return {"Authorization": f"Bearer {key}"}
+
+
+def wait_job(client: TestClient, job_id: str, headers: dict[str, str], timeout: float = 60.0) -> dict:
+    """Poll a job until it ends; returns its last state (fails the test on timeout)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        job = client.get(f"/api/jobs/{job_id}", headers=headers).json()
+        if job["state"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.05)
+    pytest.fail(f"job {job_id} did not finish in {timeout} s: {job}")
+
+
+def leftovers(settings: Settings) -> dict[str, list]:
+    """What a rejected upload must not leave: map and job rows, map directories, temporary files."""
+    db = Database(settings.db_path)
+    with db.connect() as conn:
+        maps = [r[0] for r in conn.execute("SELECT id FROM maps")]
+        jobs = [r[0] for r in conn.execute("SELECT id FROM jobs")]
+    files = []
+    for d in (settings.maps_dir, settings.tmp_dir):
+        if d.exists():
+            files += [str(p) for p in d.rglob("*")]
+    return {"maps": maps, "jobs": jobs, "files": files}

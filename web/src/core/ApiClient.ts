@@ -1,0 +1,152 @@
+import { ApiError, errorFromBody } from './ApiError.js';
+import type { Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, Units } from './types.js';
+
+export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
+
+export interface UploadRequest {
+  file: Blob;
+  fileName: string;
+  name: string;
+  units?: Units;
+}
+
+/** A thin typed client of the navtiles HTTP API; every call sends `Authorization: Bearer <key>`. */
+export class ApiClient {
+  readonly baseUrl: string;
+  private token: string | null;
+  private readonly fetchFn: FetchLike;
+
+  /**
+   * @param baseUrl origin (and optional prefix) of the server, '' for same-origin.
+   * @param token the API key, or null before login.
+   * @param fetchFn the fetch implementation (injected in tests).
+   */
+  constructor(baseUrl: string, token: string | null, fetchFn: FetchLike = (i, o) => fetch(i, o)) {
+    this.baseUrl = baseUrl.replace(/\/+$/, '');
+    this.token = token;
+    this.fetchFn = fetchFn;
+  }
+
+  setToken(token: string | null): void {
+    this.token = token;
+  }
+
+  /** The headers a request for protected resources (API and tiles) needs. */
+  authHeaders(): Record<string, string> {
+    return this.token ? { Authorization: `Bearer ${this.token}` } : {};
+  }
+
+  /** Absolute URL of a server path such as `/tiles/{id}/tileset.json`. */
+  resolve(path: string): string {
+    if (/^[a-z]+:\/\//i.test(path)) return path;
+    return `${this.baseUrl}${path.startsWith('/') ? '' : '/'}${path}`;
+  }
+
+  health(): Promise<Health> {
+    return this.request<Health>('GET', '/api/health');
+  }
+
+  me(): Promise<Identity> {
+    return this.request<Identity>('GET', '/api/me');
+  }
+
+  async listMaps(): Promise<MapPublic[]> {
+    const body = await this.request<MapsPublic>('GET', '/api/maps');
+    return body.maps;
+  }
+
+  getMap(mapId: string): Promise<MapPublic> {
+    return this.request<MapPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}`);
+  }
+
+  async deleteMap(mapId: string): Promise<void> {
+    await this.request<null>('DELETE', `/api/maps/${encodeURIComponent(mapId)}`);
+  }
+
+  getJob(jobId: string): Promise<JobPublic> {
+    return this.request<JobPublic>('GET', `/api/jobs/${encodeURIComponent(jobId)}`);
+  }
+
+  /**
+   * Upload a point cloud; the server answers 202 and builds the map in the background.
+   * With `onProgress` (and XMLHttpRequest available) reports the fraction of bytes sent.
+   */
+  uploadMap(req: UploadRequest, onProgress?: (fraction: number) => void): Promise<MapCreated> {
+    const form = new FormData();
+    form.append('file', req.file, req.fileName);
+    form.append('name', req.name);
+    if (req.units) form.append('units', req.units);
+    if (onProgress && typeof XMLHttpRequest !== 'undefined') return this.xhrUpload(form, onProgress);
+    return this.request<MapCreated>('POST', '/api/maps', form);
+  }
+
+  private xhrUpload(form: FormData, onProgress: (fraction: number) => void): Promise<MapCreated> {
+    return new Promise((resolve, reject) => {
+      const xhr = new XMLHttpRequest();
+      xhr.open('POST', this.resolve('/api/maps'));
+      xhr.setRequestHeader('Accept', 'application/json');
+      for (const [k, v] of Object.entries(this.authHeaders())) xhr.setRequestHeader(k, v);
+      xhr.upload.onprogress = (ev) => {
+        if (ev.lengthComputable && ev.total > 0) onProgress(ev.loaded / ev.total);
+      };
+      xhr.onerror = () =>
+        reject(
+          new ApiError(0, {
+            code: 'network_error',
+            message: 'The upload did not reach the server; check that it is running.',
+            details: null,
+          }),
+        );
+      xhr.onload = () => {
+        let parsed: unknown = xhr.responseText;
+        try {
+          parsed = JSON.parse(xhr.responseText);
+        } catch {
+          // keep the text for the error message
+        }
+        if (xhr.status >= 200 && xhr.status < 300 && parsed && typeof parsed === 'object') {
+          resolve(parsed as MapCreated);
+        } else {
+          reject(errorFromBody(xhr.status, xhr.statusText, parsed));
+        }
+      };
+      xhr.send(form);
+    });
+  }
+
+  private async request<T>(method: string, path: string, body?: BodyInit): Promise<T> {
+    let res: Response;
+    try {
+      res = await this.fetchFn(this.resolve(path), {
+        method,
+        headers: { Accept: 'application/json', ...this.authHeaders() },
+        body,
+      });
+    } catch (err) {
+      throw new ApiError(0, {
+        code: 'network_error',
+        message: `Could not reach the server (${err instanceof Error ? err.message : String(err)}); check that it is running.`,
+        details: null,
+      });
+    }
+    if (res.status === 204) return null as T;
+    const text = await res.text();
+    let parsed: unknown = text;
+    if (text.length > 0) {
+      try {
+        parsed = JSON.parse(text);
+      } catch {
+        parsed = text;
+      }
+    }
+    if (!res.ok) throw errorFromBody(res.status, res.statusText, parsed);
+    if (typeof parsed === 'string' && parsed.length > 0) {
+      throw new ApiError(res.status, {
+        code: 'bad_response',
+        message: `Expected JSON from ${method} ${path} but got: ${parsed.slice(0, 120)}`,
+        details: null,
+      });
+    }
+    return parsed as T;
+  }
+}

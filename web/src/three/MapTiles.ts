@@ -1,0 +1,199 @@
+import {
+  BufferAttribute,
+  Matrix4,
+  PointsMaterial,
+  Vector3,
+  type Object3D,
+  type PerspectiveCamera,
+  type Points,
+  type WebGLRenderer,
+} from 'three';
+import { TilesRenderer } from '3d-tiles-renderer';
+import { GLTFExtensionsPlugin } from '3d-tiles-renderer/plugins';
+import { MeshoptDecoder } from 'three/examples/jsm/libs/meshopt_decoder.module.js';
+import { heightColors, srgbToLinear } from '../core/colorRamp.js';
+import type { Bounds } from '../core/types.js';
+
+export type ColorMode = 'source' | 'height';
+
+export interface MapTilesOptions {
+  url: string;
+  headers: Record<string, string>;
+  bounds: Bounds;
+  camera: PerspectiveCamera;
+  renderer: WebGLRenderer;
+  pointSize: number;
+  colorMode: ColorMode;
+  /** Called whenever something changed that needs a new frame. */
+  onChange: () => void;
+  /** Called with a message when the tileset or a tile fails to load. */
+  onError: (message: string) => void;
+}
+
+const HEIGHT_COLOR = 'navtilesHeightColor';
+const SOURCE_COLOR = 'navtilesSourceColor';
+
+function isPoints(o: Object3D): o is Points {
+  return (o as Points).isPoints === true;
+}
+
+/**
+ * One map's 3D Tiles point cloud: a TilesRenderer that sends the API key with every tile request,
+ * draws points as fixed-size pixels and colours them from COLOR_0 or by height.
+ * `group` is in the map-local frame (a georeferenced tileset's root transform is undone).
+ */
+export class MapTiles {
+  readonly tiles: TilesRenderer;
+  private readonly opts: MapTilesOptions;
+  private readonly material: PointsMaterial;
+  private loadedModels = 0;
+  private failed = 0;
+  private tilesetLoaded = false;
+  private colorMode: ColorMode;
+
+  constructor(opts: MapTilesOptions) {
+    this.opts = opts;
+    this.colorMode = opts.colorMode;
+    this.material = new PointsMaterial({ size: opts.pointSize, sizeAttenuation: false, vertexColors: true });
+
+    const tiles = new TilesRenderer(opts.url);
+    this.tiles = tiles;
+    tiles.fetchOptions = { headers: { ...opts.headers } };
+    tiles.registerPlugin(new GLTFExtensionsPlugin({ meshoptDecoder: MeshoptDecoder }));
+    tiles.errorTarget = 6;
+    tiles.setCamera(opts.camera);
+    tiles.setResolutionFromRenderer(opts.camera, opts.renderer);
+
+    tiles.addEventListener('load-tileset', this.onTileset);
+    tiles.addEventListener('load-model', this.onModel);
+    tiles.addEventListener('dispose-model', this.onDisposeModel);
+    tiles.addEventListener('needs-update', this.onNeedsUpdate);
+    tiles.addEventListener('tile-visibility-change', this.onNeedsUpdate);
+    tiles.addEventListener('load-error', this.onLoadError);
+  }
+
+  get group(): Object3D {
+    return this.tiles.group;
+  }
+
+  /** Models (tile contents) currently loaded. */
+  get modelsLoaded(): number {
+    return this.loadedModels;
+  }
+
+  get isTilesetLoaded(): boolean {
+    return this.tilesetLoaded;
+  }
+
+  get failedLoads(): number {
+    return this.failed;
+  }
+
+  /** Sum of the vertex counts of the Points objects now in the scene and visible. */
+  pointsDrawn(): number {
+    let n = 0;
+    this.tiles.group.traverseVisible((o) => {
+      if (isPoints(o)) n += o.geometry.getAttribute('position')?.count ?? 0;
+    });
+    return n;
+  }
+
+  /** Call once per frame, after the camera moved and before rendering. */
+  update(): void {
+    this.tiles.setResolutionFromRenderer(this.opts.camera, this.opts.renderer);
+    this.tiles.update();
+  }
+
+  setPointSize(px: number): void {
+    this.material.size = px;
+    this.opts.onChange();
+  }
+
+  /** Switch between the points' own colours (where they have COLOR_0) and the height ramp. */
+  setColorMode(mode: ColorMode): void {
+    this.colorMode = mode;
+    this.tiles.forEachLoadedModel((scene) => scene.traverse((o) => isPoints(o) && this.applyColors(o)));
+    this.opts.onChange();
+  }
+
+  dispose(): void {
+    const t = this.tiles;
+    t.removeEventListener('load-tileset', this.onTileset);
+    t.removeEventListener('load-model', this.onModel);
+    t.removeEventListener('dispose-model', this.onDisposeModel);
+    t.removeEventListener('needs-update', this.onNeedsUpdate);
+    t.removeEventListener('tile-visibility-change', this.onNeedsUpdate);
+    t.removeEventListener('load-error', this.onLoadError);
+    t.group.removeFromParent();
+    t.dispose();
+    this.material.dispose();
+  }
+
+  private onNeedsUpdate = (): void => {
+    this.opts.onChange();
+  };
+
+  private onTileset = (e: { tileset: { root?: { transform?: number[] } }; url: string }): void => {
+    // Only the root tileset's transform places the map; nested tilesets inherit it.
+    if (this.tilesetLoaded) return;
+    this.tilesetLoaded = true;
+    const transform = e.tileset.root?.transform;
+    if (Array.isArray(transform) && transform.length === 16) {
+      const inv = new Matrix4().fromArray(transform).invert();
+      const g = this.tiles.group;
+      inv.decompose(g.position, g.quaternion, g.scale);
+      g.updateMatrixWorld(true);
+    }
+    this.opts.onChange();
+  };
+
+  private onModel = (e: { scene: Object3D }): void => {
+    this.loadedModels += 1;
+    const scene = e.scene;
+    scene.updateMatrixWorld(true);
+    scene.traverse((o) => {
+      if (!isPoints(o)) return;
+      const source = o.geometry.getAttribute('color');
+      if (source) o.geometry.userData[SOURCE_COLOR] = source;
+      o.geometry.setAttribute(HEIGHT_COLOR, this.heightAttribute(o, scene));
+      o.material = this.material;
+      this.applyColors(o);
+    });
+    this.opts.onChange();
+  };
+
+  private onDisposeModel = (): void => {
+    this.loadedModels = Math.max(0, this.loadedModels - 1);
+    this.opts.onChange();
+  };
+
+  private onLoadError = (e: { error: Error; url: string | URL }): void => {
+    this.failed += 1;
+    this.opts.onError(`Could not load ${String(e.url)}: ${e.error?.message ?? e.error}`);
+  };
+
+  private applyColors(o: Points): void {
+    const source = o.geometry.userData[SOURCE_COLOR] as BufferAttribute | undefined;
+    const height = o.geometry.getAttribute(HEIGHT_COLOR) as BufferAttribute;
+    o.geometry.setAttribute('color', this.colorMode === 'source' && source ? source : height);
+  }
+
+  /** Height-ramp colours of one Points object, from its vertices' z in the map-local frame. */
+  private heightAttribute(o: Points, scene: Object3D): BufferAttribute {
+    const pos = o.geometry.getAttribute('position');
+    // The model is not attached yet: its matrixWorld is in the tileset frame; the group maps
+    // the tileset frame to the map-local frame.
+    const toLocal = new Matrix4().copy(o.matrixWorld);
+    if (scene.parent === null) toLocal.premultiply(this.tiles.group.matrixWorld);
+    const v = new Vector3();
+    const z = new Float32Array(pos.count);
+    for (let i = 0; i < pos.count; i += 1) {
+      v.fromBufferAttribute(pos, i).applyMatrix4(toLocal);
+      z[i] = v.z;
+    }
+    const { min, max } = this.opts.bounds;
+    const rgb = heightColors(z, min[2], max[2]);
+    for (let i = 0; i < rgb.length; i += 1) rgb[i] = srgbToLinear(rgb[i]);
+    return new BufferAttribute(rgb, 3);
+  }
+}
