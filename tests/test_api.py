@@ -106,7 +106,7 @@ def test_upload_build_serve_delete(client, settings, admin, tmp_path):
     raw = client.get(f"/tiles/{ids['map_id']}/{uri}", headers={**admin, "Accept-Encoding": "gzip"})
     assert raw.headers.get("content-encoding") == "gzip" and raw.content == glb_id.content  # decoded by the client
     assert raw.headers["etag"] != glb_id.headers["etag"]
-    assert_error(client.get(f"/tiles/{ids['map_id']}/../cloud/meta.json", headers=admin), 404, "tile_not_found")
+    assert_error(client.get(f"/tiles/{ids['map_id']}/content/%2E%2E/%2E%2E/cloud/meta.json", headers=admin), 404, "tile_not_found")
     assert_error(client.get(f"/tiles/{ids['map_id']}/content/none.glb", headers=admin), 404, "tile_not_found")
 
     operator = make_key(settings, "operator")

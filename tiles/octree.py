@@ -3,7 +3,8 @@
 The points are sorted once by their 63-bit Morton code (21 bits per axis) inside the bounding
 cube of the cloud, so the points of any octree node form a contiguous run of the sorted order.
 
-Sampling: every point gets a random priority (a seeded permutation) and a *level*: the
+Sampling: every point gets a pseudo-random priority (a fixed hash of its rank in Morton
+order, so the same input always gives the same tiles) and a *level*: the
 coarsest grid level ``L`` at which it has the lowest priority of the points in its grid cell
 (cells of edge ``side / 2**L``). Representatives are nested (a cell's representative also
 represents its sub-cell), so the points of level ≤ L are exactly one point per occupied cell
@@ -26,8 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 MORTON_BITS = 21
-_LEVEL_SHIFT = np.uint64(32)
-_SEED = 0x6E617674  # fixed: the same input always gives the same tiles
+_FIRST_LEVELS = 8  # levels computed up front; finer ones on demand
 
 
 @dataclass(frozen=True)
@@ -79,12 +79,44 @@ def morton_codes(cells: np.ndarray) -> np.ndarray:
 
 
 def bounding_cube(xyz: np.ndarray) -> tuple[np.ndarray, float]:
-    """(min corner (3,), edge) of the cube the octree subdivides; edge > 0 even for one point."""
-    lo = xyz.min(axis=0)
-    side = float((xyz.max(axis=0) - lo).max())
+    """(min corner (3,) float64, edge) of the cube the octree subdivides; edge > 0 even for one point."""
+    lo = np.array([float(xyz[:, i].min()) for i in range(3)])
+    hi = np.array([float(xyz[:, i].max()) for i in range(3)])
+    side = float((hi - lo).max())
     if not side > 0.0:
         side = 1.0
     return lo, side
+
+
+def cube_codes(xyz: np.ndarray, lo: np.ndarray, side: float) -> np.ndarray:
+    """(N,) uint64 Morton codes of (N,3) points in the cube [lo, lo + side]^3 at 2**21 cells per axis.
+
+    Computed in the input's float precision: rounding only moves a point across a cell border,
+    which changes the partition, never its validity (boxes come from the points themselves).
+    """
+    res = 1 << MORTON_BITS
+    scale = res / side
+    codes = np.zeros(xyz.shape[0], dtype=np.uint64)
+    for i in range(3):
+        cell = ((xyz[:, i] - float(lo[i])) * scale).astype(np.int64)
+        np.clip(cell, 0, res - 1, out=cell)
+        codes |= _split_bits(cell.view(np.uint64)) << np.uint64(i)
+    return codes
+
+
+def hash_priority(n: int) -> np.ndarray:
+    """(n,) uint64 distinct pseudo-random priorities below 2**31: a fixed bijective hash of 0..n-1
+    on ``k = ceil(log2 n)`` bits (odd multipliers and xor-shifts are bijections mod 2**k)."""
+    k = max(1, int(n - 1).bit_length())
+    mask = np.uint64((1 << k) - 1)
+    x = np.arange(n, dtype=np.uint64)
+    x = (x * np.uint64(0x9E3779B1)) & mask
+    x ^= x >> np.uint64((k + 1) // 2)
+    x = (x * np.uint64(0x85EBCA77)) & mask
+    x ^= x >> np.uint64(k // 2 + 1)
+    x = (x * np.uint64(0xC2B2AE3D)) & mask
+    x ^= x >> np.uint64((k + 1) // 2)
+    return x
 
 
 def _segment_starts(keys: np.ndarray) -> np.ndarray:
@@ -92,63 +124,110 @@ def _segment_starts(keys: np.ndarray) -> np.ndarray:
     return np.concatenate(([0], np.flatnonzero(keys[1:] != keys[:-1]) + 1))
 
 
+def boundary_levels(codes_sorted: np.ndarray) -> np.ndarray:
+    """(N-1,) uint8: for each adjacent pair of sorted Morton codes, the coarsest level whose
+    cells separate them (``MORTON_BITS + 1`` for equal codes)."""
+    x = codes_sorted[1:] ^ codes_sorted[:-1]
+    thresholds = np.uint64(8) ** np.arange(MORTON_BITS + 1, dtype=np.uint64)
+    # j = 1 + max{k : 8**k <= x}: the codes first differ in octal digit j - 1, i.e. at level
+    # MORTON_BITS - (j - 1); x == 0 gives j = 0, level MORTON_BITS + 1
+    j = np.searchsorted(thresholds, x, side="right")
+    return (MORTON_BITS + 1 - j).astype(np.uint8)
+
+
+class SampleLevels:
+    """Lazily computed level of each point (see module doc), coarse to fine.
+
+    ``level[i]`` is exact for levels ≤ ``done``; points whose level is finer than ``done`` (or
+    that never have the lowest priority of their cell, i.e. share their finest cell) hold
+    ``MORTON_BITS + 1``. Only the levels the tree needs are computed.
+
+    codes_sorted: (N,) uint64 ascending Morton codes. priority: (N,) uint64 distinct, < 2**31.
+    """
+
+    def __init__(self, codes_sorted: np.ndarray, priority: np.ndarray):
+        n = codes_sorted.shape[0]
+        # min over a run of (priority, position) keys names the run's lowest-priority point
+        self.keys = (priority << np.uint64(31)) | np.arange(n, dtype=np.uint64)
+        self.level = np.full(n, MORTON_BITS + 1, dtype=np.uint8)
+        self.bl = boundary_levels(codes_sorted)
+        self.done = -1
+
+    def ensure(self, upto: int) -> None:
+        """Compute every level ≤ ``upto`` (capped at MORTON_BITS)."""
+        n = self.level.shape[0]
+        position_mask = np.uint64((1 << 31) - 1)
+        while self.done < min(upto, MORTON_BITS):
+            lev = self.done + 1
+            starts = np.concatenate(([0], np.flatnonzero(self.bl <= lev) + 1))
+            reps = (np.minimum.reduceat(self.keys, starts) & position_mask).astype(np.int64)
+            reps = reps[self.level[reps] > lev]
+            self.level[reps] = lev
+            self.done = lev
+            if starts.shape[0] == n:  # every point is alone in its cell: all levels known
+                self.done = MORTON_BITS
+
+
 def sample_levels(codes_sorted: np.ndarray, priority: np.ndarray) -> np.ndarray:
-    """Level of each point (see module doc): (N,) uint8, ``MORTON_BITS + 1`` for points never a representative.
+    """(N,) uint8 level of every point, ``MORTON_BITS + 1`` for a point that never has the lowest
+    priority of its cell (it shares its finest cell with a point of lower priority)."""
+    levels = SampleLevels(codes_sorted, priority)
+    levels.ensure(MORTON_BITS)
+    return levels.level
 
-    codes_sorted: (N,) uint64 ascending Morton codes. priority: (N,) int64, a permutation of 0..N-1.
+
+def _take_per_node(
+    seg: np.ndarray, level: np.ndarray, priority: np.ndarray, nseg: int, max_points: int, known: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pick, in each node, the ``max_points`` elements smallest by (level, priority).
+
+    seg: (M,) int64 non-decreasing node index in [0, nseg), every node with > max_points elements;
+    level: (M,) uint8, exact up to level ``known``; priority: (M,) uint64 distinct, < 2**31.
+    Returns ((M,) bool taken, (nseg,) int64 level l* such that a node takes every element of
+    level < l* and some of level l*), or None when some l* is finer than ``known``.
     """
-    n = codes_sorted.shape[0]
-    level = np.full(n, MORTON_BITS + 1, dtype=np.uint8)
-    where_priority = np.zeros(n, dtype=np.int64)
-    where_priority[priority] = np.arange(n)
-    for lev in range(MORTON_BITS + 1):
-        starts = _segment_starts(codes_sorted >> np.uint64(3 * (MORTON_BITS - lev)))
-        reps = where_priority[np.minimum.reduceat(priority, starts)]
-        reps = reps[level[reps] > lev]
-        level[reps] = lev
-        if starts.shape[0] == n:
-            break
-    return level
-
-
-def _rank_within_segments(seg: np.ndarray, seg_starts: np.ndarray, rank_key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Order elements by (segment, rank_key); return (order, rank of order[i] within its segment).
-
-    seg: (M,) int64 non-decreasing segment index; seg_starts: (S,) first element of each segment;
-    rank_key: (M,) uint64 unique keys below 2**37.
-    """
-    if seg.shape[0] == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    if int(seg[-1]) < (1 << 27):
-        order = np.argsort((seg.astype(np.uint64) << np.uint64(37)) | rank_key)
-    else:
-        order = np.lexsort((rank_key, seg))
-    rank = np.arange(seg.shape[0], dtype=np.int64) - seg_starts[seg]
-    return order, rank
+    nl = MORTON_BITS + 2
+    hist = np.bincount(seg * nl + level, minlength=nseg * nl).reshape(nseg, nl)
+    cum = np.cumsum(hist, axis=1)
+    lstar = np.argmax(cum > max_points, axis=1)
+    if int(lstar.max()) > known:
+        return None
+    rows = np.arange(nseg)
+    need = max_points - (cum[rows, lstar] - hist[rows, lstar])
+    lstar_e = lstar[seg]
+    taken = level < lstar_e
+    b_idx = np.flatnonzero(level == lstar_e)
+    b_seg = seg[b_idx]
+    order = np.argsort((b_seg.astype(np.uint64) << np.uint64(31)) | priority[b_idx])
+    b_counts = hist[rows, lstar]
+    b_starts = np.concatenate(([0], np.cumsum(b_counts)[:-1]))
+    rank = np.arange(b_idx.shape[0]) - b_starts[b_seg]
+    taken[b_idx[order[rank < need[b_seg]]]] = True
+    return taken, lstar
 
 
 def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
-    """Partition (N,3) float points (N ≥ 1, finite) into tiles of at most ``max_points`` points.
+    """Partition (N,3) float points (N ≥ 1, finite, N < 2**31) into tiles of at most ``max_points``.
 
-    Every point lands in exactly one tile. A tile holds more than ``max_points`` points never:
-    a finest-level cell (edge ``side / 2**21``) with more points than that is split into
-    extra leaf tiles by priority.
+    Every point lands in exactly one tile and no tile holds more than ``max_points`` points: a
+    finest-level cell (edge ``side / 2**21``) that still has more is split into extra leaf
+    tiles (``chunk`` ≥ 0), which only happens for duplicated or near-duplicated points.
     progress: optional callable taking a float in [0, 1].
     """
-    xyz = np.asarray(xyz, dtype=np.float64)
+    xyz = np.asarray(xyz)
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float64)
     n = xyz.shape[0]
     lo, side = bounding_cube(xyz)
-    res = 1 << MORTON_BITS
-    cells = np.clip(np.floor((xyz - lo) * (res / side)), 0, res - 1).astype(np.int64)
-    codes = morton_codes(cells)
-    order = np.argsort(codes, kind="stable")
+    codes = cube_codes(xyz, lo, side)
+    order = np.argsort(codes)
     codes_s = codes[order]
-    del codes, cells
+    del codes
     if progress:
         progress(0.3)
-    priority = np.random.default_rng(_SEED).permutation(n).astype(np.int64)
-    level = sample_levels(codes_s, priority)
-    rank_key = (level.astype(np.uint64) << _LEVEL_SHIFT) | priority.astype(np.uint64)
+    priority = hash_priority(n)
+    levels = SampleLevels(codes_s, priority)
+    levels.ensure(_FIRST_LEVELS)
     if progress:
         progress(0.6)
 
@@ -160,6 +239,15 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
     ge_parts: list[np.ndarray] = []
     parent_key_parts: list[np.ndarray] = []
 
+    def emit(members, counts, d, keys, chunk, ge, parent_keys):
+        member_parts.append(members)
+        counts_parts.append(counts)
+        depth_parts.append(np.full(counts.shape[0], d, dtype=np.int64))
+        key_parts.append(keys)
+        chunk_parts.append(chunk)
+        ge_parts.append(ge)
+        parent_key_parts.append(parent_keys)
+
     rem = np.arange(n, dtype=np.int64)  # sorted positions not yet in a tile, in Morton order
     for d in range(MORTON_BITS + 1):
         if rem.shape[0] == 0:
@@ -167,63 +255,40 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
         keys = codes_s[rem] >> np.uint64(3 * (MORTON_BITS - d))
         starts = _segment_starts(keys)
         counts = np.diff(np.append(starts, rem.shape[0]))
-        seg_id = np.repeat(np.arange(starts.shape[0]), counts)
+        node_keys = keys[starts]
         big = counts > max_points
-        small_elem = ~big[seg_id]
-
-        big_idx = np.flatnonzero(big)
-        big_counts = counts[big]
-        big_starts = np.concatenate(([0], np.cumsum(big_counts)[:-1])).astype(np.int64)
-        s_elems = rem[~small_elem]
-        s_seg = (np.cumsum(big) - 1)[seg_id[~small_elem]]
-        s_order, s_rank = _rank_within_segments(s_seg, big_starts, rank_key[s_elems])
-        take = s_order[s_rank < max_points]
-        last = s_order[big_starts + max_points - 1] if big_idx.shape[0] else np.zeros(0, np.int64)
-        tau_level = level[s_elems[last]].astype(np.float64)
-
-        # members of this depth's tiles, grouped by node in Morton order
-        node_counts = np.where(big, max_points, counts)
-        members = np.zeros(int(node_counts.sum()), dtype=np.int64)
-        node_offsets = np.concatenate(([0], np.cumsum(node_counts)[:-1]))
-        small_pos = np.flatnonzero(small_elem)
-        # small nodes: all their points, in place
-        dest_small = node_offsets[seg_id[small_pos]] + (small_pos - starts[seg_id[small_pos]])
-        members[dest_small] = rem[small_pos]
-        if big_idx.shape[0]:
-            # ``take`` lists each big node's max_points members in a block, nodes in order
-            dest_big = np.repeat(node_offsets[big_idx], max_points) + np.tile(
-                np.arange(max_points, dtype=np.int64), big_idx.shape[0]
-            )
-            members[dest_big] = s_elems[take]
-
+        nbig = int(big.sum())
+        in_tile = np.ones(rem.shape[0], dtype=bool)
         ge = np.zeros(starts.shape[0])
-        ge[big] = np.sqrt(3.0) * side * np.exp2(1.0 - tau_level)
-        member_parts.append(members)
-        counts_parts.append(node_counts)
-        depth_parts.append(np.full(starts.shape[0], d, dtype=np.int64))
-        key_parts.append(keys[starts])
-        chunk_parts.append(np.full(starts.shape[0], -1, dtype=np.int64))
-        ge_parts.append(ge)
-        parent_key_parts.append(keys[starts] >> np.uint64(3))
-
-        keep = np.ones(s_elems.shape[0], dtype=bool)
-        keep[take] = False
-        rem = s_elems[keep]
+        if nbig:
+            seg_id = np.repeat(np.arange(starts.shape[0]), counts)
+            big_pos = np.flatnonzero(big[seg_id])
+            big_seg = (np.cumsum(big) - 1)[seg_id[big_pos]]
+            s_elems = rem[big_pos]
+            while True:
+                picked = _take_per_node(
+                    big_seg, levels.level[s_elems], priority[s_elems], nbig, max_points, levels.done
+                )
+                if picked is not None:
+                    break
+                levels.ensure(levels.done + 2)
+            taken, lstar = picked
+            in_tile[big_pos[~taken]] = False
+            ge[big] = np.sqrt(3.0) * side * np.exp2(1.0 - lstar.astype(np.float64))
+        node_counts = np.where(big, max_points, counts)
+        emit(rem[in_tile], node_counts, d, node_keys, np.full(starts.shape[0], -1, np.int64), ge, node_keys >> np.uint64(3))
+        rem = rem[~in_tile]
         if d == MORTON_BITS and rem.shape[0]:
-            # finest cells still over-full: extra leaves in priority order, max_points each
-            left = s_order[s_rank >= max_points]
-            left_seg = s_seg[left]
-            chunk_no = (s_rank[s_rank >= max_points] // max_points) - 1
-            group = left_seg * (n + 1) + chunk_no
-            gstarts = _segment_starts(group)
-            gcounts = np.diff(np.append(gstarts, group.shape[0]))
-            member_parts.append(s_elems[left])
-            counts_parts.append(gcounts)
-            depth_parts.append(np.full(gstarts.shape[0], d + 1, dtype=np.int64))
-            key_parts.append(keys[starts][big_idx[left_seg[gstarts]]])
-            chunk_parts.append(chunk_no[gstarts])
-            ge_parts.append(np.zeros(gstarts.shape[0]))
-            parent_key_parts.append(keys[starts][big_idx[left_seg[gstarts]]])
+            # finest cells still over-full: extra leaves of max_points each, in Morton order
+            keys = codes_s[rem]
+            starts = _segment_starts(keys)
+            counts = np.diff(np.append(starts, rem.shape[0]))
+            seg_id = np.repeat(np.arange(starts.shape[0]), counts)
+            chunk_no = (np.arange(rem.shape[0]) - starts[seg_id]) // max_points
+            group_starts = _segment_starts(seg_id * (n + 1) + chunk_no)
+            group_counts = np.diff(np.append(group_starts, rem.shape[0]))
+            group_keys = keys[group_starts]
+            emit(rem, group_counts, d + 1, group_keys, chunk_no[group_starts], np.zeros(group_starts.shape[0]), group_keys)
             rem = rem[:0]
         if progress:
             progress(0.6 + 0.4 * (1.0 - rem.shape[0] / n))
@@ -232,10 +297,9 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
     key = np.concatenate(key_parts)
     chunk = np.concatenate(chunk_parts)
     parent_key = np.concatenate(parent_key_parts)
-    counts_all = np.concatenate(counts_parts)
     ge_all = np.concatenate(ge_parts)
 
-    # parent index: the tile one depth up with key == parent_key (chunks: the node they split)
+    # parent: the tile one depth up whose key is parent_key (chunks: the finest node they split)
     parent = np.full(depth.shape[0], -1, dtype=np.int64)
     max_depth = int(depth.max())
     first_of_depth = np.searchsorted(depth, np.arange(max_depth + 2))
@@ -243,18 +307,15 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
         lo_i, hi_i = first_of_depth[d], first_of_depth[d + 1]
         p_lo, p_hi = first_of_depth[d - 1], first_of_depth[d]
         idx = np.searchsorted(key[p_lo:p_hi], parent_key[lo_i:hi_i]) + p_lo
-        if not np.array_equal(key[idx], parent_key[lo_i:hi_i]):
+        if not np.array_equal(key[np.minimum(idx, p_hi - 1)], parent_key[lo_i:hi_i]):
             raise AssertionError("octree parent lookup failed")
         parent[lo_i:hi_i] = idx
-    # the bound cannot grow downwards; keep it so even against rounding
-    for d in range(1, max_depth + 1):
-        sl = slice(first_of_depth[d], first_of_depth[d + 1])
-        ge_all[sl] = np.minimum(ge_all[sl], ge_all[parent[sl]])
+        # the bound cannot grow downwards; keep it so against rounding too
+        ge_all[lo_i:hi_i] = np.minimum(ge_all[lo_i:hi_i], ge_all[idx])
 
-    offsets = np.concatenate(([0], np.cumsum(counts_all))).astype(np.int64)
-    members_sorted = np.concatenate(member_parts)
+    offsets = np.concatenate(([0], np.cumsum(np.concatenate(counts_parts)))).astype(np.int64)
     return TilePlan(
-        members=order[members_sorted],
+        members=order[np.concatenate(member_parts)],
         offsets=offsets,
         depth=depth,
         parent=parent,

@@ -17,7 +17,6 @@ router = APIRouter(prefix="/tiles", tags=["tiles"])
 
 _TYPES = {".json": "application/json", ".glb": "model/gltf-binary", ".subtree": "application/octet-stream"}
 _COMPRESSIBLE = {".json", ".glb", ".subtree"}
-_MIN_GZIP = 512
 
 
 def _etag(path: Path, encoding: str) -> str:
@@ -60,8 +59,6 @@ def get_tile(rel: str, row: MapRow, state: StateDep, request: Request) -> Respon
     if row["state"] != "ready" or root not in path.parents or path.suffix not in _TYPES or not path.is_file():
         raise _not_found(row["id"], rel)
     encoding = "gzip" if path.suffix in _COMPRESSIBLE and _accepts_gzip(request) else "identity"
-    if encoding == "gzip" and path.stat().st_size < _MIN_GZIP:
-        encoding = "identity"
     etag = _etag(path, encoding)
     headers = {"ETag": etag, "Cache-Control": "private, max-age=0, must-revalidate", "Vary": "Accept-Encoding"}
     inm = request.headers.get("if-none-match")

@@ -10,8 +10,8 @@ from pathlib import Path
 import laspy
 import numpy as np
 
-from .colour import wide_to_uint8
-from .formats import PointCloud, check_point_limit, empty, malformed, truncated
+from workers.io.colour import wide_to_uint8
+from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
 
 CHUNK_POINTS = 1_000_000
 

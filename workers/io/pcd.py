@@ -9,9 +9,9 @@ from typing import BinaryIO
 
 import numpy as np
 
-from .colour import numbers_to_uint8
-from .formats import PointCloud, check_point_limit, empty, malformed, truncated
-from .textblock import TextTableError, parse_table
+from workers.io.colour import numbers_to_uint8
+from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
+from workers.io.textblock import TextTableError, parse_table
 
 MAX_HEADER_LINES = 64
 DATA_ENCODINGS = ("ascii", "binary", "binary_compressed")
@@ -253,6 +253,9 @@ def _read_ascii(f: BinaryIO, header: PcdHeader, name: str, size: int) -> list[np
     columns = []
     start = 0
     for fd in header.fields:
-        columns.append(table[:, start : start + fd.count])
+        column = table[:, start : start + fd.count]
+        if fd.dtype == "f4":  # the value the field's SIZE/TYPE can hold
+            column = column.astype(np.float32).astype(np.float64)
+        columns.append(column)
         start += fd.count
     return columns

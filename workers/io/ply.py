@@ -9,9 +9,9 @@ from typing import BinaryIO
 
 import numpy as np
 
-from .colour import numbers_to_uint8
-from .formats import PointCloud, check_point_limit, empty, malformed, truncated
-from .textblock import TextTableError, parse_table
+from workers.io.colour import numbers_to_uint8
+from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
+from workers.io.textblock import TextTableError, parse_table
 
 MAX_HEADER_BYTES = 1 << 20
 CHUNK_ROWS = 1_000_000
@@ -288,6 +288,10 @@ def _read_ascii(
             ) from e
     if table.shape[0] != n:
         raise truncated(name, "ply", None, size, f"{n} vertex lines (only {table.shape[0]})")
+    for p in vertex.properties:  # round each value to what its declared type holds
+        if p.count_dtype is None and p.dtype == "f4":
+            column = positions[p.name]
+            table[:, column] = table[:, column].astype(np.float32)
     xyz = table[:, [positions[a] for a in "xyz"]]
     colour = table[:, [positions[c] for c in wanted[3:]]] if len(wanted) > 3 else None
     if progress is not None:

@@ -15,8 +15,7 @@ import numpy as np
 from laspy.vlrs.known import GeoKeyDirectoryVlr, GeoKeyEntryStruct, GeoKeysHeaderStructs
 
 from schemas.maps import UNIT_SCALES
-
-from .formats import detect_format
+from workers.io.formats import detect_format
 
 # EPSG unit-of-measure codes of the GeoTIFF ProjLinearUnitsGeoKey (3076)
 GEOTIFF_UNIT_CODES: dict[str, int] = {"m": 9001, "ft": 9002, "us-ft": 9003}

@@ -85,6 +85,11 @@ export class MapTiles {
     return this.tilesetLoaded;
   }
 
+  /** Fraction of the requested tiles that finished loading (1 when nothing is pending). */
+  get loadProgress(): number {
+    return this.tiles.loadProgress;
+  }
+
   get failedLoads(): number {
     return this.failed;
   }
@@ -98,10 +103,19 @@ export class MapTiles {
     return n;
   }
 
-  /** Call once per frame, after the camera moved and before rendering. */
-  update(): void {
+  /** True while tiles are queued, downloading or parsing. */
+  get isLoading(): boolean {
+    return (this.tiles as unknown as { isLoading: boolean }).isLoading === true;
+  }
+
+  /**
+   * Call before rendering a frame, after the camera moved.
+   * @returns true while tiles are loading: call again next frame so they are shown when they arrive.
+   */
+  update(): boolean {
     this.tiles.setResolutionFromRenderer(this.opts.camera, this.opts.renderer);
     this.tiles.update();
+    return this.isLoading;
   }
 
   setPointSize(px: number): void {

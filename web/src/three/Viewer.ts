@@ -25,9 +25,11 @@ export class Viewer {
   readonly container: HTMLElement;
 
   private dirty = true;
+  /** A before-render hook asked to run again next frame (tiles still loading). */
+  private updating = false;
   private frameHandle = 0;
   private readonly resizeObserver: ResizeObserver;
-  private readonly beforeRender = new Set<() => void>();
+  private readonly beforeRender = new Set<() => boolean>();
   private sceneRadius = 100;
   private disposed = false;
 
@@ -58,8 +60,11 @@ export class Viewer {
     this.loop();
   }
 
-  /** Run `fn` before each frame is drawn (the tiles renderer updates its tile set there). */
-  onBeforeRender(fn: () => void): () => void {
+  /**
+   * Run `fn` before each frame is drawn (the tiles renderer updates its tile set there).
+   * While any hook returns true the hooks run every animation frame, even with nothing to draw.
+   */
+  onBeforeRender(fn: () => boolean): () => void {
     this.beforeRender.add(fn);
     return () => this.beforeRender.delete(fn);
   }
@@ -125,10 +130,14 @@ export class Viewer {
     this.frameHandle = requestAnimationFrame(this.loop);
     // With damping the controls keep moving a few frames after the pointer stops.
     if (this.controls.update()) this.dirty = true;
+    if (!this.dirty && !this.updating) return;
+    this.camera.updateMatrixWorld();
+    let again = false;
+    for (const fn of this.beforeRender) if (fn()) again = true;
+    this.updating = again;
+    // The hooks mark the frame dirty when what is shown changed (a tile appeared or went).
     if (!this.dirty) return;
     this.dirty = false;
-    this.camera.updateMatrixWorld();
-    for (const fn of this.beforeRender) fn();
     this.renderer.render(this.scene, this.camera);
   };
 }

@@ -1,0 +1,107 @@
+"""Project-level checks: migrations, generated files in sync, compose file, CLI wiring, README."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from server.cli import parser
+from server.db import Database, migrations
+from tests.conftest import ROOT
+
+
+def test_migrations_are_numbered_and_idempotent(tmp_path):
+    known = migrations()
+    assert [v for v, _, _ in known] == list(range(1, len(known) + 1))
+    db = Database(tmp_path / "x.sqlite3")
+    assert db.migrate() == len(known)
+    assert db.migrate() == len(known)
+    with db.connect() as conn:
+        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    assert {"api_keys", "maps", "jobs"} <= tables
+
+
+def test_newer_database_is_refused(tmp_path):
+    db = Database(tmp_path / "x.sqlite3")
+    db.migrate()
+    with db.connect() as conn:
+        conn.execute("PRAGMA user_version = 999")
+    try:
+        db.migrate()
+    except RuntimeError as exc:
+        assert "upgrade navtiles" in str(exc)
+    else:
+        raise AssertionError("a database from a newer navtiles was accepted")
+
+
+def test_generated_files_are_in_sync():
+    r = subprocess.run([sys.executable, "-m", "schemas.generate", "--check"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_openapi_has_the_contract_routes():
+    doc = json.loads((ROOT / "schemas" / "openapi.json").read_text())
+    paths = doc["paths"]
+    assert {"get"} <= set(paths["/api/health"])
+    assert {"get", "post"} <= set(paths["/api/maps"])
+    assert {"get", "delete"} <= set(paths["/api/maps/{map_id}"])
+    assert {"get"} <= set(paths["/api/jobs/{job_id}"])
+    assert {"get"} <= set(paths["/tiles/{map_id}/{rel}"])
+    schemas = doc["components"]["schemas"]
+    assert {"MapPublic", "MapsPublic", "MapCreated", "JobPublic", "ErrorBody", "Health", "Identity"} <= set(schemas)
+
+
+def _subcommands() -> dict[str, object]:
+    p = parser()
+    sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+    return sub.choices  # type: ignore[attr-defined]
+
+
+def test_compose_names_real_commands():
+    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    services = compose["services"]
+    assert set(services) == {"api", "worker"}
+    choices = _subcommands()
+    for name, svc in services.items():
+        cmd = svc["command"]
+        assert cmd[0] == "navtiles" and cmd[1] in choices, (name, cmd)
+        parser().parse_args(cmd[1:])  # every flag exists
+        assert any(v.endswith(":/data") for v in svc["volumes"])
+    assert services["api"]["build"] == "." and (ROOT / "Dockerfile").is_file()
+    assert "navtiles serve" in " ".join(json.loads(
+        next(line for line in (ROOT / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))[4:]))
+
+
+def test_cli_subcommands_of_the_contract():
+    assert {"serve", "worker", "build", "demo-city", "keys", "bench"} <= set(_subcommands())
+
+
+def test_keys_create_prints_a_working_key(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.settings import Settings
+
+    navtiles = Path(sys.executable).parent / "navtiles"
+    out = subprocess.run([str(navtiles), "keys", "create", "--role", "operator", "--data-dir", str(tmp_path), "--json"],
+                         capture_output=True, text=True, check=True)
+    created = json.loads(out.stdout)
+    assert created["role"] == "operator" and created["key"].startswith("nt_")
+    bad = subprocess.run([str(navtiles), "keys", "create", "--role", "ingest", "--data-dir", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "sensor" in bad.stderr
+    with TestClient(create_app(Settings(data_dir=tmp_path))) as c:
+        r = c.get("/api/me", headers={"Authorization": f"Bearer {created['key']}"})
+        assert r.status_code == 200 and r.json()["role"] == "operator"
+
+
+def test_readme_names_the_two_commands_and_ci_calls_make_test():
+    readme = (ROOT / "README.md").read_text()
+    assert "make run" in readme and "make test" in readme
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "make test" in ci

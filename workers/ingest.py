@@ -1,0 +1,191 @@
+"""Validation of a read cloud and its move into the map-local frame (metres, float32).
+
+``local = input * unit_scale - origin`` with the origin's x, y the floor of the bounding-box centre
+and z the floor of the lowest point, all in metres (see the public contract, "Frames").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from schemas.errors import InputError, TooLargeError
+from schemas.maps import UNIT_SCALES
+from workers.io import PointCloud, read_point_cloud
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What an upload may hold. Coordinates and extents are checked after unit scaling."""
+
+    max_points: int = 50_000_000
+    min_points: int = 10
+    max_abs_coordinate_m: float = 1e8
+    max_extent_m: float = 100_000.0
+    min_extent_m: float = 0.01
+
+
+@dataclass(frozen=True)
+class LocalCloud:
+    """A validated cloud in the map-local frame.
+
+    xyz: (N, 3) float32 metres, ``input * unit_scale - origin``; rgb: (N, 3) uint8 or None.
+    origin: metres (x, y: floor of the bbox centre; z: floor of the minimum z).
+    bounds_min / bounds_max: axis-aligned bounds of ``xyz`` (local frame).
+    """
+
+    xyz: np.ndarray
+    rgb: np.ndarray | None
+    origin: tuple[float, float, float]
+    unit_scale: float
+    units: str
+    bounds_min: tuple[float, float, float]
+    bounds_max: tuple[float, float, float]
+    dropped: int
+    source_format: str
+
+    def __len__(self) -> int:
+        return int(self.xyz.shape[0])
+
+
+def resolve_units(requested: str | None, from_file: str | None) -> tuple[str, float]:
+    """The units to apply and their scale (metres per unit): ``requested`` wins, then the file's, then "m".
+
+    Raises InputError ``unknown_units`` (details ``{"allowed": [...]}``) for a name not in UNIT_SCALES.
+    """
+    allowed = list(UNIT_SCALES)
+    for value in (requested, from_file):
+        if value is None or (isinstance(value, str) and not value.strip()):
+            continue
+        name = value.strip().lower()
+        if name not in UNIT_SCALES:
+            raise InputError(
+                f"Unknown units '{value}'; use one of {', '.join(allowed)}.",
+                code="unknown_units",
+                details={"allowed": allowed, "units": value},
+            )
+        return name, UNIT_SCALES[name]
+    return "m", UNIT_SCALES["m"]
+
+
+def _axis_names(mask: np.ndarray) -> list[str]:
+    return [a for a, bad in zip("xyz", mask, strict=True) if bad]
+
+
+def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits = Limits()) -> LocalCloud:
+    """Validate ``cloud`` and move it into the map-local frame.
+
+    cloud.xyz: (N, 3) in file units. Returns LocalCloud with xyz (N, 3) float32.
+    Raises TooLargeError ``too_many_points``; InputError ``unknown_units``, ``too_few_points``,
+    ``non_finite_coordinates``, ``coordinates_out_of_range`` or ``degenerate_cloud``.
+    """
+    unit_name, scale = resolve_units(units, cloud.units)
+    xyz = np.asarray(cloud.xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"cloud.xyz must have shape (N, 3), got {xyz.shape}")
+    n = int(xyz.shape[0])
+    if n > limits.max_points:
+        raise TooLargeError(
+            f"The cloud has {n} points, more than the limit of {limits.max_points}; thin or split it.",
+            code="too_many_points",
+            details={"points": n, "limit": limits.max_points},
+        )
+    if n < limits.min_points:
+        raise InputError(
+            f"The cloud has {n} point(s); at least {limits.min_points} are needed to build a map.",
+            code="too_few_points",
+            details={"points": n, "minimum": limits.min_points},
+        )
+    finite_rows = np.isfinite(xyz).all(axis=1)
+    if not finite_rows.all():
+        bad = int(n - np.count_nonzero(finite_rows))
+        first = int(np.argmin(finite_rows))
+        raise InputError(
+            f"{bad} point(s) have NaN or infinite coordinates (first at index {first}); "
+            "remove them before uploading.",
+            code="non_finite_coordinates",
+            details={"count": bad, "first_index": first},
+        )
+    lo = xyz.min(axis=0).astype(np.float64) * scale
+    hi = xyz.max(axis=0).astype(np.float64) * scale
+    extent = hi - lo
+    biggest = np.maximum(np.abs(lo), np.abs(hi))
+    if (biggest > limits.max_abs_coordinate_m).any():
+        axes = _axis_names(biggest > limits.max_abs_coordinate_m)
+        raise InputError(
+            f"Coordinates reach {float(biggest.max()):.6g} m on {', '.join(axes)}, beyond the limit of "
+            f"{limits.max_abs_coordinate_m:.6g} m; check the units or reproject the cloud.",
+            code="coordinates_out_of_range",
+            details={"max_abs_coordinate_m": float(biggest.max()), "limit_m": limits.max_abs_coordinate_m,
+                     "axes": axes},
+        )
+    if (extent > limits.max_extent_m).any():
+        axes = _axis_names(extent > limits.max_extent_m)
+        raise InputError(
+            f"The cloud spans {float(extent.max()):.6g} m on {', '.join(axes)}, more than the "
+            f"{limits.max_extent_m:.6g} m a map may cover; check the units or split the cloud.",
+            code="coordinates_out_of_range",
+            details={"extent_m": [float(e) for e in extent], "limit_m": limits.max_extent_m, "axes": axes},
+        )
+    if (extent < limits.min_extent_m).all():
+        raise InputError(
+            f"All points lie within {float(extent.max()):.3g} m of each other (below "
+            f"{limits.min_extent_m} m in every axis); the cloud has no shape to map.",
+            code="degenerate_cloud",
+            details={"extent_m": [float(e) for e in extent], "min_extent_m": limits.min_extent_m},
+        )
+    origin = (
+        float(math.floor((lo[0] + hi[0]) / 2.0)),
+        float(math.floor((lo[1] + hi[1]) / 2.0)),
+        float(math.floor(lo[2])),
+    )
+    local = to_local(xyz, scale, origin)
+    rgb = cloud.rgb
+    if rgb is not None:
+        rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+        if rgb.shape != xyz.shape:
+            raise ValueError(f"cloud.rgb must have shape {xyz.shape}, got {rgb.shape}")
+    bmin = local.min(axis=0)
+    bmax = local.max(axis=0)
+    return LocalCloud(
+        xyz=local,
+        rgb=rgb,
+        origin=origin,
+        unit_scale=scale,
+        units=unit_name,
+        bounds_min=(float(bmin[0]), float(bmin[1]), float(bmin[2])),
+        bounds_max=(float(bmax[0]), float(bmax[1]), float(bmax[2])),
+        dropped=int(cloud.dropped),
+        source_format=cloud.source_format,
+    )
+
+
+def to_local(xyz: np.ndarray, unit_scale: float, origin: tuple[float, float, float]) -> np.ndarray:
+    """(N, 3) input coordinates to (N, 3) float32 local metres; scaling and subtraction in float64."""
+    out = np.zeros((xyz.shape[0], 3), dtype=np.float32)
+    for axis in range(3):
+        column = np.asarray(xyz[:, axis], dtype=np.float64) * unit_scale
+        column -= origin[axis]
+        out[:, axis] = column
+    return out
+
+
+def load_cloud(
+    path: Path,
+    units: str | None = None,
+    *,
+    fmt: str | None = None,
+    limits: Limits = Limits(),
+    progress: Callable[[float], None] | None = None,
+) -> LocalCloud:
+    """Read ``path`` (format from ``fmt`` or the extension) and :func:`prepare_cloud` it.
+
+    ``units`` is checked before the file is read, and the point limit before its body is.
+    """
+    resolve_units(units, None)
+    cloud = read_point_cloud(Path(path), fmt=fmt, max_points=limits.max_points, progress=progress)
+    return prepare_cloud(cloud, units, limits=limits)
