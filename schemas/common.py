@@ -12,7 +12,7 @@ Vec3 = Annotated[list[float], Field(min_length=3, max_length=3, description="[x,
 class WireModel(BaseModel):
     """Base of every wire model: snake_case fields, unknown fields rejected on input."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_serialization_defaults_required=True)
 
 
 class Bounds(WireModel):

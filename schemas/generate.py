@@ -32,19 +32,41 @@ def openapi_text() -> str:
     return json.dumps(openapi_document(), indent=2, sort_keys=True) + "\n"
 
 
+def named_literals() -> dict[str, tuple[str, ...]]:
+    """The Literal aliases of schemas/ (Role, JobState, ...): TypeScript gets the same names."""
+    import importlib
+    import pkgutil
+    import typing
+
+    import schemas
+
+    found: dict[str, tuple[str, ...]] = {}
+    for info in pkgutil.iter_modules(schemas.__path__):
+        module = importlib.import_module(f"schemas.{info.name}")
+        for name, value in vars(module).items():
+            if typing.get_origin(value) is typing.Literal and name[0].isupper():
+                found[name] = typing.get_args(value)
+    return dict(sorted(found.items()))
+
+
+_LITERALS: dict[frozenset, str] = {}
+
+
 def _ts_type(schema: dict[str, Any]) -> str:
     if "$ref" in schema:
         return schema["$ref"].rsplit("/", 1)[-1]
     if "const" in schema:
-        return json.dumps(schema["const"])
+        return _LITERALS.get(frozenset([schema["const"]]), json.dumps(schema["const"]))
     if "enum" in schema:
-        return " | ".join(json.dumps(v) for v in schema["enum"])
+        return _LITERALS.get(frozenset(schema["enum"]), " | ".join(json.dumps(v) for v in schema["enum"]))
     for key in ("anyOf", "oneOf"):
         if key in schema:
             return " | ".join(dict.fromkeys(_ts_type(s) for s in schema[key]))
     t = schema.get("type")
     if t == "array":
         inner = _ts_type(schema.get("items", {}))
+        if inner == "number" and schema.get("minItems") == schema.get("maxItems") == 3:
+            return "Vec3"
         return f"({inner})[]" if "|" in inner else f"{inner}[]"
     if t == "object":
         if "properties" in schema:
@@ -72,8 +94,18 @@ def types_text(doc: dict[str, Any]) -> str:
     out = [
         "// Wire types of the navtiles HTTP API, written by `python -m schemas.generate` from schemas/.",
         "// Do not edit: change the pydantic models and run `make schemas`.",
+        "// Lengths are metres, times seconds, sizes bytes.",
+        "",
+        "/** [x, y, z] in metres */",
+        "export type Vec3 = [number, number, number];",
         "",
     ]
+    literals = named_literals()
+    _LITERALS.clear()
+    _LITERALS.update({frozenset(v): k for k, v in literals.items()})
+    for name, values in literals.items():
+        out.append(f"export type {name} = {' | '.join(json.dumps(v) for v in values)};")
+    out.append("")
     for name, schema in sorted(doc["components"]["schemas"].items()):
         if name in ("HTTPValidationError", "ValidationError") or name.startswith("Body_"):
             continue

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -124,6 +125,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     db = Database(settings.db_path)
     db.migrate()
     pool = WorkerPool(settings, db, max(1, settings.workers))
+    signal.signal(signal.SIGTERM, lambda *_: pool.request_stop())
     print(f"navtiles worker on {settings.db_path} with {len(pool.runners)} thread(s)", flush=True)
     try:
         pool.run_forever()

@@ -200,6 +200,10 @@ class WorkerPool:
             if not busy:
                 self._stop.wait(self.settings.job_poll_s)
 
+    def request_stop(self) -> None:
+        """Stop claiming jobs; ``run_forever`` returns once the running ones end (or after a timeout)."""
+        self._stop.set()
+
     def stop(self, timeout: float = 10.0) -> None:
         self._stop.set()
         for t in self._threads:

@@ -417,6 +417,18 @@ def test_text_many_blocks_and_point_limit(tmp_path: Path, monkeypatch: pytest.Mo
     assert len(read_point_cloud(tmp_path / "many.xyz", max_points=5000)) == 5000
 
 
+def test_text_capacity_grows_when_lines_get_shorter(tmp_path: Path) -> None:
+    rng = np.random.default_rng(22)
+    long_rows = rng.uniform(-1e5, 1e5, (2000, 3))
+    short_rows = rng.integers(0, 10, (60_000, 3)).astype(np.float64)
+    path = tmp_path / "uneven.xyz"
+    with open(path, "wb") as f:
+        np.savetxt(f, long_rows, fmt="%.17g")
+        np.savetxt(f, short_rows, fmt="%d")
+    cloud = read_point_cloud(path)
+    np.testing.assert_array_equal(cloud.xyz, np.vstack([long_rows, short_rows]))
+
+
 def test_text_errors(tmp_path: Path) -> None:
     bad = {
         "two.xyz": ("1 2\n3 4\n", "malformed_file"),

@@ -115,7 +115,7 @@ def read_text(
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> PointCloud:
-    """Read a text cloud block by block; stops as soon as more than ``max_points`` lines are seen.
+    """Read a text cloud block by block; stops at the first block that takes it past ``max_points``.
 
     Returns PointCloud with xyz (N, 3) float64; rgb (N, 3) uint8 when colour columns hold colours.
     """
@@ -132,8 +132,8 @@ def read_text(
         capacity = int((size - layout.data_offset) / per_line * 1.05) + 1024
         if max_points is not None:
             capacity = min(capacity, max_points + 1)
-        wanted = list(layout.xyz) + (list(layout.rgb) if layout.rgb else [])
-        out = np.zeros((capacity, len(wanted)), dtype=np.float64)
+        xyz = np.zeros((capacity, 3), dtype=np.float64)
+        colour = np.zeros((capacity, 3), dtype=np.float32) if layout.rgb else None
         n = 0
         carry = b""
         line_no = _line_number(head, layout.data_offset)
@@ -146,31 +146,36 @@ def read_text(
                 cut = block.rfind(b"\n") + 1
                 block, carry = block[:cut], block[cut:]
             if block:
-                lines = block.count(b"\n") + (0 if block.endswith(b"\n") else 1)
-                if max_points is not None and n + lines > max_points:
-                    blank = block.count(b"\n\n") + block.startswith(b"\n")
-                    if n + lines - blank > max_points:
-                        check_point_limit(n + lines - blank, max_points)
                 table = _parse_block(block, layout, name, fmt, head, line_no)
-                line_no += lines
+                line_no += block.count(b"\n")
                 k = table.shape[0]
-                if n + k > out.shape[0]:
-                    grown = np.zeros((max(int(out.shape[0] * 1.5), n + k), out.shape[1]), dtype=np.float64)
-                    grown[:n] = out[:n]
-                    out = grown
-                out[n : n + k] = table[:, wanted]
+                check_point_limit(n + k, max_points)  # at most one block read past the limit
+                if n + k > xyz.shape[0]:
+                    grow = max(int(xyz.shape[0] * 1.5), n + k)
+                    xyz = _grown(xyz, grow)
+                    colour = _grown(colour, grow) if colour is not None else None
+                xyz[n : n + k] = table[:, list(layout.xyz)]
+                if colour is not None:
+                    colour[n : n + k] = table[:, list(layout.rgb)]
                 n += k
-                check_point_limit(n, max_points)
             if progress is not None:
                 progress(min(f.tell() / size, 1.0) if chunk else 1.0)
             if not chunk:
                 break
     if n == 0:
         raise empty(name, fmt, "there are no data lines")
-    out.resize((n, out.shape[1]), refcheck=False)
-    xyz = np.ascontiguousarray(out[:, :3])
-    rgb = numbers_to_uint8(out[:, 3:6]) if layout.rgb else None
+    xyz.resize((n, 3), refcheck=False)
+    rgb = None
+    if colour is not None:
+        colour.resize((n, 3), refcheck=False)
+        rgb = numbers_to_uint8(colour)
     return PointCloud(xyz=xyz, rgb=rgb, units=None, source_format=fmt)
+
+
+def _grown(array: np.ndarray, rows: int) -> np.ndarray:
+    bigger = np.zeros((rows, array.shape[1]), dtype=array.dtype)
+    bigger[: array.shape[0]] = array
+    return bigger
 
 
 def _bytes_per_line(sample: bytes) -> float:
