@@ -39,7 +39,7 @@ def create_map_from_file(
     fmt = detect_format(filename)
     name = clean_name(name, filename)
     size = upload.stat().st_size
-    cloud = read_point_cloud(upload, fmt=fmt, max_points=settings.max_points)
+    cloud = read_point_cloud(upload, fmt=fmt, max_points=settings.max_points, name=filename)
     local = prepare_cloud(cloud, units, limits=Limits(max_points=settings.max_points))
     del cloud
 

@@ -1,6 +1,6 @@
 """Small synthetic point-cloud files, good and bad, for tests of the readers, ingest and upload API.
 
-Public API (stable; other test modules import it):
+Public API (stable; import it as ``from tests.data_gen import ...``):
 
 - ``sample_cloud(n, seed=0, rgb=True, origin=..., size=...) -> (xyz, rgb)``: a seeded cloud of
   ``n`` points (two planes and a box of scatter) as (n, 3) float64 and (n, 3) uint8 (or None).

@@ -152,13 +152,13 @@ def test_upload_over_the_size_limit_is_413(tmp_path, admin):
 
 
 def test_bad_inputs_are_4xx_and_leave_nothing(tmp_path, admin):
-    from tests.data_gen import BAD_INPUTS, make_bad_file
+    from tests.data_gen import BAD_INPUT_FORM, BAD_INPUTS, make_bad_file
 
     s = Settings(data_dir=tmp_path / "d", bootstrap_key="nt_test_bootstrap_key_0123456789", max_points=1000)
     with TestClient(create_app(s)) as c:
         for kind, (status, code) in BAD_INPUTS.items():
             path = make_bad_file(kind, tmp_path / kind)
-            extra = {"units": "parsec"} if code == "unknown_units" else {}
+            extra = BAD_INPUT_FORM.get(kind, {})
             r = upload(c, admin, path, **extra)
             assert r.status_code == status and r.json()["error"]["code"] == code, (kind, r.text)
             assert leftovers(s) == {"maps": [], "jobs": [], "files": []}, kind

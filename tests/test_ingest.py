@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from data_gen import BAD_INPUT_FORM, BAD_INPUTS, TOO_MANY_POINTS_LIMIT, make_bad_file, sample_cloud
 
 from schemas.errors import InputError, NavtilesError, TooLargeError
 from schemas.maps import UNIT_SCALES
+from tests.data_gen import BAD_INPUT_FORM, BAD_INPUTS, TOO_MANY_POINTS_LIMIT, make_bad_file, sample_cloud
 from workers.ingest import Limits, LocalCloud, load_cloud, prepare_cloud, resolve_units
 from workers.io import PointCloud, read_point_cloud, write_point_cloud
 

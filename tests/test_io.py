@@ -9,12 +9,12 @@ from pathlib import Path
 import laspy
 import numpy as np
 import pytest
-from data_gen import minimal_png, sample_cloud, write_sample
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from laspy.vlrs.known import WktCoordinateSystemVlr
 
 from schemas.errors import InputError, TooLargeError
+from tests.data_gen import minimal_png, sample_cloud, write_sample
 from workers.io import SUPPORTED_FORMATS, WRITER_FORMATS, PointCloud, detect_format, read_point_cloud
 from workers.io import text as text_reader
 from workers.io.las import units_from_wkt
@@ -496,6 +496,15 @@ def test_explicit_format_overrides_extension(tmp_path: Path) -> None:
     with pytest.raises(InputError) as e:
         read_point_cloud(path, fmt="obj")
     assert e.value.code == "unsupported_format"
+
+
+def test_messages_use_the_given_name(tmp_path: Path) -> None:
+    path = write_sample(tmp_path, "laz", 300, name="upload_0123abcd.tmp")
+    path.write_bytes(path.read_bytes()[:900])
+    with pytest.raises(InputError) as e:
+        read_point_cloud(path, fmt="laz", name="survey.laz")
+    assert e.value.code == "truncated_file" and "'survey.laz'" in e.value.message
+    assert "upload_0123abcd" not in e.value.message and "LAZ" in e.value.message
 
 
 def test_mislabelled_files_name_what_they_are(tmp_path: Path) -> None:

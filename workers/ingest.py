@@ -100,8 +100,8 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
             code="too_few_points",
             details={"points": n, "minimum": limits.min_points},
         )
-    finite_rows = np.isfinite(xyz).all(axis=1)
-    if not finite_rows.all():
+    if not np.isfinite(xyz).all():
+        finite_rows = np.isfinite(xyz).all(axis=1)
         bad = int(n - np.count_nonzero(finite_rows))
         first = int(np.argmin(finite_rows))
         raise InputError(
@@ -110,8 +110,8 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
             code="non_finite_coordinates",
             details={"count": bad, "first_index": first},
         )
-    lo = xyz.min(axis=0).astype(np.float64) * scale
-    hi = xyz.max(axis=0).astype(np.float64) * scale
+    lo, hi = column_bounds(xyz)
+    lo, hi = lo * scale, hi * scale
     extent = hi - lo
     biggest = np.maximum(np.abs(lo), np.abs(hi))
     if (biggest > limits.max_abs_coordinate_m).any():
@@ -149,8 +149,7 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
         rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
         if rgb.shape != xyz.shape:
             raise ValueError(f"cloud.rgb must have shape {xyz.shape}, got {rgb.shape}")
-    bmin = local.min(axis=0)
-    bmax = local.max(axis=0)
+    bmin, bmax = column_bounds(local)
     return LocalCloud(
         xyz=local,
         rgb=rgb,
@@ -162,6 +161,16 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
         dropped=int(cloud.dropped),
         source_format=cloud.source_format,
     )
+
+
+def column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis (min, max) of points (N, 3) as two (3,) float64 arrays.
+
+    Column by column: numpy's ``min(axis=0)`` over an (N, 3) C-order array is many times slower.
+    """
+    lo = np.array([float(points[:, i].min()) for i in range(points.shape[1])])
+    hi = np.array([float(points[:, i].max()) for i in range(points.shape[1])])
+    return lo, hi
 
 
 def to_local(xyz: np.ndarray, unit_scale: float, origin: tuple[float, float, float]) -> np.ndarray:
@@ -181,11 +190,13 @@ def load_cloud(
     fmt: str | None = None,
     limits: Limits = Limits(),
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> LocalCloud:
     """Read ``path`` (format from ``fmt`` or the extension) and :func:`prepare_cloud` it.
 
     ``units`` is checked before the file is read, and the point limit before its body is.
+    name: the file's name for error messages (default: the path's name).
     """
     resolve_units(units, None)
-    cloud = read_point_cloud(Path(path), fmt=fmt, max_points=limits.max_points, progress=progress)
+    cloud = read_point_cloud(Path(path), fmt=fmt, max_points=limits.max_points, progress=progress, name=name)
     return prepare_cloud(cloud, units, limits=limits)

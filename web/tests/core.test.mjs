@@ -394,9 +394,9 @@ describe('frameBox', () => {
     return { depth, x: dot(v, r) / (depth * tanV * aspect), y: dot(v, u) / (depth * tanV) };
   }
 
-  it('keeps every corner of random boxes inside the margin, touching it with at least one', () => {
+  it('keeps every corner of random boxes inside the margin, touching it on two opposite sides', () => {
     const rand = rng(20240601);
-    for (let trial = 0; trial < 200; trial += 1) {
+    for (let trial = 0; trial < 300; trial += 1) {
       const min = [rand() * 2000 - 1000, rand() * 2000 - 1000, rand() * 100 - 50];
       const size = [1 + rand() * 1500, 1 + rand() * 1500, 0.5 + rand() * 200];
       const max = min.map((v, i) => v + size[i]);
@@ -406,17 +406,24 @@ describe('frameBox', () => {
       const el = 10 + rand() * 70;
       const margin = 0.05 + rand() * 0.1;
       const fr = frameBox(min, max, fov, aspect, az, el, margin);
-      assert.deepEqual(fr.target, min.map((v, i) => (v + max[i]) / 2));
       assert.ok(fr.position[2] > fr.target[2], 'the camera is above the target');
-      let worst = 0;
+      const xs = [];
+      const ys = [];
       for (let i = 0; i < 8; i += 1) {
         const c = [i & 1 ? max[0] : min[0], i & 2 ? max[1] : min[1], i & 4 ? max[2] : min[2]];
         const p = project(c, fr.position, fr.target, fov, aspect);
-        assert.ok(p.depth > fr.near && p.depth < fr.far, `corner ${i} outside the depth range`);
-        worst = Math.max(worst, Math.abs(p.x), Math.abs(p.y));
+        assert.ok(p.depth > fr.near && p.depth < fr.far, `trial ${trial}: corner ${i} outside the depth range`);
+        xs.push(p.x);
+        ys.push(p.y);
       }
-      assert.ok(worst <= 1 - margin + 1e-9, `trial ${trial}: a corner is outside the view (${worst})`);
-      assert.ok(worst >= 1 - margin - 1e-6, `trial ${trial}: the box is framed loosely (${worst})`);
+      const lim = 1 - margin;
+      const all = [...xs, ...ys].map(Math.abs);
+      assert.ok(Math.max(...all) <= lim + 1e-9, `trial ${trial}: a corner is outside the view`);
+      const touches = (v) => Math.abs(Math.max(...v) - lim) < 1e-6 && Math.abs(Math.min(...v) + lim) < 1e-6;
+      assert.ok(touches(xs) || touches(ys), `trial ${trial}: the box does not fill the view on either axis`);
+      // The target is the box centre moved within the view plane only: the centre is in view.
+      const centre = project(min.map((v, i) => (v + max[i]) / 2), fr.position, fr.target, fov, aspect);
+      assert.ok(Math.abs(centre.x) < lim && Math.abs(centre.y) < lim);
     }
   });
 

@@ -28,6 +28,7 @@ def read_las(
     *,
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> PointCloud:
     """Read a LAS or LAZ file: coordinates with scale/offset applied, colours, stated units.
 
@@ -35,9 +36,9 @@ def read_las(
     (16-bit colours scaled down; files storing 8-bit values in the 16-bit fields kept as they are).
     """
     path = Path(path)
-    name = path.name
+    name = name or path.name
     size = path.stat().st_size
-    fmt_guess = "laz" if path.suffix.lower() == ".laz" else "las"
+    fmt_guess = "laz" if Path(name).suffix.lower() == ".laz" else "las"
     if size == 0:
         raise empty(name, fmt_guess, "0 bytes")
     with open(path, "rb") as f:

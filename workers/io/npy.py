@@ -18,6 +18,7 @@ def read_npy(
     *,
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> PointCloud:
     """Read an ``.npy`` array without pickles: columns x y z [r g b] or fields x, y, z [red, green, blue].
 
@@ -25,7 +26,7 @@ def read_npy(
     Returns PointCloud with xyz (N, 3) float64 and rgb (N, 3) uint8 or None.
     """
     path = Path(path)
-    name = path.name
+    name = name or path.name
     size = path.stat().st_size
     if size == 0:
         raise empty(name, "npy", "0 bytes")

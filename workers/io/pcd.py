@@ -118,6 +118,7 @@ def read_pcd(
     *,
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> PointCloud:
     """Read fields x y z and optional colour (packed ``rgb``/``rgba`` or ``r g b``) of a PCD file.
 
@@ -125,7 +126,7 @@ def read_pcd(
     Returns PointCloud with xyz (N, 3) float64 and rgb (N, 3) uint8 or None.
     """
     path = Path(path)
-    name = path.name
+    name = name or path.name
     size = path.stat().st_size
     if size == 0:
         raise empty(name, "pcd", "0 bytes")

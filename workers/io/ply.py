@@ -115,13 +115,14 @@ def read_ply(
     *,
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> PointCloud:
     """Read the ``vertex`` element of a PLY file: x, y, z (any numeric types, any order), optional colours.
 
     Returns PointCloud with xyz (N, 3) float64 and rgb (N, 3) uint8 or None.
     """
     path = Path(path)
-    name = path.name
+    name = name or path.name
     size = path.stat().st_size
     if size == 0:
         raise empty(name, "ply", "0 bytes")

@@ -114,13 +114,14 @@ def read_text(
     fmt: str = "xyz",
     max_points: int | None = None,
     progress: Callable[[float], None] | None = None,
+    name: str | None = None,
 ) -> PointCloud:
     """Read a text cloud block by block; stops at the first block that takes it past ``max_points``.
 
     Returns PointCloud with xyz (N, 3) float64; rgb (N, 3) uint8 when colour columns hold colours.
     """
     path = Path(path)
-    name = path.name
+    name = name or path.name
     size = path.stat().st_size
     if size == 0:
         raise empty(name, fmt, "0 bytes")

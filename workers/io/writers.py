@@ -151,7 +151,8 @@ def write_las(
         las.red = wide[:, 0]
         las.green = wide[:, 1]
         las.blue = wide[:, 2]
-    las.write(str(path), do_compress=compress)
+    with open(path, "wb") as f:  # a stream: laspy would pick compression from a path's extension
+        las.write(f, do_compress=compress)
 
 
 _PLY_TYPES = {np.dtype(np.float64): "double", np.dtype(np.float32): "float"}

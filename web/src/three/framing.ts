@@ -27,16 +27,25 @@ function normalize(a: V3): V3 {
 }
 
 /**
- * Where to put a perspective camera so that every corner of the box is inside the view.
+ * Where to put a perspective camera so that every corner of the box is inside the view, as
+ * large as the view allows: the camera looks along a fixed direction and is moved sideways and
+ * back until the box's projection touches the margin on two opposite sides (top and bottom, or
+ * left and right) and is centred on the other axis.
+ *
+ * For a corner q (relative to the box centre c) let a = q·up, b = q·d, with d pointing from the
+ * scene to the camera. With the camera at c + s·up + D·d the corner is at depth D − b and fits
+ * vertically iff |a − s| ≤ t (D − b), t = tan(vfov/2)·(1 − margin). All corners fit iff
+ * 2 t D ≥ max(a + t b) − min(a − t b), which gives the smallest D; s is the middle of the
+ * remaining interval. The horizontal axis is the same with `right` and tan(hfov/2).
  *
  * @param min box minimum corner (3,), z up.
  * @param max box maximum corner (3,).
  * @param vfovDeg vertical field of view in degrees.
  * @param aspect width / height of the viewport.
  * @param azimuthDeg compass direction the camera looks from, degrees counter-clockwise from +x
- *   (225 = from the south-west).
+ *   (235 = from the south-west).
  * @param elevationDeg angle of the view line above the horizontal plane.
- * @param margin fraction of the view left free around the box (0.1 = 10 %).
+ * @param margin fraction of the half-view left free around the box (0.08 = 8 %).
  */
 export function frameBox(
   min: V3,
@@ -56,28 +65,54 @@ export function frameBox(
   const el = (elevationDeg * Math.PI) / 180;
   // d points from the target towards the camera.
   const d = normalize([Math.cos(az) * Math.cos(el), Math.sin(az) * Math.cos(el), Math.sin(el)]);
-  const right = normalize(cross([-d[0], -d[1], -d[2]], [0, 0, 1]));
-  const up = normalize(cross(right, [-d[0], -d[1], -d[2]]));
+  const forward: V3 = [-d[0], -d[1], -d[2]];
+  const right = normalize(cross(forward, [0, 0, 1]));
+  const up = normalize(cross(right, forward));
 
   const tanV = Math.tan(((vfovDeg * Math.PI) / 180) / 2) * (1 - margin);
   const tanH = tanV * Math.max(aspect, 1e-3);
 
-  let distance = 0;
+  const corners: V3[] = [];
   for (let i = 0; i < 8; i += 1) {
-    const corner: V3 = [i & 1 ? hi[0] : lo[0], i & 2 ? hi[1] : lo[1], i & 4 ? hi[2] : lo[2]];
-    const q = sub(corner, center);
-    const along = dot(q, d);
-    // The corner's depth in front of the camera is distance - along; it must cover its offsets.
-    distance = Math.max(
-      distance,
-      along + Math.abs(dot(q, right)) / tanH,
-      along + Math.abs(dot(q, up)) / tanV,
-    );
+    corners.push(sub([i & 1 ? hi[0] : lo[0], i & 2 ? hi[1] : lo[1], i & 4 ? hi[2] : lo[2]], center));
   }
-  distance = Math.max(distance, radius * 0.5);
+  const along = corners.map((q) => dot(q, d));
 
-  const position: V3 = [center[0] + d[0] * distance, center[1] + d[1] * distance, center[2] + d[2] * distance];
-  const near = Math.max((distance - radius) * 0.5, distance / 1000, 0.01);
-  const far = (distance + radius) * 4;
-  return { position, target: center, near, far };
+  /** Smallest distance that fits the corners along `axis` with half-angle tangent t. */
+  const needed = (axis: V3, t: number): number => {
+    let hiSum = -Infinity;
+    let loDiff = Infinity;
+    corners.forEach((q, i) => {
+      const a = dot(q, axis);
+      hiSum = Math.max(hiSum, a + t * along[i]);
+      loDiff = Math.min(loDiff, a - t * along[i]);
+    });
+    return (hiSum - loDiff) / (2 * t);
+  };
+  /** Sideways offset along `axis` that centres the corners' feasible interval at distance D. */
+  const offset = (axis: V3, t: number, D: number): number => {
+    let lower = -Infinity;
+    let upper = Infinity;
+    corners.forEach((q, i) => {
+      const a = dot(q, axis);
+      const slack = t * (D - along[i]);
+      lower = Math.max(lower, a - slack);
+      upper = Math.min(upper, a + slack);
+    });
+    return (lower + upper) / 2;
+  };
+
+  const distance = Math.max(needed(up, tanV), needed(right, tanH), radius * 1e-3);
+  const su = offset(up, tanV, distance);
+  const sr = offset(right, tanH, distance);
+  const target: V3 = [
+    center[0] + su * up[0] + sr * right[0],
+    center[1] + su * up[1] + sr * right[1],
+    center[2] + su * up[2] + sr * right[2],
+  ];
+  const position: V3 = [target[0] + d[0] * distance, target[1] + d[1] * distance, target[2] + d[2] * distance];
+  const nearest = distance - Math.max(...along);
+  const near = Math.max(nearest * 0.5, distance / 1000, 0.01);
+  const far = (distance - Math.min(...along)) * 2;
+  return { position, target, near, far };
 }
