@@ -202,3 +202,54 @@ def test_viewer_shows_demo_city(demo_server: Server) -> None:
         path = ARTIFACTS / name
         assert path.exists() and path.stat().st_size > 1000, f"screenshot {path} is missing or empty"
     assert summary["pageErrors"] == [] and summary["consoleErrors"] == []
+
+
+UPLOAD_FILE = "data/realworld/autzen_trim.las"  # 110,000 points with RGB, stored in feet
+
+
+def _shared_file(rel: str) -> Path:
+    """A file of ../shared beside the checkout; skips when absent, fails under CI=true."""
+    path = ROOT.parent / "shared" / rel
+    _require(path.exists(), f"{path} is not here (../shared beside the checkout holds the real test data)")
+    return path
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_viewer_uploads_views_and_deletes_real_cloud(demo_server: Server) -> None:
+    """Upload Autzen (feet, RGB) through the form, follow its build, view it, recolour it, delete it."""
+    node = _node()
+    cloud = _shared_file(UPLOAD_FILE)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    assert demo_server.login_url is not None
+    try:
+        run = subprocess.run(
+            [node, str(WEB / "tests" / "e2e.mjs"), "--url", demo_server.login_url, "--out", str(ARTIFACTS),
+             "--chromium", str(CHROMIUM), "--scenario", "upload", "--upload", str(cloud), "--units", "ft"],
+            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{demo_server.log_tail()}")
+    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
+    summary = json.loads(lines[-1])
+    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{demo_server.log_tail()}"
+    assert run.returncode == 0 and summary["ok"], f"viewer upload e2e failed: {summary.get('error')}{context}"
+
+    steps = {s["step"]: s for s in summary["steps"]}
+    built = steps["upload built"]
+    assert built["points"] == 110_000, built
+    assert built["units"] == "ft", built
+    # README of the data: 358.9 x 171.5 x 34.8 m once the feet are converted.
+    for got, want in zip(built["size_m"], (358.9, 171.5, 34.8), strict=True):
+        assert abs(got - want) < 0.2, f"uploaded map size {built['size_m']} m, expected about 358.9 x 171.5 x 34.8"
+    assert any(s.startswith("form: Building") for s in built["seen"]), f"the form never showed the build: {built['seen']}"
+
+    viewed = steps["upload viewed"]
+    assert viewed["sizeShown"] == "358.9 m × 171.5 m × 34.8 m", viewed["sizeShown"]
+    assert viewed["pointsDrawn"] == 110_000, f"a map this small should be drawn whole: {viewed}"
+    assert viewed["canvas"]["foregroundFraction"] >= 0.02 and viewed["canvas"]["distinctColors"] >= 20
+    # Autzen has RGB: switching to the height ramp recolours many pixels.
+    assert steps["height colours"]["changedFraction"] >= 0.02, steps["height colours"]
+    assert steps["upload deleted"]["selected"] != built["mapId"]
+    assert summary["pageErrors"] == [] and summary["consoleErrors"] == []

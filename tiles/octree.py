@@ -266,8 +266,9 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
             big_seg = (np.cumsum(big) - 1)[seg_id[big_pos]]
             s_elems = rem[big_pos]
             while True:
+                known = levels.done if levels.done < MORTON_BITS else MORTON_BITS + 1
                 picked = _take_per_node(
-                    big_seg, levels.level[s_elems], priority[s_elems], nbig, max_points, levels.done
+                    big_seg, levels.level[s_elems], priority[s_elems], nbig, max_points, known
                 )
                 if picked is not None:
                     break

@@ -222,7 +222,10 @@ export class App {
         if (selected && selected.state === 'processing') msg = `“${selected.name}” is still being built…`;
         else if (selected && selected.state === 'failed') msg = `“${selected.name}” failed to build.`;
         else if (s.maps.length === 0) msg = 'No maps yet.';
-        else msg = 'Waiting for a ready map…';
+        else {
+          const building = s.maps.find((m) => m.state === 'processing');
+          msg = building ? `“${building.name}” is being built…` : 'Select a map to view it.';
+        }
       }
       this.placeholder.textContent = msg;
       this.placeholder.hidden = msg === '';

@@ -19,6 +19,9 @@ const { values: args } = parseArgs({
     url: { type: 'string' },
     out: { type: 'string', default: 'artifacts/browser' },
     chromium: { type: 'string', default: '/usr/bin/chromium' },
+    scenario: { type: 'string', default: 'viewer' },
+    upload: { type: 'string' },
+    units: { type: 'string' },
     'map-timeout-s': { type: 'string', default: '240' },
     'tiles-timeout-s': { type: 'string', default: '120' },
     width: { type: 'string', default: '1280' },
@@ -26,8 +29,11 @@ const { values: args } = parseArgs({
   },
 });
 
-if (!args.url) {
-  console.error('usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]');
+if (!args.url || !['viewer', 'upload'].includes(args.scenario) || (args.scenario === 'upload' && !args.upload)) {
+  console.error(
+    'usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]\n' +
+      '               [--scenario viewer | --scenario upload --upload FILE [--units m|ft|us-ft]]',
+  );
   process.exit(2);
 }
 
@@ -43,7 +49,7 @@ const mapTimeout = Number(args['map-timeout-s']) * 1000;
 const tilesTimeout = Number(args['tiles-timeout-s']) * 1000;
 const viewport = { width: Number(args.width), height: Number(args.height) };
 
-const summary = { ok: false, origin, steps: [], screenshots: [], consoleErrors: [], pageErrors: [], httpErrors: [] };
+const summary = { ok: false, scenario: args.scenario, origin, steps: [], screenshots: [], consoleErrors: [], pageErrors: [], httpErrors: [] };
 const started = Date.now();
 
 function step(name, data = {}) {
@@ -130,7 +136,8 @@ async function main() {
     ],
   });
   try {
-    await run(browser);
+    if (args.scenario === 'upload') await runUpload(browser, resolve(args.upload));
+    else await runViewer(browser);
     summary.ok = true;
   } catch (err) {
     if (currentPage) await shot(currentPage, 'failure.png').catch(() => {});
@@ -140,7 +147,177 @@ async function main() {
   }
 }
 
-async function run(browser) {
+/** A new browser context logged in through the printed link; checks the role is shown. */
+async function openLoggedIn(browser, label, allowedStatuses) {
+  const ctx = await browser.newContext({ viewport });
+  const page = await ctx.newPage();
+  currentPage = page;
+  watchConsole(page, label, allowedStatuses);
+  await page.goto(args.url);
+  const role = await waitInPage(
+    page,
+    'the role shown after the token login',
+    () => document.querySelector('#role')?.textContent?.trim() || null,
+    null,
+    30000,
+  );
+  check(['admin', 'operator', 'ingest'].includes(role), `unexpected role text ${JSON.stringify(role)}`);
+  check(!new URL(page.url()).searchParams.has('token'), `the token stayed in the address bar: ${page.url()}`);
+  check(
+    (await page.evaluate(() => window.localStorage.getItem('navtiles.token'))) === token,
+    'the token from the login link was not stored',
+  );
+  return { ctx, page, role };
+}
+
+/** Wait until the shown map has drawn points and all requested tiles arrived; returns the stats. */
+async function waitForTiles(page, mapId) {
+  const drawn = await waitInPage(
+    page,
+    `tiles loaded and points drawn for map ${mapId} (navtiles.tilesLoaded > 0, pointsDrawn > 0, renderInfo().points > 0)`,
+    (id) => {
+      const n = window.navtiles;
+      const info = n.renderInfo();
+      return n.state === 'viewing' && n.selectedMapId === id && n.tilesLoaded > 0 && n.pointsDrawn > 0 && info && info.points > 0
+        ? { tilesLoaded: n.tilesLoaded, pointsDrawn: n.pointsDrawn, renderPoints: info.points }
+        : null;
+    },
+    mapId,
+    tilesTimeout,
+  );
+  // Let the refinement settle: every requested tile loaded, then a quiet moment.
+  await waitInPage(page, 'tile loading to finish (navtiles.loadProgress === 1)', () => window.navtiles.loadProgress === 1, null, tilesTimeout);
+  await page.waitForTimeout(1500);
+  const settled = await page.evaluate(() => {
+    const n = window.navtiles;
+    return { tilesLoaded: n.tilesLoaded, pointsDrawn: n.pointsDrawn, render: n.renderInfo(), loadErrors: n.loadErrors };
+  });
+  check(settled.loadErrors.length === 0, `tile load errors: ${settled.loadErrors.join('; ')}`);
+  return { drawn, settled };
+}
+
+/** Screenshot the canvas and check it shows a framed, non-uniform picture. */
+async function checkCanvas(page, name) {
+  const buf = await shot(page, name, page.locator('#viewer-canvas'));
+  const img = decodePng(buf);
+  const stats = pixelStats(img);
+  check(stats.foregroundFraction >= 0.02, `${name}: only ${(stats.foregroundFraction * 100).toFixed(2)} % of canvas pixels differ from the background`);
+  check(stats.distinctColors >= 20, `${name}: the canvas has only ${stats.distinctColors} distinct colours`);
+  const bb = stats.bbox;
+  check(
+    bb && bb.x1 - bb.x0 >= 0.3 && bb.y1 - bb.y0 >= 0.3,
+    `${name}: the drawn points cover too small a part of the view (bbox ${JSON.stringify(bb)}): the camera is not framed on the map`,
+  );
+  return { img, stats };
+}
+
+/** GET /api/maps/{id} from the test itself (not the page, so it adds nothing to the page's console). */
+async function fetchMap(page, mapId) {
+  const r = await page.context().request.get(`${origin}/api/maps/${mapId}`, { headers: { Authorization: `Bearer ${token}` } });
+  check(r.ok(), `GET /api/maps/${mapId} answered ${r.status()}`);
+  return r.json();
+}
+
+/** Upload a real point cloud through the form, follow its build, view it, then delete it. */
+async function runUpload(browser, file) {
+  const { ctx, page, role } = await openLoggedIn(browser, 'upload', new Set());
+  check(role === 'admin', `uploading needs an admin key, the login link's key has role ${role}`);
+  await waitInPage(page, 'the map list to load', () => window.navtiles.state !== 'login' && document.querySelector('#map-list') !== null, null, 30000);
+  const before = await page.$$eval('#map-list li', (els) => els.map((e) => e.dataset.mapId));
+  const name = `upload ${file.split('/').pop()}`;
+  await page.setInputFiles('#upload-file', file);
+  await page.fill('#upload-name', name);
+  if (args.units) await page.selectOption('#upload-units', args.units);
+  const t0 = Date.now();
+  await page.click('#upload-submit');
+  step('upload sent', { file, name, units: args.units ?? null });
+
+  // The 202 gives a map id; the new row appears, highlighted, with its job's progress.
+  const mapId = await waitInPage(
+    page,
+    'the uploaded map to appear in the list',
+    (known) => {
+      const li = [...document.querySelectorAll('#map-list li.highlight')].find((e) => !known.includes(e.dataset.mapId));
+      return li ? li.dataset.mapId : null;
+    },
+    before,
+    60000,
+  );
+  const seen = new Set();
+  const timer = setInterval(() => {
+    page
+      .evaluate(
+        (id) => ({
+          row: document.querySelector(`#map-list li[data-map-id="${id}"] .job-stage`)?.textContent ?? null,
+          form: document.querySelector('#upload-status')?.textContent ?? null,
+        }),
+        mapId,
+      )
+      .then((r) => {
+        if (r.row) seen.add(r.row);
+        if (r.form) seen.add(`form: ${r.form}`);
+      })
+      .catch(() => {});
+  }, 250);
+  try {
+    await waitInPage(
+      page,
+      `uploaded map ${mapId} to be ready with its job succeeded`,
+      (id) => {
+        const li = document.querySelector(`#map-list li[data-map-id="${id}"]`);
+        if (li && li.dataset.state === 'failed') return { failed: li.textContent };
+        return li && li.dataset.state === 'ready' && li.dataset.jobState === 'succeeded' ? { ok: true } : null;
+      },
+      mapId,
+      mapTimeout,
+    ).then((r) => check(!r.failed, `the uploaded map failed to build: ${r.failed}`));
+  } finally {
+    clearInterval(timer);
+  }
+  const formStatus = await page.textContent('#upload-status');
+  check(/is ready/.test(formStatus), `the upload form does not report the map ready: ${formStatus}`);
+  const map = await fetchMap(page, mapId);
+  step('upload built', {
+    mapId,
+    build_s: (Date.now() - t0) / 1000,
+    points: map.points,
+    units: map.units,
+    size_m: [0, 1, 2].map((i) => map.bounds.max[i] - map.bounds.min[i]),
+    seen: [...seen],
+  });
+
+  // The demo map stays shown until the user picks the new one.
+  await page.click(`#map-list li[data-map-id="${mapId}"] .map-name`);
+  const tiles = await waitForTiles(page, mapId);
+  check(tiles.settled.pointsDrawn <= map.points, `drew ${tiles.settled.pointsDrawn} points of a ${map.points}-point map`);
+  const { stats } = await checkCanvas(page, 'upload-canvas.png');
+  await shot(page, 'upload-viewer.png');
+  const sizeShown = await page.textContent('#map-info-facts [data-key="size"] dd');
+  step('upload viewed', { ...tiles.settled, sizeShown, canvas: stats });
+
+  // Height colouring redraws the same points in other colours.
+  const before2 = decodePng(await page.locator('#viewer-canvas').screenshot());
+  await page.selectOption('#color-mode', 'height');
+  await page.waitForTimeout(800);
+  const height = await checkCanvas(page, 'upload-canvas-height.png');
+  step('height colours', { changedFraction: changedFraction(before2, height.img), canvas: height.stats });
+
+  // Delete: two clicks; the row goes and the view returns to another ready map (or none).
+  const del = page.locator(`#map-list li[data-map-id="${mapId}"] .map-delete`);
+  await del.click();
+  await del.click();
+  await waitInPage(page, `map ${mapId} to leave the list after delete`, (id) => !document.querySelector(`#map-list li[data-map-id="${id}"]`), mapId, 30000);
+  const after = await page.evaluate(() => ({ state: window.navtiles.state, selected: window.navtiles.selectedMapId }));
+  check(after.selected !== mapId, 'the deleted map is still selected');
+  const gone = (await ctx.request.get(`${origin}/api/maps/${mapId}`, { headers: { Authorization: `Bearer ${token}` } })).status();
+  check(gone === 404, `GET /api/maps/${mapId} answers ${gone} after delete, expected 404`);
+  step('upload deleted', after);
+  await ctx.close();
+  check(summary.pageErrors.length === 0, `uncaught page errors: ${summary.pageErrors.join(' | ')}`);
+  check(summary.consoleErrors.length === 0, `console errors: ${summary.consoleErrors.join(' | ')}`);
+}
+
+async function runViewer(browser) {
   // 1. A wrong key: refused with the server's message, the form stays.
   {
     const ctx = await browser.newContext({ viewport });
@@ -181,24 +358,7 @@ async function run(browser) {
   }
 
   // 2. The printed login link.
-  const ctx = await browser.newContext({ viewport });
-  const page = await ctx.newPage();
-  currentPage = page;
-  watchConsole(page, 'viewer', new Set([400, 413, 415, 422]));
-  await page.goto(args.url);
-  const role = await waitInPage(
-    page,
-    'the role shown after the token login',
-    () => document.querySelector('#role')?.textContent?.trim() || null,
-    null,
-    30000,
-  );
-  check(['admin', 'operator', 'ingest'].includes(role), `unexpected role text ${JSON.stringify(role)}`);
-  check(!new URL(page.url()).searchParams.has('token'), `the token stayed in the address bar: ${page.url()}`);
-  check(
-    (await page.evaluate(() => window.localStorage.getItem('navtiles.token'))) === token,
-    'the token from the login link was not stored',
-  );
+  const { ctx, page, role } = await openLoggedIn(browser, 'viewer', new Set([400, 413, 415, 422]));
   step('token login', { role, url: page.url() });
 
   // 3. The demo map builds: record the stages the list shows on the way.
@@ -228,38 +388,12 @@ async function run(browser) {
   check(failed.length === 0, `maps failed to build: ${failed.join(' | ')}`);
   step('demo map ready', { mapId, stagesSeen: [...seenStages] });
 
-  const map = await page.evaluate(
-    async ([id, key]) => {
-      const r = await fetch(`/api/maps/${id}`, { headers: { Authorization: `Bearer ${key}` } });
-      return r.json();
-    },
-    [mapId, token],
-  );
+  const map = await fetchMap(page, mapId);
   check(map.state === 'ready' && typeof map.tileset_url === 'string', `GET /api/maps/${mapId} is not ready: ${JSON.stringify(map)}`);
 
   // 4. The viewer picks it and draws its tiles.
-  const drawn = await waitInPage(
-    page,
-    'tiles loaded and points drawn for the ready map (navtiles.tilesLoaded > 0, pointsDrawn > 0, renderInfo().points > 0)',
-    (id) => {
-      const n = window.navtiles;
-      const info = n.renderInfo();
-      return n.state === 'viewing' && n.selectedMapId === id && n.tilesLoaded > 0 && n.pointsDrawn > 0 && info && info.points > 0
-        ? { tilesLoaded: n.tilesLoaded, pointsDrawn: n.pointsDrawn, renderPoints: info.points }
-        : null;
-    },
-    mapId,
-    tilesTimeout,
-  );
+  const { drawn, settled } = await waitForTiles(page, mapId);
   step('tiles drawn', drawn);
-  // Let the refinement settle: every requested tile loaded, then two quiet frames.
-  await waitInPage(page, 'tile loading to finish (navtiles.loadProgress === 1)', () => window.navtiles.loadProgress === 1, null, tilesTimeout);
-  await page.waitForTimeout(1500);
-  const settled = await page.evaluate(() => {
-    const n = window.navtiles;
-    return { tilesLoaded: n.tilesLoaded, pointsDrawn: n.pointsDrawn, render: n.renderInfo(), loadErrors: n.loadErrors };
-  });
-  check(settled.loadErrors.length === 0, `tile load errors: ${settled.loadErrors.join('; ')}`);
   check(settled.pointsDrawn <= map.points, `drew ${settled.pointsDrawn} points but the map has only ${map.points}`);
   step('tiles settled', settled);
 
@@ -270,19 +404,11 @@ async function run(browser) {
     `map info shows ${infoPoints} points, the API says ${map.points}`,
   );
 
-  // 6. The canvas is a real picture of the point cloud.
+  // 6. The canvas is a real picture of the point cloud, framed on the map.
   const canvas = page.locator('#viewer-canvas');
-  const first = decodePng(await shot(page, 'canvas.png', canvas));
-  const stats = pixelStats(first);
+  const { img: first, stats } = await checkCanvas(page, 'canvas.png');
   await shot(page, 'viewer.png');
   step('canvas pixels', stats);
-  check(stats.foregroundFraction >= 0.02, `only ${(stats.foregroundFraction * 100).toFixed(2)} % of canvas pixels differ from the background`);
-  check(stats.distinctColors >= 20, `the canvas has only ${stats.distinctColors} distinct colours`);
-  const bb = stats.bbox;
-  check(
-    bb && bb.x1 - bb.x0 >= 0.3 && bb.y1 - bb.y0 >= 0.3,
-    `the drawn points cover too small a part of the view (bbox ${JSON.stringify(bb)}): the camera is not framed on the map`,
-  );
 
   // 7. Orbiting redraws a different picture; "Reset view" returns to the framed view.
   const box = await canvas.boundingBox();
@@ -302,6 +428,31 @@ async function run(browser) {
   check(change >= 0.01, `orbiting changed only ${(change * 100).toFixed(2)} % of the pixels`);
   await page.click('#reset-view');
   await page.waitForTimeout(1200);
+  const reset = decodePng(await shot(page, 'canvas-reset.png', canvas));
+  const resetChange = changedFraction(first, reset);
+  step('reset view', { changedFraction: resetChange });
+  check(resetChange < 0.01, `"Reset view" did not return to the framed view (${(resetChange * 100).toFixed(2)} % of pixels differ)`);
+
+  // 7b. Resizing the window resizes the canvas and redraws.
+  await page.setViewportSize({ width: 1000, height: 640 });
+  const resized = await waitInPage(
+    page,
+    'the canvas to follow the window size',
+    () => {
+      const c = document.querySelector('#viewer-canvas');
+      const v = document.querySelector('#viewport');
+      const dpr = window.devicePixelRatio || 1;
+      return c && c.width === Math.round(v.clientWidth * dpr) && c.height === Math.round(v.clientHeight * dpr)
+        ? { canvasPx: [c.width, c.height], viewportPx: [v.clientWidth, v.clientHeight] }
+        : null;
+    },
+    null,
+    10000,
+  );
+  await page.waitForTimeout(500);
+  const small = await checkCanvas(page, 'canvas-resized.png');
+  step('resize', { ...resized, canvas: small.stats });
+  await page.setViewportSize(viewport);
 
   // 8. A file that is not a point cloud: the server's 4xx message is shown.
   if (role === 'admin') {
@@ -351,7 +502,7 @@ async function run(browser) {
 main()
   .then(() => {
     summary.elapsed_s = Number(((Date.now() - started) / 1000).toFixed(2));
-    writeFileSync(join(outDir, 'summary.json'), JSON.stringify(summary, null, 2));
+    writeFileSync(join(outDir, `summary-${args.scenario}.json`), JSON.stringify(summary, null, 2));
     console.log(JSON.stringify(summary));
   })
   .catch((err) => {
@@ -360,7 +511,7 @@ main()
     summary.elapsed_s = Number(((Date.now() - started) / 1000).toFixed(2));
     try {
       mkdirSync(outDir, { recursive: true });
-      writeFileSync(join(outDir, 'summary.json'), JSON.stringify(summary, null, 2));
+      writeFileSync(join(outDir, `summary-${args.scenario}.json`), JSON.stringify(summary, null, 2));
     } catch {
       // the summary still goes to stdout
     }

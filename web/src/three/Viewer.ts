@@ -31,6 +31,8 @@ export class Viewer {
   private readonly resizeObserver: ResizeObserver;
   private readonly beforeRender = new Set<() => boolean>();
   private sceneRadius = 100;
+  /** The bounds the camera is framed on, until the user moves it: a resize frames them again. */
+  private framed: Bounds | null = null;
   private disposed = false;
 
   /** @throws Error when the browser cannot create a WebGL context. */
@@ -53,6 +55,9 @@ export class Viewer {
     this.controls.dampingFactor = 0.15;
     this.controls.screenSpacePanning = false;
     this.controls.addEventListener('change', () => this.onCameraChange());
+    this.controls.addEventListener('start', () => {
+      this.framed = null;
+    });
 
     this.resizeObserver = new ResizeObserver(() => this.resize());
     this.resizeObserver.observe(container);
@@ -80,12 +85,17 @@ export class Viewer {
     const f = frameBox(bounds.min, bounds.max, this.camera.fov, w > 0 && h > 0 ? w / h : 1);
     const size = new Vector3(...bounds.max).sub(new Vector3(...bounds.min));
     this.sceneRadius = Math.max(size.length() / 2, 1);
+    // Drop the motion damping still owes from the last drag, so the framing is exact.
+    this.controls.enableDamping = false;
+    this.controls.update();
+    this.controls.enableDamping = true;
     this.camera.position.set(...f.position);
     this.controls.target.set(...f.target);
     this.controls.maxDistance = this.sceneRadius * 20;
     this.controls.minDistance = Math.max(this.sceneRadius * 1e-3, 0.05);
     this.controls.update();
     this.updateClipping();
+    this.framed = bounds;
     this.requestRender();
   }
 
@@ -100,6 +110,7 @@ export class Viewer {
     this.renderer.setSize(w, h, true);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    if (this.framed) this.frameBounds(this.framed);
     this.requestRender();
   }
 

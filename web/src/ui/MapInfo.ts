@@ -44,7 +44,7 @@ export class MapInfo {
     const color = el(
       'select',
       { id: 'color-mode' },
-      el('option', { value: 'source', text: 'colour: from file (COLOR_0)' }),
+      el('option', { value: 'source', text: 'colour: from file, else by height' }),
       el('option', { value: 'height', text: 'colour: by height' }),
     );
     color.value = initialColor;
