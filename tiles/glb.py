@@ -11,9 +11,12 @@ precision whatever its distance from the map origin.
 
 Layout of a written GLB (all offsets multiples of 4, as the glTF spec requires):
 - bufferView 0: POSITION, float32 VEC3, tightly packed (12 bytes per point);
-- bufferView 1 (only with colours): COLOR_0, normalized unsigned byte VEC3 with
-  ``byteStride`` 4 (the fourth byte of each element is padding, zero), because every vertex
+- bufferView 1 (only with colours): COLOR_0, normalized unsigned short VEC3 with
+  ``byteStride`` 8 (the last two bytes of each element are padding, zero), because every vertex
   attribute element must start on a 4-byte boundary.
+
+Colour: glTF defines COLOR_0 as linear, while point clouds store sRGB bytes. The writer converts
+sRGB to linear and keeps 16 bits, so dark colours survive and the 8-bit sRGB values decode exactly.
 """
 
 from __future__ import annotations
@@ -48,6 +51,22 @@ _COMPONENT_DTYPES: dict[int, np.dtype] = {
 _TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
+def _srgb_to_linear_u16() -> np.ndarray:
+    c = np.arange(256, dtype=np.float64) / 255.0
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return np.rint(linear * 65535.0).astype(np.uint16)
+
+
+#: sRGB byte -> linear 16-bit value, the encoding of COLOR_0 written here.
+SRGB_TO_LINEAR_U16 = _srgb_to_linear_u16()
+_LINEAR_MIDPOINTS = (SRGB_TO_LINEAR_U16[:-1].astype(np.float64) + SRGB_TO_LINEAR_U16[1:]) / 2.0
+
+
+def linear_u16_to_srgb(values: np.ndarray) -> np.ndarray:
+    """Inverse of :data:`SRGB_TO_LINEAR_U16` (nearest sRGB byte), for any shape of uint16 values."""
+    return np.searchsorted(_LINEAR_MIDPOINTS, np.asarray(values, dtype=np.float64)).astype(np.uint8)
+
+
 def generator_name() -> str:
     """``"navtiles <version>"`` from the installed package metadata (``"navtiles 0"`` if absent)."""
     from importlib.metadata import PackageNotFoundError, version
@@ -76,6 +95,16 @@ def gltf_to_local(xyz_gltf: np.ndarray) -> np.ndarray:
     out[..., 1] = -xyz[..., 2]
     out[..., 2] = xyz[..., 1]
     return out
+
+
+def column_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column (min, max) of an (N,K) array, each (K,) in its dtype (N ≥ 1).
+
+    Column by column: numpy's axis-0 reduction of a narrow (N,3) array is many times slower.
+    """
+    lo = np.array([a[:, i].min() for i in range(a.shape[1])], dtype=a.dtype)
+    hi = np.array([a[:, i].max() for i in range(a.shape[1])], dtype=a.dtype)
+    return lo, hi
 
 
 def _pad(data: bytes, fill: bytes) -> bytes:
@@ -123,10 +152,12 @@ def points_glb(
         raise InputError("points_glb got non-finite positions; drop NaN/inf points first", code="invalid_points")
     n = pos.shape[0]
     if center is None:
-        c = (pos.min(axis=0) + pos.max(axis=0)) * 0.5
+        lo, hi = column_bounds(pos)
+        c = (lo + hi) * 0.5
     else:
         c = np.asarray(center, dtype=np.float64).reshape(3)
     rel = np.ascontiguousarray(pos - c, dtype="<f4")
+    rel_lo, rel_hi = column_bounds(rel)
 
     blobs = [rel.tobytes()]
     accessors: list[dict[str, Any]] = [
@@ -135,8 +166,8 @@ def points_glb(
             "componentType": FLOAT,
             "count": n,
             "type": "VEC3",
-            "min": _f32_list(rel.min(axis=0)),
-            "max": _f32_list(rel.max(axis=0)),
+            "min": _f32_list(rel_lo),
+            "max": _f32_list(rel_hi),
         }
     ]
     buffer_views: list[dict[str, Any]] = [
@@ -150,20 +181,20 @@ def points_glb(
                 f"colors must be an ({n},3) uint8 array, got shape {rgb.shape} dtype {rgb.dtype}",
                 code="invalid_colors",
             )
-        padded = np.zeros((n, 4), dtype=np.uint8)
-        padded[:, :3] = rgb
+        padded = np.zeros((n, 4), dtype="<u2")
+        padded[:, :3] = SRGB_TO_LINEAR_U16[rgb]
         blobs.append(padded.tobytes())
         buffer_views.append(
             {
                 "buffer": 0,
                 "byteOffset": rel.nbytes,
                 "byteLength": padded.nbytes,
-                "byteStride": 4,
+                "byteStride": 8,
                 "target": ARRAY_BUFFER,
             }
         )
         accessors.append(
-            {"bufferView": 1, "componentType": UNSIGNED_BYTE, "normalized": True, "count": n, "type": "VEC3"}
+            {"bufferView": 1, "componentType": UNSIGNED_SHORT, "normalized": True, "count": n, "type": "VEC3"}
         )
         attributes["COLOR_0"] = 1
     binary = b"".join(blobs)
@@ -304,7 +335,7 @@ def decode_points(data: bytes) -> tuple[np.ndarray, np.ndarray | None]:
                 if acc["componentType"] == FLOAT:
                     col = np.rint(np.clip(col, 0.0, 1.0) * 255.0)
                 elif acc["componentType"] == UNSIGNED_SHORT:
-                    col = np.rint(col.astype(np.float64) / 257.0)
+                    col = linear_u16_to_srgb(col)
                 colours.append(col.astype(np.uint8))
             else:
                 colours.append(None)

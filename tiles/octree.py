@@ -12,6 +12,8 @@ of level L. A node keeps, of the points that its ancestors did not keep, the
 ``max_points`` smallest by (level, priority): all of some complete levels plus a random part
 of the next one, i.e. an evenly spread subsample. The rest go to its children. Empty octants
 are never created, so for flat aerial data the octree spends its levels on x and y only.
+Adjacent sibling octants that are leaves share one tile while their points fit in it, so an
+over-full node's remainder does not scatter into up to eight tiny tiles.
 
 Geometric error: if a node keeps points up to (level ``l``, priority ``p``), then every cell of
 level ``l - 1`` in the node has its representative shown by the node or its ancestors, so
@@ -22,6 +24,7 @@ dense data and can never increase from a node to its children.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,12 +73,6 @@ def _split_bits(v: np.ndarray) -> np.ndarray:
     v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
     v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
     return v
-
-
-def morton_codes(cells: np.ndarray) -> np.ndarray:
-    """(N,3) integer cell coordinates in [0, 2**21) → (N,) uint64 Morton codes (x in bit 0)."""
-    c = np.asarray(cells).astype(np.uint64)
-    return _split_bits(c[:, 0]) | (_split_bits(c[:, 1]) << np.uint64(1)) | (_split_bits(c[:, 2]) << np.uint64(2))
 
 
 def bounding_cube(xyz: np.ndarray) -> tuple[np.ndarray, float]:
@@ -168,14 +165,6 @@ class SampleLevels:
                 self.done = MORTON_BITS
 
 
-def sample_levels(codes_sorted: np.ndarray, priority: np.ndarray) -> np.ndarray:
-    """(N,) uint8 level of every point, ``MORTON_BITS + 1`` for a point that never has the lowest
-    priority of its cell (it shares its finest cell with a point of lower priority)."""
-    levels = SampleLevels(codes_sorted, priority)
-    levels.ensure(MORTON_BITS)
-    return levels.level
-
-
 def _take_per_node(
     seg: np.ndarray, level: np.ndarray, priority: np.ndarray, nseg: int, max_points: int, known: int
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -206,7 +195,29 @@ def _take_per_node(
     return taken, lstar
 
 
-def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
+def _merge_sibling_leaves(parent_keys: np.ndarray, counts: np.ndarray, big: np.ndarray, max_points: int) -> np.ndarray:
+    """Group runs of adjacent sibling leaves into tiles of at most ``max_points`` points.
+
+    parent_keys, counts, big: (S,) per node of one depth, in Morton order. An octant holding
+    few points would make a tiny tile (the remainder of an over-full parent spreads over up to
+    eight octants); consecutive leaf octants of the same parent share one tile instead, filled
+    greedily in Morton order. Nodes with more than max_points (``big``) stay alone.
+    Returns (G,) int64 index of the first node of each group, ascending.
+    """
+    firsts: list[int] = []
+    acc = 0
+    prev_parent = None
+    prev_big = True
+    for i, (parent, count, is_big) in enumerate(zip(parent_keys.tolist(), counts.tolist(), big.tolist(), strict=True)):
+        if is_big or prev_big or parent != prev_parent or acc + count > max_points:
+            firsts.append(i)
+            acc = 0
+        acc += count
+        prev_parent, prev_big = parent, is_big
+    return np.asarray(firsts, dtype=np.int64)
+
+
+def plan_tiles(xyz: np.ndarray, max_points: int, progress: Callable[[float], None] | None = None) -> TilePlan:
     """Partition (N,3) float points (N ≥ 1, finite, N < 2**31) into tiles of at most ``max_points``.
 
     Every point lands in exactly one tile and no tile holds more than ``max_points`` points: a
@@ -239,7 +250,11 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
     ge_parts: list[np.ndarray] = []
     parent_key_parts: list[np.ndarray] = []
 
-    def emit(members, counts, d, keys, chunk, ge, parent_keys):
+    def emit(
+        members: np.ndarray, counts: np.ndarray, d: int, keys: np.ndarray, chunk: np.ndarray,
+        ge: np.ndarray, parent_keys: np.ndarray,
+    ) -> None:
+        """Record one depth's tiles: their members (grouped, in order) and per-tile arrays."""
         member_parts.append(members)
         counts_parts.append(counts)
         depth_parts.append(np.full(counts.shape[0], d, dtype=np.int64))
@@ -277,7 +292,12 @@ def plan_tiles(xyz: np.ndarray, max_points: int, progress=None) -> TilePlan:
             in_tile[big_pos[~taken]] = False
             ge[big] = np.sqrt(3.0) * side * np.exp2(1.0 - lstar.astype(np.float64))
         node_counts = np.where(big, max_points, counts)
-        emit(rem[in_tile], node_counts, d, node_keys, np.full(starts.shape[0], -1, np.int64), ge, node_keys >> np.uint64(3))
+        first = _merge_sibling_leaves(node_keys >> np.uint64(3), node_counts, big, max_points)
+        merged_counts = np.add.reduceat(node_counts, first)
+        emit(
+            rem[in_tile], merged_counts, d, node_keys[first], np.full(first.shape[0], -1, np.int64), ge[first],
+            node_keys[first] >> np.uint64(3),
+        )
         rem = rem[~in_tile]
         if d == MORTON_BITS and rem.shape[0]:
             # finest cells still over-full: extra leaves of max_points each, in Morton order

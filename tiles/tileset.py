@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from schemas.errors import ConflictError, InputError
-from tiles.glb import generator_name, local_to_gltf, points_glb
+from tiles.glb import column_bounds, generator_name, local_to_gltf, points_glb
 from tiles.octree import TilePlan, plan_tiles
 
 BOX_PAD_M = 1e-3  # every box grows by this much beyond what it must hold: no zero half-axes,
@@ -168,7 +168,8 @@ def write_point_tileset(
 
     plan = plan_tiles(xyz, max_points_per_tile, progress=lambda f: report(0.4 * f))
     n_tiles = plan.tiles
-    pad = BOX_PAD_M + 1e-12 * float(np.abs(xyz).max())
+    lo_all, hi_all = column_bounds(xyz)
+    pad = BOX_PAD_M + 1e-12 * float(max(np.abs(lo_all).max(), np.abs(hi_all).max()))
     for d in np.unique(plan.depth):
         (out_dir / "content" / str(int(d))).mkdir(parents=True, exist_ok=True)
 
@@ -177,10 +178,9 @@ def write_point_tileset(
 
     def write_tile(t: int) -> int:
         idx = plan.members[plan.offsets[t] : plan.offsets[t + 1]]
-        pts = xyz[idx].astype(np.float64)
-        content_lo[t] = pts.min(axis=0)
-        content_hi[t] = pts.max(axis=0)
-        data = points_glb(local_to_gltf(pts), None if colours is None else colours[idx])
+        pts = np.take(xyz, idx, axis=0).astype(np.float64)
+        content_lo[t], content_hi[t] = column_bounds(pts)
+        data = points_glb(local_to_gltf(pts), None if colours is None else np.take(colours, idx, axis=0))
         path = out_dir / content_uri(int(plan.depth[t]), int(plan.key[t]), int(plan.chunk[t]))
         path.write_bytes(data)
         return len(data)

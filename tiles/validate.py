@@ -251,7 +251,7 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
     """Rules of the 3D Tiles 1.1 specification beyond the schema (see docs/tiles.md)."""
     problems: list[str] = []
     asset = doc.get("asset")
-    if isinstance(asset, dict) and asset.get("version") not in KNOWN_VERSIONS:
+    if isinstance(asset, dict) and "version" in asset and asset["version"] not in KNOWN_VERSIONS:
         problems.append(f"asset.version {asset.get('version')!r} is not a 3D Tiles version {KNOWN_VERSIONS}")
     used = doc.get("extensionsUsed", [])
     for name in doc.get("extensionsRequired", []):
@@ -260,7 +260,7 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
     root = doc.get("root")
     if not isinstance(root, dict):
         return problems
-    if root.get("refine") not in ("ADD", "REPLACE"):
+    if "refine" not in root:
         problems.append("root: refine must be given on the root tile (ADD or REPLACE)")
     top_error = doc.get("geometricError")
     if _is_number(top_error) and _is_number(root.get("geometricError")) and root["geometricError"] > top_error:
@@ -278,6 +278,9 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
         if isinstance(tile.get("transform"), list) and len(tile["transform"]) == 16:
             problems += _transform_problems(tile["transform"], where)
             m = parent_m @ _matrix(tile["transform"])
+        refine = tile.get("refine")
+        if refine is not None and refine not in ("ADD", "REPLACE"):
+            problems.append(f"{where}: refine {refine!r} is neither ADD nor REPLACE")
         bv = tile.get("boundingVolume")
         bv_ok = isinstance(bv, dict) and _volume_shape_ok(bv)
         if bv_ok:
