@@ -14,6 +14,7 @@ import resource
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -57,6 +58,7 @@ def via_http(las: Path, work: Path) -> dict:
 
 
 def main() -> int:
+    warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=5_000_000)
     ap.add_argument("--json", action="store_true")
