@@ -46,6 +46,13 @@ class InputError(NavtilesError):
     code = "invalid_input"
 
 
+class UnprocessableError(NavtilesError):
+    """Well-formed JSON with invalid entries or fields: 422, ``details`` lists each problem."""
+
+    status = 422
+    code = "validation_error"
+
+
 class TooLargeError(InputError):
     """An upload beyond a configured size or point limit: 413."""
 

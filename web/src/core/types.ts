@@ -5,10 +5,15 @@
 /** [x, y, z] in metres */
 export type Vec3 = [number, number, number];
 
+export type EventOrder = "asc" | "desc";
+export type EventSource = "report" | "audio";
 export type JobKind = "build_map";
 export type JobState = "queued" | "running" | "succeeded" | "failed";
 export type MapState = "processing" | "ready" | "failed";
+export type PositionFrame = "map_local" | "wgs84";
+export type ReportType = "acoustic_event" | "radiation";
 export type Role = "admin" | "operator" | "ingest";
+export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
 export type Units = "m" | "ft" | "us-ft";
 
 export interface Bounds {
@@ -30,10 +35,92 @@ export interface ErrorInfo {
   details?: unknown;
 }
 
+export interface EventFeature {
+  type: "Feature";
+  id: string;
+  geometry: PointGeometry | null;
+  properties: EventProperties;
+}
+
+/** GeoJSON (RFC 7946) of a page of events; ``next_cursor`` is a foreign member for paging. */
+export interface EventFeatureCollection {
+  type: "FeatureCollection";
+  features: EventFeature[];
+  next_cursor: string | null;
+}
+
+/** An event's fields except its position, plus the frame the geometry is in. */
+export interface EventProperties {
+  id: string;
+  seq: number;
+  sensor_id: string;
+  time: string;
+  type: ReportType;
+  label: string | null;
+  confidence: number | null;
+  cpm: number | null;
+  usv_h: number | null;
+  source: EventSource;
+  onset_s: number | null;
+  offset_s: number | null;
+  report_id: string | null;
+  clip_id: string | null;
+  received_at: string;
+  /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame) */
+  frame: PositionFrame | null;
+  map_id: string | null;
+}
+
+/** One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``. */
+export interface EventPublic {
+  id: string;
+  /** insertion order on this server: the stream's event id (Last-Event-ID) */
+  seq: number;
+  sensor_id: string;
+  /** when it happened (RFC 3339, UTC) */
+  time: string;
+  type: ReportType;
+  label: string | null;
+  confidence: number | null;
+  /** radiation counts per minute */
+  cpm: number | null;
+  /** dose rate in µSv/h: cpm / the sensor's cpm_per_usv_h */
+  usv_h: number | null;
+  /** where: the report's position, else the sensor's */
+  position: LocalPosition | GeoPosition | null;
+  /** the map whose local frame an {x, y, z} position is in */
+  map_id: string | null;
+  source: EventSource;
+  /** start within the audio clip (source audio) */
+  onset_s: number | null;
+  /** end within the audio clip (source audio) */
+  offset_s: number | null;
+  /** the report it came from (source report) */
+  report_id: string | null;
+  /** the audio clip it was detected in (source audio) */
+  clip_id: string | null;
+  /** when the server stored it */
+  received_at: string;
+}
+
+export interface EventsPage {
+  events: EventPublic[];
+  /** pass as cursor for the next page; null on the last page */
+  next_cursor: string | null;
+}
+
 export interface FaceCounts {
   fine: number | null;
   medium: number | null;
   coarse: number | null;
+}
+
+/** A WGS 84 position: degrees, and metres above the ellipsoid. */
+export interface GeoPosition {
+  lat: number;
+  lon: number;
+  /** metres above the WGS 84 ellipsoid */
+  alt: number;
 }
 
 export interface Health {
@@ -62,6 +149,13 @@ export interface JobPublic {
   created_at: string;
   started_at: string | null;
   finished_at: string | null;
+}
+
+/** A point in the map-local frame (metres, z up) of the sensor's map. */
+export interface LocalPosition {
+  x: number;
+  y: number;
+  z: number;
 }
 
 export interface MapCreated {
@@ -103,4 +197,89 @@ export interface MapPublic {
 
 export interface MapsPublic {
   maps: MapPublic[];
+}
+
+export interface PointGeometry {
+  type: "Point";
+  /** [lon, lat, alt] for wgs84, [x, y, z] in metres for map_local (see properties.frame) */
+  coordinates: Vec3;
+}
+
+/** ``POST /api/reports``: validated as a whole; any bad entry refuses the batch and stores nothing. */
+export interface ReportBatch {
+  /** at most 10000 reports; each entry is checked and every bad one listed */
+  reports: ReportIn[];
+}
+
+/** One report. ``acoustic_event`` needs a ``label``; ``radiation`` needs ``cpm``. */
+export interface ReportIn {
+  /** unique per report, chosen by the sensor: re-posting it is a no-op */
+  id: string;
+  sensor_id: string;
+  /** RFC 3339 with an offset */
+  time: string;
+  type: ReportType;
+  /** the class of an acoustic event */
+  label?: string | null;
+  confidence?: number | null;
+  /** radiation counts per minute */
+  cpm?: number | null;
+  /** where it was measured; default: the sensor's position */
+  position?: LocalPosition | GeoPosition | null;
+  battery_v?: number | null;
+  battery_pct?: number | null;
+}
+
+export interface ReportsAccepted {
+  /** reports stored by this request */
+  accepted: number;
+  /** reports whose id was already stored (or repeated in the batch) */
+  duplicates: number;
+}
+
+/** ``POST /api/sensors``: register a sensor once; reports and audio name it by ``id``. */
+export interface SensorCreate {
+  /** stable id chosen by the deployment, e.g. 'aaus-07' */
+  id: string;
+  kind: SensorKind;
+  position: LocalPosition | GeoPosition;
+  /** the map whose local frame an {x, y, z} position is in */
+  map_id?: string | null;
+  /** radio range a ferrying drone must come within */
+  comm_radius_m?: number | null;
+  /** the radiation tube's counts per minute per µSv/h (bGeigie: 334) */
+  cpm_per_usv_h?: number;
+}
+
+export interface SensorPublic {
+  id: string;
+  kind: SensorKind;
+  position: LocalPosition | GeoPosition;
+  /** map_local for {x, y, z} (in map_id's frame), wgs84 for {lat, lon, alt} */
+  frame: PositionFrame;
+  map_id: string | null;
+  comm_radius_m: number | null;
+  cpm_per_usv_h: number;
+  created_at: string;
+  status: SensorStatus;
+}
+
+/** What the server last heard from a sensor. */
+export interface SensorStatus {
+  /** reports accepted from this sensor */
+  reports: number;
+  /** the newest report's time (RFC 3339) */
+  last_report_time: string | null;
+  /** when the server last accepted a new report from it */
+  last_received_at: string | null;
+  /** battery voltage of the newest report that had one */
+  battery_v: number | null;
+  /** battery charge (0..100) of the newest report that had one */
+  battery_pct: number | null;
+  /** time of the report the battery values come from */
+  battery_time: string | null;
+}
+
+export interface SensorsPublic {
+  sensors: SensorPublic[];
 }

@@ -1,0 +1,89 @@
+"""Events: what sensors reported or the server detected in their audio, queried, exported and streamed."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.common import WireModel
+from schemas.reports import ReportType
+from schemas.sensors import Position, PositionFrame
+
+EventSource = Literal["report", "audio"]
+EventOrder = Literal["asc", "desc"]
+
+DEFAULT_PAGE = 100
+MAX_PAGE = 1000
+
+
+class EventPublic(WireModel):
+    """One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``."""
+
+    id: str
+    seq: int = Field(ge=1, description="insertion order on this server: the stream's event id (Last-Event-ID)")
+    sensor_id: str
+    time: str = Field(description="when it happened (RFC 3339, UTC)")
+    type: ReportType
+    label: str | None
+    confidence: float | None
+    cpm: float | None = Field(description="radiation counts per minute")
+    usv_h: float | None = Field(description="dose rate in µSv/h: cpm / the sensor's cpm_per_usv_h")
+    position: Position | None = Field(description="where: the report's position, else the sensor's")
+    map_id: str | None = Field(description="the map whose local frame an {x, y, z} position is in")
+    source: EventSource
+    onset_s: float | None = Field(None, description="start within the audio clip (source audio)")
+    offset_s: float | None = Field(None, description="end within the audio clip (source audio)")
+    report_id: str | None = Field(None, description="the report it came from (source report)")
+    clip_id: str | None = Field(None, description="the audio clip it was detected in (source audio)")
+    received_at: str = Field(description="when the server stored it")
+
+
+class EventsPage(WireModel):
+    events: list[EventPublic]
+    next_cursor: str | None = Field(description="pass as cursor for the next page; null on the last page")
+
+
+class PointGeometry(WireModel):
+    type: Literal["Point"]
+    coordinates: list[float] = Field(
+        min_length=3, max_length=3,
+        description="[lon, lat, alt] for wgs84, [x, y, z] in metres for map_local (see properties.frame)",
+    )
+
+
+class EventProperties(WireModel):
+    """An event's fields except its position, plus the frame the geometry is in."""
+
+    id: str
+    seq: int
+    sensor_id: str
+    time: str
+    type: ReportType
+    label: str | None
+    confidence: float | None
+    cpm: float | None
+    usv_h: float | None
+    source: EventSource
+    onset_s: float | None
+    offset_s: float | None
+    report_id: str | None
+    clip_id: str | None
+    received_at: str
+    frame: PositionFrame | None = Field(description="wgs84 (RFC 7946 coordinates) or map_local (map_id's frame)")
+    map_id: str | None
+
+
+class EventFeature(WireModel):
+    type: Literal["Feature"]
+    id: str
+    geometry: PointGeometry | None
+    properties: EventProperties
+
+
+class EventFeatureCollection(WireModel):
+    """GeoJSON (RFC 7946) of a page of events; ``next_cursor`` is a foreign member for paging."""
+
+    type: Literal["FeatureCollection"]
+    features: list[EventFeature]
+    next_cursor: str | None
