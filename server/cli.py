@@ -112,7 +112,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"navtiles {VERSION}: open the viewer at {base}/?token={key}", flush=True)
     else:
         print(f"navtiles {VERSION}: serving on {base}/ (create a key with `navtiles keys create --role admin`)", flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
+                timeout_graceful_shutdown=5)
     return 0
 
 
