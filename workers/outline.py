@@ -11,6 +11,7 @@ All functions are pure; 2D coordinates are ``(u, v)`` in the plane basis of :fun
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,23 +26,31 @@ _FOUR = ndimage.generate_binary_structure(2, 1)
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors ``(u, v)`` (3,) spanning the plane of the unit ``normal`` (3,), ``u × v = normal``.
 
-    For a near-vertical plane u is horizontal and v points up; for a near-horizontal one u is
-    derived from the x axis.
+    For a near-vertical plane u is horizontal and v points up; for a near-horizontal one u is the
+    x axis projected onto the plane.
     """
-    n = np.asarray(normal, dtype=np.float64)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(n[2]) > 0.9 else np.array([0.0, 0.0, 1.0])
-    u = np.cross(ref, n)
-    if abs(n[2]) > 0.9:
-        u = np.cross(n, np.cross(ref, n))
-    u /= np.linalg.norm(u)
-    v = np.cross(n, u)
-    return u, v / np.linalg.norm(v)
+    nx, ny, nz = (float(c) for c in normal)
+    if abs(nz) > 0.9:  # u: x axis minus its normal component
+        u = np.array([1.0 - nx * nx, -nx * ny, -nx * nz])
+    else:  # u: z × n, horizontal
+        u = np.array([-ny, nx, 0.0])
+    u /= math.sqrt(float(u @ u))
+    v = np.array([ny * u[2] - nz * u[1], nz * u[0] - nx * u[2], nx * u[1] - ny * u[0]])  # n × u
+    return u, v / math.sqrt(float(v @ v))
 
 
 def to_plane(xyz: np.ndarray, origin: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """(M, 3) points -> (M, 2) coordinates along ``u`` and ``v`` relative to ``origin`` (3,)."""
     rel = np.asarray(xyz, dtype=np.float64) - origin
-    return np.column_stack([rel @ u, rel @ v])
+    out = np.zeros((rel.shape[0], 2), order="F")  # column-major: fast per-axis reductions
+    out[:, 0] = rel @ u
+    out[:, 1] = rel @ v
+    return out
+
+
+def bounds(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis (2,) minimum and maximum of (M, 2) coordinates."""
+    return (np.array([uv[:, 0].min(), uv[:, 1].min()]), np.array([uv[:, 0].max(), uv[:, 1].max()]))
 
 
 def to_space(uv: np.ndarray, origin: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -61,16 +70,17 @@ class Grid:
 
 def grid_for(uv: np.ndarray, cell: float, pad: int = 2) -> Grid:
     """The grid of cell size ``cell`` covering (M, 2) ``uv`` with ``pad`` empty cells on every side."""
-    lo = uv.min(axis=0) - pad * cell
-    hi = uv.max(axis=0) + pad * cell
+    lo, hi = bounds(uv)
+    lo, hi = lo - pad * cell, hi + pad * cell
     shape = np.floor((hi - lo) / cell).astype(np.int64) + 1
     return Grid(origin=lo, cell=float(cell), shape=(int(shape[0]), int(shape[1])))
 
 
 def cell_index(uv: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     """(M, 2) ``uv`` -> the (M,) row and column indices of their cells in ``grid``."""
-    ij = np.floor((uv - grid.origin) / grid.cell).astype(np.int64)
-    return ij[:, 0], ij[:, 1]
+    i = ((uv[:, 0] - grid.origin[0]) / grid.cell).astype(np.int64)
+    j = ((uv[:, 1] - grid.origin[1]) / grid.cell).astype(np.int64)
+    return i, j
 
 
 def occupancy(i: np.ndarray, j: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -113,10 +123,10 @@ def clean_mask(mask: np.ndarray, close_cells: int, max_hole_cells: int) -> np.nd
     holes, count = ndimage.label(~m, structure=_FOUR)
     if count > 1:
         sizes = np.bincount(holes.ravel())
-        border = np.unique(np.concatenate([holes[0], holes[-1], holes[:, 0], holes[:, -1]]))
         small = sizes <= max_hole_cells
         small[0] = False
-        small[border] = False
+        for edge in (holes[0], holes[-1], holes[:, 0], holes[:, -1]):
+            small[edge] = False
         m = m | small[holes]
     return remove_pinches(m)
 
@@ -153,19 +163,18 @@ def trace_rings(mask: np.ndarray) -> list[np.ndarray]:
         return []
     order = np.argsort(start, kind="stable")
     start, end = start[order], end[order]
-    nxt_pos = np.searchsorted(start, end)  # position of the edge leaving each edge's end
-    visited = np.zeros(start.size, dtype=bool)
+    nxt = np.searchsorted(start, end).tolist()  # position of the edge leaving each edge's end
+    visited = bytearray(start.size)
     rings: list[np.ndarray] = []
-    nxt_list = nxt_pos.tolist()
     for first in range(start.size):
         if visited[first]:
             continue
         seq = []
         k = first
         while not visited[k]:
-            visited[k] = True
+            visited[k] = 1
             seq.append(k)
-            k = nxt_list[k]
+            k = nxt[k]
         verts = start[np.asarray(seq)]
         pts = np.column_stack([verts // width, verts % width]).astype(np.float64)
         rings.append(_corners(pts))
@@ -174,8 +183,9 @@ def trace_rings(mask: np.ndarray) -> list[np.ndarray]:
 
 def _corners(ring: np.ndarray) -> np.ndarray:
     """Drop the vertices of a closed (K, 2) axis-aligned ring where the direction does not change."""
-    d_in = ring - np.roll(ring, 1, axis=0)
-    d_out = np.roll(ring, -1, axis=0) - ring
+    closed = np.concatenate([ring[-1:], ring, ring[:1]])
+    d_in = closed[1:-1] - closed[:-2]
+    d_out = closed[2:] - closed[1:-1]
     turn = d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0]
     return ring[turn != 0]
 
@@ -183,7 +193,7 @@ def _corners(ring: np.ndarray) -> np.ndarray:
 def signed_area(ring: np.ndarray) -> float:
     """Shoelace area of a closed (K, 2) ring: positive when counter-clockwise."""
     x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + x[-1] * y[0] - x[0] * y[-1])
 
 
 @dataclass(frozen=True)
