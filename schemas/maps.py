@@ -18,6 +18,13 @@ class FaceCounts(WireModel):
     coarse: int | None = None
 
 
+class MapReport(WireModel):
+    """What the map's build measured."""
+
+    timings_s: dict[str, float] = Field(description="wall seconds per pipeline stage")
+    points_on_planes: int = Field(description="points assigned to a planar feature")
+
+
 class MapCreated(WireModel):
     map_id: str
     job_id: str
@@ -41,6 +48,7 @@ class MapPublic(WireModel):
     faces: FaceCounts = Field(default_factory=FaceCounts)
     tileset_url: str | None = Field(None, description="the map's 3D Tiles 1.1 tileset, once built")
     tileset_bytes: int | None = None
+    report: MapReport | None = Field(None, description="what the build measured, once built")
     job: JobPublic | None = Field(None, description="the map's latest job")
 
 

@@ -91,7 +91,7 @@ def _ensure_demo_map(settings: Settings, db) -> None:
     with tempfile.TemporaryDirectory(dir=settings.tmp_dir) as tmp:
         path = Path(tmp) / "demo-city.npy"
         write_point_cloud(path, city.xyz, city.rgb)
-        created = create_map_from_file(settings, db, path, path.name, DEMO_NAME, "m")
+        created = create_map_from_file(settings, db, path, path.name, DEMO_NAME, "m", sigma_m=city.truth["sigma_m"])
     print(f"demo city queued: map {created.map_id}, job {created.job_id}", flush=True)
 
 
@@ -138,7 +138,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 def cmd_build(args: argparse.Namespace) -> int:
     from workers.ingest import Limits, prepare_cloud
     from workers.io import read_point_cloud
-    from workers.pipeline import build_map, save_cloud
+    from workers.pipeline import BuildParams, build_map, save_cloud
 
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -147,13 +147,15 @@ def cmd_build(args: argparse.Namespace) -> int:
     local = prepare_cloud(cloud, args.units)
     t_read = time.perf_counter() - t0
     save_cloud(local, out)
-    result = build_map(out, bar)
+    result = build_map(out, bar, BuildParams(sigma_m=args.sigma))
     bar.close()
     elapsed = time.perf_counter() - t0
     report = {
         "input": str(args.input), "out": str(out), "points": result.points, "dropped_points": local.dropped,
-        "units": local.units, "origin": list(local.origin), "tiles": result.tiles,
-        "tileset_bytes": result.tileset_bytes, "read_s": round(t_read, 3), "total_s": round(elapsed, 3),
+        "units": local.units, "origin": list(local.origin), "planes": result.planes,
+        "points_on_planes": result.points_on_planes, "tiles": result.tiles,
+        "tileset_bytes": result.tileset_bytes, "timings_s": result.timings,
+        "read_s": round(t_read, 3), "total_s": round(elapsed, 3),
         "points_per_s": round(result.points / elapsed),
         "tileset": str(out / "tiles" / "tileset.json"),
     }
@@ -223,6 +225,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("input")
     b.add_argument("--out", required=True)
     b.add_argument("--units", choices=["m", "ft", "us-ft"])
+    b.add_argument("--sigma", type=float, default=0.05, help="sensor noise along normals, m (planes take 4 sigma)")
     b.add_argument("--report", action="store_true", help="print the storage report (default output)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_build)

@@ -28,8 +28,23 @@ def clean_name(name: str | None, filename: str) -> str:
     return name
 
 
+def parse_sigma(raw: str | float | None) -> float | None:
+    """The optional sensor noise σ (m) of an upload: a number in (0, 1]."""
+    if raw is None or raw == "":
+        return None
+    try:
+        sigma = float(raw)
+    except (TypeError, ValueError):
+        sigma = float("nan")
+    if not (0.0 < sigma <= 1.0):
+        raise InputError(f"sigma_m must be the sensor noise in metres, in (0, 1]; got {raw!r}",
+                         code="invalid_sigma", details={"field": "sigma_m"})
+    return sigma
+
+
 def create_map_from_file(
-    settings: Settings, db: Database, upload: Path, filename: str, name: str | None, units: str | None
+    settings: Settings, db: Database, upload: Path, filename: str, name: str | None, units: str | None,
+    sigma_m: float | None = None,
 ) -> MapCreated:
     """Validate ``upload`` (named ``filename`` by the client), store the map and queue its build.
 
@@ -53,12 +68,13 @@ def create_map_from_file(
         with db.transaction() as conn:
             conn.execute(
                 "INSERT INTO maps (id, name, state, created_at, source_format, source_bytes, units, unit_scale, "
-                "origin, bounds, points, dropped_points) VALUES (?, ?, 'processing', ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "origin, bounds, points, dropped_points, params) VALUES (?, ?, 'processing', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     map_id, name, utcnow(), meta.source_format, size, meta.units, meta.unit_scale,
                     json.dumps(list(meta.origin)),
                     json.dumps({"min": list(meta.bounds_min), "max": list(meta.bounds_max)}),
                     meta.points, meta.dropped,
+                    json.dumps({"sigma_m": sigma_m} if sigma_m is not None else {}),
                 ),
             )
             job_id = enqueue(conn, "build_map", map_id)

@@ -23,7 +23,7 @@ from schemas.errors import ErrorInfo, NavtilesError
 from server.db import Database, utcnow
 from server.settings import Settings
 from workers.base import Cancelled
-from workers.pipeline import build_map
+from workers.pipeline import BuildParams, build_map, overall_progress
 
 log = logging.getLogger("navtiles.jobs")
 
@@ -152,17 +152,21 @@ class Runner:
             if now - last[0] < 0.2 and fraction < 1.0:
                 return
             last[0] = now
-            if not self.queue.heartbeat(job.id, self.owner, stage, fraction):
+            if not self.queue.heartbeat(job.id, self.owner, stage, overall_progress(stage, fraction)):
                 raise Cancelled(job.id)
 
-        progress("tiles", 0.0)
-        result = build_map(map_dir, progress)
+        with self.db.connect() as conn:
+            row = conn.execute("SELECT params FROM maps WHERE id = ?", (job.map_id,)).fetchone()
+        if row is None:
+            raise Cancelled(job.id)
+        result = build_map(map_dir, progress, BuildParams(**json.loads(row["params"])))
+        report = {"timings_s": result.timings, "points_on_planes": result.points_on_planes}
         with self.db.transaction() as conn:
             if not self.queue.succeed(conn, job.id, self.owner):
                 raise Cancelled(job.id)
             conn.execute(
-                "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ? WHERE id = ?",
-                (result.tiles, result.tileset_bytes, job.map_id),
+                "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ?, planes = ?, report = ? WHERE id = ?",
+                (result.tiles, result.tileset_bytes, result.planes, json.dumps(report), job.map_id),
             )
 
     def _cleanup_if_deleted(self, job: Claimed) -> None:

@@ -7,7 +7,7 @@ import sqlite3
 
 from schemas.errors import ErrorInfo
 from schemas.jobs import JobPublic
-from schemas.maps import FaceCounts, MapPublic
+from schemas.maps import FaceCounts, MapPublic, MapReport
 
 
 def job_public(row: sqlite3.Row) -> JobPublic:
@@ -36,5 +36,6 @@ def map_public(conn: sqlite3.Connection, row: sqlite3.Row) -> MapPublic:
         faces=FaceCounts.model_validate(json.loads(row["faces"])),
         tileset_url=f"/tiles/{row['id']}/tileset.json" if ready else None,
         tileset_bytes=row["tileset_bytes"] if ready else None,
+        report=MapReport.model_validate_json(row["report"]) if ready and row["report"] else None,
         job=latest_job(conn, row["id"]),
     )

@@ -1,11 +1,14 @@
-"""The map pipeline: a prepared cloud on disk becomes the map's artefacts (for now its point tileset).
+"""The map pipeline: a prepared cloud on disk becomes the map's artefacts.
 
+Stages: ``planes`` (planar features) → ``tiles`` (the OGC 3D Tiles 1.1 tileset).
 Layout of a map directory::
 
-    cloud/xyz.npy      (N, 3) float32 map-local metres
-    cloud/rgb.npy      (N, 3) uint8, when the upload had colour
-    cloud/meta.json    origin, unit scale, units, bounds, counts
-    tiles/             the OGC 3D Tiles 1.1 tileset (tileset.json + content/)
+    cloud/xyz.npy         (N, 3) float32 map-local metres
+    cloud/rgb.npy         (N, 3) uint8, when the upload had colour
+    cloud/meta.json       origin, unit scale, units, bounds, counts
+    planes/planes.json    {"planes": [PlanePublic...]} (schemas/planes.py)
+    planes/labels.npy     (N,) int32 plane id of each point, -1 on no plane
+    tiles/                the tileset (tileset.json + content/)
 
 Every stage writes into a ``*.partial`` directory and renames it when complete, so a crash or a
 cancellation never leaves a half-written artefact under its final name.
@@ -15,16 +18,31 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from schemas.planes import PlanePublic, PlanesPublic
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress, scaled
 from workers.ingest import LocalCloud
+from workers.planes import PlaneParams, PlaneSet, extract_planes
 
-STAGES = ("tiles",)
+STAGES = ("planes", "tiles")
+#: share of a build's time each stage takes (measured on the demo city), for overall progress
+STAGE_WEIGHTS = {"planes": 0.6, "tiles": 0.4}
+
+
+def overall_progress(stage: str, fraction: float) -> float:
+    """Progress of the whole build when ``stage`` is ``fraction`` done."""
+    done = 0.0
+    for name in STAGES:
+        if name == stage:
+            return min(1.0, done + STAGE_WEIGHTS[name] * min(max(fraction, 0.0), 1.0))
+        done += STAGE_WEIGHTS[name]
+    return 0.0
 
 
 @dataclass(frozen=True)
@@ -41,10 +59,20 @@ class CloudMeta:
 
 
 @dataclass(frozen=True)
+class BuildParams:
+    """What a build may be told about its input. ``sigma_m``: the sensor's noise along normals."""
+
+    sigma_m: float = 0.05
+
+
+@dataclass(frozen=True)
 class BuildResult:
     tiles: int
     tileset_bytes: int
     points: int
+    planes: int
+    points_on_planes: int
+    timings: dict[str, float]
 
 
 def save_cloud(cloud: LocalCloud, map_dir: Path) -> CloudMeta:
@@ -83,9 +111,44 @@ def load_cloud(map_dir: Path) -> tuple[np.ndarray, np.ndarray | None, CloudMeta]
     return xyz, rgb, meta
 
 
-def build_map(map_dir: Path, progress: Progress = no_progress) -> BuildResult:
+def plane_public(plane) -> PlanePublic:
+    return PlanePublic(
+        id=int(plane.id), normal=[float(v) for v in plane.normal], offset=float(plane.offset),
+        inliers=int(plane.inliers), area=float(plane.area), rms=float(plane.rms),
+        boundary=np.asarray(plane.boundary, dtype=float).round(4).tolist(),
+        holes=[np.asarray(h, dtype=float).round(4).tolist() for h in plane.holes],
+    )
+
+
+def save_planes(planes: PlaneSet, map_dir: Path) -> None:
+    final = map_dir / "planes"
+    partial = map_dir / "planes.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    doc = PlanesPublic(planes=[plane_public(p) for p in planes.planes])
+    (partial / "planes.json").write_text(doc.model_dump_json())
+    np.save(partial / "labels.npy", planes.labels.astype(np.int32))
+    shutil.rmtree(final, ignore_errors=True)
+    partial.rename(final)
+
+
+def load_planes(map_dir: Path) -> PlanesPublic:
+    return PlanesPublic.model_validate_json((map_dir / "planes" / "planes.json").read_text())
+
+
+def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> BuildResult:
     """Run every stage on the cloud saved in ``map_dir``; raises what a stage raises (partials removed)."""
     xyz, rgb, meta = load_cloud(map_dir)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    progress("planes", 0.0)
+    planes = extract_planes(np.asarray(xyz), PlaneParams(sigma_m=params.sigma_m), progress=scaled(progress, "planes", 0.0, 0.95))
+    save_planes(planes, map_dir)
+    progress("planes", 1.0)
+    timings["planes"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     progress("tiles", 0.0)
     final = map_dir / "tiles"
     partial = map_dir / "tiles.partial"
@@ -101,4 +164,8 @@ def build_map(map_dir: Path, progress: Progress = no_progress) -> BuildResult:
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
     progress("tiles", 1.0)
-    return BuildResult(tiles=info.tiles, tileset_bytes=info.bytes, points=info.points)
+    timings["tiles"] = time.perf_counter() - t0
+    return BuildResult(
+        tiles=info.tiles, tileset_bytes=info.bytes, points=info.points, planes=len(planes.planes),
+        points_on_planes=int((planes.labels >= 0).sum()), timings={k: round(v, 3) for k, v in timings.items()},
+    )

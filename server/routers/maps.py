@@ -8,10 +8,11 @@ from fastapi import APIRouter, Request, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
-from schemas.errors import ErrorBody, InputError, TooLargeError
+from schemas.errors import ConflictError, ErrorBody, InputError, TooLargeError
 from schemas.maps import UNIT_SCALES, MapCreated, MapPublic, MapsPublic
+from schemas.planes import PlanesPublic
 from server.dependencies import Admin, DbDep, MapRow, Reader, StateDep
-from server.ingest import create_map_from_file
+from server.ingest import create_map_from_file, parse_sigma
 from server.views import map_public
 
 router = APIRouter(prefix="/api/maps", tags=["maps"])
@@ -29,6 +30,9 @@ _CHUNK = 1 << 20
             "name": {"type": "string"},
             "units": {"type": "string", "enum": list(UNIT_SCALES),
                       "description": "units of the coordinates; default: the file's CRS units, else m"},
+            "sigma_m": {"type": "number", "exclusiveMinimum": 0, "maximum": 1,
+                        "description": "the sensor's noise along surface normals, m (default 0.05); "
+                                       "planes take points within 4 sigma"},
         }}}}}},
 )
 async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreated:
@@ -48,6 +52,7 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
         if units is not None and (not isinstance(units, str) or units not in UNIT_SCALES):
             raise InputError(f"unknown units {units!r}; use one of {', '.join(UNIT_SCALES)}",
                              code="unknown_units", details={"allowed": list(UNIT_SCALES)})
+        sigma_m = parse_sigma(form.get("sigma_m"))  # type: ignore[arg-type]
         filename = upload.filename or ""
         settings = state.settings
         settings.tmp_dir.mkdir(parents=True, exist_ok=True)
@@ -56,7 +61,7 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
             await run_in_threadpool(_copy_limited, upload, tmp, limit)
             return await run_in_threadpool(
                 create_map_from_file, settings, state.db, tmp, filename,
-                name if isinstance(name, str) else None, units or None,
+                name if isinstance(name, str) else None, units or None, sigma_m,
             )
         finally:
             tmp.unlink(missing_ok=True)
@@ -94,3 +99,13 @@ def delete_map(row: MapRow, state: StateDep, _who: Admin) -> Response:
         conn.execute("DELETE FROM maps WHERE id = ?", (row["id"],))
     shutil.rmtree(state.settings.maps_dir / row["id"], ignore_errors=True)
     return Response(status_code=204)
+
+
+@router.get("/{map_id}/planes", response_model=PlanesPublic, responses={404: {"model": ErrorBody}, 409: {"model": ErrorBody}})
+def get_planes(row: MapRow, state: StateDep) -> Response:
+    """The map's planar features with their descriptors (normal, offset, inliers) and support outlines."""
+    if row["state"] != "ready":
+        raise ConflictError(f"map {row['id']!r} is {row['state']}; its planes exist once its job has succeeded",
+                            code="map_not_ready", details={"state": row["state"]})
+    path = state.settings.maps_dir / row["id"] / "planes" / "planes.json"
+    return Response(path.read_bytes(), media_type="application/json")

@@ -191,12 +191,44 @@ export interface MapPublic {
   /** the map's 3D Tiles 1.1 tileset, once built */
   tileset_url: string | null;
   tileset_bytes: number | null;
+  /** what the build measured, once built */
+  report: MapReport | null;
   /** the map's latest job */
   job: JobPublic | null;
 }
 
+/** What the map's build measured. */
+export interface MapReport {
+  /** wall seconds per pipeline stage */
+  timings_s: Record<string, number>;
+  /** points assigned to a planar feature */
+  points_on_planes: number;
+}
+
 export interface MapsPublic {
   maps: MapPublic[];
+}
+
+/** A planar feature: ``normal · p + offset = 0`` in the map-local frame; descriptor D = [normal, offset, inliers]. */
+export interface PlanePublic {
+  id: number;
+  /** unit normal (upward for non-vertical planes) */
+  normal: Vec3;
+  offset: number;
+  /** points supporting the plane */
+  inliers: number;
+  /** area of the support outline minus its holes, m² */
+  area: number;
+  /** RMS point-to-plane distance of the inliers, m */
+  rms: number;
+  /** outline of the plane's support, in order (counter-clockwise seen from the normal) */
+  boundary: Vec3[];
+  /** holes of the support, each a clockwise ring */
+  holes: Vec3[][];
+}
+
+export interface PlanesPublic {
+  planes: PlanePublic[];
 }
 
 export interface PointGeometry {
