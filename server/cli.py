@@ -247,6 +247,10 @@ def parser() -> argparse.ArgumentParser:
     kc.add_argument("--json", action="store_true")
     kc.set_defaults(func=cmd_keys_create)
 
+    from workers.acoustic.cli import add_parser as add_acoustic_parser
+
+    add_acoustic_parser(sub)
+
     be = sub.add_parser("bench", help="run a benchmark of bench/ and print its JSON")
     be.add_argument("name")
     be.add_argument("--json", action="store_true")

@@ -1,0 +1,141 @@
+"""Classifiers on the hand-crafted features: the baseline MLP, gradient boosting, ONNX export and runtime.
+
+* ``mlp``: the sensor's classifier, a multilayer perceptron with two hidden layers of 256 ReLU units
+  (Adam, L2 1e-3), after per-feature standardisation.
+* ``gbt``: gradient-boosted decision trees (depth-3 trees, 0.1 learning rate, row subsampling 0.8,
+  √d features per split), after the same standardisation.
+
+Training needs scikit-learn and skl2onnx; running a model needs only onnxruntime and numpy
+(:class:`Classifier`), so a Raspberry Pi class device can classify with the exported ``.onnx`` file.
+The class names and the feature layout travel inside the ONNX file as metadata.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from schemas.errors import InputError
+from workers.acoustic.features import FEATURE_VERSION, N_FEATURES
+
+MODEL_KINDS = ("mlp", "gbt")
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+DEFAULT_MODEL = MODELS_DIR / "default.onnx"
+
+
+def make_estimator(kind: str, seed: int = 0, n_samples: int | None = None):
+    """An unfitted scikit-learn pipeline (standardisation + classifier) of the given kind."""
+    from sklearn.neural_network import MLPClassifier
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    if kind == "mlp":
+        clf = MLPClassifier(hidden_layer_sizes=(256, 256), activation="relu", solver="adam", alpha=1e-3,
+                            batch_size=min(64, n_samples or 64), learning_rate_init=1e-3, max_iter=300,
+                            random_state=seed)
+    elif kind == "gbt":
+        from sklearn.ensemble import GradientBoostingClassifier
+
+        clf = GradientBoostingClassifier(n_estimators=150, learning_rate=0.1, max_depth=3, subsample=0.8,
+                                         max_features="sqrt", random_state=seed)
+    else:
+        raise InputError(f"unknown model kind '{kind}'; use one of {', '.join(MODEL_KINDS)}.", code="bad_model_kind")
+    return Pipeline([("scale", StandardScaler()), ("clf", clf)])
+
+
+def export_onnx(estimator, labels: list[str], path: Path, metadata: dict | None = None) -> int:
+    """Write a fitted pipeline (trained on integer targets 0..len(labels)−1) as ONNX; returns its size.
+
+    The graph has one input ``features`` (batch, N_FEATURES) float32 and a ``probabilities``
+    output (batch, len(labels)); ``labels``, ``feature_version`` and ``metadata`` are stored as
+    metadata properties.
+    """
+    from skl2onnx import convert_sklearn
+    from skl2onnx.common.data_types import FloatTensorType
+
+    clf = estimator.steps[-1][1]
+    if list(clf.classes_) != list(range(len(labels))):
+        raise ValueError("the estimator must be fitted on integer targets 0..len(labels)-1, all present")
+    onx = convert_sklearn(estimator, initial_types=[("features", FloatTensorType([None, N_FEATURES]))],
+                          options={id(clf): {"zipmap": False}}, target_opset=17)
+    meta = {"labels": json.dumps(list(labels)), "feature_version": str(FEATURE_VERSION),
+            "n_features": str(N_FEATURES)}
+    for k, v in (metadata or {}).items():
+        meta[k] = v if isinstance(v, str) else json.dumps(v)
+    for k, v in meta.items():
+        prop = onx.metadata_props.add()
+        prop.key, prop.value = k, v
+    data = onx.SerializeToString()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+    return len(data)
+
+
+class Classifier:
+    """An exported model run with onnxruntime. ``labels`` are the class names, in output order."""
+
+    def __init__(self, session, labels: list[str], metadata: dict[str, str]):
+        self._session = session
+        self.labels: tuple[str, ...] = tuple(labels)
+        self.metadata = metadata
+        outputs = [o.name for o in session.get_outputs()]
+        self._prob_name = "probabilities" if "probabilities" in outputs else outputs[-1]
+        self._input_name = session.get_inputs()[0].name
+
+    @classmethod
+    def load(cls, path: Path | str = DEFAULT_MODEL) -> Classifier:
+        """Open an ``.onnx`` model written by :func:`export_onnx`; InputError if it is not one."""
+        import onnxruntime as ort
+
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"no model file at {path}.", code="model_not_found", details={"path": str(path)})
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        try:
+            session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for corrupt files
+            raise InputError(f"{path} is not a loadable ONNX model ({exc}).", code="bad_model_file") from exc
+        meta = dict(session.get_modelmeta().custom_metadata_map)
+        if "labels" not in meta or meta.get("feature_version") != str(FEATURE_VERSION):
+            raise InputError(f"{path} lacks class labels or was made for another feature layout "
+                             f"(version {meta.get('feature_version')}, expected {FEATURE_VERSION}); retrain it.",
+                             code="bad_model_file")
+        return cls(session, json.loads(meta["labels"]), meta)
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """features (n, N_FEATURES) or (N_FEATURES,) → class probabilities (n, len(labels)) float32."""
+        x = np.asarray(features, dtype=np.float32)
+        if x.ndim == 1:
+            x = x[None, :]
+        if x.ndim != 2 or x.shape[1] != N_FEATURES:
+            raise InputError(f"features must have shape (n, {N_FEATURES}), got {x.shape}.", code="bad_features")
+        if not np.isfinite(x).all():
+            raise InputError("features contain NaN or infinite values.", code="bad_features")
+        probs = self._session.run([self._prob_name], {self._input_name: x})[0]
+        return np.asarray(probs, dtype=np.float32)
+
+    def predict(self, features: np.ndarray) -> tuple[str, float]:
+        """The most probable class of one feature vector (N_FEATURES,) and its probability."""
+        p = self.predict_proba(features)[0]
+        i = int(np.argmax(p))
+        return self.labels[i], float(p[i])
+
+    def top_k(self, features: np.ndarray, k: int = 3) -> list[tuple[str, float]]:
+        """The k most probable classes of one feature vector, most probable first."""
+        p = self.predict_proba(features)[0]
+        order = np.argsort(-p, kind="stable")[: max(1, k)]
+        return [(self.labels[i], float(p[i])) for i in order]
+
+
+@lru_cache(maxsize=1)
+def default_classifier() -> Classifier:
+    """The shipped default model (loaded once per process)."""
+    return Classifier.load(DEFAULT_MODEL)

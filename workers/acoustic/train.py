@@ -1,0 +1,387 @@
+"""Training and evaluation: leave-one-fold-out cross-validation of both models, reports, ONNX export.
+
+``train`` reads an UrbanSound8K or ESC-50 folder; ``build_default_model`` rebuilds the shipped
+default model from redistributable material only (see docs/acoustic.md).
+
+Outputs in ``out_dir``: ``report.json`` (per model: accuracy per held-out fold, mean and standard
+deviation, per-class precision/recall/F1 and support, the row-normalised confusion matrix),
+``confusion_<kind>.json`` and, when matplotlib is installed, ``confusion_<kind>.png``, and one
+``<kind>.onnx`` per model fitted on every fold.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from schemas.errors import InputError
+from workers.acoustic.audio import load_audio, resample
+from workers.acoustic.augment import active_span, distance_and_reverb, random_augment
+from workers.acoustic.dataset import Clip, read_layout
+from workers.acoustic.features import FEATURE_SR, FEATURE_VERSION, extract_features
+from workers.acoustic.models import MODEL_KINDS, export_onnx, make_estimator
+from workers.acoustic.synth import DURATIONS, GENERATORS
+
+Progress = Callable[[str, float], None]
+
+#: Redistributable clips of ../shared/data/audio/manifest.csv and the class each one trains.
+REDISTRIBUTABLE_LABELS = {
+    "rain": "rain", "thunder": "thunder", "car_engine": "engine_idling", "train": "train",
+    "crowd_cheering": "crowd", "birds": "birds", "bird_robin": "birds", "applause": "applause",
+}
+#: Recorded classes whose clips also serve as backgrounds for the other classes' examples.
+BACKGROUND_CLASSES = ("rain", "train", "engine_idling", "crowd")
+#: Licences (prefixes of the manifest's licence column) that allow redistribution of a model trained on the clip.
+OPEN_LICENCES = ("CC BY (", "CC BY 3.0", "CC0", "Public domain")
+#: Clips used only to evaluate the default model (non-commercial or unstated licences), with their class.
+EVALUATION_LABELS = {
+    "siren": "siren", "car_horn": "car_horn", "gun_shot": "gun_shot", "gunshots": "gun_shot",
+    "engine_idling": "engine_idling", "drilling": "drilling", "jackhammer": "jackhammer",
+}
+
+
+def _noop(_stage: str, _fraction: float) -> None:
+    return None
+
+
+def _clip_features(path: str) -> np.ndarray | str:
+    try:
+        y, sr = load_audio(path)
+        return extract_features(y, sr)
+    except InputError as exc:
+        return f"{exc.code}: {exc.message}"
+
+
+def extract_clips(clips: Sequence[Clip], jobs: int = 1, progress: Progress = _noop) -> tuple[np.ndarray, list[int], dict]:
+    """Feature vectors of the readable clips: (X (m, N_FEATURES), indices into clips, {path: error})."""
+    paths = [str(c.path) for c in clips]
+    results: list[np.ndarray | str] = []
+    if jobs > 1 and len(paths) > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for i, r in enumerate(pool.map(_clip_features, paths, chunksize=8)):
+                results.append(r)
+                progress("features", (i + 1) / len(paths))
+    else:
+        for i, p in enumerate(paths):
+            results.append(_clip_features(p))
+            progress("features", (i + 1) / len(paths))
+    keep = [i for i, r in enumerate(results) if not isinstance(r, str)]
+    errors = {paths[i]: r for i, r in enumerate(results) if isinstance(r, str)}
+    x = np.stack([results[i] for i in keep]) if keep else np.zeros((0, 0), dtype=np.float32)
+    return x, keep, errors
+
+
+def class_metrics(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> dict:
+    """Counts confusion (n, n), its row-normalised form, and per-class precision/recall/F1/support."""
+    cm = np.zeros((n_classes, n_classes), dtype=np.int64)
+    np.add.at(cm, (y_true, y_pred), 1)
+    support = cm.sum(axis=1)
+    predicted = cm.sum(axis=0)
+    tp = np.diag(cm).astype(np.float64)
+    precision = np.divide(tp, predicted, out=np.zeros(n_classes), where=predicted > 0)
+    recall = np.divide(tp, support, out=np.zeros(n_classes), where=support > 0)
+    f1 = np.divide(2 * precision * recall, precision + recall, out=np.zeros(n_classes), where=(precision + recall) > 0)
+    norm = np.divide(cm, support[:, None], out=np.zeros(cm.shape), where=support[:, None] > 0)
+    return {"counts": cm, "normalised": norm, "precision": precision, "recall": recall, "f1": f1, "support": support}
+
+
+def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequence[str],
+                   kinds: Sequence[str] = MODEL_KINDS, seed: int = 0, progress: Progress = _noop) -> dict:
+    """Leave-one-fold-out evaluation of each model kind on the same folds.
+
+    x (n, d) features, y (n,) integer classes, folds (n,) fold ids. Returns, per kind, the accuracy
+    of each held-out fold, their mean and standard deviation, the pooled accuracy and the pooled
+    per-class metrics and confusion matrix.
+    """
+    fold_ids = sorted(int(f) for f in np.unique(folds))
+    if len(fold_ids) < 2:
+        raise InputError("cross-validation needs at least two folds.", code="too_few_folds")
+    out = {}
+    steps = len(kinds) * len(fold_ids)
+    done = 0
+    for kind in kinds:
+        pred = np.full(len(y), -1)
+        per_fold = {}
+        for f in fold_ids:
+            test = folds == f
+            train_idx = ~test
+            est = make_estimator(kind, seed, n_samples=int(train_idx.sum()))
+            present = np.unique(y[train_idx])
+            remap = {int(c): i for i, c in enumerate(present)}
+            est.fit(x[train_idx], np.array([remap[int(c)] for c in y[train_idx]]))
+            pred[test] = present[est.predict(x[test])]
+            per_fold[str(f)] = round(float(np.mean(pred[test] == y[test])), 4)
+            done += 1
+            progress(f"cv {kind}", done / steps)
+        m = class_metrics(y, pred, len(labels))
+        accs = np.array(list(per_fold.values()))
+        out[kind] = {
+            "fold_accuracy": per_fold,
+            "mean_accuracy": round(float(accs.mean()), 4),
+            "std_accuracy": round(float(accs.std()), 4),
+            "pooled_accuracy": round(float(np.mean(pred == y)), 4),
+            "per_class": {lab: {"precision": round(float(m["precision"][i]), 4), "recall": round(float(m["recall"][i]), 4),
+                                "f1": round(float(m["f1"][i]), 4), "support": int(m["support"][i])}
+                          for i, lab in enumerate(labels)},
+            "confusion": {"labels": list(labels), "row_normalised": np.round(m["normalised"], 4).tolist(),
+                          "counts": m["counts"].tolist()},
+        }
+    return out
+
+
+def plot_confusion(matrix: np.ndarray, labels: Sequence[str], title: str, path: Path) -> bool:
+    """Write the row-normalised matrix (n, n) as a PNG; False when matplotlib is not installed."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    n = len(labels)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.6 * n, 1.0 + 0.55 * n), dpi=90)
+    ax.imshow(matrix, cmap="Blues", vmin=0.0, vmax=1.0)
+    ax.set_xticks(range(n), labels, rotation=60, ha="right", fontsize=8)
+    ax.set_yticks(range(n), labels, fontsize=8)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title, fontsize=9)
+    for i in range(n):
+        for j in range(n):
+            if matrix[i, j] >= 0.005:
+                ax.text(j, i, f"{matrix[i, j]:.2f}", ha="center", va="center", fontsize=6,
+                        color="white" if matrix[i, j] > 0.5 else "black")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def write_outputs(out_dir: Path, cv: dict, labels: Sequence[str], title: str) -> list[str]:
+    """confusion_<kind>.json (+ .png) per model; returns the file names written."""
+    names = []
+    for kind, res in cv.items():
+        (out_dir / f"confusion_{kind}.json").write_text(json.dumps(res["confusion"], indent=1))
+        names.append(f"confusion_{kind}.json")
+        png = out_dir / f"confusion_{kind}.png"
+        acc = res["mean_accuracy"]
+        if plot_confusion(np.array(res["confusion"]["row_normalised"]), labels, f"{title}: {kind}, mean fold accuracy {acc:.3f}", png):
+            names.append(png.name)
+    return names
+
+
+def fit_and_export(x: np.ndarray, y: np.ndarray, labels: Sequence[str], kinds: Sequence[str], out_dir: Path,
+                   seed: int, metadata: dict) -> dict[str, int]:
+    """Fit each kind on all of x and export it as <kind>.onnx; returns the file sizes in bytes."""
+    sizes = {}
+    for kind in kinds:
+        est = make_estimator(kind, seed, n_samples=len(y))
+        est.fit(x, y)
+        sizes[kind] = export_onnx(est, list(labels), out_dir / f"{kind}.onnx", {**metadata, "kind": kind})
+    return sizes
+
+
+def train(dataset_dir: Path, out_dir: Path, layout: str = "urbansound8k", *, kinds: Sequence[str] = MODEL_KINDS,
+          seed: int = 0, jobs: int = 1, progress: Progress = _noop) -> dict:
+    """Cross-validate both models on a dataset's official folds, write the reports and the ONNX models.
+
+    dataset_dir: an UrbanSound8K (``metadata/UrbanSound8K.csv`` + ``audio/foldN/``) or ESC-50
+    (``meta/esc50.csv`` + ``audio/``) folder. Clips listed but absent, or unreadable, are skipped and
+    counted in the report. Returns the report (also written to out_dir/report.json).
+    """
+    listing = read_layout(Path(dataset_dir), layout)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    x, keep, errors = extract_clips(listing.clips, jobs=jobs, progress=progress)
+    clips = [listing.clips[i] for i in keep]
+    if len(clips) < 2:
+        raise InputError("fewer than two readable clips: nothing to train on.", code="dataset_empty",
+                         details={"errors": dict(list(errors.items())[:5])})
+    labels = sorted({c.label for c in clips})
+    index = {lab: i for i, lab in enumerate(labels)}
+    y = np.array([index[c.label] for c in clips])
+    folds = np.array([c.fold for c in clips])
+    cv = cross_validate(x, y, folds, labels, kinds, seed, progress)
+    files = write_outputs(out_dir, cv, labels, f"{layout} leave-one-fold-out")
+    meta = {"trained_on": f"{layout}: {Path(dataset_dir).name}", "seed": seed}
+    sizes = fit_and_export(x, y, labels, kinds, out_dir, seed, meta)
+    report = {
+        "layout": layout, "dataset": str(dataset_dir), "labels": labels, "n_clips": len(clips),
+        "n_missing": len(listing.missing), "n_unreadable": len(errors), "folds": sorted(set(folds.tolist())),
+        "feature_version": FEATURE_VERSION, "seed": seed, "models": cv,
+        "files": files + [f"{k}.onnx" for k in kinds], "onnx_bytes": sizes,
+    }
+    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _manifest(shared_audio_dir: Path) -> list[dict[str, str]]:
+    path = Path(shared_audio_dir) / "manifest.csv"
+    if not path.is_file():
+        raise InputError(f"{path} is missing; point shared_audio_dir at ../shared/data/audio.", code="dataset_not_found")
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def redistributable_sources(shared_audio_dir: Path) -> list[tuple[Path, str, str]]:
+    """(path, class, licence) of the manifest's clips whose licence allows redistribution, checked by sha256."""
+    out = []
+    for row in _manifest(shared_audio_dir):
+        lab = REDISTRIBUTABLE_LABELS.get(row["label"])
+        if lab is None or not row["license"].startswith(OPEN_LICENCES) or "NC" in row["license"]:
+            continue
+        path = Path(shared_audio_dir) / row["path"]
+        if _sha256(path) != row["sha256"]:
+            raise InputError(f"{path} does not match the manifest's sha256.", code="dataset_corrupt")
+        out.append((path, lab, row["license"]))
+    return out
+
+
+def evaluation_sources(shared_audio_dir: Path) -> list[tuple[Path, str]]:
+    """(path, class) of the manifest's clips used only to evaluate the default model."""
+    out = []
+    for row in _manifest(shared_audio_dir):
+        lab = EVALUATION_LABELS.get(row["label"])
+        path = Path(shared_audio_dir) / row["path"]
+        if lab is not None and path.suffix in (".wav", ".ogg", ".flac") and path.is_file():
+            out.append((path, lab))
+    return out
+
+
+def _default_item(args: tuple) -> np.ndarray:
+    kind, payload, backgrounds, seed_seq = args
+    rng = np.random.default_rng(seed_seq)
+    if kind == "synth":
+        label = payload
+        lo, hi = DURATIONS[label]
+        clip = GENERATORS[label](rng, FEATURE_SR, float(rng.uniform(lo, hi)))
+        if rng.uniform() < 0.7:
+            clip = distance_and_reverb(clip, FEATURE_SR, rng)
+    else:
+        region = payload
+        length = int(min(len(region), rng.uniform(1.0, 4.0) * FEATURE_SR))
+        s = int(rng.integers(0, max(1, len(region) - length + 1)))
+        clip = region[s:s + length]
+    return extract_features(random_augment(clip, FEATURE_SR, rng, backgrounds), FEATURE_SR)
+
+
+def default_dataset(shared_audio_dir: Path, seed: int = 0, per_fold: int = 24, folds: int = 5,
+                    jobs: int = 1) -> tuple[np.ndarray, list[str], np.ndarray, dict]:
+    """The default model's training set: (X (n, N_FEATURES), class per row, fold per row, sources).
+
+    Recorded classes: each recording is cut into ``folds`` contiguous regions and fold f draws its
+    augmented 1–4 s crops from region f only, so no stretch of audio is in two folds. Synthesized
+    classes: every example has its own random parameters, and 70 % of them are placed at a
+    distance in a reverberant street (:func:`distance_and_reverb`). A class with both (engine_idling)
+    alternates recorded and synthesized examples. Every example is then augmented by
+    :func:`random_augment`, half the time over a fold-f excerpt of another class's recording
+    (:data:`BACKGROUND_CLASSES`). Every class has per_fold examples per fold.
+    """
+    root = np.random.SeedSequence(seed)
+    recorded: dict[str, list[np.ndarray]] = {}
+    licences = {}
+    for path, lab, lic in redistributable_sources(shared_audio_dir):
+        y, sr = load_audio(path)
+        y = resample(y, sr, FEATURE_SR)
+        a, b = active_span(y, FEATURE_SR, top_db=40.0)
+        recorded.setdefault(lab, []).append(y[a:b])
+        licences[str(Path(path).relative_to(shared_audio_dir))] = {"class": lab, "licence": lic}
+    jobs_list, labels, fold_of = [], [], []
+    classes = sorted(set(recorded) | set(GENERATORS))
+    seeds = iter(root.spawn(len(classes) * folds * per_fold))
+
+    def region(src: np.ndarray, f: int) -> np.ndarray:
+        step = len(src) // folds
+        return src[f * step:(f + 1) * step]
+
+    for lab in classes:
+        for f in range(folds):
+            # backgrounds: the same fold's region of the other classes' recordings
+            bgs = [region(src, f) for other in BACKGROUND_CLASSES if other != lab for src in recorded.get(other, [])]
+            for i in range(per_fold):
+                # a class both recorded and synthesized (engine_idling) alternates the two
+                if lab in GENERATORS and (lab not in recorded or i % 2 == 1):
+                    jobs_list.append(("synth", lab, bgs, next(seeds)))
+                else:
+                    src = recorded[lab][(i // 2 if lab in GENERATORS else i) % len(recorded[lab])]
+                    jobs_list.append(("real", region(src, f), bgs, next(seeds)))
+                labels.append(lab)
+                fold_of.append(f + 1)
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            feats = list(pool.map(_default_item, jobs_list, chunksize=8))
+    else:
+        feats = [_default_item(j) for j in jobs_list]
+    sources = {"recorded": licences, "synthesized": sorted(GENERATORS)}
+    return np.stack(feats), labels, np.array(fold_of), sources
+
+
+def evaluate_external(classifier_path: Path, sources: Sequence[tuple[Path, str]]) -> dict:
+    """Accuracy of an exported model on clips it never saw, restricted to the classes it knows."""
+    from workers.acoustic.models import Classifier
+
+    clf = Classifier.load(classifier_path)
+    rows = []
+    for path, lab in sources:
+        if lab not in clf.labels:
+            continue
+        y, sr = load_audio(path)
+        a, b = active_span(y, sr)
+        pred, conf = clf.predict(extract_features(y[a:b], sr))
+        rows.append({"clip": path.name, "true": lab, "predicted": pred, "confidence": round(conf, 4)})
+    acc = float(np.mean([r["true"] == r["predicted"] for r in rows])) if rows else float("nan")
+    return {"n": len(rows), "accuracy": round(acc, 4), "clips": rows}
+
+
+def build_default_model(shared_audio_dir: Path, out_dir: Path, seed: int = 0, *, per_fold: int = 24,
+                        folds: int = 5, jobs: int | None = None, progress: Progress = _noop) -> dict:
+    """Rebuild the default model from redistributable clips (augmented) and synthesized events.
+
+    Cross-validates both kinds on the same folds, exports both (mlp.onnx, gbt.onnx) and copies the
+    better one by mean fold accuracy to default.onnx; then scores the exported models on the
+    evaluation-only clips of the manifest (non-commercial / unstated licences). Returns the report
+    (also out_dir/report.json).
+    """
+    shared_audio_dir = Path(shared_audio_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jobs = jobs or min(2, os.cpu_count() or 1)
+    progress("synthesize and extract", 0.0)
+    x, names, fold_of, sources = default_dataset(shared_audio_dir, seed, per_fold, folds, jobs)
+    progress("synthesize and extract", 1.0)
+    labels = sorted(set(names))
+    index = {lab: i for i, lab in enumerate(labels)}
+    y = np.array([index[n] for n in names])
+    cv = cross_validate(x, y, fold_of, labels, MODEL_KINDS, seed, progress)
+    files = write_outputs(out_dir, cv, labels, "default model, 5-fold CV")
+    meta = {"trained_on": "redistributable clips (CC BY / CC0 / public domain) augmented + synthesized events",
+            "seed": seed}
+    sizes = fit_and_export(x, y, labels, MODEL_KINDS, out_dir, seed, meta)
+    best = max(MODEL_KINDS, key=lambda k: cv[k]["mean_accuracy"])
+    (out_dir / "default.onnx").write_bytes((out_dir / f"{best}.onnx").read_bytes())
+    (out_dir / f"{best}.onnx").unlink()
+    exported = {k: out_dir / ("default.onnx" if k == best else f"{k}.onnx") for k in MODEL_KINDS}
+    external = {k: evaluate_external(p, evaluation_sources(shared_audio_dir)) for k, p in exported.items()}
+    report = {
+        "labels": labels, "n_examples": len(y), "per_fold": per_fold, "folds": folds, "seed": seed,
+        "feature_version": FEATURE_VERSION, "default_kind": best, "sources": sources, "models": cv,
+        "evaluation_only_clips": external, "onnx_bytes": sizes,
+        "files": files + [p.name for p in exported.values()],
+    }
+    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    return report
