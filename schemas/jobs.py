@@ -8,12 +8,13 @@ from schemas.common import WireModel
 from schemas.errors import ErrorInfo
 
 JobState = Literal["queued", "running", "succeeded", "failed"]
-JobKind = Literal["build_map"]
+JobKind = Literal["build_map", "analyze_audio"]
 
 
 class JobPublic(WireModel):
     id: str
     map_id: str | None
+    clip_id: str | None = Field(None, description="the audio clip an analyze_audio job reads")
     kind: JobKind
     state: JobState
     stage: str = Field(description="the pipeline stage running or last run, e.g. 'tiles'")

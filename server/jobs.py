@@ -48,6 +48,7 @@ class Claimed:
     kind: str
     map_id: str | None
     attempts: int
+    clip_id: str | None = None
 
 
 class JobQueue:
@@ -62,7 +63,7 @@ class JobQueue:
         with self.db.transaction() as conn:
             while True:
                 row = conn.execute(
-                    "SELECT id, kind, map_id, attempts FROM jobs WHERE state = 'queued' "
+                    "SELECT id, kind, map_id, clip_id, attempts FROM jobs WHERE state = 'queued' "
                     "OR (state = 'running' AND lease_expires < ?) ORDER BY created_at, id LIMIT 1",
                     (now,),
                 ).fetchone()
@@ -78,7 +79,7 @@ class JobQueue:
                 "started_at = COALESCE(started_at, ?) WHERE id = ?",
                 (owner, now + self.lease_s, utcnow(), row["id"]),
             )
-            return Claimed(row["id"], row["kind"], row["map_id"], row["attempts"] + 1)
+            return Claimed(row["id"], row["kind"], row["map_id"], row["attempts"] + 1, row["clip_id"])
 
     def heartbeat(self, job_id: str, owner: str, stage: str, progress: float) -> bool:
         """Record progress and renew the lease; False when the job is gone or another worker owns it."""
@@ -130,6 +131,8 @@ class Runner:
         try:
             if job.kind == "build_map":
                 self._build_map(job)
+            elif job.kind == "analyze_audio":
+                self._analyze_audio(job)
             else:
                 self.queue.fail(job.id, job.map_id, ErrorInfo(code="unknown_job_kind", message=f"no handler for {job.kind!r}"))
         except Cancelled:
@@ -168,6 +171,45 @@ class Runner:
                 "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ?, planes = ?, report = ? WHERE id = ?",
                 (result.tiles, result.tileset_bytes, result.planes, json.dumps(report), job.map_id),
             )
+
+    def _analyze_audio(self, job: Claimed) -> None:
+        """Detect and classify the clip's events and store them (ids derived from the clip: a rerun adds none)."""
+        import hashlib
+        from datetime import datetime, timedelta
+        from pathlib import Path
+
+        from server.events import NewEvent, store_events
+        from workers.acoustic.analyze import analyze_clip
+        from workers.acoustic.audio import load_audio
+        from workers.acoustic.models import default_classifier
+
+        with self.db.connect() as conn:
+            clip = conn.execute("SELECT * FROM clips WHERE id = ?", (job.clip_id,)).fetchone()
+            if clip is None:
+                raise Cancelled(job.id)
+            done = {r[0] for r in conn.execute("SELECT id FROM events WHERE clip_id = ?", (clip["id"],))}
+        if not self.queue.heartbeat(job.id, self.owner, "detect", 0.1):
+            raise Cancelled(job.id)
+        path = self.settings.data_dir / "clips" / f"{clip['id']}{Path(clip['filename']).suffix.lower()}"
+        samples, sr = load_audio(path, name=clip["filename"])
+        found = analyze_clip(samples, sr, default_classifier())
+        if not self.queue.heartbeat(job.id, self.owner, "classify", 0.9):
+            raise Cancelled(job.id)
+        start = datetime.fromisoformat(clip["start_time"].replace("Z", "+00:00"))
+        events = []
+        for i, e in enumerate(found):
+            event_id = "ev_" + hashlib.blake2b(f"{clip['id']}:{i}".encode(), digest_size=10).hexdigest()
+            if event_id in done:
+                continue
+            events.append(NewEvent(
+                id=event_id, sensor_id=clip["sensor_id"], time=start + timedelta(seconds=float(e["onset_s"])),
+                type="acoustic_event", source="audio", label=e["label"], confidence=float(e["confidence"]),
+                onset_s=float(e["onset_s"]), offset_s=float(e["offset_s"]), clip_id=clip["id"],
+            ))
+        store_events(self.db, events)
+        with self.db.transaction() as conn:
+            if not self.queue.succeed(conn, job.id, self.owner):
+                raise Cancelled(job.id)
 
     def _cleanup_if_deleted(self, job: Claimed) -> None:
         if job.map_id is None:

@@ -12,7 +12,7 @@ from schemas.maps import FaceCounts, MapPublic, MapReport
 
 def job_public(row: sqlite3.Row) -> JobPublic:
     return JobPublic(
-        id=row["id"], map_id=row["map_id"], kind=row["kind"], state=row["state"], stage=row["stage"],
+        id=row["id"], map_id=row["map_id"], clip_id=row["clip_id"], kind=row["kind"], state=row["state"], stage=row["stage"],
         progress=row["progress"], error=ErrorInfo.model_validate_json(row["error"]) if row["error"] else None,
         attempts=row["attempts"], created_at=row["created_at"], started_at=row["started_at"],
         finished_at=row["finished_at"],

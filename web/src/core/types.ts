@@ -7,7 +7,7 @@ export type Vec3 = [number, number, number];
 
 export type EventOrder = "asc" | "desc";
 export type EventSource = "report" | "audio";
-export type JobKind = "build_map";
+export type JobKind = "build_map" | "analyze_audio";
 export type JobState = "queued" | "running" | "succeeded" | "failed";
 export type MapState = "processing" | "ready" | "failed";
 export type PositionFrame = "map_local" | "wgs84";
@@ -16,11 +16,34 @@ export type Role = "admin" | "operator" | "ingest";
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
 export type Units = "m" | "ft" | "us-ft";
 
+/** Answer of ``POST /api/sensors/{sensor_id}/audio``: the clip is stored and queued for analysis. */
+export interface AudioAccepted {
+  job_id: string;
+  clip_id: string;
+}
+
 export interface Bounds {
   /** [x, y, z] in metres */
   min: Vec3;
   /** [x, y, z] in metres */
   max: Vec3;
+}
+
+export interface ClipPublic {
+  id: string;
+  sensor_id: string;
+  filename: string;
+  media_type: string;
+  bytes: number;
+  duration_s: number;
+  sample_rate: number;
+  /** RFC 3339 time of the clip's first sample; events get start_time + onset_s */
+  start_time: string;
+  created_at: string;
+  /** where the clip itself is served */
+  audio_url: string;
+  /** id of the analysis job */
+  job: string | null;
 }
 
 export interface ErrorBody {
@@ -138,6 +161,8 @@ export interface Identity {
 export interface JobPublic {
   id: string;
   map_id: string | null;
+  /** the audio clip an analyze_audio job reads */
+  clip_id: string | null;
   kind: JobKind;
   state: JobState;
   /** the pipeline stage running or last run, e.g. 'tiles' */
