@@ -18,11 +18,50 @@ class FaceCounts(WireModel):
     coarse: int | None = None
 
 
+class CloudStorage(WireModel):
+    points: int
+    bytes: int = Field(description="the prepared cloud: float32 positions (+ RGB bytes)")
+
+
+class LodStorage(WireModel):
+    features: int = Field(description="planar features with a mesh at this LOD")
+    vertices: int
+    faces: int
+    residual_faces: int = Field(description="faces of the non-planar (residual) pieces, included in faces")
+    bytes: int = Field(description="one GLB holding every mesh of this LOD")
+    gzip_bytes: int = Field(description="that GLB as served with Content-Encoding: gzip")
+    planar_bytes: int = Field(description="the GLB of the planar features alone")
+    reduction: float | None = Field(description="cloud bytes / GLB bytes")
+    max_hausdorff_m: float = Field(description="largest Hausdorff distance of a feature to its fine surface")
+
+
+class LodsStorage(WireModel):
+    fine: LodStorage
+    medium: LodStorage
+    coarse: LodStorage
+
+
+class ResidualStorage(WireModel):
+    points: int = Field(description="points on no plane")
+    meshed_points: int = Field(description="of those, inside a residual piece")
+    dropped_points: int = Field(description="isolated points and clusters too small to mesh")
+    pieces: int
+
+
+class StorageReport(WireModel):
+    """The cloud against the planar meshes of each LOD (the dissertation's Table 5.1)."""
+
+    cloud: CloudStorage
+    lods: LodsStorage
+    residual: ResidualStorage | None = None
+
+
 class MapReport(WireModel):
     """What the map's build measured."""
 
     timings_s: dict[str, float] = Field(description="wall seconds per pipeline stage")
     points_on_planes: int = Field(description="points assigned to a planar feature")
+    storage: StorageReport | None = None
 
 
 class MapCreated(WireModel):

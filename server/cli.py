@@ -154,17 +154,33 @@ def cmd_build(args: argparse.Namespace) -> int:
         "input": str(args.input), "out": str(out), "points": result.points, "dropped_points": local.dropped,
         "units": local.units, "origin": list(local.origin), "planes": result.planes,
         "points_on_planes": result.points_on_planes, "tiles": result.tiles,
-        "tileset_bytes": result.tileset_bytes, "timings_s": result.timings,
+        "tileset_bytes": result.tileset_bytes, "timings_s": result.timings, "faces": result.faces,
+        "storage": result.storage,
         "read_s": round(t_read, 3), "total_s": round(elapsed, 3),
         "points_per_s": round(result.points / elapsed),
         "tileset": str(out / "tiles" / "tileset.json"),
     }
     if args.json:
         print(json.dumps(report))
-    else:
-        for k, v in report.items():
-            print(f"{k:>16}: {v}")
+        return 0
+    storage = report.pop("storage")
+    for k, v in report.items():
+        print(f"{k:>16}: {v}")
+    if args.report:
+        print(storage_table(storage))
     return 0
+
+
+def storage_table(storage: dict) -> str:
+    """The storage report as a table: the cloud against each LOD's meshes (the dissertation's Table 5.1)."""
+    rows = [("", "points/vertices", "faces", "bytes", "gzip bytes", "reduction", "max Hausdorff m"),
+            ("cloud", storage["cloud"]["points"], "", storage["cloud"]["bytes"], "", "", "")]
+    for lod in ("fine", "medium", "coarse"):
+        x = storage["lods"][lod]
+        rows.append((lod, x["vertices"], x["faces"], x["bytes"], x["gzip_bytes"], f"{x['reduction']}x",
+                     x["max_hausdorff_m"]))
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(str(v).rjust(w) for v, w in zip(r, widths, strict=True)) for r in rows)
 
 
 def cmd_demo_city(args: argparse.Namespace) -> int:

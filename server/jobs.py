@@ -163,13 +163,15 @@ class Runner:
         if row is None:
             raise Cancelled(job.id)
         result = build_map(map_dir, progress, BuildParams(**json.loads(row["params"])))
-        report = {"timings_s": result.timings, "points_on_planes": result.points_on_planes}
+        report = {"timings_s": result.timings, "points_on_planes": result.points_on_planes, "storage": result.storage}
         with self.db.transaction() as conn:
             if not self.queue.succeed(conn, job.id, self.owner):
                 raise Cancelled(job.id)
             conn.execute(
-                "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ?, planes = ?, report = ? WHERE id = ?",
-                (result.tiles, result.tileset_bytes, result.planes, json.dumps(report), job.map_id),
+                "UPDATE maps SET state = 'ready', tiles = ?, tileset_bytes = ?, planes = ?, faces = ?, report = ? "
+                "WHERE id = ?",
+                (result.tiles, result.tileset_bytes, result.planes, json.dumps(result.faces), json.dumps(report),
+                 job.map_id),
             )
 
     def _analyze_audio(self, job: Claimed) -> None:

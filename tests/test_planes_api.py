@@ -6,13 +6,14 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from tests.conftest import wait_job
+from tests.conftest import shared_path, wait_job
+from tiles.validate import validate_glb, validate_tileset
 from workers.democity import CityParams, generate_city
 from workers.evaluate import match_planes
 from workers.io.writers import write_point_cloud
 
 
-def test_demo_city_planes_match_ground_truth(client, admin, tmp_path):
+def test_demo_city_planes_match_ground_truth(client, admin, settings, tmp_path):
     city = generate_city(CityParams(seed=11, points=300_000))
     path = tmp_path / "city.laz"
     write_point_cloud(path, city.xyz, city.rgb)
@@ -27,7 +28,23 @@ def test_demo_city_planes_match_ground_truth(client, admin, tmp_path):
     planes = client.get(f"/api/maps/{ids['map_id']}/planes", headers=admin).json()["planes"]
     assert m["planes"] == len(planes) >= 40
     assert m["report"]["points_on_planes"] == sum(p["inliers"] for p in planes)
-    assert set(m["report"]["timings_s"]) == {"planes", "tiles"}
+    assert set(m["report"]["timings_s"]) == {"planes", "meshes", "tiles"}
+    storage = m["report"]["storage"]
+    lods = storage["lods"]
+    assert m["faces"] == {lod: lods[lod]["faces"] for lod in ("fine", "medium", "coarse")}
+    assert lods["fine"]["faces"] >= lods["medium"]["faces"] >= lods["coarse"]["faces"] > 0
+    assert lods["fine"]["features"] == m["planes"]
+    assert storage["cloud"]["points"] == 300_000 and lods["coarse"]["bytes"] < lods["fine"]["bytes"] < storage["cloud"]["bytes"]
+    # the whole map tileset (meshes + the point tileset beside them) is valid 3D Tiles 1.1 and glTF
+    tiles_dir = settings.maps_dir / ids["map_id"] / "tiles"
+    schema_dir = shared_path("spec/3d-tiles-1.1-schema")
+    assert validate_tileset(tiles_dir / "tileset.json", schema_dir) == []
+    assert validate_tileset(tiles_dir / "points" / "tileset.json", schema_dir) == []
+    glbs = sorted(tiles_dir.rglob("*.glb"))
+    report = validate_glb(glbs)
+    assert len(report) == len(glbs) > 3 and all(v["errors"] == 0 and v["warnings"] == 0 for v in report.values())
+    tileset = client.get(m["tileset_url"], headers=admin).json()
+    assert tileset["asset"]["version"] == "1.1" and tileset["root"]["refine"] == "ADD"
     for p in planes:
         n = np.array(p["normal"])
         assert abs(np.linalg.norm(n) - 1) < 1e-9 and p["inliers"] > 0 and p["area"] > 0

@@ -1,6 +1,8 @@
 """The map pipeline: a prepared cloud on disk becomes the map's artefacts.
 
-Stages: ``planes`` (planar features) → ``tiles`` (the OGC 3D Tiles 1.1 tileset).
+Stages: ``planes`` (planar features) → ``meshes`` (three LODs per feature, and the residual
+non-planar points as convex pieces) → ``tiles`` (the OGC 3D Tiles 1.1 tileset: planar meshes
+refining coarse → medium → fine, and the point cloud as an external tileset beside them).
 Layout of a map directory::
 
     cloud/xyz.npy         (N, 3) float32 map-local metres
@@ -8,7 +10,7 @@ Layout of a map directory::
     cloud/meta.json       origin, unit scale, units, bounds, counts
     planes/planes.json    {"planes": [PlanePublic...]} (schemas/planes.py)
     planes/labels.npy     (N,) int32 plane id of each point, -1 on no plane
-    tiles/                the tileset (tileset.json + content/)
+    tiles/                the tileset (tileset.json, mesh content, points/tileset.json + content)
 
 Every stage writes into a ``*.partial`` directory and renames it when complete, so a crash or a
 cancellation never leaves a half-written artefact under its final name.
@@ -25,14 +27,16 @@ from pathlib import Path
 import numpy as np
 
 from schemas.planes import PlanePublic, PlanesPublic
+from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress, scaled
 from workers.ingest import LocalCloud
+from workers.meshes import plane_meshes, residual_meshes, storage_report
 from workers.planes import PlaneParams, PlaneSet, extract_planes
 
-STAGES = ("planes", "tiles")
+STAGES = ("planes", "meshes", "tiles")
 #: share of a build's time each stage takes (measured on the demo city), for overall progress
-STAGE_WEIGHTS = {"planes": 0.6, "tiles": 0.4}
+STAGE_WEIGHTS = {"planes": 0.5, "meshes": 0.25, "tiles": 0.25}
 
 
 def overall_progress(stage: str, fraction: float) -> float:
@@ -72,6 +76,8 @@ class BuildResult:
     points: int
     planes: int
     points_on_planes: int
+    faces: dict[str, int]
+    storage: dict
     timings: dict[str, float]
 
 
@@ -149,15 +155,25 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
     timings["planes"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    progress("meshes", 0.0)
+    meshes = plane_meshes(planes.planes)
+    progress("meshes", 0.7)
+    residual = residual_meshes(np.asarray(xyz)[planes.labels < 0])
+    progress("meshes", 1.0)
+    timings["meshes"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     progress("tiles", 0.0)
     final = map_dir / "tiles"
     partial = map_dir / "tiles.partial"
     shutil.rmtree(partial, ignore_errors=True)
     try:
-        info = write_point_tileset(
-            np.asarray(xyz), None if rgb is None else np.asarray(rgb), partial,
-            progress=scaled(progress, "tiles", 0.0, 0.99),
+        points_info = write_point_tileset(
+            np.asarray(xyz), None if rgb is None else np.asarray(rgb), partial / "points",
+            progress=scaled(progress, "tiles", 0.0, 0.7),
         )
+        map_info = write_map_tileset(partial, meshes, point_tileset_dir=partial / "points", residual=residual.pieces,
+                                     progress=scaled(progress, "tiles", 0.7, 0.99))
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -165,7 +181,12 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
     partial.rename(final)
     progress("tiles", 1.0)
     timings["tiles"] = time.perf_counter() - t0
+    cloud_bytes = int(np.asarray(xyz).nbytes + (0 if rgb is None else np.asarray(rgb).nbytes))
+    storage = storage_report(meta.points, cloud_bytes, meshes, residual)
     return BuildResult(
-        tiles=info.tiles, tileset_bytes=info.bytes, points=info.points, planes=len(planes.planes),
-        points_on_planes=int((planes.labels >= 0).sum()), timings={k: round(v, 3) for k, v in timings.items()},
+        tiles=points_info.tiles + map_info.tiles, tileset_bytes=points_info.bytes + map_info.bytes,
+        points=points_info.points, planes=len(planes.planes),
+        points_on_planes=int((planes.labels >= 0).sum()),
+        faces={lod: storage["lods"][lod]["faces"] for lod in ("fine", "medium", "coarse")},
+        storage=storage, timings={k: round(v, 3) for k, v in timings.items()},
     )

@@ -46,6 +46,12 @@ export interface ClipPublic {
   job: string | null;
 }
 
+export interface CloudStorage {
+  points: number;
+  /** the prepared cloud: float32 positions (+ RGB bytes) */
+  bytes: number;
+}
+
 export interface ErrorBody {
   error: ErrorInfo;
 }
@@ -183,6 +189,31 @@ export interface LocalPosition {
   z: number;
 }
 
+export interface LodStorage {
+  /** planar features with a mesh at this LOD */
+  features: number;
+  vertices: number;
+  faces: number;
+  /** faces of the non-planar (residual) pieces, included in faces */
+  residual_faces: number;
+  /** one GLB holding every mesh of this LOD */
+  bytes: number;
+  /** that GLB as served with Content-Encoding: gzip */
+  gzip_bytes: number;
+  /** the GLB of the planar features alone */
+  planar_bytes: number;
+  /** cloud bytes / GLB bytes */
+  reduction: number | null;
+  /** largest Hausdorff distance of a feature to its fine surface */
+  max_hausdorff_m: number;
+}
+
+export interface LodsStorage {
+  fine: LodStorage;
+  medium: LodStorage;
+  coarse: LodStorage;
+}
+
 export interface MapCreated {
   map_id: string;
   job_id: string;
@@ -228,6 +259,7 @@ export interface MapReport {
   timings_s: Record<string, number>;
   /** points assigned to a planar feature */
   points_on_planes: number;
+  storage: StorageReport | null;
 }
 
 export interface MapsPublic {
@@ -294,6 +326,16 @@ export interface ReportsAccepted {
   duplicates: number;
 }
 
+export interface ResidualStorage {
+  /** points on no plane */
+  points: number;
+  /** of those, inside a residual piece */
+  meshed_points: number;
+  /** isolated points and clusters too small to mesh */
+  dropped_points: number;
+  pieces: number;
+}
+
 /** ``POST /api/sensors``: register a sensor once; reports and audio name it by ``id``. */
 export interface SensorCreate {
   /** stable id chosen by the deployment, e.g. 'aaus-07' */
@@ -339,4 +381,11 @@ export interface SensorStatus {
 
 export interface SensorsPublic {
   sensors: SensorPublic[];
+}
+
+/** The cloud against the planar meshes of each LOD (the dissertation's Table 5.1). */
+export interface StorageReport {
+  cloud: CloudStorage;
+  lods: LodsStorage;
+  residual: ResidualStorage | null;
 }

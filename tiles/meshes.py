@@ -1,0 +1,209 @@
+"""GLB files of triangle meshes, one glTF node and mesh per feature.
+
+Each mesh node carries ``extras: {"feature": <plane id, -1 for non-planar>, "lod": "fine|medium|coarse"}``
+(as CONTRACT.md requires of cell and delta GLBs). The mesh nodes are the children of one root node
+whose ``translation`` is the centre the positions are stored relative to (float32 keeps
+sub-millimetre precision whatever the distance to the map origin). Positions are glTF y-up
+(:func:`tiles.glb.local_to_gltf`).
+
+Per primitive (``mode`` 4, triangles):
+- POSITION: float32 VEC3 with ``min``/``max``, in bufferView 0 (all positions and normals, stride 12);
+- NORMAL: float32 VEC3, the plane's unit normal at every vertex, when the mesh is planar (all face
+  normals agree). Non-planar meshes (residual convex pieces) have no NORMAL, so clients compute flat
+  normals, as glTF requires;
+- indices (bufferView 1, each array 4-byte aligned): unsigned short when every index fits below the primitive-restart value 65535, else
+  unsigned int;
+- material 0 (planes) or 1 (non-planar): metallic-roughness PBR, a neutral base colour,
+  ``doubleSided`` false unless asked otherwise: triangles are counter-clockwise seen from the
+  normal's side, so back faces are culled.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from schemas.errors import InputError
+from tiles.glb import (
+    ARRAY_BUFFER,
+    FLOAT,
+    UNSIGNED_SHORT,
+    _accessor_array,
+    _f32_list,
+    assemble_glb,
+    column_bounds,
+    generator_name,
+    gltf_to_local,
+    local_to_gltf,
+    node_matrix,
+    read_glb,
+)
+
+ELEMENT_ARRAY_BUFFER = 34963
+UNSIGNED_INT = 5125
+MODE_TRIANGLES = 4
+PLANAR_COS = 1.0 - 1e-9  # face normals at least this aligned with the mean normal: a planar mesh
+
+PLANE_COLOUR = [0.72, 0.72, 0.70, 1.0]
+RESIDUAL_COLOUR = [0.42, 0.50, 0.38, 1.0]
+
+
+class MeshLike(Protocol):
+    """What :func:`mesh_glb` reads (e.g. ``workers.meshes.FeatureMesh``)."""
+
+    feature: int
+    lod: str
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+def planar_normal(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """The unit normal (3,) shared by every face of a mesh ((V,3), (F,3)), or None when not planar."""
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    cross = np.cross(b - a, c - a)
+    lengths = np.linalg.norm(cross, axis=1)
+    total = cross.sum(axis=0)
+    norm = float(np.linalg.norm(total))
+    if norm == 0.0 or np.any(lengths == 0.0):
+        return None
+    n = total / norm
+    if np.all(cross @ n >= PLANAR_COS * lengths):
+        return n
+    return None
+
+
+def _check(meshes: Sequence[MeshLike]) -> None:
+    if not meshes:
+        raise InputError("mesh_glb needs at least one mesh", code="empty_meshes")
+    for m in meshes:
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3 or not np.isfinite(v).all():
+            raise InputError(f"feature {m.feature} ({m.lod}): vertices must be a finite (V,3) array with V ≥ 3",
+                             code="invalid_mesh", details={"shape": list(v.shape)})
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or f.min() < 0 or f.max() >= len(v):
+            raise InputError(f"feature {m.feature} ({m.lod}): faces must be a non-empty (F,3) array of "
+                             f"vertex indices below {len(v)}", code="invalid_mesh", details={"shape": list(f.shape)})
+
+
+def mesh_glb(meshes: Sequence[MeshLike], *, center: np.ndarray | None = None, double_sided: bool = False) -> bytes:
+    """A GLB with one node and mesh per feature mesh (see the module doc).
+
+    meshes: objects with ``feature``, ``lod``, ``vertices`` (V,3) map-local metres and ``faces`` (F,3).
+    center: (3,) map-local point the positions are stored relative to (default: the centre of the
+        bounding box of all vertices).
+    """
+    _check(meshes)
+    if center is None:
+        lo = np.min([np.asarray(m.vertices).min(axis=0) for m in meshes], axis=0)
+        hi = np.max([np.asarray(m.vertices).max(axis=0) for m in meshes], axis=0)
+        c_local = (lo + hi) * 0.5
+    else:
+        c_local = np.asarray(center, dtype=np.float64).reshape(3)
+    c_gltf = local_to_gltf(c_local[None, :])[0]
+    vertex_blobs: list[bytes] = []  # bufferView 0: every POSITION and NORMAL (float32 VEC3, stride 12)
+    index_blobs: list[bytes] = []  # bufferView 1: every index array, each 4-byte aligned
+    vertex_len = index_len = 0
+    accessors: list[dict[str, Any]] = []
+    gl_meshes: list[dict[str, Any]] = []
+    nodes: list[dict[str, Any]] = []
+    used_materials: set[int] = set()
+
+    def add_vertex_data(a: np.ndarray, **extra: Any) -> int:
+        nonlocal vertex_len
+        accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
+                          "count": len(a), "type": "VEC3", **extra})
+        vertex_blobs.append(a.tobytes())
+        vertex_len += a.nbytes
+        return len(accessors) - 1
+
+    for m in meshes:
+        verts = np.asarray(m.vertices, dtype=np.float64)
+        faces = np.asarray(m.faces, dtype=np.int64)
+        rel = np.ascontiguousarray(local_to_gltf(verts) - c_gltf, dtype="<f4")
+        lo32, hi32 = column_bounds(rel)
+        attributes = {"POSITION": add_vertex_data(rel, min=_f32_list(lo32), max=_f32_list(hi32))}
+        normal = planar_normal(verts, faces)
+        if normal is not None:
+            n64 = local_to_gltf(normal[None, :])[0]
+            n32 = (n64 / np.linalg.norm(n64)).astype("<f4")
+            attributes["NORMAL"] = add_vertex_data(np.ascontiguousarray(np.broadcast_to(n32, rel.shape)))
+        small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
+        idx = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4")
+        accessors.append({"bufferView": 1, "byteOffset": index_len,
+                          "componentType": UNSIGNED_SHORT if small else UNSIGNED_INT,
+                          "count": len(idx), "type": "SCALAR"})
+        data = idx.tobytes()
+        index_blobs.append(data + b"\x00" * (-len(data) % 4))
+        index_len += len(index_blobs[-1])
+        material = 0 if normal is not None and m.feature >= 0 else 1
+        used_materials.add(material)
+        gl_meshes.append({"primitives": [{"attributes": attributes, "indices": len(accessors) - 1,
+                                          "material": material, "mode": MODE_TRIANGLES}]})
+        nodes.append({"mesh": len(gl_meshes) - 1, "extras": {"feature": int(m.feature), "lod": str(m.lod)}})
+    views = [
+        {"buffer": 0, "byteOffset": 0, "byteLength": vertex_len, "byteStride": 12, "target": ARRAY_BUFFER},
+        {"buffer": 0, "byteOffset": vertex_len, "byteLength": index_len, "target": ELEMENT_ARRAY_BUFFER},
+    ]
+    blobs = vertex_blobs + index_blobs
+
+    materials = []
+    for name, colour in (("plane", PLANE_COLOUR), ("non-planar", RESIDUAL_COLOUR)):
+        materials.append({"name": name, "doubleSided": bool(double_sided),
+                          "pbrMetallicRoughness": {"baseColorFactor": colour, "metallicFactor": 0.0,
+                                                   "roughnessFactor": 1.0}})
+    if used_materials == {0}:
+        materials = materials[:1]
+    elif used_materials == {1}:  # only non-planar meshes: renumber their material to 0
+        materials = materials[1:]
+        for gm in gl_meshes:
+            gm["primitives"][0]["material"] = 0
+    binary = b"".join(blobs)
+    top: dict[str, Any] = {"children": list(range(1, len(nodes) + 1))}
+    if np.any(c_gltf != 0.0):
+        top["translation"] = [float(x) for x in c_gltf]
+    gltf = {
+        "asset": {"version": "2.0", "generator": generator_name()},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [top, *nodes],
+        "meshes": gl_meshes,
+        "materials": materials,
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(binary)}],
+    }
+    return assemble_glb(gltf, binary)
+
+
+def decode_meshes(data: bytes) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
+    """Every triangle primitive of a GLB's default scene as ``(extras, vertices, faces)``.
+
+    extras: the node's ``extras`` (``{}`` when absent); vertices: (V,3) float64 map-local metres with
+    the node transforms applied; faces: (F,3) int64 (``0..V-1`` in order when there are no indices).
+    """
+    gltf, binary = read_glb(data)
+    nodes = gltf.get("nodes", [])
+    scenes = gltf.get("scenes", [])
+    roots = scenes[gltf.get("scene", 0)]["nodes"] if scenes else list(range(len(nodes)))
+    out: list[tuple[dict[str, Any], np.ndarray, np.ndarray]] = []
+    stack = [(i, np.eye(4)) for i in reversed(roots)]
+    while stack:
+        index, parent = stack.pop()
+        node = nodes[index]
+        world = parent @ node_matrix(node)
+        stack.extend((child, world) for child in reversed(node.get("children", [])))
+        if "mesh" not in node:
+            continue
+        for prim in gltf["meshes"][node["mesh"]]["primitives"]:
+            if prim.get("mode", MODE_TRIANGLES) != MODE_TRIANGLES:
+                continue
+            p = _accessor_array(gltf, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+            xyz = gltf_to_local(p @ world[:3, :3].T + world[:3, 3])
+            if "indices" in prim:
+                faces = _accessor_array(gltf, binary, prim["indices"]).astype(np.int64).reshape(-1, 3)
+            else:
+                faces = np.arange(len(xyz), dtype=np.int64).reshape(-1, 3)
+            out.append((dict(node.get("extras", {})), xyz, faces))
+    return out
