@@ -51,7 +51,11 @@ run: setup ## serve http://127.0.0.1:8000 with the demo map (prints a login URL)
 test: setup ## run all tests (unit, API, tiles validation, browser)
 	$(VENV)/bin/pytest -q
 
-bench: venv ## run the benchmarks; each prints one JSON object
+$(STAMPS)/bench: $(STAMPS)/venv | system
+	$(PY) -m pip install --quiet -e '.[dev,bench]'
+	@touch $@
+
+bench: $(STAMPS)/bench ## run the benchmarks (Open3D baselines included); each prints one JSON object
 	@for b in bench/*.py; do case $$b in bench/_*) continue;; esac; echo "# $$b" >&2; $(PY) $$b --json || exit 1; done
 
 lint: venv web/node_modules/.package-lock.json ## ruff on the Python packages, tsc on the viewer

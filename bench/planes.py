@@ -6,7 +6,8 @@ ground truth; the AHN3 tiles and Autzen from ../shared (planes found, share of p
 and Open3D's ``detect_planar_patches`` (normals included) on the same city, when ``import open3d``
 works (otherwise reported as skipped).
 
-    python bench/planes.py [--sizes 300000,1000000,4400000] [--seed 7] [--no-real] [--no-open3d] [--json]
+    python bench/planes.py [--sizes 300000,1000000,4400000] [--scaling 500000,...,10000000] [--seed 7]
+                           [--no-real] [--no-open3d] [--json]
 """
 
 from __future__ import annotations
@@ -66,6 +67,35 @@ def case_city(points: int, seed: int) -> dict:
         "missed": m["missed"], "false": m["false"],
         "stages_s": {k: round(v, 3) for k, v in ps.timings.items()},
     }
+
+
+def case_scale(points: int, seed: int) -> dict:
+    """Time and memory of extraction alone; beyond the demo city's 5 M points, cities are laid side by side."""
+    import math
+
+    import numpy as np
+
+    from workers.democity import MAX_POINTS, CityParams, generate_city
+    from workers.planes import PlaneParams, extract_planes
+
+    k = math.ceil(points / MAX_POINTS)
+    parts = []
+    for i in range(k):
+        n = points // k + (1 if i < points % k else 0)
+        city = generate_city(CityParams(seed=seed + i, points=n, sigma_m=SIGMA_M, outlier_fraction=OUTLIERS))
+        xyz = city.xyz - np.asarray(city.truth["frame_origin"])
+        xyz[:, 0] += 200.0 * i
+        parts.append(xyz.astype(np.float32))
+        del city
+    xyz = np.concatenate(parts)
+    del parts
+    rss_before = _peak_rss_mb()
+    t0, c0 = time.perf_counter(), time.process_time()
+    ps = extract_planes(xyz, PlaneParams(sigma_m=SIGMA_M))
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"points": points, "cities": k, "planes_s": round(wall, 3), "cpu_s": round(cpu, 3),
+            "points_per_s": round(points / wall), "planes": len(ps.planes),
+            "peak_rss_mb": round(_peak_rss_mb(), 1), "rss_before_planes_mb": round(rss_before, 1)}
 
 
 def case_real(name: str) -> dict:
@@ -148,6 +178,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="300000,1000000,4400000")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--scaling", default="500000,1000000,2000000,4400000,10000000",
+                    help="sizes of the time/memory curve ('' to skip)")
     ap.add_argument("--no-real", action="store_true")
     ap.add_argument("--no-open3d", action="store_true")
     ap.add_argument("--json", action="store_true")
@@ -159,12 +191,15 @@ def main() -> int:
             result = case_city(int(rest[0]), int(rest[1]))
         elif kind == "real":
             result = case_real(rest[0])
+        elif kind == "scale":
+            result = case_scale(int(rest[0]), int(rest[1]))
         else:
             result = case_open3d(int(rest[0]), int(rest[1]))
         print(json.dumps(result))
         return 0
     sizes = [int(s) for s in args.sizes.split(",") if s]
     city = [_run_case(["city", str(n), str(args.seed)]) for n in sizes]
+    scaling = [_run_case(["scale", str(int(n)), str(args.seed)]) for n in args.scaling.split(",") if n]
     real = [] if args.no_real else [_run_case(["real", name]) for name in REAL]
     o3d = [] if args.no_open3d else [_run_case(["open3d", str(n), str(args.seed)]) for n in sizes]
     for ours, theirs in zip(city, o3d, strict=False):
@@ -173,7 +208,7 @@ def main() -> int:
     ok = [c for c in city if "recall" in c]
     out = {
         "bench": "planes", "cpus": os.cpu_count(), "sigma_m": SIGMA_M, "outlier_fraction": OUTLIERS,
-        "city": city, "real": real, "open3d_detect_planar_patches": o3d,
+        "city": city, "scaling": scaling, "real": real, "open3d_detect_planar_patches": o3d,
         "targets": {
             "recall_ge_0.95": all(c["recall"] >= 0.95 for c in ok) and bool(ok),
             "precision_ge_0.95": all(c["precision"] >= 0.95 for c in ok) and bool(ok),
@@ -192,6 +227,8 @@ def main() -> int:
                   f"{c['planes']} planes")
         else:
             print("city", c)
+    for c in scaling:
+        print("scaling", c)
     for r in real:
         print(f"{r.get('file')}: " + (f"{r['planes']} planes in {r['planes_s']:.2f} s, {r['on_a_plane']:.0%} of "
                                        f"{r['points']:,d} points on a plane" if "planes" in r else str(r)))
