@@ -1,19 +1,30 @@
 import { ApiClient } from './core/ApiClient.js';
 import { ApiError } from './core/ApiError.js';
 import { Poller } from './core/polling.js';
-import { chooseMap, initialState, isViewable, viewFor, type AppState, type ViewState } from './core/state.js';
+import { canUseOps, chooseMap, initialState, isViewable, tabFromHash, viewFor, type AppState, type Tab, type ViewState } from './core/state.js';
 import { Store } from './core/Store.js';
 import { takeTokenFromUrl, TokenStore } from './core/TokenStore.js';
 import type { MapPublic } from './core/types.js';
-import type { ColorMode, MapTiles, RenderInfo, Viewer } from './three/index.js';
+import { OpsDashboard, type OpsSnapshot } from './OpsDashboard.js';
+import type { ColorMode, MapTiles, OpsLayer, RenderInfo, Viewer } from './three/index.js';
 import { el } from './ui/dom.js';
 import { HeaderBar } from './ui/HeaderBar.js';
 import { LoginView } from './ui/LoginView.js';
 import { MapInfo } from './ui/MapInfo.js';
 import { MapList } from './ui/MapList.js';
+import { MapPicker } from './ui/MapPicker.js';
+import { Tabs } from './ui/Tabs.js';
 import { UploadForm } from './ui/UploadForm.js';
 
 const DEFAULT_POINT_SIZE = 2;
+/** The ops overlay is redrawn at most this often while events stream in, ms. */
+const OVERLAY_MIN_INTERVAL_MS = 200;
+/** A press on the canvas that moves less than this (px) is a click, not a drag. */
+const CLICK_SLOP_PX = 5;
+/** The size unit of the ops markers on screen (a pin head is about this tall), px. */
+const MARKER_PX = 14;
+/** The heat layer is re-draped on the terrain at most this often while tiles arrive, ms. */
+const GROUND_MIN_INTERVAL_MS = 1000;
 
 /** The read-only debug view tests and curious users read from `window.navtiles`. */
 export interface DebugView {
@@ -26,6 +37,18 @@ export interface DebugView {
   readonly loadProgress: number;
   readonly loadErrors: readonly string[];
   renderInfo(): RenderInfo | null;
+  /** The side panel's tab. */
+  readonly tab: Tab;
+  /** Ops overlay: sensor pins, event markers and heat texels drawn now (0 outside the Ops tab). */
+  readonly sensorMarkers: number;
+  readonly eventMarkers: number;
+  readonly heatTexels: number;
+  /** The ops dashboard's state: stream, rows, sensors, filters, clip player. */
+  ops(): OpsSnapshot;
+  /** The ops overlay: marker size (metres), whether the terrain of the tiles is known, shown or not; null without one. */
+  overlay(): { markerSize: number; terrain: boolean; visible: boolean } | null;
+  /** Where an event's marker is on the page (client pixels), or null when it is not drawn or off screen. */
+  eventMarkerScreen(eventId: string): [number, number] | null;
 }
 
 function messageOf(err: unknown): string {
@@ -47,15 +70,27 @@ export class App {
   private readonly info: MapInfo;
   private readonly viewport: HTMLElement;
   private readonly placeholder: HTMLElement;
+  private readonly tabs: Tabs;
+  private readonly picker: MapPicker;
+  private readonly ops: OpsDashboard;
 
   private viewer: Viewer | null = null;
   private three: Promise<typeof import('./three/index.js')> | null = null;
+  private threeModule: typeof import('./three/index.js') | null = null;
   private tiles: MapTiles | null = null;
   private shownKey: string | null = null;
   private loadErrors: string[] = [];
   private pointSize = DEFAULT_POINT_SIZE;
   private colorMode: ColorMode = 'source';
   private statsQueued = false;
+  private opsLayer: OpsLayer | null = null;
+  private opsLayerMapId: string | null = null;
+  private overlayShown: object | null = null;
+  private overlayTimer: number | null = null;
+  private overlayLast = 0;
+  private groundRevision = -1;
+  private groundAt = 0;
+  private fitTimer: number | null = null;
 
   constructor(root: HTMLElement) {
     this.header = new HeaderBar(() => this.logout(null));
@@ -92,10 +127,25 @@ export class App {
       DEFAULT_POINT_SIZE,
       'source',
     );
+    this.tabs = new Tabs((tab) => this.setTab(tab));
+    this.picker = new MapPicker((id) => this.select(id));
+    this.ops = new OpsDashboard(
+      this.api,
+      (reason) => this.logout(reason),
+      () => this.queueOverlay(),
+    );
     this.placeholder = el('div', { id: 'viewport-message', class: 'viewport-message' });
-    this.viewport = el('main', { id: 'viewport' }, this.placeholder);
-    const side = el('aside', { id: 'side' }, this.upload.root, this.list.root, this.info.root);
-    root.append(this.header.root, el('div', { id: 'body' }, side, this.viewport), this.login.root);
+    this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot);
+    const side = el(
+      'aside',
+      { id: 'side' },
+      this.tabs.root,
+      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root),
+      this.picker.root,
+      this.ops.side,
+    );
+    const stage = el('div', { id: 'stage' }, this.viewport, this.ops.eventsSection);
+    root.append(this.header.root, el('div', { id: 'body' }, side, stage), this.login.root);
 
     this.poller = new Poller(
       () => this.api.listMaps(),
@@ -110,6 +160,7 @@ export class App {
     const { token, cleanedUrl } = takeTokenFromUrl(window.location.href);
     if (cleanedUrl !== window.location.href) window.history.replaceState(window.history.state, '', cleanedUrl);
     if (token) this.tokens.set(token);
+    this.store.set({ tab: tabFromHash(window.location.hash) });
     const key = this.tokens.get();
     this.render(this.store.get(), null);
     if (key) void this.tryLogin(key);
@@ -143,6 +194,28 @@ export class App {
       renderInfo() {
         return app.viewer?.renderInfo() ?? null;
       },
+      get tab() {
+        return app.currentTab();
+      },
+      get sensorMarkers() {
+        return app.overlayVisible() ? (app.opsLayer?.sensorMarkers ?? 0) : 0;
+      },
+      get eventMarkers() {
+        return app.overlayVisible() ? (app.opsLayer?.eventMarkers ?? 0) : 0;
+      },
+      get heatTexels() {
+        return app.overlayVisible() ? (app.opsLayer?.heatTexels ?? 0) : 0;
+      },
+      ops() {
+        return app.ops.snapshot();
+      },
+      eventMarkerScreen(eventId: string) {
+        return app.markerOnScreen(eventId);
+      },
+      overlay() {
+        const l = app.opsLayer;
+        return l ? { markerSize: l.markerSize, terrain: l.hasTerrain, visible: app.overlayVisible() } : null;
+      },
     });
   }
 
@@ -155,6 +228,7 @@ export class App {
       this.login.hide();
       this.store.set({ identity, loginError: null, view: viewFor(identity, this.selectedMap()) });
       this.poller.start();
+      if (this.store.get().tab === 'ops' && canUseOps(identity)) this.ops.start();
     } catch (err) {
       if (err instanceof ApiError && err.unauthorized) this.tokens.clear();
       this.api.setToken(null);
@@ -166,11 +240,22 @@ export class App {
 
   private logout(reason: string | null): void {
     this.poller.stop();
+    this.ops.stop();
     this.tokens.clear();
     this.api.setToken(null);
     this.closeTiles();
-    this.store.set({ ...initialState(), loginError: reason });
+    this.store.set({ ...initialState(), loginError: reason, tab: this.store.get().tab });
     this.login.show(reason);
+  }
+
+  private setTab(tab: Tab): void {
+    const s = this.store.get();
+    if (tab === 'ops' && !canUseOps(s.identity)) return;
+    const url = new URL(window.location.href);
+    url.hash = tab === 'ops' ? 'ops' : '';
+    window.history.replaceState(window.history.state, '', `${url.pathname}${url.search}${url.hash}`);
+    this.store.set({ tab });
+    if (tab === 'ops') this.ops.start();
   }
 
   private select(id: string): void {
@@ -198,8 +283,16 @@ export class App {
     return s.maps.find((m) => m.id === s.selectedMapId);
   }
 
+  /** The tab shown: an ingest key cannot read events, so it stays on the maps tab. */
+  private currentTab(s: AppState = this.store.get()): Tab {
+    return s.tab === 'ops' && (s.identity === null || canUseOps(s.identity)) ? 'ops' : 'maps';
+  }
+
   private render(s: AppState, prev: AppState | null): void {
+    const tab = this.currentTab(s);
     document.body.dataset.view = s.view;
+    document.body.dataset.tab = tab;
+    this.tabs.render(tab, s.identity === null || canUseOps(s.identity));
     this.header.render(s.identity);
     this.list.render(s.maps, s.selectedMapId, s.identity?.role === 'admin', s.uploadedMapId);
     this.list.setStatus(s.mapsError);
@@ -208,8 +301,120 @@ export class App {
     this.upload.render(s.maps);
     const selected = s.maps.find((m) => m.id === s.selectedMapId) ?? null;
     this.info.render(selected);
+    this.picker.render(s.maps, s.selectedMapId);
+    this.ops.setMap(isViewable(selected) ? selected : null);
     if (!prev || prev.selectedMapId !== s.selectedMapId || prev.maps !== s.maps || prev.view !== s.view) {
       this.syncTiles(s, selected);
+    }
+    if (!prev || prev.tab !== s.tab) this.queueOverlay();
+  }
+
+  private overlayVisible(): boolean {
+    return this.currentTab() === 'ops' && this.opsLayer !== null && this.opsLayer.group.visible;
+  }
+
+  /** Redraw the ops overlay soon (at most every OVERLAY_MIN_INTERVAL_MS). */
+  private queueOverlay(): void {
+    if (this.overlayTimer !== null) return;
+    const wait = Math.max(0, this.overlayLast + OVERLAY_MIN_INTERVAL_MS - performance.now());
+    this.overlayTimer = window.setTimeout(() => {
+      this.overlayTimer = null;
+      this.overlayLast = performance.now();
+      this.syncOverlay();
+    }, wait);
+  }
+
+  /** Put the dashboard's sensors, events and heat layer over the shown map (Ops tab only). */
+  private syncOverlay(): void {
+    const s = this.store.get();
+    const selected = this.selectedMap();
+    const three = this.threeModule;
+    const showing = this.currentTab(s) === 'ops' && s.identity !== null && this.viewer !== null && this.tiles !== null && isViewable(selected) && three !== null;
+    if (!showing) {
+      if (this.opsLayer) {
+        this.opsLayer.group.visible = false;
+        this.viewer?.requestRender();
+      }
+      return;
+    }
+    const viewer = this.viewer as Viewer;
+    const tiles = this.tiles as MapTiles;
+    if (!this.opsLayer || this.opsLayerMapId !== selected.id) {
+      this.disposeOverlay();
+      const [sx, sy, sz] = [0, 1, 2].map((i) => selected.bounds.max[i] - selected.bounds.min[i]);
+      this.opsLayer = new three.OpsLayer(Math.hypot(sx, sy, sz), selected.bounds.min[2]);
+      this.groundRevision = -1;
+      this.groundAt = 0;
+      this.opsLayerMapId = selected.id;
+      viewer.scene.add(this.opsLayer.group);
+      this.fitOverlay();
+    }
+    const layer = this.opsLayer;
+    layer.group.visible = true;
+    const ecef = tiles.georeferenced ? (p: [number, number, number]) => tiles.ecefToLocal(p) : null;
+    const o = this.ops.overlay(selected.id, selected.bounds, ecef);
+    if (o !== this.overlayShown) {
+      const prev = this.overlayShown as typeof o | null;
+      layer.setSensors(o.sensors);
+      layer.setEvents(o.events);
+      if (!prev || prev.heat !== o.heat) layer.setHeat(o.heat, o.heat?.covered ?? 0);
+      this.overlayShown = o;
+    }
+    viewer.requestRender();
+  }
+
+  /** Keep the ops markers about MARKER_PX pixels big at the orbit distance, and on the ground the tiles show. */
+  private fitOverlay(): void {
+    const layer = this.opsLayer;
+    const viewer = this.viewer;
+    if (!layer || !viewer || !layer.group.visible) return;
+    const cam = viewer.camera;
+    const dist = cam.position.distanceTo(viewer.controls.target);
+    const h = Math.max(1, viewer.container.clientHeight);
+    const metresPerPx = (2 * dist * Math.tan((cam.fov * Math.PI) / 360)) / h;
+    let changed = layer.setMarkerSize(metresPerPx * MARKER_PX);
+    // The terrain firms up as tiles arrive: drape again at most once a second.
+    const tiles = this.tiles;
+    if (tiles && tiles.groundRevision !== this.groundRevision) {
+      const now = performance.now();
+      if (now - this.groundAt >= GROUND_MIN_INTERVAL_MS) {
+        this.groundRevision = tiles.groundRevision;
+        this.groundAt = now;
+        layer.setGround(tiles.groundSurface());
+        changed = true;
+      } else {
+        this.queueOverlayFit();
+      }
+    }
+    if (changed) viewer.requestRender();
+  }
+
+  private markerOnScreen(eventId: string): [number, number] | null {
+    const p = this.overlayVisible() ? this.opsLayer?.eventMarkerPosition(eventId) : null;
+    const viewer = this.viewer;
+    if (!p || !viewer) return null;
+    const ndc = viewer.project(p);
+    if (!ndc || Math.abs(ndc[0]) > 1 || Math.abs(ndc[1]) > 1) return null;
+    const r = viewer.renderer.domElement.getBoundingClientRect();
+    return [r.left + ((ndc[0] + 1) / 2) * r.width, r.top + ((1 - ndc[1]) / 2) * r.height];
+  }
+
+  /** Run fitOverlay again a little later (the terrain changed while a re-drape was too recent). */
+  private queueOverlayFit(): void {
+    if (this.fitTimer !== null) return;
+    this.fitTimer = window.setTimeout(() => {
+      this.fitTimer = null;
+      this.fitOverlay();
+    }, GROUND_MIN_INTERVAL_MS);
+  }
+
+  private disposeOverlay(): void {
+    if (this.opsLayer) {
+      this.opsLayer.dispose();
+      this.opsLayer = null;
+      this.opsLayerMapId = null;
+      this.overlayShown = null;
+      this.viewer?.requestRender();
     }
   }
 
@@ -246,6 +451,7 @@ export class App {
     try {
       this.three ??= import('./three/index.js');
       three = await this.three;
+      this.threeModule = three;
     } catch (err) {
       this.three = null;
       this.placeholder.textContent = `Could not load the 3D view: ${messageOf(err)}`;
@@ -276,6 +482,7 @@ export class App {
     viewer.scene.add(this.tiles.group);
     viewer.frameBounds(selected.bounds);
     this.queueStats();
+    this.queueOverlay();
   }
 
   private ensureViewer(three: typeof import('./three/index.js')): Viewer | null {
@@ -285,8 +492,10 @@ export class App {
       this.viewer.onBeforeRender(() => {
         const loading = this.tiles?.update() ?? false;
         this.queueStats();
+        this.fitOverlay();
         return loading;
       });
+      this.listenForPicks(this.viewer);
       return this.viewer;
     } catch (err) {
       this.placeholder.hidden = false;
@@ -295,7 +504,28 @@ export class App {
     }
   }
 
+  /** A click (not a drag) on an event marker in the Ops tab selects the event and plays its clip. */
+  private listenForPicks(viewer: Viewer): void {
+    const canvas = viewer.renderer.domElement;
+    let down: { x: number; y: number } | null = null;
+    canvas.addEventListener('pointerdown', (ev) => {
+      down = ev.button === 0 ? { x: ev.clientX, y: ev.clientY } : null;
+    });
+    canvas.addEventListener('pointerup', (ev) => {
+      const start = down;
+      down = null;
+      if (!start || !this.overlayVisible() || !this.opsLayer) return;
+      if (Math.hypot(ev.clientX - start.x, ev.clientY - start.y) > CLICK_SLOP_PX) return;
+      const r = canvas.getBoundingClientRect();
+      const x = ((ev.clientX - r.left) / r.width) * 2 - 1;
+      const y = -(((ev.clientY - r.top) / r.height) * 2 - 1);
+      const id = this.opsLayer.pickEvent(x, y, viewer.camera);
+      if (id) this.ops.selectEvent(id, true);
+    });
+  }
+
   private closeTiles(): void {
+    this.disposeOverlay();
     if (this.tiles) {
       this.tiles.dispose();
       this.tiles = null;

@@ -12,6 +12,7 @@ import { mkdirSync, writeFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
 import { parseArgs } from 'node:util';
 import { chromium } from 'playwright-core';
+import { runOps } from './ops.mjs';
 import { changedFraction, decodePng, pixelStats } from './png.mjs';
 
 const { values: args } = parseArgs({
@@ -23,16 +24,21 @@ const { values: args } = parseArgs({
     upload: { type: 'string' },
     units: { type: 'string' },
     'map-timeout-s': { type: 'string', default: '240' },
+    'acoustic-sensor': { type: 'string' },
+    'radiation-sensor': { type: 'string' },
+    audio: { type: 'string' },
     'tiles-timeout-s': { type: 'string', default: '120' },
     width: { type: 'string', default: '1280' },
     height: { type: 'string', default: '800' },
   },
 });
 
-if (!args.url || !['viewer', 'upload'].includes(args.scenario) || (args.scenario === 'upload' && !args.upload)) {
+const badOps = args.scenario === 'ops' && (!args['acoustic-sensor'] || !args['radiation-sensor'] || !args.audio);
+if (!args.url || !['viewer', 'upload', 'ops'].includes(args.scenario) || (args.scenario === 'upload' && !args.upload) || badOps) {
   console.error(
     'usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]\n' +
-      '               [--scenario viewer | --scenario upload --upload FILE [--units m|ft|us-ft]]',
+      '               [--scenario viewer | --scenario upload --upload FILE [--units m|ft|us-ft]\n' +
+      '                | --scenario ops --acoustic-sensor ID --radiation-sensor ID --audio WAV]',
   );
   process.exit(2);
 }
@@ -137,7 +143,12 @@ async function main() {
   });
   try {
     if (args.scenario === 'upload') await runUpload(browser, resolve(args.upload));
-    else await runViewer(browser);
+    else if (args.scenario === 'ops') {
+      await runOps(browser, {
+        args, origin, token, viewport, tilesTimeout, summary, step, check, waitInPage, shot, watchConsole,
+        openLoggedIn, waitForTiles, setPage: (p) => { currentPage = p; },
+      });
+    } else await runViewer(browser);
     summary.ok = true;
   } catch (err) {
     if (currentPage) await shot(currentPage, 'failure.png').catch(() => {});

@@ -1,5 +1,6 @@
 import { ApiError, errorFromBody } from './ApiError.js';
-import type { Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, Units } from './types.js';
+import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
+import type { ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, SensorPublic, SensorsPublic, Units } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -42,6 +43,24 @@ export class ApiClient {
     return `${this.baseUrl}${path.startsWith('/') ? '' : '/'}${path}`;
   }
 
+  /** True when `url` (a path, or an absolute URL) is on the API's origin, where the key may be sent. */
+  isApiOrigin(url: string): boolean {
+    if (!/^[a-z][a-z0-9+.-]*:/i.test(url)) return !url.startsWith('//');
+    let target: URL;
+    try {
+      target = new URL(url);
+    } catch {
+      return false;
+    }
+    const base = /^[a-z]+:\/\//i.test(this.baseUrl) ? this.baseUrl : (globalThis as { location?: { origin?: string } }).location?.origin;
+    if (!base) return false;
+    try {
+      return new URL(base).origin === target.origin;
+    } catch {
+      return false;
+    }
+  }
+
   health(): Promise<Health> {
     return this.request<Health>('GET', '/api/health');
   }
@@ -65,6 +84,52 @@ export class ApiClient {
 
   getJob(jobId: string): Promise<JobPublic> {
     return this.request<JobPublic>('GET', `/api/jobs/${encodeURIComponent(jobId)}`);
+  }
+
+  async listSensors(): Promise<SensorPublic[]> {
+    const body = await this.request<SensorsPublic>('GET', '/api/sensors');
+    return body.sensors;
+  }
+
+  /** One page of `GET /api/events` with the filters; pass the previous page's `next_cursor` for the next. */
+  listEvents(
+    filters: EventFilters,
+    page: { limit: number; order: EventOrder; cursor?: string | null },
+  ): Promise<{ events: OpsEvent[]; next_cursor: string | null }> {
+    return this.request('GET', `/api/events${eventsQuery(filters, page)}`);
+  }
+
+  /** An audio clip's metadata, with the `audio_url` it is served at. */
+  getClip(clipId: string): Promise<ClipPublic> {
+    return this.request<ClipPublic>('GET', `/api/clips/${encodeURIComponent(clipId)}`);
+  }
+
+  /** GET a protected binary resource (an audio clip) with the key; throws ApiError on a non-2xx answer. */
+  async fetchBlob(url: string, signal?: AbortSignal): Promise<Blob> {
+    let res: Response;
+    try {
+      // The key goes only to the API's own origin, never to another host a URL may name.
+      const headers = this.isApiOrigin(url) ? this.authHeaders() : {};
+      res = await this.fetchFn(this.resolve(url), { method: 'GET', headers, signal });
+    } catch (err) {
+      if (signal?.aborted) throw err;
+      throw new ApiError(0, {
+        code: 'network_error',
+        message: `Could not reach the server (${err instanceof Error ? err.message : String(err)}); check that it is running.`,
+        details: null,
+      });
+    }
+    if (!res.ok) {
+      const text = await res.text().catch(() => '');
+      let parsed: unknown = text;
+      try {
+        parsed = JSON.parse(text);
+      } catch {
+        parsed = text;
+      }
+      throw errorFromBody(res.status, res.statusText, parsed);
+    }
+    return res.blob();
   }
 
   /**

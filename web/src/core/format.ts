@@ -43,3 +43,40 @@ export function formatPercent(p: number): string {
 export function boundsSize(bounds: { min: readonly number[]; max: readonly number[] }): [number, number, number] {
   return [0, 1, 2].map((i) => bounds.max[i] - bounds.min[i]) as [number, number, number];
 }
+
+function pad2(n: number): string {
+  return String(n).padStart(2, '0');
+}
+
+/**
+ * An RFC 3339 time in the viewer's local time zone: "14:03:07" today, "2024-05-01 14:03:07" on
+ * another day (`now` decides what "today" is).
+ */
+export function formatTime(iso: string | null | undefined, now: Date = new Date()): string {
+  if (!iso) return '–';
+  const d = new Date(iso);
+  if (Number.isNaN(d.getTime())) return '–';
+  const clock = `${pad2(d.getHours())}:${pad2(d.getMinutes())}:${pad2(d.getSeconds())}`;
+  const sameDay = d.getFullYear() === now.getFullYear() && d.getMonth() === now.getMonth() && d.getDate() === now.getDate();
+  return sameDay ? clock : `${d.getFullYear()}-${pad2(d.getMonth() + 1)}-${pad2(d.getDate())} ${clock}`;
+}
+
+/** How long ago, coarsely: "12 s ago", "5 min ago", "3 h ago", "2 d ago", "in 4 min" for the future. */
+export function formatAge(iso: string | null | undefined, nowMs: number): string {
+  if (!iso) return 'never';
+  const t = Date.parse(iso);
+  if (!Number.isFinite(t)) return '–';
+  const s = (nowMs - t) / 1000;
+  const a = Math.abs(s);
+  const text = a < 60 ? `${Math.round(a)} s` : a < 3600 ? `${Math.round(a / 60)} min` : a < 86400 ? `${Math.round(a / 3600)} h` : `${Math.round(a / 86400)} d`;
+  return s >= -1 ? `${text} ago` : `in ${text}`;
+}
+
+/** A number with a few significant digits: 0.13473 → "0.135", 41 → "41", null → "–". */
+export function formatSig(v: number | null | undefined, digits = 3): string {
+  if (v === null || v === undefined || !Number.isFinite(v)) return '–';
+  if (Number.isInteger(v) && Math.abs(v) < 1e6) return String(v);
+  const a = Math.abs(v);
+  if (a >= 100) return v.toFixed(0);
+  return Number(v.toPrecision(digits)).toString();
+}

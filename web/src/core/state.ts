@@ -3,6 +3,19 @@ import type { Identity, MapPublic } from './types.js';
 /** Which screen the viewer shows: the login form, the map list alone, or a map's tiles. */
 export type ViewState = 'login' | 'maps' | 'viewing';
 
+/** The side panel's tab: the maps (list, upload, map info) or the ops dashboard (events, sensors). */
+export type Tab = 'maps' | 'ops';
+
+/** The tab a location's fragment asks for (`#ops`), else the maps. */
+export function tabFromHash(hash: string): Tab {
+  return hash.replace(/^#/, '').toLowerCase() === 'ops' ? 'ops' : 'maps';
+}
+
+/** Whether a role may open the ops dashboard (it reads events and sensors: admin and operator). */
+export function canUseOps(identity: Identity | null): boolean {
+  return identity !== null && (identity.role === 'admin' || identity.role === 'operator');
+}
+
 export interface AppState {
   view: ViewState;
   identity: Identity | null;
@@ -14,6 +27,7 @@ export interface AppState {
   userSelected: boolean;
   /** The map the last successful upload created, highlighted in the list. */
   uploadedMapId: string | null;
+  tab: Tab;
 }
 
 export function initialState(): AppState {
@@ -26,6 +40,7 @@ export function initialState(): AppState {
     selectedMapId: null,
     userSelected: false,
     uploadedMapId: null,
+    tab: 'maps',
   };
 }
 

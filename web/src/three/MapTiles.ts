@@ -12,6 +12,7 @@ import { TilesRenderer } from '3d-tiles-renderer';
 import { GLTFExtensionsPlugin } from '3d-tiles-renderer/plugins';
 import { MeshoptDecoder } from 'three/examples/jsm/libs/meshopt_decoder.module.js';
 import { heightColors, srgbToLinear } from '../core/colorRamp.js';
+import { GroundGrid, type HeightField } from '../core/ground.js';
 import type { Bounds } from '../core/types.js';
 
 export type ColorMode = 'source' | 'height';
@@ -49,11 +50,15 @@ export class MapTiles {
   private loadedModels = 0;
   private failed = 0;
   private tilesetLoaded = false;
+  private georef = false;
+  private readonly ground: GroundGrid;
   private colorMode: ColorMode;
 
   constructor(opts: MapTilesOptions) {
     this.opts = opts;
     this.colorMode = opts.colorMode;
+    const { min, max } = opts.bounds;
+    this.ground = new GroundGrid({ minX: min[0], minY: min[1], maxX: max[0], maxY: max[1] });
     this.material = new PointsMaterial({ size: opts.pointSize, sizeAttenuation: false, vertexColors: true });
 
     const tiles = new TilesRenderer(opts.url);
@@ -88,6 +93,28 @@ export class MapTiles {
   /** Fraction of the requested tiles that finished loading (1 when nothing is pending). */
   get loadProgress(): number {
     return this.tiles.loadProgress;
+  }
+
+  /** True when the tileset's root transform places the map in ECEF (the map is georeferenced). */
+  get georeferenced(): boolean {
+    return this.georef;
+  }
+
+  /** An ECEF position (metres) in the map-local frame, or null when the map is not georeferenced. */
+  ecefToLocal(ecef: readonly [number, number, number]): [number, number, number] | null {
+    if (!this.georef) return null;
+    const v = new Vector3(ecef[0], ecef[1], ecef[2]).applyMatrix4(this.tiles.group.matrix);
+    return [v.x, v.y, v.z];
+  }
+
+  /** The terrain seen in the loaded points so far (for draping overlays). */
+  groundSurface(): HeightField | null {
+    return this.ground.surface();
+  }
+
+  /** Changes whenever loaded points changed the terrain. */
+  get groundRevision(): number {
+    return this.ground.revision;
   }
 
   get failedLoads(): number {
@@ -153,6 +180,8 @@ export class MapTiles {
     this.tilesetLoaded = true;
     const transform = e.tileset.root?.transform;
     if (Array.isArray(transform) && transform.length === 16) {
+      const identity = new Matrix4().toArray();
+      this.georef = transform.some((v, i) => Math.abs(v - identity[i]) > 1e-12);
       const inv = new Matrix4().fromArray(transform).invert();
       const g = this.tiles.group;
       inv.decompose(g.position, g.quaternion, g.scale);
@@ -200,11 +229,16 @@ export class MapTiles {
     const toLocal = new Matrix4().copy(o.matrixWorld);
     if (scene.parent === null) toLocal.premultiply(this.tiles.group.matrixWorld);
     const v = new Vector3();
+    const x = new Float32Array(pos.count);
+    const y = new Float32Array(pos.count);
     const z = new Float32Array(pos.count);
     for (let i = 0; i < pos.count; i += 1) {
       v.fromBufferAttribute(pos, i).applyMatrix4(toLocal);
+      x[i] = v.x;
+      y[i] = v.y;
       z[i] = v.z;
     }
+    this.ground.addPoints(x, y, z);
     const { min, max } = this.opts.bounds;
     const rgb = heightColors(z, min[2], max[2]);
     for (let i = 0; i < rgb.length; i += 1) rgb[i] = srgbToLinear(rgb[i]);

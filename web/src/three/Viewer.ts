@@ -1,4 +1,4 @@
-import { Color, PerspectiveCamera, Scene, Vector3, WebGLRenderer } from 'three';
+import { Color, DirectionalLight, HemisphereLight, PerspectiveCamera, Scene, Vector3, WebGLRenderer } from 'three';
 import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import type { Bounds } from '../core/types.js';
 import { frameBox } from './framing.js';
@@ -45,6 +45,12 @@ export class Viewer {
     container.appendChild(this.renderer.domElement);
 
     this.scene.background = new Color(BACKGROUND);
+    // Mesh tiles (the planar features) carry lit PBR materials; points and overlays ignore lights.
+    const sky = new HemisphereLight(0xdde6f0, 0x3a3428, 1.1);
+    sky.position.set(0, 0, 1);
+    const sun = new DirectionalLight(0xffffff, 1.2);
+    sun.position.set(-0.5, -0.8, 1.2);
+    this.scene.add(sky, sun);
     this.camera = new PerspectiveCamera(50, 1, 0.1, 10000);
     // z up, as the map-local frame; set before the controls read it.
     this.camera.up.set(0, 0, 1);
@@ -97,6 +103,13 @@ export class Viewer {
     this.updateClipping();
     this.framed = bounds;
     this.requestRender();
+  }
+
+  /** Normalised device coordinates of a point of the scene, or null when it is behind the camera. */
+  project(p: readonly [number, number, number]): [number, number] | null {
+    this.camera.updateMatrixWorld();
+    const v = new Vector3(p[0], p[1], p[2]).project(this.camera);
+    return v.z > 1 || v.z < -1 ? null : [v.x, v.y];
   }
 
   renderInfo(): RenderInfo {
