@@ -56,12 +56,23 @@ class StorageReport(WireModel):
     residual: ResidualStorage | None = None
 
 
+class NavReport(WireModel):
+    """What the navigation stages built."""
+
+    cells: int
+    triangles: int = Field(description="fine triangles the PVS were computed over")
+    rays: int = Field(description="rays cast for all PVS")
+    kinds: dict[str, int] = Field(description="cells per kind")
+    mean_pvs_faces: float
+
+
 class MapReport(WireModel):
     """What the map's build measured."""
 
     timings_s: dict[str, float] = Field(description="wall seconds per pipeline stage")
     points_on_planes: int = Field(description="points assigned to a planar feature")
     storage: StorageReport | None = None
+    nav: NavReport | None = None
 
 
 class MapCreated(WireModel):

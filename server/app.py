@@ -15,7 +15,7 @@ from server.db import Database
 from server.dependencies import AppState
 from server.errors import install_error_handlers
 from server.jobs import WorkerPool
-from server.routers import audio, events, health, jobs, maps, reports, sensors, tiles
+from server.routers import audio, cells, events, health, jobs, maps, reports, sensors, tiles
 from server.settings import Settings
 from server.version import VERSION
 
@@ -49,7 +49,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
-    for module in (health, maps, jobs, tiles, sensors, reports, events, audio):
+    for module in (health, maps, cells, jobs, tiles, sensors, reports, events, audio):
         app.include_router(module.router)
 
     dist = settings.web_dist or REPO_WEB_DIST

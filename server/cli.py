@@ -138,7 +138,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 def cmd_build(args: argparse.Namespace) -> int:
     from workers.ingest import Limits, prepare_cloud
     from workers.io import read_point_cloud
-    from workers.pipeline import BuildParams, build_map, save_cloud
+    from workers.pipeline import BuildParams, build_map, build_nav_stage, save_cloud
 
     out = Path(args.out)
     t0 = time.perf_counter()
@@ -147,7 +147,9 @@ def cmd_build(args: argparse.Namespace) -> int:
     local = prepare_cloud(cloud, args.units)
     t_read = time.perf_counter() - t0
     save_cloud(local, out)
-    result = build_map(out, bar, BuildParams(sigma_m=args.sigma))
+    params = BuildParams(sigma_m=args.sigma, processes=args.processes)
+    result = build_map(out, bar, params)
+    nav = None if args.no_cells else build_nav_stage(out, bar, params)
     bar.close()
     elapsed = time.perf_counter() - t0
     report = {
@@ -155,7 +157,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         "units": local.units, "origin": list(local.origin), "planes": result.planes,
         "points_on_planes": result.points_on_planes, "tiles": result.tiles,
         "tileset_bytes": result.tileset_bytes, "timings_s": result.timings, "faces": result.faces,
-        "storage": result.storage,
+        "storage": result.storage, "cells": None if nav is None else nav["cells"], "nav": nav,
         "read_s": round(t_read, 3), "total_s": round(elapsed, 3),
         "points_per_s": round(result.points / elapsed),
         "tileset": str(out / "tiles" / "tileset.json"),
@@ -243,6 +245,8 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--units", choices=["m", "ft", "us-ft"])
     b.add_argument("--sigma", type=float, default=0.05, help="sensor noise along normals, m (planes take 4 sigma)")
     b.add_argument("--report", action="store_true", help="print the storage report (default output)")
+    b.add_argument("--no-cells", action="store_true", help="skip the navigation cells, PVS and LOD stages")
+    b.add_argument("--processes", type=int, default=2, help="worker processes of the PVS stage")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_build)
 

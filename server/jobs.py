@@ -23,7 +23,7 @@ from schemas.errors import ErrorInfo, NavtilesError
 from server.db import Database, utcnow
 from server.settings import Settings
 from workers.base import Cancelled
-from workers.pipeline import BuildParams, build_map, overall_progress
+from workers.pipeline import BuildParams, build_map, build_nav_stage, nav_progress, overall_progress
 
 log = logging.getLogger("navtiles.jobs")
 
@@ -128,9 +128,13 @@ class Runner:
         if job is None:
             return False
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.owner, job.attempts)
+        # a failed build_map fails its map; a failed build_nav leaves the (viewable) map ready without cells
+        failing_map = job.map_id if job.kind == "build_map" else None
         try:
             if job.kind == "build_map":
                 self._build_map(job)
+            elif job.kind == "build_nav":
+                self._build_nav(job)
             elif job.kind == "analyze_audio":
                 self._analyze_audio(job)
             else:
@@ -139,11 +143,11 @@ class Runner:
             log.info("job %s cancelled", job.id)
             self._cleanup_if_deleted(job)
         except NavtilesError as exc:
-            self.queue.fail(job.id, job.map_id, exc.body().error)
+            self.queue.fail(job.id, failing_map, exc.body().error)
         except Exception as exc:  # a bug or a resource failure: the job fails visibly, the worker lives on
             log.exception("job %s failed", job.id)
-            self.queue.fail(job.id, job.map_id, ErrorInfo(
-                code="internal_error", message=f"{type(exc).__name__}: {exc}", details={"stage": "build_map"}))
+            self.queue.fail(job.id, failing_map, ErrorInfo(
+                code="internal_error", message=f"{type(exc).__name__}: {exc}", details={"stage": job.kind}))
         return True
 
     def _build_map(self, job: Claimed) -> None:
@@ -173,6 +177,39 @@ class Runner:
                 (result.tiles, result.tileset_bytes, result.planes, json.dumps(result.faces), json.dumps(report),
                  job.map_id),
             )
+            if self.settings.nav:
+                enqueue(conn, "build_nav", job.map_id)
+
+    def _build_nav(self, job: Claimed) -> None:
+        """The navigation stages of a ready map: cells, PVS, LOD (the map stays viewable meanwhile)."""
+        map_dir = self.settings.maps_dir / str(job.map_id)
+        last = [0.0]
+
+        def progress(stage: str, fraction: float) -> None:
+            now = time.monotonic()
+            if now - last[0] < 0.2 and fraction < 1.0:
+                return
+            last[0] = now
+            if not self.queue.heartbeat(job.id, self.owner, stage, nav_progress(stage, fraction)):
+                raise Cancelled(job.id)
+
+        with self.db.connect() as conn:
+            row = conn.execute("SELECT params, report FROM maps WHERE id = ?", (job.map_id,)).fetchone()
+        if row is None:
+            raise Cancelled(job.id)
+        from workers.navmap import NavParams
+
+        params = BuildParams(**json.loads(row["params"]), processes=self.settings.nav_processes,
+                             nav_params=NavParams.from_json(self.settings.nav_params))
+        nav = build_nav_stage(map_dir, progress, params)
+        report = json.loads(row["report"] or "{}")
+        report["nav"] = {k: v for k, v in nav.items() if k != "timings_s"}
+        report.setdefault("timings_s", {}).update(nav["timings_s"])
+        with self.db.transaction() as conn:
+            if not self.queue.succeed(conn, job.id, self.owner):
+                raise Cancelled(job.id)
+            conn.execute("UPDATE maps SET cells = ?, report = ? WHERE id = ?",
+                         (nav["cells"], json.dumps(report), job.map_id))
 
     def _analyze_audio(self, job: Claimed) -> None:
         """Detect and classify the clip's events and store them (ids derived from the clip: a rerun adds none)."""

@@ -20,6 +20,9 @@ class Settings(BaseSettings):
     max_points: int = Field(50_000_000, description="point clouds above this count are refused with 413")
 
     workers: int = Field(1, ge=0, description="embedded worker threads claiming jobs; 0 leaves jobs to `navtiles worker`")
+    nav: bool = Field(True, description="builds include navigation cells, their PVS and per-cell LOD")
+    nav_params: dict = Field(default_factory=dict, description='JSON overrides of the navigation parameters, e.g. {"cells": {"voxel_m": 2}} (see workers/navmap.py)')
+    nav_processes: int = Field(2, ge=1, description="worker processes of the PVS stage (unless NAVTILES_DASK_SCHEDULER is set)")
     job_lease_s: float = Field(30.0, gt=0, description="a running job whose lease is older than this is claimed again")
     job_poll_s: float = Field(0.5, gt=0)
     job_max_attempts: int = Field(3, ge=1)

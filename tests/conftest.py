@@ -16,6 +16,9 @@ from server.settings import Settings
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 BOOTSTRAP = "nt_test_bootstrap_key_0123456789"
+# builds skip the navigation stages unless a test asks for them (Settings(nav=True)); servers and
+# workers started by tests inherit this
+os.environ.setdefault("NAVTILES_NAV", "false")
 
 
 def shared_path(rel: str) -> Path:
@@ -75,3 +78,12 @@ def leftovers(settings: Settings) -> dict[str, list]:
         if d.exists():
             files += [str(p) for p in d.rglob("*")]
     return {"maps": maps, "jobs": jobs, "files": files}
+
+
+
+@pytest.fixture(scope="session")
+def small_city_nav_input():
+    """A seeded 100 m x 80 m demo city: its fine triangles (planes and residual pieces) and points."""
+    from tests.data_gen import small_city_triangles
+
+    return small_city_triangles()

@@ -295,3 +295,23 @@ def make_bad_file(kind: str, directory: Path, *, limit: int = TOO_MANY_POINTS_LI
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     return _MAKERS[kind](directory, limit)
+
+
+def small_city_triangles(seed: int = 5, points: int = 150_000):
+    """A seeded 100 m x 80 m demo city: its fine triangles (planes and residual pieces) and points."""
+    import numpy as np
+
+    from workers.democity import FRAME_ORIGIN, CityParams, generate_city
+    from workers.meshes import plane_meshes, residual_meshes
+    from workers.pipeline import triangles_of
+    from workers.planes import PlaneParams, extract_planes
+
+    city = generate_city(CityParams(seed=5, points=150_000, size_m=(100.0, 80.0)))
+    xyz = city.xyz - np.asarray(FRAME_ORIGIN)
+    planes = extract_planes(xyz, PlaneParams(sigma_m=0.03))
+    meshes = plane_meshes(planes.planes)
+    residual = residual_meshes(xyz[planes.labels < 0])
+    fine = {fid: (m["fine"].vertices, m["fine"].faces) for fid, m in sorted(meshes.items())}
+    fine.update({-1 - i: (p["fine"].vertices, p["fine"].faces) for i, p in enumerate(residual.pieces)})
+    tri, _feature = triangles_of(fine)
+    return tri, xyz

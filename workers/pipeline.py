@@ -23,6 +23,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from schemas.planes import PlanePublic, PlanesPublic
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress, scaled
+from workers.executor import default_executor
 from workers.ingest import LocalCloud
 from workers.meshes import plane_meshes, residual_meshes, storage_report
 from workers.planes import PlaneParams, PlaneSet, extract_planes
@@ -37,6 +39,9 @@ from workers.planes import PlaneParams, PlaneSet, extract_planes
 STAGES = ("planes", "meshes", "tiles")
 #: share of a build's time each stage takes (measured on the demo city), for overall progress
 STAGE_WEIGHTS = {"planes": 0.5, "meshes": 0.25, "tiles": 0.25}
+#: the navigation stages, run by :func:`build_nav_stage` after :func:`build_map` (a job of their own)
+NAV_STAGES = ("cells", "pvs")
+NAV_STAGE_WEIGHTS = {"cells": 0.02, "pvs": 0.98}
 
 
 def overall_progress(stage: str, fraction: float) -> float:
@@ -64,9 +69,13 @@ class CloudMeta:
 
 @dataclass(frozen=True)
 class BuildParams:
-    """What a build may be told about its input. ``sigma_m``: the sensor's noise along normals."""
+    """What a build may be told about its input. ``sigma_m``: the sensor's noise along normals.
+    ``nav_params``: the navigation stages' parameters; ``processes``: worker processes of the PVS
+    stage (when no Dask scheduler is set)."""
 
     sigma_m: float = 0.05
+    nav_params: Any = None  # workers.navmap.NavParams; None: its defaults
+    processes: int = 2
 
 
 @dataclass(frozen=True)
@@ -181,6 +190,7 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
     partial.rename(final)
     progress("tiles", 1.0)
     timings["tiles"] = time.perf_counter() - t0
+    save_meshes(meshes, residual.pieces, map_dir)
     cloud_bytes = int(np.asarray(xyz).nbytes + (0 if rgb is None else np.asarray(rgb).nbytes))
     storage = storage_report(meta.points, cloud_bytes, meshes, residual)
     return BuildResult(
@@ -190,3 +200,73 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
         faces={lod: storage["lods"][lod]["faces"] for lod in ("fine", "medium", "coarse")},
         storage=storage, timings={k: round(v, 3) for k, v in timings.items()},
     )
+
+
+def nav_progress(stage: str, fraction: float) -> float:
+    """Progress of the navigation stages when ``stage`` is ``fraction`` done."""
+    done = 0.0
+    for name in NAV_STAGES:
+        if name == stage:
+            return min(1.0, done + NAV_STAGE_WEIGHTS[name] * min(max(fraction, 0.0), 1.0))
+        done += NAV_STAGE_WEIGHTS[name]
+    return done
+
+
+def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> dict:
+    """The navigation stages on a built map (cells, PVS, LOD; see workers/navmap.py): writes
+    ``map_dir/nav`` and returns its report (cells, triangles, rays, kinds, mean_pvs_faces, timings_s)."""
+    from workers.navmap import NavParams, build_nav, save_nav
+
+    xyz, _rgb, _meta = load_cloud(map_dir)
+    fine = load_meshes(map_dir)["fine"]
+    tri, feature = triangles_of(fine)
+    with default_executor(params.processes) as ex:
+        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params or NavParams(), ex, progress)
+    save_nav(nav, map_dir)
+    return {"cells": len(nav.cells), "triangles": int(len(tri)), "rays": nav.stats["rays"],
+            "kinds": {k: sum(c.kind == k for c in nav.cells) for k in ("ground", "aerial")},
+            "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1) if nav.cells else 0.0,
+            "timings_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"]}}
+
+
+def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3, 3) float64 triangles and (T,) int32 feature ids of ``{feature: (vertices, faces)}``,
+    feature by feature in the order of the mapping (faces in their mesh order)."""
+    tris = [np.asarray(v, np.float64)[np.asarray(f)] for v, f in meshes.values()]
+    feats = [np.full(len(f), fid, dtype=np.int32) for fid, (_v, f) in meshes.items()]
+    if not tris:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int32)
+    return np.concatenate(tris), np.concatenate(feats)
+
+
+def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
+    """Every feature's mesh at each LOD in ``map_dir/meshes/meshes.npz`` (features as in workers.navmap:
+    plane ids, ``-1 - i`` for residual piece i). Per LOD: ``{lod}_feature`` (M,), ``{lod}_voff`` and
+    ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local)."""
+    arrays: dict[str, np.ndarray] = {}
+    items = [(fid, meshes[fid]) for fid in sorted(meshes)] + [(-1 - i, p) for i, p in enumerate(residual_pieces)]
+    for lod in ("fine", "medium", "coarse"):
+        ms = [(fid, lods[lod]) for fid, lods in items if lod in lods]
+        arrays[f"{lod}_feature"] = np.array([fid for fid, _ in ms], dtype=np.int32)
+        arrays[f"{lod}_voff"] = np.concatenate([[0], np.cumsum([len(m.vertices) for _, m in ms])]).astype(np.int64)
+        arrays[f"{lod}_foff"] = np.concatenate([[0], np.cumsum([len(m.faces) for _, m in ms])]).astype(np.int64)
+        arrays[f"{lod}_vertices"] = (np.concatenate([m.vertices for _, m in ms]) if ms else np.zeros((0, 3))).astype(np.float32)
+        arrays[f"{lod}_faces"] = (np.concatenate([m.faces for _, m in ms]) if ms else np.zeros((0, 3))).astype(np.int32)
+    final = map_dir / "meshes"
+    partial = map_dir / "meshes.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    np.savez(partial / "meshes.npz", **arrays)
+    shutil.rmtree(final, ignore_errors=True)
+    partial.rename(final)
+
+
+def load_meshes(map_dir: Path) -> dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """``{lod: {feature: (vertices (V, 3) float32, faces (F, 3) int32)}}`` from :func:`save_meshes`."""
+    out: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
+    with np.load(map_dir / "meshes" / "meshes.npz") as z:
+        for lod in ("fine", "medium", "coarse"):
+            feat, voff, foff = z[f"{lod}_feature"], z[f"{lod}_voff"], z[f"{lod}_foff"]
+            v, f = z[f"{lod}_vertices"], z[f"{lod}_faces"]
+            out[lod] = {int(fid): (v[voff[i]:voff[i + 1]], f[foff[i]:foff[i + 1]]) for i, fid in enumerate(feat)}
+    return out

@@ -1,0 +1,57 @@
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.common import Vec3, WireModel
+
+CellKind = Literal["ground", "aerial"]
+LodLevel = Literal["fine", "medium", "coarse"]
+
+
+class CellPublic(WireModel):
+    """A navigation cell: an axis-aligned box of free space in the map-local frame."""
+
+    id: int
+    kind: CellKind = Field(description="ground: the band just above the ground surface; aerial: above it, up to the ceiling")
+    min: Vec3
+    max: Vec3
+    neighbors: list[int] = Field(description="ids of the cells sharing a face of positive area with this one")
+    pvs_faces: int = Field(description="fine triangles potentially visible from anywhere inside the cell")
+
+
+class CellsPublic(WireModel):
+    cells: list[CellPublic]
+
+
+class CellLocated(WireModel):
+    cell_id: int
+
+
+class FeatureLod(WireModel):
+    """A feature visible from the cell: a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece."""
+
+    feature: int
+    lod: LodLevel
+    l_max: float = Field(description="largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m")
+
+
+class CellLod(WireModel):
+    cell_id: int
+    levels: list[LodLevel] = Field(description="the levels of detail, finest first")
+    thresholds: list[float] = Field(description="l_max at or above thresholds[0] is fine, above thresholds[1] medium, else coarse (1/m)")
+    features: list[FeatureLod]
+
+
+class CellPvs(WireModel):
+    """The fine triangles potentially visible from the cell, each with its L(φ,d) maximum over the cell.
+
+    Triangle ``i`` is face ``face[i]`` of feature ``feature[i]``'s fine mesh (the face order of the
+    fine LOD in the tiles and of ``/tiles/{map_id}/cells/...`` content).
+    """
+
+    cell_id: int
+    feature: list[int]
+    face: list[int]
+    l_max: list[float]

@@ -1,0 +1,155 @@
+"""Potentially visible sets: exact cases, recall against a dense reference, executor independence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.errors import InputError
+from workers.executor import DaskExecutor, LocalExecutor, default_executor
+from workers.navcells import Cell, CellParams, decompose
+from workers.pvs import (
+    PvsParams,
+    as_triangles,
+    compute_pvs,
+    compute_pvs_result,
+    recall,
+    reference_hits,
+    triangle_areas,
+)
+
+
+def _quad(a, b, c, d) -> np.ndarray:
+    return np.array([[a, b, c], [a, c, d]], dtype=np.float64)
+
+
+def _cell(i, lo, hi, neighbors=()) -> Cell:
+    return Cell(id=i, kind="ground", min=np.array(lo, float), max=np.array(hi, float), neighbors=list(neighbors))
+
+
+def wall_scene() -> tuple[np.ndarray, dict[str, list[int]]]:
+    """A wall at x = 10 (y -20..20, z 0..15), a triangle hidden behind it, one in front of it, one
+    beside the cell facing away from nothing (visible), and the ground in front of the wall."""
+    parts = {
+        "wall": _quad((10, -20, 0), (10, 20, 0), (10, 20, 15), (10, -20, 15)),
+        "hidden": np.array([[[14, -1, 2], [14, 1, 2], [14, 0, 4]]], float),
+        "front": np.array([[[6, 3, 1], [6, 4, 1], [6, 3.5, 2]]], float),
+        "ground": _quad((-5, -20, 0), (10, -20, 0), (10, 20, 0), (-5, 20, 0)),
+        "behind_cell": np.array([[[-3, -1, 1], [-3, 1, 1], [-3, 0, 3]]], float),
+    }
+    tri, ids, n = [], {}, 0
+    for name, t in parts.items():
+        tri.append(t)
+        ids[name] = list(range(n, n + len(t)))
+        n += len(t)
+    return np.concatenate(tri), ids
+
+
+def test_pvs_holds_what_is_visible_and_not_what_is_hidden():
+    tri, ids = wall_scene()
+    cells = [_cell(0, (0, -1, 1), (2, 1, 3))]
+    pvs = compute_pvs(cells, tri, PvsParams(seed=1), LocalExecutor(1))[0].tolist()
+    for name in ("wall", "front", "ground", "behind_cell"):
+        assert set(ids[name]) <= set(pvs), name
+    assert not set(ids["hidden"]) & set(pvs)
+
+
+def test_a_tiny_gap_in_an_occluder_is_found():
+    """A wall with a 0.3 m slot: the triangle seen only through the slot is in the PVS."""
+    left = _quad((10, -20, 0), (10, -0.15, 0), (10, -0.15, 15), (10, -20, 15))
+    right = _quad((10, 0.15, 0), (10, 20, 0), (10, 20, 15), (10, 0.15, 15))
+    target = np.array([[[20, -2, 0.5], [20, 2, 0.5], [20, 0, 6]]], float)
+    tri = np.concatenate([left, right, target])
+    pvs = compute_pvs([_cell(0, (0, -1, 1), (2, 1, 3))], tri, PvsParams(seed=2), LocalExecutor(1))[0]
+    assert 4 in pvs.tolist()
+
+
+def test_one_sided_triangles_seen_from_behind_are_left_out():
+    tri = np.array([[[5, -1, 0], [5, 1, 0], [5, 0, 2]]], float)  # normal (v1-v0)x(v2-v0) points to +x
+    cells = [_cell(0, (0, -1, 0), (1, 1, 2))]
+    assert compute_pvs(cells, tri, PvsParams(), LocalExecutor(1), one_sided=np.array([True]))[0].tolist() == []
+    assert compute_pvs(cells, tri, PvsParams(), LocalExecutor(1))[0].tolist() == [0]
+    behind = [_cell(0, (8, -1, 0), (9, 1, 2))]
+    assert compute_pvs(behind, tri, PvsParams(), LocalExecutor(1), one_sided=np.array([True]))[0].tolist() == [0]
+
+
+@pytest.fixture(scope="module")
+def city_cells(small_city_nav_input):
+    tri, xyz = small_city_nav_input
+    cells = decompose(tri, xyz, CellParams(voxel_m=1.0, clearance_m=1.0))
+    rng = np.random.default_rng(11)
+    seeds = rng.choice(len(cells), 3, replace=False)
+    pick = sorted({int(s) for s in seeds} | {j for s in seeds for j in cells[int(s)].neighbors})
+    return tri, [cells[i] for i in pick], [int(s) for s in seeds]
+
+
+def test_pvs_recall_against_a_dense_reference(city_cells):
+    """Cells of the demo city: the PVS holds the triangles hit by 30x its own rays cast from inside
+    the cell in all directions, by ray share and by triangle, without inflating the visible area."""
+    tri, cells, seeds = city_cells
+    with LocalExecutor(2) as ex:
+        res = compute_pvs_result(cells, tri, PvsParams(), ex)
+    areas = triangle_areas(as_triangles(tri))
+    pos = {c.id: i for i, c in enumerate(cells)}
+    for s in seeds:
+        i = pos[s]
+        hits = reference_hits(cells[i].min, cells[i].max, tri, n_rays=int(30 * res.rays[i]), seed=s)
+        r = recall(res.pvs[i], hits, areas)
+        assert r["ray_recall"] >= 0.9995, r
+        assert r["triangle_recall"] >= 0.95, r
+        assert r["overestimate"] <= 1.5, r
+        assert r["pvs"] >= 0.5 * r["visible"]
+
+
+def test_executors_give_identical_results(city_cells):
+    tri, cells, _ = city_cells
+    params = PvsParams(uniform_rays=512, initial_rays=1, adaptive_rays=2, adaptive_rounds=2, neighbor_rays=4,
+                       coherence_passes=1, chunk_cells=3, seed=3)
+    cells = cells[:8]
+    one = compute_pvs(cells, tri, params, LocalExecutor(1))
+    with LocalExecutor(2) as ex:
+        two = compute_pvs(cells, tri, params, ex)
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        dask = compute_pvs(cells, tri, params, DaskExecutor(client=client))
+    assert all(len(p) for p in one)
+    for a, b, c in zip(one, two, dask, strict=True):
+        assert a.tolist() == b.tolist() == c.tolist()
+
+
+def test_default_executor_follows_the_dask_variable(monkeypatch):
+    monkeypatch.delenv("NAVTILES_DASK_SCHEDULER", raising=False)
+    assert isinstance(default_executor(), LocalExecutor)
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        monkeypatch.setenv("NAVTILES_DASK_SCHEDULER", cluster.scheduler_address)
+        with default_executor() as ex:
+            assert isinstance(ex, DaskExecutor)
+            assert ex.map(abs, [-1, -2, 3]) == [1, 2, 3]
+
+
+def test_reference_sees_nothing_through_a_closed_box():
+    tri = np.concatenate([_quad(*q) for q in (
+        ((0, 0, 0), (4, 0, 0), (4, 4, 0), (0, 4, 0)), ((0, 0, 4), (4, 0, 4), (4, 4, 4), (0, 4, 4)),
+        ((0, 0, 0), (4, 0, 0), (4, 0, 4), (0, 0, 4)), ((0, 4, 0), (4, 4, 0), (4, 4, 4), (0, 4, 4)),
+        ((0, 0, 0), (0, 4, 0), (0, 4, 4), (0, 0, 4)), ((4, 0, 0), (4, 4, 0), (4, 4, 4), (4, 0, 4)))])
+    outside = np.array([[[10, 0, 0], [10, 1, 0], [10, 0, 1]]], float)
+    tri = np.concatenate([tri, outside])
+    cells = [_cell(0, (1, 1, 1), (3, 3, 3))]
+    pvs = compute_pvs(cells, tri, PvsParams(guard_m=0.1), LocalExecutor(1))[0].tolist()
+    assert pvs == list(range(12))
+    hits = reference_hits(np.array([1, 1, 1.0]), np.array([3, 3, 3.0]), tri, 20_000)
+    assert hits[12] == 0 and hits[:12].sum() == 20_000
+
+
+def test_invalid_parameters_are_refused():
+    tri, _ = wall_scene()
+    with pytest.raises(InputError) as e:
+        compute_pvs([_cell(0, (0, 0, 0), (1, 1, 1))], tri, PvsParams(uniform_rays=-1), LocalExecutor(1))
+    assert e.value.code == "invalid_pvs_params"
+    with pytest.raises(InputError) as e:
+        compute_pvs([_cell(0, (1, 1, 1), (0, 0, 0))], tri, PvsParams(), LocalExecutor(1))
+    assert e.value.code == "invalid_cells"

@@ -1,0 +1,582 @@
+"""Navigation cells: the free space of a map's navigable bands cut into axis-aligned boxes.
+
+The algorithm (documented with its parameters in docs/navcells.md):
+
+1. **Occupancy.** A voxel grid (edge ``voxel_m``) spans the map's footprint from one voxel below
+   the lowest geometry to ``clearance_m`` plus one voxel above the highest. Every triangle marks
+   each voxel it may touch (a conservative rasterisation: the triangle is clipped to each voxel
+   column along its dominant normal axis, and the plane's range over the column is marked), and
+   every voxel holding at least ``min_points_per_voxel`` points is marked. The marks are dilated by
+   ``ceil(clearance_m / voxel_m)`` voxels (Chebyshev), so a free voxel is at least ``clearance_m``
+   from every triangle and every counted point along each axis.
+2. **Ground surface.** Per voxel column the lowest mark, grey-opened over ``ground_window_m`` so
+   roofs of floorless buildings (peaks narrower than the window) fall to the street level around
+   them; columns with no geometry take the nearest column's value.
+3. **Bands.** Free voxels connected (6-neighbours) to the top of the grid are reachable; closed
+   interiors and the space under the terrain are not. A reachable voxel whose centre is less than
+   ``ground_height_m`` above the ground surface is ``ground``, above that up to the ceiling
+   (``ceiling_m`` above the lowest ground) it is ``aerial``. Above the grid everything is free and
+   ``aerial``.
+4. **Boxes.** Voxels of one kind are merged greedily into boxes: runs along z, then runs of equal
+   runs along x, then along y, never crossing a multiple of the kind's maximum cell size (the
+   parent tiles), so every box stays inside one parent tile and hugs the occupied space. The free
+   sky above the grid is cut into ``sky_cell_m`` tiles.
+5. **Neighbours.** Two cells are neighbours when they share a face with positive area.
+
+All coordinates are map-local metres; boxes are stored as float ``min``/``max`` corners on the
+voxel lattice (``origin + integer · voxel_m``). Deterministic for a given input.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy import ndimage
+
+from schemas.errors import InputError
+
+CellKind = Literal["ground", "aerial"]
+KINDS: tuple[str, str] = ("ground", "aerial")
+_GROUND, _AERIAL = 1, 2
+_MAX_VOXELS = 60_000_000
+_EPS = 1e-7  # lattice units: ranges are widened by this so closed voxel boxes count
+
+
+@dataclass(frozen=True)
+class CellParams:
+    """How free space is cut into cells. Lengths in metres.
+
+    voxel_m: edge of the occupancy voxels (the resolution of every cell face).
+    clearance_m: minimum distance (along each axis) from any cell to any triangle or counted point.
+    ground_height_m: the ``ground`` band is this deep above the ground surface.
+    ceiling_m: the ``aerial`` band ends this far above the lowest ground.
+    ground_window_m: width of the grey opening that turns the lowest surface into the ground
+        surface; must exceed the widest floorless building.
+    max_ground_cell_m, max_aerial_cell_m: parent-tile size (x, y, z) of each kind inside the grid;
+        no cell of that kind is larger.
+    sky_cell_m: edge of the tiles of the free sky above the grid (x, y, z).
+    min_points_per_voxel: a voxel holding fewer points is not occupied by points (isolated
+        outliers do not block the air).
+    """
+
+    voxel_m: float = 1.0
+    clearance_m: float = 1.0
+    ground_height_m: float = 3.0
+    ceiling_m: float = 120.0
+    ground_window_m: float = 40.0
+    max_ground_cell_m: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    max_aerial_cell_m: tuple[float, float, float] = (8.0, 8.0, 8.0)
+    sky_cell_m: tuple[float, float, float] = (20.0, 20.0, 25.0)
+    min_points_per_voxel: int = 3
+
+
+@dataclass
+class Cell:
+    """One navigation cell: an axis-aligned box of free space.
+
+    id: index in the decomposition's list; kind: ``ground`` or ``aerial``; min, max: (3,) corners
+    in map-local metres; neighbors: ids of the cells sharing a face (positive area), ascending.
+    """
+
+    id: int
+    kind: CellKind
+    min: np.ndarray
+    max: np.ndarray
+    neighbors: list[int] = field(default_factory=list)
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.max - self.min
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.max - self.min))
+
+    def to_json(self) -> dict:
+        return {"id": self.id, "kind": self.kind, "min": [float(v) for v in self.min],
+                "max": [float(v) for v in self.max], "neighbors": list(self.neighbors)}
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The voxel lattice: voxel (i, j, k) spans ``origin + (i, j, k) · voxel`` to ``+ voxel``."""
+
+    origin: np.ndarray
+    voxel: float
+    shape: tuple[int, int, int]
+
+
+@dataclass
+class Decomposition:
+    """Everything :func:`decompose_grid` computed: the cells and the voxel fields behind them.
+
+    grid: the lattice; occupied: (nx, ny, nz) bool, dilated occupancy; kind: (nx, ny, nz) int8
+    (0 none, 1 ground, 2 aerial) of the free band voxels; ground_z: (nx, ny) ground surface height;
+    ceiling_z: absolute top of the aerial band; cells: the boxes.
+    """
+
+    grid: Grid
+    occupied: np.ndarray
+    kind: np.ndarray
+    ground_z: np.ndarray
+    ceiling_z: float
+    cells: list[Cell]
+
+
+def _check(p: CellParams) -> None:
+    checks = [
+        (p.voxel_m > 0 and math.isfinite(p.voxel_m), "voxel_m", "a positive voxel edge in metres"),
+        (p.clearance_m >= 0, "clearance_m", "a clearance of 0 m or more"),
+        (p.ground_height_m > 0, "ground_height_m", "a positive ground band depth"),
+        (p.ceiling_m > p.ground_height_m, "ceiling_m", "a ceiling above the ground band"),
+        (p.ground_window_m > 0, "ground_window_m", "a positive opening window"),
+        (p.min_points_per_voxel >= 1, "min_points_per_voxel", "at least 1 point"),
+    ]
+    for size_name in ("max_ground_cell_m", "max_aerial_cell_m", "sky_cell_m"):
+        size = getattr(p, size_name)
+        checks.append((len(size) == 3 and all(s >= p.voxel_m for s in size), size_name,
+                       "three sizes (x, y, z), each at least one voxel"))
+    for ok, name, want in checks:
+        if not ok:
+            raise InputError(f"cell parameter {name}={getattr(p, name)!r} is invalid: use {want}",
+                             code="invalid_cell_params", details={"field": name})
+
+
+def _triangles(triangles: np.ndarray | None) -> np.ndarray:
+    if triangles is None:
+        return np.zeros((0, 3, 3))
+    tri = np.asarray(triangles, dtype=np.float64)
+    if tri.ndim != 3 or tri.shape[1:] != (3, 3):
+        raise InputError(f"triangles must have shape (T, 3, 3), got {tri.shape}", code="invalid_triangles")
+    if not np.isfinite(tri).all():
+        raise InputError("triangles hold NaN or infinite coordinates: drop or fix them", code="invalid_triangles")
+    return tri
+
+
+def _points(points: np.ndarray | None) -> np.ndarray:
+    if points is None:
+        return np.zeros((0, 3))
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"points must have shape (N, 3), got {pts.shape}", code="invalid_points")
+    return pts[np.isfinite(pts).all(axis=1)]
+
+
+def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
+    """(K, 3) int voxel indices (possibly repeated, inside the grid) of every voxel a triangle may touch.
+
+    tri: (T, 3, 3). Conservative: every voxel whose closed box meets a triangle is listed. Each
+    triangle is cut into columns along its dominant normal axis ``a``: for every row of the other
+    two axes (b, c), the triangle clipped to the row strip gives the exact b-range, each voxel
+    column of that range gets the plane's a-range over the column's square (clipped to the
+    triangle's a-range). Zero-area triangles are skipped (nothing can hit them).
+    """
+    v = grid.voxel
+    org = grid.origin
+    shape = np.asarray(grid.shape)
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    n = np.cross(e1, e2)
+    nlen = np.linalg.norm(n, axis=1)
+    scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
+    keep = nlen > 1e-12 * np.maximum(scale, 1.0) ** 2
+    tri, n = tri[keep], n[keep]
+    dom = np.argmax(np.abs(n), axis=1)
+    out: list[np.ndarray] = []
+    for a in range(3):
+        sel = dom == a
+        if not sel.any():
+            continue
+        b, c = [ax for ax in range(3) if ax != a]
+        t = tri[sel]
+        nn = n[sel]
+        # local lattice coordinates (voxel units, grid origin at 0)
+        P = (t - org) / v  # (m, 3, 3)
+        pb, pc, pa = P[:, :, b], P[:, :, c], P[:, :, a]
+        rows_lo = np.floor(pc.min(axis=1) - _EPS).astype(np.int64)
+        rows_hi = np.floor(pc.max(axis=1) + _EPS).astype(np.int64)
+        rows_lo = np.maximum(rows_lo, 0)
+        rows_hi = np.minimum(rows_hi, shape[c] - 1)
+        nrows = np.maximum(rows_hi - rows_lo + 1, 0)
+        tid = np.repeat(np.arange(len(t)), nrows)
+        if not len(tid):
+            continue
+        row = np.repeat(rows_lo, nrows) + (np.arange(len(tid)) - np.repeat(np.cumsum(nrows) - nrows, nrows))
+        w0 = row.astype(np.float64)
+        w1 = w0 + 1.0
+        qb, qc = pb[tid], pc[tid]  # (R, 3)
+        cand = np.full((len(tid), 9), np.nan)
+        inside = (qc >= w0[:, None] - _EPS) & (qc <= w1[:, None] + _EPS)
+        cand[:, :3] = np.where(inside, qb, np.nan)
+        k = 3
+        for i in range(3):
+            j = (i + 1) % 3
+            db = qb[:, j] - qb[:, i]
+            dc = qc[:, j] - qc[:, i]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                for wl in (w0, w1):
+                    s = (wl - qc[:, i]) / dc
+                    ok = (dc != 0) & (s >= -_EPS) & (s <= 1 + _EPS)
+                    cand[:, k] = np.where(ok, qb[:, i] + s * db, np.nan)
+                    k += 1
+        # edges are 3 × 2 = 6 candidates: k ran 3..8
+        valid = ~np.isnan(cand).all(axis=1)
+        bmin = np.nanmin(np.where(valid[:, None], cand, 0.0), axis=1)
+        bmax = np.nanmax(np.where(valid[:, None], cand, 0.0), axis=1)
+        tid, row, bmin, bmax = tid[valid], row[valid], bmin[valid], bmax[valid]
+        cols_lo = np.maximum(np.floor(bmin - _EPS).astype(np.int64), 0)
+        cols_hi = np.minimum(np.floor(bmax + _EPS).astype(np.int64), shape[b] - 1)
+        ncols = np.maximum(cols_hi - cols_lo + 1, 0)
+        tid2 = np.repeat(tid, ncols)
+        if not len(tid2):
+            continue
+        col = np.repeat(cols_lo, ncols) + (np.arange(len(tid2)) - np.repeat(np.cumsum(ncols) - ncols, ncols))
+        row2 = np.repeat(row, ncols)
+        # plane a(b, c) over the column square [col, col+1] × [row, row+1] (lattice units)
+        nb, nc, na = nn[tid2, b], nn[tid2, c], nn[tid2, a]
+        p0 = P[tid2, 0]
+        ub = col + 0.5 - p0[:, b]
+        uc = row2 + 0.5 - p0[:, c]
+        a_mid = p0[:, a] - (nb * ub + nc * uc) / na
+        half = 0.5 * (np.abs(nb) + np.abs(nc)) / np.abs(na)
+        amin_t, amax_t = pa.min(axis=1)[tid2], pa.max(axis=1)[tid2]
+        alo = np.maximum(a_mid - half, amin_t)
+        ahi = np.minimum(a_mid + half, amax_t)
+        lay_lo = np.maximum(np.floor(alo - _EPS).astype(np.int64), 0)
+        lay_hi = np.minimum(np.floor(ahi + _EPS).astype(np.int64), shape[a] - 1)
+        nlay = np.maximum(lay_hi - lay_lo + 1, 0)
+        m = np.repeat(np.arange(len(tid2)), nlay)
+        lay = np.repeat(lay_lo, nlay) + (np.arange(len(m)) - np.repeat(np.cumsum(nlay) - nlay, nlay))
+        idx = np.zeros((len(m), 3), dtype=np.int64)
+        idx[:, a] = lay
+        idx[:, b] = col[m]
+        idx[:, c] = row2[m]
+        out.append(idx)
+    return np.concatenate(out) if out else np.zeros((0, 3), dtype=np.int64)
+
+
+def _grey_open_ground(low: np.ndarray, window: int) -> np.ndarray:
+    """(nx, ny) ground height from the lowest-surface height ``low`` (inf where a column is empty)."""
+    big = np.where(np.isfinite(low), low, np.inf)
+    eroded = ndimage.minimum_filter(big, size=window, mode="nearest")
+    opened = ndimage.maximum_filter(eroded, size=window, mode="nearest")
+    opened = np.minimum(opened, big)
+    bad = ~np.isfinite(opened)
+    if bad.all():
+        return np.zeros_like(low)
+    if bad.any():
+        _, (ii, jj) = ndimage.distance_transform_edt(bad, return_indices=True)
+        opened = opened[ii, jj]
+    return opened
+
+
+def _tile_min(a: np.ndarray, cx: int, cy: int) -> np.ndarray:
+    """(nx, ny) array whose every value is the minimum of ``a`` over its (cx, cy) lattice tile."""
+    nx, ny = a.shape
+    px, py = -nx % cx, -ny % cy
+    padded = np.pad(a, ((0, px), (0, py)), mode="edge")
+    t = padded.reshape((nx + px) // cx, cx, (ny + py) // cy, cy).min(axis=(1, 3))
+    return np.repeat(np.repeat(t, cx, axis=0), cy, axis=1)[:nx, :ny]
+
+
+def _runs(labels: np.ndarray, cap: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of equal non-zero labels along the last axis of (R, L) ``labels``, cut at multiples of ``cap[label]``.
+
+    Returns (row, start, stop, label) arrays of the runs, in row-major order.
+    """
+    R, L = labels.shape
+    x = np.arange(L)
+    lab = labels
+    nz = lab != 0
+    prev = np.concatenate([np.zeros((R, 1), lab.dtype), lab[:, :-1]], axis=1)
+    nxt = np.concatenate([lab[:, 1:], np.zeros((R, 1), lab.dtype)], axis=1)
+    capl = cap[lab]
+    start = nz & ((prev != lab) | (x[None, :] % capl == 0))
+    stop = nz & ((nxt != lab) | ((x[None, :] + 1) % capl == 0))
+    rs, xs = np.nonzero(start)
+    re, xe = np.nonzero(stop)
+    return rs, xs, xe + 1, lab[rs, xs]
+
+
+def _merge(keys: np.ndarray, pos: np.ndarray, cap: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge items with equal ``keys`` rows at consecutive ``pos`` (not across multiples of ``cap``).
+
+    keys: (M, K) int (the last column is the label, indexing ``cap``); pos: (M,) int.
+    Returns (first item index of each group, group start pos, group stop pos).
+    """
+    order = np.lexsort((pos,) + tuple(keys[:, i] for i in range(keys.shape[1] - 1, -1, -1)))
+    k = keys[order]
+    p = pos[order]
+    same = np.zeros(len(order), dtype=bool)
+    if len(order) > 1:
+        same[1:] = (k[1:] == k[:-1]).all(axis=1) & (p[1:] == p[:-1] + 1) & (p[1:] % cap[k[1:, -1]] != 0)
+    starts = np.flatnonzero(~same)
+    stops = np.append(starts[1:], len(order)) - 1
+    return order[starts], p[starts], p[stops] + 1
+
+
+def _merge_boxes(lo: np.ndarray, hi: np.ndarray, lab: np.ndarray, axis: int,
+                 cap: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge chains of boxes that touch along ``axis`` with equal extents on the other axes.
+
+    lo, hi: (B, 3) int; lab: (B,) labels indexing ``cap`` (the parent tile size along ``axis``);
+    two boxes never merge across a multiple of the cap, so merged boxes stay in their parent tile.
+    """
+    o = [ax for ax in range(3) if ax != axis]
+    keys = np.stack([lab, lo[:, o[0]], hi[:, o[0]], lo[:, o[1]], hi[:, o[1]]], axis=1)
+    order = np.lexsort((lo[:, axis],) + tuple(keys[:, i] for i in range(4, -1, -1)))
+    k = keys[order]
+    a0 = lo[order, axis]
+    a1 = hi[order, axis]
+    same = np.zeros(len(order), dtype=bool)
+    if len(order) > 1:
+        same[1:] = (k[1:] == k[:-1]).all(axis=1) & (a0[1:] == a1[:-1]) & (a0[1:] % cap[k[1:, 0]] != 0)
+    starts = np.flatnonzero(~same)
+    stops = np.append(starts[1:], len(order)) - 1
+    first = order[starts]
+    nlo = lo[first].copy()
+    nhi = hi[first].copy()
+    nhi[:, axis] = a1[stops]
+    return nlo, nhi, lab[first]
+
+
+def greedy_boxes(kind: np.ndarray, caps: dict[int, tuple[int, int, int]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Non-overlapping boxes that exactly cover the non-zero voxels of ``kind``, one label per box.
+
+    kind: (nx, ny, nz) small int labels (0 = empty); caps: label -> (cx, cy, cz) parent tile size
+    in voxels. Returns lo (B, 3) int, hi (B, 3) int (exclusive), label (B,). Runs along z first,
+    then equal runs are merged along x, then equal rectangles along y; then any two boxes whose
+    union is a box inside one parent tile are merged, until none is left.
+    """
+    nx, ny, nz = kind.shape
+    nlab = int(kind.max()) + 1 if kind.size else 1
+    cap = np.ones((3, max(nlab, 3)), dtype=np.int64)
+    for lab, c in caps.items():
+        cap[:, lab] = c
+    # 1. runs along z
+    r, z0, z1, lab = _runs(kind.reshape(nx * ny, nz), cap[2])
+    ix, iy = np.divmod(r, ny)
+    # 2. merge along x: keys (y, z0, z1, label), pos x
+    first, x0, x1 = _merge(np.stack([iy, z0, z1, lab], axis=1), ix, cap[0])
+    iy, z0, z1, lab = iy[first], z0[first], z1[first], lab[first]
+    # 3. merge along y: keys (x0, x1, z0, z1, label), pos y
+    first, y0, y1 = _merge(np.stack([x0, x1, z0, z1, lab], axis=1), iy, cap[1])
+    lo = np.stack([x0[first], y0, z0[first]], axis=1)
+    hi = np.stack([x1[first], y1, z1[first]], axis=1)
+    lab = lab[first]
+    # 4. boxes whose union is a box are merged, axis after axis, until nothing changes
+    while True:
+        n = len(lo)
+        for a in (2, 0, 1):
+            lo, hi, lab = _merge_boxes(lo, hi, lab, a, cap[a])
+        if len(lo) == n:
+            return lo, hi, lab
+
+
+def box_neighbors(lo: np.ndarray, hi: np.ndarray) -> list[list[int]]:
+    """Neighbour lists of integer boxes: pairs sharing a face with positive area.
+
+    lo, hi: (B, 3) int, boxes ``[lo, hi)`` that do not overlap. Returns one ascending list per box.
+    Pairs are found per face plane by broadcasting, so this suits up to a few thousand boxes per
+    plane (see :func:`grid_neighbor_pairs` for boxes painted on a voxel grid).
+    """
+    pairs: list[np.ndarray] = []
+    for a in range(3):
+        o = [ax for ax in range(3) if ax != a]
+        ha = hi[:, a]
+        la = lo[:, a]
+        order_h = np.argsort(ha, kind="stable")
+        order_l = np.argsort(la, kind="stable")
+        vals_h, start_h = np.unique(ha[order_h], return_index=True)
+        vals_l, start_l = np.unique(la[order_l], return_index=True)
+        end_h = np.append(start_h[1:], len(order_h))
+        end_l = np.append(start_l[1:], len(order_l))
+        _, ih, il = np.intersect1d(vals_h, vals_l, return_indices=True)
+        for i, j in zip(ih, il, strict=True):
+            A = order_h[start_h[i]:end_h[i]]
+            B = order_l[start_l[j]:end_l[j]]
+            ov = np.ones((len(A), len(B)), dtype=bool)
+            for ax in o:
+                ov &= (np.maximum(lo[A, ax][:, None], lo[B, ax][None, :])
+                       < np.minimum(hi[A, ax][:, None], hi[B, ax][None, :]))
+            ai, bi = np.nonzero(ov)
+            if len(ai):
+                pairs.append(np.stack([A[ai], B[bi]], axis=1))
+    return _lists(np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64), len(lo))
+
+
+def _lists(pairs: np.ndarray, n: int) -> list[list[int]]:
+    """Symmetric ascending neighbour lists of ``n`` items from (P, 2) index pairs."""
+    nbrs: list[list[int]] = [[] for _ in range(n)]
+    if not len(pairs):
+        return nbrs
+    pr = np.concatenate([pairs, pairs[:, ::-1]]).astype(np.int64)
+    pr = np.unique(pr[:, 0] * n + pr[:, 1])
+    a, b = np.divmod(pr, n)
+    split = np.searchsorted(a, np.arange(n + 1))
+    for i in range(n):
+        nbrs[i] = b[split[i]:split[i + 1]].tolist()
+    return nbrs
+
+
+def paint(lo: np.ndarray, hi: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """(shape) int32 grid holding each box's index on its voxels, -1 elsewhere (boxes must not overlap)."""
+    ids = np.full(shape, -1, dtype=np.int32)
+    for i, (b0, b1) in enumerate(zip(lo.tolist(), hi.tolist(), strict=True)):
+        ids[tuple(slice(a, b) for a, b in zip(b0, b1, strict=True))] = i
+    return ids
+
+
+def grid_neighbor_pairs(ids: np.ndarray) -> np.ndarray:
+    """(P, 2) unique index pairs of boxes painted on ``ids`` (any dimension) that touch across a voxel face."""
+    n = int(ids.max()) + 1 if ids.size else 0
+    out: list[np.ndarray] = []
+    for a in range(ids.ndim):
+        s0 = [slice(None)] * ids.ndim
+        s1 = [slice(None)] * ids.ndim
+        s0[a] = slice(0, -1)
+        s1[a] = slice(1, None)
+        u, w = ids[tuple(s0)], ids[tuple(s1)]
+        m = (u != w) & (u >= 0) & (w >= 0)
+        code = u[m].astype(np.int64) * n + w[m]
+        # runs of equal codes along the scan are frequent: drop repeats before sorting
+        if len(code) > 1:
+            code = code[np.append(True, code[1:] != code[:-1])]
+        out.append(np.unique(code))
+    codes = np.unique(np.concatenate(out)) if out else np.zeros(0, np.int64)
+    return np.stack(np.divmod(codes, max(n, 1)), axis=1)
+
+
+def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
+                   params: CellParams = CellParams()) -> Decomposition:
+    """The cells with the voxel fields they were cut from (see the module docstring).
+
+    triangles: (T, 3, 3) map-local metres or None; points: (N, 3) or None. At least one must hold
+    geometry (it defines the map's footprint).
+    """
+    _check(params)
+    tri = _triangles(triangles)
+    pts = _points(points)
+    if not len(tri) and not len(pts):
+        raise InputError("no geometry to cut cells from: give triangles or points", code="no_geometry")
+    v = params.voxel_m
+    allp = np.concatenate([tri.reshape(-1, 3), pts])
+    gmin, gmax = allp.min(axis=0), allp.max(axis=0)
+    k_dil = math.ceil(params.clearance_m / v - 1e-9)
+    origin = np.floor(gmin / v) * v
+    origin[2] -= v
+    top = gmax[2] + params.clearance_m + v
+    nx = max(int(math.ceil((gmax[0] - origin[0]) / v - 1e-9)), 1)
+    ny = max(int(math.ceil((gmax[1] - origin[1]) / v - 1e-9)), 1)
+    nz = max(int(math.ceil((top - origin[2]) / v - 1e-9)), 1)
+    if nx * ny * nz > _MAX_VOXELS:
+        raise InputError(
+            f"the map needs {nx}×{ny}×{nz} voxels of {v} m, more than {_MAX_VOXELS}: use a larger voxel_m",
+            code="too_many_voxels", details={"shape": [nx, ny, nz], "voxel_m": v})
+    grid = Grid(origin=origin, voxel=v, shape=(nx, ny, nz))
+    surf = np.zeros((nx, ny, nz), dtype=bool)
+    idx = rasterize_triangles(tri, grid)
+    surf[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    if len(pts):
+        pi = np.floor((pts - origin) / v).astype(np.int64)
+        ok = ((pi >= 0) & (pi < np.asarray(grid.shape))).all(axis=1)
+        flat = np.ravel_multi_index(pi[ok].T, grid.shape)
+        counts = np.bincount(flat, minlength=nx * ny * nz)
+        surf |= (counts >= params.min_points_per_voxel).reshape(grid.shape)
+    # ground surface: lowest mark per column, opened
+    has = surf.any(axis=2)
+    low = np.where(has, origin[2] + (np.argmax(surf, axis=2) + 0.5) * v, np.inf)
+    window = max(int(round(params.ground_window_m / v)), 1)
+    ground_z = _grey_open_ground(low, window)
+    occ = ndimage.binary_dilation(surf, structure=np.ones((3, 3, 3), bool), iterations=k_dil) if k_dil else surf
+    free = ~occ
+    # reachable free space: components touching the top layer
+    lab, _ = ndimage.label(free)
+    top_labels = np.unique(lab[:, :, -1])
+    reach = np.isin(lab, top_labels[top_labels > 0])
+    zc = origin[2] + (np.arange(nz) + 0.5) * v
+    h = zc[None, None, :] - ground_z[:, :, None]
+    ceiling_z = float(ground_z.min() + params.ceiling_m)
+
+    def vox(size: tuple[float, float, float]) -> tuple[int, int, int]:
+        return tuple(max(int(round(s / v)), 1) for s in size)  # type: ignore[return-value]
+
+    kind = np.zeros(grid.shape, dtype=np.int8)
+    band = reach & (h >= 0) & (zc[None, None, :] < ceiling_z)
+    # the ground band's top is level across each ground parent tile (at its lowest column's top),
+    # so the ground/aerial interface does not staircase inside a tile
+    gcap = vox(params.max_ground_cell_m)
+    top_z = _tile_min(ground_z + params.ground_height_m, gcap[0], gcap[1])
+    under = zc[None, None, :] < top_z[:, :, None]
+    kind[band & under] = _GROUND
+    kind[band & ~under] = _AERIAL
+
+    lo, hi, labs = greedy_boxes(kind, {_GROUND: vox(params.max_ground_cell_m),
+                                       _AERIAL: vox(params.max_aerial_cell_m)})
+    ids = paint(lo, hi, grid.shape)
+    pairs = [grid_neighbor_pairs(ids)]
+    # the sky above the grid, tiled; its tiles form a lattice, painted one voxel per tile
+    kz_ceiling = int(math.floor((ceiling_z - origin[2]) / v + 1e-9))
+    if kz_ceiling > nz:
+        step = np.array(vox(params.sky_cell_m))
+        axes = [np.arange(0, nx, step[0]), np.arange(0, ny, step[1]), np.arange(nz, kz_ceiling, step[2])]
+        gx, gy, gz = np.meshgrid(*axes, indexing="ij")
+        slo = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+        shi = np.minimum(slo + step, np.array([nx, ny, kz_ceiling]))
+        n_in = len(lo)
+        lattice = np.arange(len(slo), dtype=np.int32).reshape(gx.shape)
+        pairs.append(n_in + grid_neighbor_pairs(lattice))
+        # cells on the grid's top voxel layer meet the lowest sky tiles above them
+        low = np.flatnonzero(slo[:, 2] == nz)
+        sky_img = paint(slo[low, :2], shi[low, :2], (nx, ny))
+        top_ids = ids[:, :, -1]
+        m = (top_ids >= 0) & (sky_img >= 0)
+        if m.any():
+            pairs.append(np.unique(np.stack([top_ids[m], n_in + low[sky_img[m]]], axis=1).astype(np.int64), axis=0))
+        lo = np.concatenate([lo, slo])
+        hi = np.concatenate([hi, shi])
+        labs = np.concatenate([labs, np.full(len(slo), _AERIAL, dtype=labs.dtype)])
+    # ids follow the lowest corner: z, then y, then x
+    order = np.lexsort((lo[:, 0], lo[:, 1], lo[:, 2]))
+    rank = np.zeros(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    nbrs = _lists(rank[np.concatenate(pairs)], len(lo))
+    lo, hi, labs = lo[order], hi[order], labs[order]
+    mins = origin + lo * v
+    maxs = origin + hi * v
+    cells = [Cell(id=i, kind=KINDS[int(labs[i]) - 1], min=mins[i], max=maxs[i], neighbors=nbrs[i])  # type: ignore[arg-type]
+             for i in range(len(lo))]
+    return Decomposition(grid=grid, occupied=occ, kind=kind, ground_z=ground_z, ceiling_z=ceiling_z, cells=cells)
+
+
+def decompose(triangles: np.ndarray | None, points: np.ndarray | None,
+              params: CellParams = CellParams()) -> list[Cell]:
+    """Cells of the free space in the ground and aerial bands of a map.
+
+    triangles: (T, 3, 3) map-local metres (or None); points: (N, 3) map-local metres (or None).
+    Cells never come within ``params.clearance_m`` (per axis) of a triangle or of a voxel holding
+    ``min_points_per_voxel`` points, never overlap, and cover every free band voxel; ``neighbors``
+    is symmetric. Ids are list indices, ordered by the box's lowest corner (z, then y, then x).
+    """
+    return decompose_grid(triangles, points, params).cells
+
+
+def locate(cells: list[Cell], xyz: np.ndarray) -> int | None:
+    """Id of the cell holding the point ``xyz`` (3,), or None when it is in no cell.
+
+    Boxes are half-open ``[min, max)`` so a point on a shared face belongs to one cell; a point on
+    the outer boundary of the cells falls back to the closed box of lowest id.
+    """
+    p = np.asarray(xyz, dtype=np.float64).reshape(3)
+    if not len(cells) or not np.isfinite(p).all():
+        return None
+    lo = np.array([c.min for c in cells])
+    hi = np.array([c.max for c in cells])
+    inside = ((p >= lo) & (p < hi)).all(axis=1)
+    hit = np.flatnonzero(inside)
+    if not len(hit):
+        hit = np.flatnonzero(((p >= lo) & (p <= hi)).all(axis=1))
+    return int(cells[int(hit[0])].id) if len(hit) else None

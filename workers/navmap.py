@@ -1,0 +1,204 @@
+"""The navigation stages of the map pipeline: cells, their potentially visible sets, and per-cell LOD.
+
+From a map's meshes (fine LOD of every feature, plus the residual pieces) and points:
+
+1. ``cells``: :func:`workers.navcells.decompose` cuts the free space of the ground and aerial bands
+   into boxes (docs/navcells.md).
+2. ``pvs``: :func:`workers.pvs.compute_pvs` finds, per cell, the fine triangles potentially visible
+   from anywhere inside it; a feature is in a cell's set when any of its fine triangles is.
+3. ``lod``: per cell and PVS triangle, :func:`workers.lod.l_max` gives the largest
+   L(φ,d) = cos φ / d over the cell; a feature's value is the largest over its visible triangles,
+   and :func:`workers.lod.quantize` turns it into the feature's LOD in that cell (docs/lod.md).
+
+Features are identified as in the tiles: a plane's id (0, 1, ...), and ``-1 - i`` for the i-th
+residual (non-planar) piece. Layout written under ``map_dir/nav`` (atomically: a ``nav.partial``
+directory renamed when complete)::
+
+    cells.json       {"params": {...}, "cells": [{"id","kind","min","max","neighbors","pvs_faces"}]}
+    triangles.npz    tri (T, 3, 3) float32 fine triangles; feature (T,) int32
+    pvs.npz          offsets (C + 1,) int64; triangles (sum,) int32: cell c's PVS is
+                     triangles[offsets[c]:offsets[c + 1]] (sorted ids into triangles.npz)
+    lod.npz          offsets (C + 1,) int64; feature (sum,) int32 (ascending per cell);
+                     l_max (sum,) float32 per metre; lod (sum,) uint8 index into LEVELS
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from schemas.errors import ConflictError, InputError
+from workers.base import Progress, no_progress
+from workers.executor import Executor, default_executor
+from workers.lod import LodParams, l_max, quantize
+from workers.navcells import Cell, CellParams, decompose
+from workers.pvs import PvsParams, compute_pvs_result
+
+LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
+
+
+@dataclass(frozen=True)
+class NavParams:
+    """Parameters of the navigation stages (each documented where it is used)."""
+
+    cells: CellParams = field(default_factory=CellParams)
+    pvs: PvsParams = field(default_factory=PvsParams)
+    lod: LodParams = field(default_factory=LodParams)
+
+    def to_json(self) -> dict:
+        return {"cells": asdict(self.cells), "pvs": asdict(self.pvs), "lod": asdict(self.lod)}
+
+    @classmethod
+    def from_json(cls, doc: dict | None) -> NavParams:
+        """Defaults overridden by ``{"cells": {...}, "pvs": {...}, "lod": {...}}`` (unknown names refused)."""
+        doc = doc or {}
+        unknown = set(doc) - {"cells", "pvs", "lod"}
+        if unknown:
+            raise InputError(f"unknown navigation parameter groups {sorted(unknown)}: use cells, pvs, lod",
+                             code="invalid_nav_params")
+        parts = {}
+        for name, klass in (("cells", CellParams), ("pvs", PvsParams), ("lod", LodParams)):
+            given = dict(doc.get(name) or {})
+            fields = set(klass.__dataclass_fields__)
+            bad = set(given) - fields
+            if bad:
+                raise InputError(f"unknown {name} parameters {sorted(bad)}: use {sorted(fields)}",
+                                 code="invalid_nav_params")
+            for k, v in given.items():
+                if isinstance(v, list):
+                    given[k] = tuple(v)
+            parts[name] = klass(**given)
+        return cls(**parts)
+
+
+@dataclass
+class NavMap:
+    """What the navigation stages produced (and what :func:`load_nav` reads back)."""
+
+    cells: list[Cell]
+    tri: np.ndarray
+    feature: np.ndarray
+    pvs_offsets: np.ndarray
+    pvs_triangles: np.ndarray
+    lod_offsets: np.ndarray
+    lod_feature: np.ndarray
+    lod_l_max: np.ndarray
+    lod_level: np.ndarray
+    params: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    def pvs(self, cell: int) -> np.ndarray:
+        return self.pvs_triangles[self.pvs_offsets[cell]:self.pvs_offsets[cell + 1]]
+
+    def lod(self, cell: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(features, l_max, level index) of the features visible from ``cell``."""
+        s = slice(self.lod_offsets[cell], self.lod_offsets[cell + 1])
+        return self.lod_feature[s], self.lod_l_max[s], self.lod_level[s]
+
+
+def _ragged(parts: Sequence[np.ndarray]) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+
+
+def cell_lod(tri: np.ndarray, feature: np.ndarray, pvs: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+             params: LodParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per feature visible from box [lo, hi]: ascending feature ids, their max L over the box and LOD index."""
+    if not len(pvs):
+        return np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.uint8)
+    lt = l_max(tri[pvs], lo, hi, params)
+    feats, inv = np.unique(feature[pvs], return_inverse=True)
+    best = np.zeros(len(feats))
+    np.maximum.at(best, inv, lt)
+    return feats.astype(np.int32), best.astype(np.float32), quantize(best, params).astype(np.uint8)
+
+
+def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, params: NavParams = NavParams(),
+              executor: Executor | None = None, progress: Progress = no_progress) -> NavMap:
+    """Cells, PVS and per-cell LOD of the triangles ``tri`` (T, 3, 3) with feature ids ``feature`` (T,)."""
+    stats: dict = {}
+    progress("cells", 0.0)
+    t0 = time.perf_counter()
+    cells = decompose(tri, points, params.cells)
+    stats["cells_s"] = time.perf_counter() - t0
+    progress("cells", 1.0)
+    progress("pvs", 0.0)
+    t0 = time.perf_counter()
+    own = executor is None
+    ex = default_executor() if own else executor
+    try:
+        res = compute_pvs_result(cells, tri, params.pvs, ex, progress=lambda f: progress("pvs", 0.9 * f))
+    finally:
+        if own:
+            ex.close()  # type: ignore[union-attr]
+    stats["pvs_s"] = time.perf_counter() - t0
+    stats["rays"] = int(res.rays.sum())
+    progress("pvs", 0.9)
+    t0 = time.perf_counter()
+    lods = [cell_lod(tri, feature, p, c.min, c.max, params.lod) for c, p in zip(cells, res.pvs, strict=True)]
+    stats["lod_s"] = time.perf_counter() - t0
+    progress("pvs", 1.0)
+    return NavMap(
+        cells=cells, tri=np.asarray(tri, np.float32), feature=np.asarray(feature, np.int32),
+        pvs_offsets=_ragged(res.pvs), pvs_triangles=np.concatenate(res.pvs).astype(np.int32) if res.pvs else np.zeros(0, np.int32),
+        lod_offsets=_ragged([x[0] for x in lods]),
+        lod_feature=np.concatenate([x[0] for x in lods]) if lods else np.zeros(0, np.int32),
+        lod_l_max=np.concatenate([x[1] for x in lods]) if lods else np.zeros(0, np.float32),
+        lod_level=np.concatenate([x[2] for x in lods]) if lods else np.zeros(0, np.uint8),
+        params=params.to_json(), stats={k: round(v, 3) if isinstance(v, float) else v for k, v in stats.items()},
+    )
+
+
+def save_nav(nav: NavMap, map_dir: Path) -> None:
+    """Write ``nav`` under ``map_dir/nav`` (aside, then renamed)."""
+    final = map_dir / "nav"
+    partial = map_dir / "nav.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    try:
+        cells = []
+        for c in nav.cells:
+            d = c.to_json()
+            d["pvs_faces"] = int(nav.pvs_offsets[c.id + 1] - nav.pvs_offsets[c.id])
+            cells.append(d)
+        (partial / "cells.json").write_text(json.dumps({"params": nav.params, "stats": nav.stats, "cells": cells}))
+        np.savez(partial / "triangles.npz", tri=nav.tri, feature=nav.feature)
+        np.savez(partial / "pvs.npz", offsets=nav.pvs_offsets, triangles=nav.pvs_triangles)
+        np.savez(partial / "lod.npz", offsets=nav.lod_offsets, feature=nav.lod_feature, l_max=nav.lod_l_max,
+                 lod=nav.lod_level)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    shutil.rmtree(final, ignore_errors=True)
+    partial.rename(final)
+
+
+def has_nav(map_dir: Path) -> bool:
+    return (map_dir / "nav" / "lod.npz").is_file()
+
+
+def load_cells_json(map_dir: Path) -> dict:
+    """The parsed ``nav/cells.json``; ConflictError ``cells_not_ready`` when the map has none yet."""
+    path = map_dir / "nav" / "cells.json"
+    if not path.is_file():
+        raise ConflictError("the map's navigation cells are not built yet: wait for its job to finish",
+                            code="cells_not_ready")
+    return json.loads(path.read_text())
+
+
+def load_nav(map_dir: Path) -> NavMap:
+    """Read what :func:`save_nav` wrote."""
+    doc = load_cells_json(map_dir)
+    d = map_dir / "nav"
+    cells = [Cell(id=c["id"], kind=c["kind"], min=np.asarray(c["min"]), max=np.asarray(c["max"]),
+                  neighbors=list(c["neighbors"])) for c in doc["cells"]]
+    with np.load(d / "triangles.npz") as t, np.load(d / "pvs.npz") as p, np.load(d / "lod.npz") as lz:
+        return NavMap(cells=cells, tri=t["tri"], feature=t["feature"], pvs_offsets=p["offsets"],
+                      pvs_triangles=p["triangles"], lod_offsets=lz["offsets"], lod_feature=lz["feature"],
+                      lod_l_max=lz["l_max"], lod_level=lz["lod"], params=doc.get("params", {}),
+                      stats=doc.get("stats", {}))

@@ -1,0 +1,681 @@
+"""Potentially visible sets: per cell, the triangles a sensor anywhere in the cell could see.
+
+The method (adaptive from-region visibility sampling; docs/navcells.md has the reasoning and the
+measured recall):
+
+- **Region = boundary.** A cell is free space, so any segment from a point inside it to a triangle
+  leaves the box through a face and the rest of the segment starts on that face: the triangles
+  visible from the box are the triangles visible from its faces. Rays therefore start on the faces
+  of the cell enlarged by a guard band ``guard_m`` (kept at or below the cells' clearance, so the
+  enlarged box is still free), and only on faces whose outer side holds the target.
+- **Every first hit is visible.** A ray's first hit is seen from the ray's origin, so the PVS only
+  ever grows by triangles that truly are visible from the (guarded) cell; nothing is guessed.
+- **Sampling.** (1) ``uniform_rays`` rays from random face points in cosine-distributed outward
+  directions; (2) ``initial_rays`` targeted rays per triangle, each from a random face point toward
+  a random point of the triangle (faces chosen by the solid angle they subtend at the target),
+  whatever they hit first joins; (3) adaptive rounds: the not-yet-found triangles adjacent to newly
+  found ones (sharing a vertex, or a ``adjacency_m`` spatial bucket) get ``adaptive_rays`` more rays
+  each, until a round finds nothing new.
+- **Neighbour coherence.** After every cell has its first PVS, each cell tests the triangles in its
+  neighbours' PVS that it does not hold with ``neighbor_rays`` rays each (plus adaptive rounds), for
+  up to ``coherence_passes`` passes (only new finds propagate).
+
+Ray casting is Embree through Open3D's ``RaycastingScene``. Each cell's random stream is seeded by
+``(seed, cell index, pass)``, so the result does not depend on the executor or the chunking.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+
+from schemas.errors import InputError
+from workers.executor import Executor, default_executor
+
+_INVALID = np.uint32(0xFFFFFFFF)
+_SCENES: dict[str, Scene] = {}
+
+
+@dataclass(frozen=True)
+class PvsParams:
+    """Sampling budget of :func:`compute_pvs`. Lengths in metres; ray counts per cell or per triangle.
+
+    guard_m: each cell is enlarged by this before sampling (at most the cells' clearance).
+    uniform_rays: rays per cell from random face points in cosine-distributed outward directions.
+    initial_rays: targeted rays per triangle in the first round.
+    adaptive_rays, adaptive_rounds: rays per triangle adjacent to a newly found one, and the most
+        rounds of that (rounds stop early when nothing new is found).
+    neighbor_rays, coherence_passes: rays per triangle found by a neighbour but not by the cell,
+        and the most passes of that.
+    pool_share, pool_jitter: in adaptive rounds this share of the rays starts near the origin of
+        a ray that found a new triangle in the previous round (moved by up to ``pool_jitter`` of
+        the box size per axis).
+    sample_edge_m: triangles are split (for sampling only) into units with no edge longer than this,
+        so a large, partly hidden triangle is found from whichever part is visible.
+    adjacency_m: units whose centroids share a bucket of this size are adjacent (as are units
+        sharing a vertex).
+    chunk_cells: cells per executor item; ray_threads: Embree threads per worker (0 = all cores).
+    seed: seeds every cell's random stream.
+    """
+
+    guard_m: float = 0.25
+    uniform_rays: int = 4096
+    initial_rays: int = 2
+    adaptive_rays: int = 8
+    adaptive_rounds: int = 8
+    neighbor_rays: int = 16
+    coherence_passes: int = 3
+    pool_share: float = 0.5
+    pool_jitter: float = 0.25
+    sample_edge_m: float = 4.0
+    adjacency_m: float = 2.0
+    chunk_cells: int = 32
+    ray_threads: int = 1
+    seed: int = 0
+
+
+@dataclass
+class PvsResult:
+    """pvs: per cell (in the order given) the sorted int32 triangle ids; rays: rays cast per cell;
+    found_by_pass: triangles added by each pass (pass 0 is the first PVS, then coherence passes)."""
+
+    pvs: list[np.ndarray]
+    rays: np.ndarray
+    found_by_pass: list[int]
+
+
+def _check(p: PvsParams) -> None:
+    ints = ("uniform_rays", "initial_rays", "adaptive_rays", "adaptive_rounds", "neighbor_rays",
+            "coherence_passes", "ray_threads")
+    for name in ints:
+        if getattr(p, name) < 0:
+            raise InputError(f"PVS parameter {name}={getattr(p, name)} must be 0 or more",
+                             code="invalid_pvs_params", details={"field": name})
+    if p.chunk_cells < 1 or p.guard_m < 0 or not p.adjacency_m > 0 or not p.sample_edge_m > 0:
+        raise InputError("PVS parameters need chunk_cells >= 1, guard_m >= 0, adjacency_m > 0 and sample_edge_m > 0",
+                         code="invalid_pvs_params")
+
+
+def as_triangles(triangles: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) float32 copy of ``triangles`` (validated)."""
+    tri = np.asarray(triangles)
+    if tri.ndim != 3 or tri.shape[1:] != (3, 3):
+        raise InputError(f"triangles must have shape (T, 3, 3), got {tri.shape}", code="invalid_triangles")
+    if not np.isfinite(tri).all():
+        raise InputError("triangles hold NaN or infinite coordinates", code="invalid_triangles")
+    return np.ascontiguousarray(tri, dtype=np.float32)
+
+
+def triangle_areas(triangles: np.ndarray) -> np.ndarray:
+    """(T,) areas of (T, 3, 3) triangles."""
+    t = np.asarray(triangles, dtype=np.float64)
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+def adjacency(triangles: np.ndarray, bucket_m: float) -> sparse.csr_matrix:
+    """(T, K) 0/1 incidence of triangles on shared keys: their vertices (to 0.1 mm) and the
+    ``bucket_m`` bucket of their centroid. Two triangles are adjacent when they share a key."""
+    t = np.asarray(triangles, dtype=np.float64)
+    T = len(t)
+    q = np.round(t.reshape(-1, 3) / 1e-4).astype(np.int64)
+    _, vid = np.unique(q, axis=0, return_inverse=True)
+    vid = vid.reshape(-1)
+    nv = int(vid.max()) + 1 if T else 0
+    b = np.floor(t.mean(axis=1) / bucket_m).astype(np.int64)
+    _, bid = np.unique(b, axis=0, return_inverse=True)
+    rows = np.concatenate([np.repeat(np.arange(T), 3), np.arange(T)])
+    cols = np.concatenate([vid, nv + bid.reshape(-1)])
+    m = sparse.csr_matrix((np.ones(len(rows), np.float32), (rows, cols)), shape=(T, nv + (int(bid.max()) + 1 if T else 0)))
+    return m
+
+
+def _neighbors_of(inc: sparse.csr_matrix, mask: np.ndarray) -> np.ndarray:
+    """(T,) bool: triangles sharing a key with a triangle of ``mask``."""
+    keys = inc.T @ mask.astype(np.float32)
+    return (inc @ (keys > 0).astype(np.float32)) > 0
+
+
+def _one_sided(one_sided: np.ndarray | None, n: int) -> np.ndarray:
+    if one_sided is None:
+        return np.zeros(n, dtype=bool)
+    m = np.asarray(one_sided, dtype=bool).reshape(-1)
+    if len(m) != n:
+        raise InputError(f"one_sided has {len(m)} entries for {n} triangles", code="invalid_one_sided")
+    return m
+
+
+def _key(tri: np.ndarray) -> str:
+    return hashlib.sha1(tri.tobytes()).hexdigest() + str(tri.shape)
+
+
+@dataclass
+class Scene:
+    """What a worker needs to sample visibility of one triangle set.
+
+    rays: Open3D RaycastingScene; tri: (T, 3, 3) float32; parent: (U,) triangle of each sampling
+    unit; v0, e1, e2: (U, 3) float32 units as ``v0 + a·e1 + b·e2``; inc: (U, K) unit incidence on
+    shared keys (see :func:`adjacency`); normal: (U, 3) float32 ``e1 × e2``; front: (U,) bool, the
+    unit can only be seen from its front side (its triangle is in ``one_sided``).
+    """
+
+    rays: Any
+    tri: np.ndarray
+    parent: np.ndarray
+    v0: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    inc: sparse.csr_matrix
+    normal: np.ndarray
+    front: np.ndarray
+
+
+def scene_for(tri: np.ndarray, one_sided: np.ndarray | None = None, sample_edge_m: float = 4.0,
+              bucket_m: float = 2.0) -> Scene:
+    """The :class:`Scene` of ``tri`` (T, 3, 3), cached per process (one triangle set at a time).
+
+    one_sided: (T,) bool, triangles that can only be seen from the side of their normal
+    ``(v1 - v0) × (v2 - v0)`` (faces of closed, outward-oriented solids such as convex hulls);
+    None: every triangle is two-sided.
+    """
+    import open3d as o3d
+
+    tri = as_triangles(tri)
+    front_t = _one_sided(one_sided, len(tri))
+    key = _key(tri) + _key(front_t) + f"/{sample_edge_m}/{bucket_m}"
+    hit = _SCENES.get(key)
+    if hit is not None:
+        return hit
+    rays = o3d.t.geometry.RaycastingScene()
+    if len(tri):
+        verts = o3d.core.Tensor(np.array(tri.reshape(-1, 3), dtype=np.float32, copy=True))  # own buffer (Dask hands views)
+        faces = o3d.core.Tensor(np.arange(3 * len(tri), dtype=np.uint32).reshape(-1, 3))
+        rays.add_triangles(verts, faces)
+    units, parent = subdivide(tri, sample_edge_m)
+    e1 = units[:, 1] - units[:, 0]
+    e2 = units[:, 2] - units[:, 0]
+    entry = Scene(rays=rays, tri=tri, parent=parent, v0=units[:, 0].copy(), e1=e1, e2=e2,
+                  inc=adjacency(units, bucket_m), normal=np.cross(e1, e2), front=front_t[parent])
+    _SCENES.clear()
+    _SCENES[key] = entry
+    return entry
+
+
+def first_hits(scene: Any, origins: np.ndarray, dirs: np.ndarray, threads: int = 0) -> np.ndarray:
+    """(N,) int64 id of the first triangle each ray hits (-1 for none). origins, dirs: (N, 3)."""
+    import open3d as o3d
+
+    if not len(origins):
+        return np.zeros(0, dtype=np.int64)
+    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
+    ids = ans["primitive_ids"].numpy()
+    out = ids.astype(np.int64)
+    out[ids == _INVALID] = -1
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# sampling on a box
+
+
+def _face_geometry(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(6,) areas and (6, 3) centres of the faces of box [lo, hi]; face 2a+s is axis a, side s (0 lo, 1 hi)."""
+    ext = hi - lo
+    areas = np.zeros(6)
+    centres = np.tile((lo + hi) / 2, (6, 1))
+    for a in range(3):
+        o = [ax for ax in range(3) if ax != a]
+        areas[2 * a] = areas[2 * a + 1] = ext[o[0]] * ext[o[1]]
+        centres[2 * a, a] = lo[a]
+        centres[2 * a + 1, a] = hi[a]
+    return areas, centres
+
+
+def _points_on_faces(lo: np.ndarray, hi: np.ndarray, face: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(N, 3) uniform points on faces ``face`` (N,) of box [lo, hi]."""
+    p = lo + rng.random((len(face), 3)) * (hi - lo)
+    a, s = np.divmod(face, 2)
+    p[np.arange(len(face)), a] = np.where(s == 1, hi[a], lo[a])
+    return p
+
+
+def uniform_rays(lo: np.ndarray, hi: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` rays leaving box [lo, hi]: origins uniform on its surface, directions cosine-distributed
+    about the outward face normal (uniform in the space of lines crossing the surface)."""
+    areas, _ = _face_geometry(lo, hi)
+    if areas.sum() <= 0:
+        face = rng.integers(0, 6, n)
+    else:
+        face = rng.choice(6, size=n, p=areas / areas.sum())
+    o = _points_on_faces(lo, hi, face, rng)
+    u1, u2 = rng.random(n), rng.random(n)
+    r, phi = np.sqrt(u1), 2 * math.pi * u2
+    a, s = np.divmod(face, 2)
+    d = np.zeros((n, 3))
+    i = np.arange(n)
+    d[i, a] = np.sqrt(np.maximum(1 - u1, 0)) * np.where(s == 1, 1.0, -1.0)
+    d[i, (a + 1) % 3] = r * np.cos(phi)
+    d[i, (a + 2) % 3] = r * np.sin(phi)
+    return o, d
+
+
+def subdivide(triangles: np.ndarray, max_edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling units: triangles split by longest-edge bisection until no edge exceeds ``max_edge``.
+
+    triangles: (T, 3, 3). Returns units (U, 3, 3) float32 and parent (U,) int64 triangle ids; the
+    units of a triangle tile it exactly.
+    """
+    cur = np.asarray(triangles, dtype=np.float64)
+    par = np.arange(len(cur))
+    done: list[tuple[np.ndarray, np.ndarray]] = []
+    while len(cur):
+        e = np.linalg.norm(np.roll(cur, -1, axis=1) - cur, axis=2)  # edge i: v_i -> v_{i+1}
+        longest = np.argmax(e, axis=1)
+        ok = e[np.arange(len(cur)), longest] <= max_edge
+        done.append((cur[ok], par[ok]))
+        cur, par, longest = cur[~ok], par[~ok], longest[~ok]
+        if not len(cur):
+            break
+        i = np.arange(len(cur))
+        v0 = cur[i, longest]
+        v1 = cur[i, (longest + 1) % 3]
+        v2 = cur[i, (longest + 2) % 3]
+        mid = 0.5 * (v0 + v1)
+        cur = np.concatenate([np.stack([v0, mid, v2], axis=1), np.stack([mid, v1, v2], axis=1)])
+        par = np.concatenate([par, par])
+    units = np.concatenate([d[0] for d in done]) if done else np.zeros((0, 3, 3))
+    parent = np.concatenate([d[1] for d in done]) if done else np.zeros(0, np.int64)
+    order = np.argsort(parent, kind="stable")
+    return units[order].astype(np.float32), parent[order]
+
+
+def points_on_triangles(v0: np.ndarray, e1: np.ndarray, e2: np.ndarray, tids: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
+    """(N, 3) float32 uniform random points on triangles ``v0 + a·e1 + b·e2`` of ids ``tids``."""
+    n = len(tids)
+    s = np.sqrt(rng.random(n, dtype=np.float32))
+    r2 = rng.random(n, dtype=np.float32)
+    a = (s * (1 - r2))[:, None]
+    b = (s * r2)[:, None]
+    return v0[tids] + a * e1[tids] + b * e2[tids]
+
+
+def targeted_rays(lo: np.ndarray, hi: np.ndarray, v0: np.ndarray, e1: np.ndarray, e2: np.ndarray,
+                  tids: np.ndarray, k: int, rng: np.random.Generator, *, front_only: np.ndarray | None = None,
+                  pool: np.ndarray | None = None, pool_share: float = 0.5, jitter: float = 0.25,
+                  tries: int = 3, normal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``k`` rays per triangle in ``tids`` (given as ``v0 + a·e1 + b·e2``) from the box toward it.
+
+    Each ray aims at a random point q of its triangle and picks a side of the triangle's plane:
+    the front (the side of ``e1 × e2``) when ``front_only[tid]``, else at random among the sides
+    the box reaches. Its origin is a random point on a box face whose outer side holds q (of the
+    at most three, one chosen with probability proportional to its area times q's distance from
+    its plane: its solid angle at q up to a common factor), drawn again up to ``tries`` times
+    until it lies on the chosen side; failing that, the box corner farthest on that side. With a
+    ``pool`` (P, 3) of origins of recent successful rays, a ``pool_share`` of the rays start at a
+    pool origin moved by up to ``jitter`` of the box size per axis (clamped to the box): rays near
+    rays that found something find more (visibility is coherent in ray space).
+    ``normal``: the (U, 3) ``e1 × e2`` if already known. Compiled with numba; the random stream
+    is seeded from ``rng``, so the rays are a function of ``rng``'s state.
+    Returns origins (N, 3), directions (N, 3) = q - origin (float32).
+    """
+    tids = np.ascontiguousarray(tids, dtype=np.int64)
+    if normal is None:
+        normal = np.cross(e1, e2)
+    fo = np.zeros(len(v0), dtype=np.bool_) if front_only is None else np.ascontiguousarray(front_only, dtype=np.bool_)
+    pl = np.zeros((0, 3), np.float32) if pool is None else np.ascontiguousarray(pool, dtype=np.float32)
+    seed = int(rng.integers(0, 2**62))
+    return _targeted_kernel()(np.asarray(lo, np.float32), np.asarray(hi, np.float32),
+                              np.ascontiguousarray(v0, np.float32), np.ascontiguousarray(e1, np.float32),
+                              np.ascontiguousarray(e2, np.float32), np.ascontiguousarray(normal, np.float32),
+                              tids, int(k), fo, pl, float(pool_share), float(jitter), int(tries), seed)
+
+
+_KERNEL: list[Any] = []
+
+
+def _targeted_kernel() -> Any:
+    """The numba kernel of :func:`targeted_rays` (compiled on first use, cached on disk)."""
+    if _KERNEL:
+        return _KERNEL[0]
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(lo, hi, v0, e1, e2, nrm, tids, k, front_only, pool, pool_share, jitter, tries, seed):
+        np.random.seed(seed)
+        n = len(tids) * k
+        o = np.zeros((n, 3), np.float32)
+        d = np.zeros((n, 3), np.float32)
+        ext = hi - lo
+        area = np.array([ext[1] * ext[2], ext[0] * ext[2], ext[0] * ext[1]], np.float32)
+        q = np.zeros(3, np.float32)
+        cp = np.zeros(3, np.float32)
+        cn = np.zeros(3, np.float32)
+        w = np.zeros(3, np.float32)
+        cand = np.zeros(3, np.float32)
+        npool = pool.shape[0]
+        for r in range(n):
+            t = tids[r // k]
+            s = np.sqrt(np.random.random())
+            u2 = np.random.random()
+            a = s * (1.0 - u2)
+            b = s * u2
+            for x in range(3):
+                q[x] = v0[t, x] + a * e1[t, x] + b * e2[t, x]
+                if nrm[t, x] > 0:
+                    cp[x] = hi[x]
+                    cn[x] = lo[x]
+                else:
+                    cp[x] = lo[x]
+                    cn[x] = hi[x]
+            dp = 0.0
+            dn = 0.0
+            for x in range(3):
+                dp += (cp[x] - q[x]) * nrm[t, x]
+                dn += (cn[x] - q[x]) * nrm[t, x]
+            reach_pos = dp > 0
+            reach_neg = dn < 0 and not front_only[t]
+            coin = np.random.random() < 0.5
+            side_pos = reach_pos and (coin or not reach_neg)
+            sign = 1.0 if side_pos else -1.0
+            for x in range(3):
+                o[r, x] = cp[x] if side_pos else cn[x]
+            if reach_pos or reach_neg:
+                if npool > 0 and pool_share > 0 and np.random.random() < pool_share:
+                    j = np.random.randint(0, npool)
+                    for x in range(3):
+                        v = pool[j, x] + (np.random.random() - 0.5) * 2.0 * jitter * ext[x]
+                        o[r, x] = min(max(v, lo[x]), hi[x])
+                else:
+                    tot = 0.0
+                    for x in range(3):
+                        w[x] = max(max(q[x] - hi[x], lo[x] - q[x]), 0.0) * area[x]
+                        tot += w[x]
+                    if tot <= 0:
+                        for x in range(3):
+                            w[x] = 1.0
+                        tot = 3.0
+                    for _ in range(tries):
+                        u = np.random.random() * tot
+                        ax = 0 if u < w[0] else (1 if u < w[0] + w[1] else 2)
+                        for x in range(3):
+                            cand[x] = lo[x] + np.random.random() * ext[x]
+                        cand[ax] = hi[ax] if q[ax] - hi[ax] > 0 else lo[ax]
+                        dot = 0.0
+                        for x in range(3):
+                            dot += (cand[x] - q[x]) * nrm[t, x]
+                        if dot * sign > 0:
+                            for x in range(3):
+                                o[r, x] = cand[x]
+                            break
+            for x in range(3):
+                d[r, x] = q[x] - o[r, x]
+        return o, d
+
+    _KERNEL.append(kernel)
+    return kernel
+
+
+# ----------------------------------------------------------------------------------------------
+# one cell
+
+
+def _sample_cell(sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
+                 candidates: np.ndarray | None, known: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Triangles found from box [lo, hi] (already guarded) and the rays cast.
+
+    candidates None: the first PVS (uniform rays, initial targeted rays, adaptive rounds).
+    Otherwise a coherence pass: the units of ``candidates`` get ``neighbor_rays`` each (then
+    adaptive rounds), given the ``known`` PVS; only triangles beyond ``known`` are returned.
+    One-sided units whose front the box cannot reach are never targeted.
+    """
+    T = len(sc.tri)
+    front_t = np.zeros(T, dtype=bool)
+    front_t[sc.parent[sc.front]] = True
+    tnormal = np.cross(sc.tri[:, 1] - sc.tri[:, 0], sc.tri[:, 2] - sc.tri[:, 0])
+    found = np.zeros(T, dtype=bool)
+    if known is not None and len(known):
+        found[known] = True
+    c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
+    alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
+    rays = 0
+    pool = np.zeros((0, 3), dtype=np.float32)
+
+    def cast(o: np.ndarray, d: np.ndarray) -> np.ndarray:
+        nonlocal rays, pool
+        rays += len(o)
+        h = first_hits(sc.rays, o, d, params.ray_threads)
+        ok = h >= 0
+        if front_t.any():  # a one-sided triangle hit on its back is not seen
+            back = ok.copy()
+            back[ok] = front_t[h[ok]] & ((d[ok] * tnormal[h[ok]]).sum(axis=1) > 0)
+            ok &= ~back
+        fresh = ok.copy()
+        fresh[ok] = ~found[h[ok]]
+        new = np.zeros(T, dtype=bool)
+        new[h[fresh]] = True
+        found[new] = True
+        if fresh.any():
+            pool = o[fresh].astype(np.float32)
+        return new
+
+    def target(units: np.ndarray, k: int, with_pool: bool) -> np.ndarray:
+        if not len(units) or not k:
+            return np.zeros(T, dtype=bool)
+        return cast(*targeted_rays(lo, hi, sc.v0, sc.e1, sc.e2, units, k, rng, front_only=sc.front, normal=sc.normal,
+                                   pool=pool if with_pool else None, pool_share=params.pool_share,
+                                   jitter=params.pool_jitter))
+
+    if candidates is None:
+        new = np.zeros(T, dtype=bool)
+        if params.uniform_rays:
+            new |= cast(*uniform_rays(lo, hi, params.uniform_rays, rng))
+        new |= target(np.flatnonzero(~found[sc.parent] & alive), params.initial_rays, False)
+    else:
+        want = np.zeros(T, dtype=bool)
+        want[candidates] = True
+        want &= ~found
+        new = target(np.flatnonzero(want[sc.parent] & alive), params.neighbor_rays, False)
+    for _ in range(params.adaptive_rounds):
+        if not new.any() or not params.adaptive_rays:
+            break
+        near = _neighbors_of(sc.inc, new[sc.parent]) & ~found[sc.parent] & alive
+        new = target(np.flatnonzero(near), params.adaptive_rays, True)
+    ids = np.flatnonzero(found)
+    if known is not None and len(known):
+        ids = np.setdiff1d(ids, known)
+    return ids.astype(np.int32), rays
+
+
+@dataclass(frozen=True)
+class _Task:
+    tri: np.ndarray
+    one_sided: np.ndarray
+    lo: np.ndarray  # (n, 3) guarded boxes
+    hi: np.ndarray
+    index: np.ndarray  # (n,) cell positions (seed the random streams)
+    candidates: list[np.ndarray] | None
+    known: list[np.ndarray] | None
+    params: PvsParams
+    pass_no: int
+
+
+def _run_task(task: _Task) -> tuple[list[np.ndarray], list[int]]:
+    sc = scene_for(task.tri, task.one_sided, task.params.sample_edge_m, task.params.adjacency_m)
+    out: list[np.ndarray] = []
+    rays: list[int] = []
+    for j in range(len(task.index)):
+        rng = np.random.default_rng([task.params.seed, int(task.index[j]), task.pass_no])
+        cand = None if task.candidates is None else task.candidates[j]
+        known = None if task.known is None else task.known[j]
+        ids, n = _sample_cell(sc, task.lo[j], task.hi[j], task.params, rng, cand, known)
+        out.append(ids)
+        rays.append(n)
+    return out, rays
+
+
+def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.array([np.asarray(c.min, dtype=np.float64) for c in cells]).reshape(-1, 3)
+    hi = np.array([np.asarray(c.max, dtype=np.float64) for c in cells]).reshape(-1, 3)
+    if (hi < lo).any():
+        raise InputError("a cell has max below min", code="invalid_cells")
+    return lo, hi
+
+
+def _map_in_waves(ex: Executor, tasks: list[Any], progress: Callable[[float], None] | None, start: float,
+                  end: float, wave: int = 4) -> list[Any]:
+    """``ex.map(_run_task, tasks)`` in waves of ``wave`` items, reporting progress after each."""
+    if progress is None:
+        return ex.map(_run_task, tasks)
+    out: list[Any] = []
+    for s in range(0, len(tasks), wave):
+        out.extend(ex.map(_run_task, tasks[s:s + wave]))
+        progress(start + (end - start) * min(1.0, (s + wave) / max(len(tasks), 1)))
+    return out
+
+
+def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
+                       executor: Executor | None = None, *, one_sided: np.ndarray | None = None,
+                       progress: Callable[[float], None] | None = None) -> PvsResult:
+    """:func:`compute_pvs` with its ray counts (see :class:`PvsResult`); ``progress(fraction)`` is
+    called as chunks finish (the first pass is reported as 0..0.85, coherence passes after it)."""
+    _check(params)
+    tri = as_triangles(triangles)
+    front = _one_sided(one_sided, len(tri))
+    n = len(cells)
+    if n == 0:
+        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[])
+    lo, hi = _boxes(cells)
+    lo, hi = lo - params.guard_m, hi + params.guard_m
+    pos = {int(c.id): i for i, c in enumerate(cells)}
+    nbrs = [[pos[j] for j in c.neighbors if j in pos] for c in cells]
+    own = executor is None
+    ex = default_executor() if own else executor
+    try:
+        chunks = [np.arange(s, min(s + params.chunk_cells, n)) for s in range(0, n, params.chunk_cells)]
+        res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, None, None, params, 0) for c in chunks],
+                            progress, 0.0, 0.85)
+        pvs = [ids for r in res for ids in r[0]]
+        rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
+        found_by_pass = [int(sum(len(p) for p in pvs))]
+        fresh = pvs
+        for pass_no in range(1, params.coherence_passes + 1):
+            cand = []
+            for i in range(n):
+                near = [fresh[j] for j in nbrs[i] if len(fresh[j])]
+                cand.append(np.setdiff1d(np.concatenate(near), pvs[i]) if near else np.zeros(0, np.int32))
+            work = [i for i in range(n) if len(cand[i])]
+            if not work:
+                break
+            wchunks = [np.array(work[s:s + params.chunk_cells]) for s in range(0, len(work), params.chunk_cells)]
+            base = 0.85 + 0.15 * (pass_no - 1) / params.coherence_passes
+            res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, [cand[i] for i in c],
+                                           [pvs[i] for i in c], params, pass_no) for c in wchunks],
+                                progress, base, base + 0.15 / params.coherence_passes)
+            fresh = [np.zeros(0, np.int32)] * n
+            added = 0
+            for c, r in zip(wchunks, res, strict=True):
+                for i, ids, k in zip(c, r[0], r[1], strict=True):
+                    rays[i] += k
+                    if len(ids):
+                        pvs[i] = np.union1d(pvs[i], ids).astype(np.int32)
+                        fresh[i] = ids
+                        added += len(ids)
+            found_by_pass.append(added)
+            if not added:
+                break
+    finally:
+        if own:
+            ex.close()  # type: ignore[union-attr]
+    return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass)
+
+
+def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
+                executor: Executor | None = None, *, one_sided: np.ndarray | None = None) -> list[np.ndarray]:
+    """Per cell (in the order of ``cells``), the sorted int32 ids of the triangles potentially visible
+    from anywhere inside it.
+
+    cells: objects with ``id``, ``min`` (3,), ``max`` (3,), ``neighbors`` (e.g. ``navcells.Cell``),
+    boxes of free space (no triangle inside); triangles: (T, 3, 3) map-local metres. ``executor``
+    runs the chunks (default: :func:`workers.executor.default_executor`). ``one_sided`` (T,) marks
+    triangles seen only from their normal's side (see :func:`scene_for`). Every listed triangle is
+    seen by some ray from the cell enlarged by ``guard_m``; how many visible triangles are missed is
+    measured by :func:`reference_hits` and :func:`recall` (bench/pvs.py).
+    """
+    return compute_pvs_result(cells, triangles, params, executor, one_sided=one_sided).pvs
+
+
+# ----------------------------------------------------------------------------------------------
+# the reference
+
+
+def reference_hits(lo: np.ndarray, hi: np.ndarray, triangles: np.ndarray, n_rays: int, seed: int = 0,
+                   batch: int = 2_000_000, threads: int = 0) -> np.ndarray:
+    """(T,) int64 number of first hits per triangle of ``n_rays`` rays from uniform points inside the
+    box [lo, hi] in uniform directions (a dense estimate of what the box sees)."""
+    sc = scene_for(triangles)
+    rng = np.random.default_rng([seed, 7919])
+    counts = np.zeros(len(sc.tri), dtype=np.int64)
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    left = n_rays
+    while left > 0:
+        m = min(batch, left)
+        o = lo + rng.random((m, 3)) * (hi - lo)
+        d = rng.normal(size=(m, 3))
+        h = first_hits(sc.rays, o, d, threads)
+        counts += np.bincount(h[h >= 0], minlength=len(sc.tri))
+        left -= m
+    return counts
+
+
+@dataclass(frozen=True)
+class _RefTask:
+    tri: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    n_rays: int
+    seed: int
+    threads: int
+
+
+def _run_ref(task: _RefTask) -> np.ndarray:
+    return reference_hits(task.lo, task.hi, task.tri, task.n_rays, task.seed, threads=task.threads)
+
+
+def reference_many(boxes: Sequence[tuple[np.ndarray, np.ndarray]], triangles: np.ndarray, n_rays: Sequence[int],
+                   executor: Executor, seed: int = 0, threads: int = 1) -> list[np.ndarray]:
+    """:func:`reference_hits` for several boxes through ``executor`` (one item per box)."""
+    tri = as_triangles(triangles)
+    return executor.map(_run_ref, [_RefTask(tri, np.asarray(lo), np.asarray(hi), int(k), seed + i, threads)
+                                   for i, ((lo, hi), k) in enumerate(zip(boxes, n_rays, strict=True))])
+
+
+def recall(pvs: np.ndarray, hits: np.ndarray, areas: np.ndarray) -> dict[str, float]:
+    """How a PVS compares with reference hit counts.
+
+    pvs: triangle ids; hits: (T,) reference hits; areas: (T,) triangle areas. ray_recall = share of
+    reference hits on PVS triangles; triangle_recall = share of hit triangles in the PVS;
+    overestimate = PVS area / area of the hit triangles; missed = hit triangles not in the PVS.
+    """
+    inp = np.zeros(len(hits), dtype=bool)
+    inp[np.asarray(pvs, dtype=np.int64)] = True
+    vis = hits > 0
+    total = int(hits.sum())
+    vis_area = float(areas[vis].sum())
+    return {
+        "ray_recall": float(hits[inp].sum() / total) if total else 1.0,
+        "triangle_recall": float((vis & inp).sum() / vis.sum()) if vis.any() else 1.0,
+        "overestimate": float(areas[inp].sum() / vis_area) if vis_area > 0 else (1.0 if not inp.any() else math.inf),
+        "visible": int(vis.sum()),
+        "pvs": int(inp.sum()),
+        "missed": int((vis & ~inp).sum()),
+        "missed_hits": int(hits[vis & ~inp].sum()),
+        "reference_hits": total,
+    }
