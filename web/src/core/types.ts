@@ -5,10 +5,12 @@
 /** [x, y, z] in metres */
 export type Vec3 = [number, number, number];
 
+export type CellKind = "ground" | "aerial";
 export type EventOrder = "asc" | "desc";
 export type EventSource = "report" | "audio";
-export type JobKind = "build_map" | "analyze_audio";
+export type JobKind = "build_map" | "build_nav" | "analyze_audio";
 export type JobState = "queued" | "running" | "succeeded" | "failed";
+export type LodLevel = "fine" | "medium" | "coarse";
 export type MapState = "processing" | "ready" | "failed";
 export type PositionFrame = "map_local" | "wgs84";
 export type ReportType = "acoustic_event" | "radiation";
@@ -27,6 +29,46 @@ export interface Bounds {
   min: Vec3;
   /** [x, y, z] in metres */
   max: Vec3;
+}
+
+export interface CellLocated {
+  cell_id: number;
+}
+
+export interface CellLod {
+  cell_id: number;
+  /** the levels of detail, finest first */
+  levels: LodLevel[];
+  /** l_max at or above thresholds[0] is fine, above thresholds[1] medium, else coarse (1/m) */
+  thresholds: number[];
+  features: FeatureLod[];
+}
+
+/** A navigation cell: an axis-aligned box of free space in the map-local frame. */
+export interface CellPublic {
+  id: number;
+  /** ground: the band just above the ground surface; aerial: above it, up to the ceiling */
+  kind: CellKind;
+  /** [x, y, z] in metres */
+  min: Vec3;
+  /** [x, y, z] in metres */
+  max: Vec3;
+  /** ids of the cells sharing a face of positive area with this one */
+  neighbors: number[];
+  /** fine triangles potentially visible from anywhere inside the cell */
+  pvs_faces: number;
+}
+
+/** The fine triangles potentially visible from the cell, each with its L(φ,d) maximum over the cell. */
+export interface CellPvs {
+  cell_id: number;
+  feature: number[];
+  face: number[];
+  l_max: number[];
+}
+
+export interface CellsPublic {
+  cells: CellPublic[];
 }
 
 export interface ClipPublic {
@@ -142,6 +184,14 @@ export interface FaceCounts {
   fine: number | null;
   medium: number | null;
   coarse: number | null;
+}
+
+/** A feature visible from the cell: a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece. */
+export interface FeatureLod {
+  feature: number;
+  lod: LodLevel;
+  /** largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m */
+  l_max: number;
 }
 
 /** A WGS 84 position: degrees, and metres above the ellipsoid. */
@@ -260,10 +310,23 @@ export interface MapReport {
   /** points assigned to a planar feature */
   points_on_planes: number;
   storage: StorageReport | null;
+  nav: NavReport | null;
 }
 
 export interface MapsPublic {
   maps: MapPublic[];
+}
+
+/** What the navigation stages built. */
+export interface NavReport {
+  cells: number;
+  /** fine triangles the PVS were computed over */
+  triangles: number;
+  /** rays cast for all PVS */
+  rays: number;
+  /** cells per kind */
+  kinds: Record<string, number>;
+  mean_pvs_faces: number;
 }
 
 /** A planar feature: ``normal · p + offset = 0`` in the map-local frame; descriptor D = [normal, offset, inliers]. */
