@@ -6,7 +6,7 @@ export default defineConfig({
   build: {
     outDir: 'dist',
     emptyOutDir: true,
-    // three.js + 3d-tiles-renderer form one lazily loaded chunk of about 760 kB.
+    // three.js + 3d-tiles-renderer form one lazily loaded chunk of about 780 kB.
     chunkSizeWarningLimit: 900,
   },
   server: {

@@ -1,18 +1,22 @@
 import { ApiClient } from './core/ApiClient.js';
 import { ApiError } from './core/ApiError.js';
+import { emptyLodFaces, type LodMode } from './core/lod.js';
+import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
 import { canUseOps, chooseMap, initialState, isViewable, tabFromHash, viewFor, type AppState, type Tab, type ViewState } from './core/state.js';
 import { Store } from './core/Store.js';
 import { takeTokenFromUrl, TokenStore } from './core/TokenStore.js';
-import type { MapPublic } from './core/types.js';
+import type { MapPublic, PlanePublic } from './core/types.js';
 import { OpsDashboard, type OpsSnapshot } from './OpsDashboard.js';
-import type { ColorMode, MapTiles, OpsLayer, RenderInfo, Viewer } from './three/index.js';
+import type { ColorMode, FeatureOutline, FeaturePick, MapTiles, MeshColorMode, MeshStats, OpsLayer, RenderInfo, Viewer } from './three/index.js';
 import { el } from './ui/dom.js';
+import { FeaturePanel, type FeatureSelection } from './ui/FeaturePanel.js';
 import { HeaderBar } from './ui/HeaderBar.js';
 import { LoginView } from './ui/LoginView.js';
 import { MapInfo } from './ui/MapInfo.js';
 import { MapList } from './ui/MapList.js';
 import { MapPicker } from './ui/MapPicker.js';
+import { StoragePanel } from './ui/StoragePanel.js';
 import { Tabs } from './ui/Tabs.js';
 import { UploadForm } from './ui/UploadForm.js';
 
@@ -49,6 +53,24 @@ export interface DebugView {
   overlay(): { markerSize: number; terrain: boolean; visible: boolean } | null;
   /** Where an event's marker is on the page (client pixels), or null when it is not drawn or off screen. */
   eventMarkerScreen(eventId: string): [number, number] | null;
+  /** How the meshes are coloured, the LOD switch and the point toggle. */
+  readonly meshColorMode: MeshColorMode;
+  readonly lodMode: LodMode;
+  readonly pointsVisible: boolean;
+  /** What the visible mesh tiles draw: faces (per LOD), features, colours; null without a map. */
+  meshes(): MeshStats | null;
+  /** The clicked feature: id (-1 for a non-planar piece), LOD, whether its descriptor is shown, highlight and outline. */
+  selectedFeature(): { feature: number; lod: string | null; descriptor: boolean; highlighted: number; outlineVertices: number } | null;
+  /** Where a map-local point is on the page (client pixels), or null when it is behind the camera or off the canvas. */
+  project(p: [number, number, number]): [number, number] | null;
+  /** The camera's position and orbit target (map-local metres), or null before the 3D view exists. */
+  camera(): { position: [number, number, number]; target: [number, number, number] } | null;
+}
+
+/** A map's details and planes, fetched once per map. */
+interface MapExtras {
+  details?: Promise<MapPublic>;
+  planes?: Promise<Map<number, PlanePublic>>;
 }
 
 function messageOf(err: unknown): string {
@@ -73,6 +95,8 @@ export class App {
   private readonly tabs: Tabs;
   private readonly picker: MapPicker;
   private readonly ops: OpsDashboard;
+  private readonly featurePanel: FeaturePanel;
+  private readonly storage: StoragePanel;
 
   private viewer: Viewer | null = null;
   private three: Promise<typeof import('./three/index.js')> | null = null;
@@ -82,6 +106,13 @@ export class App {
   private loadErrors: string[] = [];
   private pointSize = DEFAULT_POINT_SIZE;
   private colorMode: ColorMode = 'source';
+  private meshColorMode: MeshColorMode = 'feature';
+  private lodMode: LodMode = 'auto';
+  private pointsVisible = true;
+  private readonly extras = new Map<string, MapExtras>();
+  private outline: FeatureOutline | null = null;
+  /** The clicked feature of the map shown (cleared when another map is shown). */
+  private selection: { mapId: string; sel: FeatureSelection } | null = null;
   private statsQueued = false;
   private opsLayer: OpsLayer | null = null;
   private opsLayerMapId: string | null = null;
@@ -119,14 +150,33 @@ export class App {
           this.colorMode = mode;
           this.tiles?.setColorMode(mode);
         },
+        onShowPoints: (visible) => {
+          this.pointsVisible = visible;
+          this.tiles?.setPointsVisible(visible);
+        },
+        onMeshColorMode: (mode) => {
+          this.meshColorMode = mode;
+          this.tiles?.setMeshColorMode(mode);
+        },
+        onLodMode: (mode) => {
+          this.lodMode = mode;
+          this.tiles?.setLodMode(mode);
+        },
         onResetView: () => {
           const m = this.selectedMap();
           if (m && this.viewer) this.viewer.frameBounds(m.bounds);
         },
       },
-      DEFAULT_POINT_SIZE,
-      'source',
+      {
+        pointSize: DEFAULT_POINT_SIZE,
+        colorMode: this.colorMode,
+        pointsVisible: this.pointsVisible,
+        meshColorMode: this.meshColorMode,
+        lodMode: this.lodMode,
+      },
     );
+    this.featurePanel = new FeaturePanel(() => this.clearSelection());
+    this.storage = new StoragePanel();
     this.tabs = new Tabs((tab) => this.setTab(tab));
     this.picker = new MapPicker((id) => this.select(id));
     this.ops = new OpsDashboard(
@@ -135,12 +185,12 @@ export class App {
       () => this.queueOverlay(),
     );
     this.placeholder = el('div', { id: 'viewport-message', class: 'viewport-message' });
-    this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot);
+    this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot, this.featurePanel.root);
     const side = el(
       'aside',
       { id: 'side' },
       this.tabs.root,
-      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root),
+      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.storage.root),
       this.picker.root,
       this.ops.side,
     );
@@ -215,6 +265,37 @@ export class App {
       overlay() {
         const l = app.opsLayer;
         return l ? { markerSize: l.markerSize, terrain: l.hasTerrain, visible: app.overlayVisible() } : null;
+      },
+      get meshColorMode() {
+        return app.meshColorMode;
+      },
+      get lodMode() {
+        return app.lodMode;
+      },
+      get pointsVisible() {
+        return app.pointsVisible;
+      },
+      meshes() {
+        return app.tiles?.meshStats() ?? null;
+      },
+      selectedFeature() {
+        const s = app.selection?.sel;
+        if (!s) return null;
+        const feature = s.kind === 'plane' ? s.feature : -1;
+        return {
+          feature,
+          lod: s.lod,
+          descriptor: s.kind === 'residual' || s.plane !== null,
+          highlighted: app.tiles?.meshStats().highlighted ?? 0,
+          outlineVertices: app.outline?.vertices ?? 0,
+        };
+      },
+      project(p: [number, number, number]) {
+        return app.toScreen(p);
+      },
+      camera() {
+        const v = app.viewer;
+        return v ? { position: v.camera.position.toArray(), target: v.controls.target.toArray() } : null;
       },
     });
   }
@@ -391,8 +472,13 @@ export class App {
 
   private markerOnScreen(eventId: string): [number, number] | null {
     const p = this.overlayVisible() ? this.opsLayer?.eventMarkerPosition(eventId) : null;
+    return p ? this.toScreen(p) : null;
+  }
+
+  /** A map-local point in page pixels, or null when it is not in the view. */
+  private toScreen(p: readonly [number, number, number]): [number, number] | null {
     const viewer = this.viewer;
-    if (!p || !viewer) return null;
+    if (!viewer) return null;
     const ndc = viewer.project(p);
     if (!ndc || Math.abs(ndc[0]) > 1 || Math.abs(ndc[1]) > 1) return null;
     const r = viewer.renderer.domElement.getBoundingClientRect();
@@ -470,6 +556,9 @@ export class App {
       renderer: viewer.renderer,
       pointSize: this.pointSize,
       colorMode: this.colorMode,
+      meshColorMode: this.meshColorMode,
+      lodMode: this.lodMode,
+      pointsVisible: this.pointsVisible,
       onChange: () => {
         viewer.requestRender();
         this.queueStats();
@@ -480,9 +569,106 @@ export class App {
       },
     });
     viewer.scene.add(this.tiles.group);
+    this.outline ??= new three.FeatureOutline();
+    viewer.scene.add(this.outline.group);
     viewer.frameBounds(selected.bounds);
     this.queueStats();
     this.queueOverlay();
+    this.loadExtras(selected.id);
+  }
+
+  /** The map's details (for the storage report) and planes (for the descriptors), fetched once per map. */
+  private extrasOf(mapId: string): MapExtras {
+    let e = this.extras.get(mapId);
+    if (!e) {
+      e = {};
+      this.extras.set(mapId, e);
+    }
+    return e;
+  }
+
+  private planesOf(mapId: string): Promise<Map<number, PlanePublic>> {
+    const e = this.extrasOf(mapId);
+    if (!e.planes) {
+      const p = this.api.getPlanes(mapId).then(indexPlanes);
+      e.planes = p;
+      // A failed fetch may be retried by the next click.
+      p.catch(() => {
+        if (e.planes === p) e.planes = undefined;
+      });
+    }
+    return e.planes;
+  }
+
+  /** Fetch what the panels need of a shown map: its storage report, and its planes ahead of a click. */
+  private loadExtras(mapId: string): void {
+    const e = this.extrasOf(mapId);
+    if (!e.details) {
+      const p = this.api.getMap(mapId);
+      e.details = p;
+      p.catch(() => {
+        if (e.details === p) e.details = undefined;
+      });
+    }
+    this.storage.render(mapId, null, 'Loading the storage report…');
+    e.details.then(
+      (m) => {
+        if (this.store.get().selectedMapId !== mapId) return;
+        const report = m.report?.storage ?? null;
+        this.storage.render(mapId, report, report ? null : 'This map has no storage report.');
+      },
+      (err) => {
+        if (this.store.get().selectedMapId === mapId) this.storage.render(mapId, null, `Could not load the storage report: ${messageOf(err)}`);
+      },
+    );
+    this.planesOf(mapId).catch(() => {
+      // reported when a plane is clicked
+    });
+  }
+
+  /** Show what was clicked on the map: a plane's descriptor (highlighted, outlined) or a non-planar piece. */
+  private async selectFeature(pick: FeaturePick | null): Promise<void> {
+    const mapId = this.store.get().selectedMapId;
+    if (!pick || !mapId || !this.tiles) {
+      this.clearSelection();
+      return;
+    }
+    if (pick.feature < 0) {
+      this.setSelection(mapId, { kind: 'residual', lod: pick.lod });
+      this.tiles.setSelectedFeature(null);
+      this.outline?.clear();
+      this.viewer?.requestRender();
+      return;
+    }
+    const feature = pick.feature;
+    this.tiles.setSelectedFeature(feature);
+    this.outline?.clear();
+    const sel: FeatureSelection = { kind: 'plane', feature, lod: pick.lod, plane: null, loading: true, error: null };
+    this.setSelection(mapId, sel);
+    let plane: PlanePublic | null = null;
+    let error: string | null = null;
+    try {
+      plane = (await this.planesOf(mapId)).get(feature) ?? null;
+    } catch (err) {
+      error = `Could not load the planes: ${messageOf(err)}`;
+    }
+    if (this.selection?.sel !== sel) return;
+    this.setSelection(mapId, { ...sel, plane, loading: false, error });
+    if (plane) this.outline?.show(planeRings(plane));
+    this.viewer?.requestRender();
+  }
+
+  private setSelection(mapId: string, sel: FeatureSelection): void {
+    this.selection = { mapId, sel };
+    this.featurePanel.render(sel);
+  }
+
+  private clearSelection(): void {
+    this.selection = null;
+    this.featurePanel.render(null);
+    this.tiles?.setSelectedFeature(null);
+    this.outline?.clear();
+    this.viewer?.requestRender();
   }
 
   private ensureViewer(three: typeof import('./three/index.js')): Viewer | null {
@@ -504,7 +690,10 @@ export class App {
     }
   }
 
-  /** A click (not a drag) on an event marker in the Ops tab selects the event and plays its clip. */
+  /**
+   * A click (not a drag) on an event marker in the Ops tab selects the event and plays its clip;
+   * on a mesh in the Maps tab it shows the feature's descriptor (elsewhere it clears it).
+   */
   private listenForPicks(viewer: Viewer): void {
     const canvas = viewer.renderer.domElement;
     let down: { x: number; y: number } | null = null;
@@ -514,18 +703,23 @@ export class App {
     canvas.addEventListener('pointerup', (ev) => {
       const start = down;
       down = null;
-      if (!start || !this.overlayVisible() || !this.opsLayer) return;
-      if (Math.hypot(ev.clientX - start.x, ev.clientY - start.y) > CLICK_SLOP_PX) return;
+      if (!start || Math.hypot(ev.clientX - start.x, ev.clientY - start.y) > CLICK_SLOP_PX) return;
       const r = canvas.getBoundingClientRect();
       const x = ((ev.clientX - r.left) / r.width) * 2 - 1;
       const y = -(((ev.clientY - r.top) / r.height) * 2 - 1);
-      const id = this.opsLayer.pickEvent(x, y, viewer.camera);
-      if (id) this.ops.selectEvent(id, true);
+      if (this.overlayVisible() && this.opsLayer) {
+        const id = this.opsLayer.pickEvent(x, y, viewer.camera);
+        if (id) this.ops.selectEvent(id, true);
+        return;
+      }
+      if (this.currentTab() === 'maps' && this.tiles) void this.selectFeature(this.tiles.pickFeature(x, y, viewer.camera));
     });
   }
 
   private closeTiles(): void {
     this.disposeOverlay();
+    if (this.selection) this.clearSelection();
+    this.storage.render(null, null, null);
     if (this.tiles) {
       this.tiles.dispose();
       this.tiles = null;
@@ -540,9 +734,12 @@ export class App {
     this.statsQueued = true;
     requestAnimationFrame(() => {
       this.statsQueued = false;
+      const faces = this.tiles?.facesDrawn() ?? { total: 0, byLod: emptyLodFaces() };
       this.info.renderStats({
         tilesLoaded: this.tiles?.modelsLoaded ?? 0,
         pointsDrawn: this.tiles?.pointsDrawn() ?? 0,
+        facesDrawn: faces.total,
+        facesByLod: faces.byLod,
         loadErrors: this.loadErrors,
       });
     });

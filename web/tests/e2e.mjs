@@ -6,13 +6,15 @@
 // Steps: a wrong key is refused with a message; the printed login link logs in (role shown,
 // token removed from the address bar); the demo map's job succeeds in the list; its tiles load
 // and the canvas shows a non-uniform picture; orbiting changes it; a bad upload shows the
-// server's message; reload keeps the login; logout returns to the form.
+// server's message; reload keeps the login; logout returns to the form. Other scenarios:
+// `upload` (a real cloud through the form), `ops` (ops.mjs), `planes` and `planes-real` (planes.mjs).
 // Prints one JSON summary line on stdout; exits 1 with the step that failed.
 import { mkdirSync, writeFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
 import { parseArgs } from 'node:util';
 import { chromium } from 'playwright-core';
 import { runOps } from './ops.mjs';
+import { runPlanes, runPlanesReal } from './planes.mjs';
 import { changedFraction, decodePng, pixelStats } from './png.mjs';
 
 const { values: args } = parseArgs({
@@ -28,17 +30,21 @@ const { values: args } = parseArgs({
     'radiation-sensor': { type: 'string' },
     audio: { type: 'string' },
     'tiles-timeout-s': { type: 'string', default: '120' },
+    'map-id': { type: 'string' },
     width: { type: 'string', default: '1280' },
     height: { type: 'string', default: '800' },
   },
 });
 
 const badOps = args.scenario === 'ops' && (!args['acoustic-sensor'] || !args['radiation-sensor'] || !args.audio);
-if (!args.url || !['viewer', 'upload', 'ops'].includes(args.scenario) || (args.scenario === 'upload' && !args.upload) || badOps) {
+const badPlanes = args.scenario === 'planes-real' && !args['map-id'];
+const scenarios = ['viewer', 'upload', 'ops', 'planes', 'planes-real'];
+if (!args.url || !scenarios.includes(args.scenario) || (args.scenario === 'upload' && !args.upload) || badOps || badPlanes) {
   console.error(
     'usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]\n' +
       '               [--scenario viewer | --scenario upload --upload FILE [--units m|ft|us-ft]\n' +
-      '                | --scenario ops --acoustic-sensor ID --radiation-sensor ID --audio WAV]',
+      '                | --scenario ops --acoustic-sensor ID --radiation-sensor ID --audio WAV\n' +
+      '                | --scenario planes [--map-id ID] | --scenario planes-real --map-id ID]',
   );
   process.exit(2);
 }
@@ -148,6 +154,9 @@ async function main() {
         args, origin, token, viewport, tilesTimeout, summary, step, check, waitInPage, shot, watchConsole,
         openLoggedIn, waitForTiles, setPage: (p) => { currentPage = p; },
       });
+    } else if (args.scenario === 'planes' || args.scenario === 'planes-real') {
+      const helpers = { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap };
+      await (args.scenario === 'planes' ? runPlanes : runPlanesReal)(browser, helpers);
     } else await runViewer(browser);
     summary.ok = true;
   } catch (err) {
@@ -158,12 +167,16 @@ async function main() {
   }
 }
 
-/** A new browser context logged in through the printed link; checks the role is shown. */
-async function openLoggedIn(browser, label, allowedStatuses) {
+/**
+ * A new browser context logged in through the printed link; checks the role is shown.
+ * `beforeGoto(page)` may watch the page before it loads.
+ */
+async function openLoggedIn(browser, label, allowedStatuses, beforeGoto = null) {
   const ctx = await browser.newContext({ viewport });
   const page = await ctx.newPage();
   currentPage = page;
   watchConsole(page, label, allowedStatuses);
+  if (beforeGoto) beforeGoto(page);
   await page.goto(args.url);
   const role = await waitInPage(
     page,

@@ -1,6 +1,6 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
-import type { ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, SensorPublic, SensorsPublic, Units } from './types.js';
+import type { ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, SensorPublic, SensorsPublic, Units } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -76,6 +76,12 @@ export class ApiClient {
 
   getMap(mapId: string): Promise<MapPublic> {
     return this.request<MapPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}`);
+  }
+
+  /** The map's planar features (`GET /api/maps/{id}/planes`): normal, offset, inliers, area, outline. */
+  async getPlanes(mapId: string): Promise<PlanePublic[]> {
+    const body = await this.request<PlanesPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}/planes`);
+    return body.planes;
   }
 
   async deleteMap(mapId: string): Promise<void> {

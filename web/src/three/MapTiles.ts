@@ -2,7 +2,10 @@ import {
   BufferAttribute,
   Matrix4,
   PointsMaterial,
+  Raycaster,
+  Vector2,
   Vector3,
+  type Mesh,
   type Object3D,
   type PerspectiveCamera,
   type Points,
@@ -13,9 +16,44 @@ import { GLTFExtensionsPlugin } from '3d-tiles-renderer/plugins';
 import { MeshoptDecoder } from 'three/examples/jsm/libs/meshopt_decoder.module.js';
 import { heightColors, srgbToLinear } from '../core/colorRamp.js';
 import { GroundGrid, type HeightField } from '../core/ground.js';
+import { emptyLodFaces, type LodFaces, type LodLevel, type LodMode } from '../core/lod.js';
 import type { Bounds } from '../core/types.js';
+import { FeatureMaterials, meshFeature, type MeshColorMode } from './FeatureMaterials.js';
+import { ForcedLodPlugin } from './ForcedLodPlugin.js';
 
 export type ColorMode = 'source' | 'height';
+
+/** What the meshes in the scene draw now (visible tiles only). */
+export interface MeshStats {
+  /** feature meshes drawn (planar and non-planar) */
+  meshes: number;
+  faces: number;
+  /** faces drawn per LOD */
+  byLod: LodFaces;
+  /** distinct planar feature ids drawn */
+  features: number;
+  /** non-planar pieces drawn and their faces */
+  residualMeshes: number;
+  residualFaces: number;
+  /** distinct colours (0xRRGGBB) of the planar meshes drawn, the highlight left out */
+  colors: number;
+  /** distinct colours of the non-planar meshes drawn, the highlight left out */
+  residualColors: number[];
+  /** the colour each planar feature is drawn with (highlight left out) */
+  featureColors: Record<string, number>;
+  /** planar features drawn in more than one colour at once (highlight left out) */
+  colorConflicts: number[];
+  /** meshes drawn with the highlight of the selected feature */
+  highlighted: number;
+}
+
+/** A feature mesh under a screen position. */
+export interface FeaturePick {
+  feature: number;
+  lod: LodLevel | null;
+  /** the hit point, map-local metres */
+  point: [number, number, number];
+}
 
 export interface MapTilesOptions {
   url: string;
@@ -25,6 +63,9 @@ export interface MapTilesOptions {
   renderer: WebGLRenderer;
   pointSize: number;
   colorMode: ColorMode;
+  meshColorMode: MeshColorMode;
+  lodMode: LodMode;
+  pointsVisible: boolean;
   /** Called whenever something changed that needs a new frame. */
   onChange: () => void;
   /** Called with a message when the tileset or a tile fails to load. */
@@ -38,9 +79,20 @@ function isPoints(o: Object3D): o is Points {
   return (o as Points).isPoints === true;
 }
 
+function isMesh(o: Object3D): o is Mesh {
+  return (o as Mesh).isMesh === true;
+}
+
+function faceCount(mesh: Mesh): number {
+  const g = mesh.geometry;
+  const n = g.index ? g.index.count : (g.getAttribute('position')?.count ?? 0);
+  return Math.floor(n / 3);
+}
+
 /**
- * One map's 3D Tiles point cloud: a TilesRenderer that sends the API key with every tile request,
- * draws points as fixed-size pixels and colours them from COLOR_0 or by height.
+ * One map's 3D Tiles: a TilesRenderer that sends the API key with every tile request, draws
+ * points as fixed-size pixels coloured from COLOR_0 or by height, and the planar meshes in their
+ * own materials or coloured by feature, at the LOD the renderer picks by distance or a forced one.
  * `group` is in the map-local frame (a georeferenced tileset's root transform is undone).
  */
 export class MapTiles {
@@ -53,6 +105,8 @@ export class MapTiles {
   private georef = false;
   private readonly ground: GroundGrid;
   private colorMode: ColorMode;
+  private readonly meshMaterials: FeatureMaterials;
+  private readonly lod = new ForcedLodPlugin();
 
   constructor(opts: MapTilesOptions) {
     this.opts = opts;
@@ -60,11 +114,15 @@ export class MapTiles {
     const { min, max } = opts.bounds;
     this.ground = new GroundGrid({ minX: min[0], minY: min[1], maxX: max[0], maxY: max[1] });
     this.material = new PointsMaterial({ size: opts.pointSize, sizeAttenuation: false, vertexColors: true });
+    this.material.visible = opts.pointsVisible;
+    this.meshMaterials = new FeatureMaterials(opts.meshColorMode);
 
     const tiles = new TilesRenderer(opts.url);
     this.tiles = tiles;
     tiles.fetchOptions = { headers: { ...opts.headers } };
     tiles.registerPlugin(new GLTFExtensionsPlugin({ meshoptDecoder: MeshoptDecoder }));
+    tiles.registerPlugin(this.lod);
+    this.lod.setMode(opts.lodMode);
     tiles.errorTarget = 6;
     tiles.setCamera(opts.camera);
     tiles.setResolutionFromRenderer(opts.camera, opts.renderer);
@@ -123,6 +181,7 @@ export class MapTiles {
 
   /** Sum of the vertex counts of the Points objects now in the scene and visible. */
   pointsDrawn(): number {
+    if (!this.material.visible) return 0;
     let n = 0;
     this.tiles.group.traverseVisible((o) => {
       if (isPoints(o)) n += o.geometry.getAttribute('position')?.count ?? 0;
@@ -157,6 +216,138 @@ export class MapTiles {
     this.opts.onChange();
   }
 
+  get pointsVisible(): boolean {
+    return this.material.visible;
+  }
+
+  /** Show or hide the point cloud (its tiles stay loaded). */
+  setPointsVisible(visible: boolean): void {
+    this.material.visible = visible;
+    this.opts.onChange();
+  }
+
+  get lodMode(): LodMode {
+    return this.lod.mode;
+  }
+
+  /** "auto": the renderer refines by distance; a level: every mesh of the map is drawn at that LOD. */
+  setLodMode(mode: LodMode): void {
+    this.lod.setMode(mode);
+    this.opts.onChange();
+  }
+
+  get meshColorMode(): MeshColorMode {
+    return this.meshMaterials.mode;
+  }
+
+  /** Draw the meshes in their own shaded materials, or coloured by feature id. */
+  setMeshColorMode(mode: MeshColorMode): void {
+    this.meshMaterials.setMode(mode);
+    this.restyleMeshes();
+  }
+
+  get selectedFeature(): number | null {
+    return this.meshMaterials.selected;
+  }
+
+  /** Highlight every mesh of one feature (at every LOD), or none. */
+  setSelectedFeature(feature: number | null): void {
+    if (feature === this.meshMaterials.selected) return;
+    this.meshMaterials.setSelected(feature);
+    this.restyleMeshes();
+  }
+
+  /** Faces of the feature meshes drawn now, in total and per LOD. */
+  facesDrawn(): { total: number; byLod: LodFaces } {
+    const byLod = emptyLodFaces();
+    let total = 0;
+    this.tiles.group.traverseVisible((o) => {
+      if (!isMesh(o)) return;
+      const info = meshFeature(o);
+      if (!info) return;
+      const n = faceCount(o);
+      total += n;
+      if (info.lod) byLod[info.lod] += n;
+    });
+    return { total, byLod };
+  }
+
+  /** What the visible mesh tiles draw now. */
+  meshStats(): MeshStats {
+    const s: MeshStats = {
+      meshes: 0,
+      faces: 0,
+      byLod: emptyLodFaces(),
+      features: 0,
+      residualMeshes: 0,
+      residualFaces: 0,
+      colors: 0,
+      residualColors: [],
+      featureColors: {},
+      colorConflicts: [],
+      highlighted: 0,
+    };
+    const features = new Set<number>();
+    const colors = new Set<number>();
+    const residualColors = new Set<number>();
+    const conflicts = new Set<number>();
+    const selected = this.meshMaterials.selected;
+    this.tiles.group.traverseVisible((o) => {
+      if (!isMesh(o)) return;
+      const info = meshFeature(o);
+      if (!info) return;
+      const faces = faceCount(o);
+      s.meshes += 1;
+      s.faces += faces;
+      if (info.lod) s.byLod[info.lod] += faces;
+      const residual = info.feature < 0;
+      if (residual) {
+        s.residualMeshes += 1;
+        s.residualFaces += faces;
+      } else {
+        features.add(info.feature);
+      }
+      if (selected !== null && info.feature === selected) {
+        s.highlighted += 1;
+        return;
+      }
+      const color = this.meshMaterials.colorOf(o);
+      if (color === null) return;
+      if (residual) {
+        residualColors.add(color);
+        return;
+      }
+      colors.add(color);
+      const key = String(info.feature);
+      const seen = s.featureColors[key];
+      if (seen === undefined) s.featureColors[key] = color;
+      else if (seen !== color) conflicts.add(info.feature);
+    });
+    s.features = features.size;
+    s.colors = colors.size;
+    s.residualColors = [...residualColors];
+    s.colorConflicts = [...conflicts];
+    return s;
+  }
+
+  /** The nearest feature mesh drawn under normalised device coordinates (x, y), or null. */
+  pickFeature(x: number, y: number, camera: PerspectiveCamera): FeaturePick | null {
+    const meshes: Mesh[] = [];
+    this.tiles.group.traverseVisible((o) => {
+      if (isMesh(o) && meshFeature(o)) meshes.push(o);
+    });
+    if (meshes.length === 0) return null;
+    this.tiles.group.updateMatrixWorld(true);
+    camera.updateMatrixWorld();
+    const ray = new Raycaster();
+    ray.setFromCamera(new Vector2(x, y), camera);
+    const hit = ray.intersectObjects(meshes, false)[0];
+    if (!hit) return null;
+    const info = meshFeature(hit.object as Mesh);
+    if (!info) return null;
+    return { feature: info.feature, lod: info.lod, point: [hit.point.x, hit.point.y, hit.point.z] };
+  }
+
   dispose(): void {
     const t = this.tiles;
     t.removeEventListener('load-tileset', this.onTileset);
@@ -168,6 +359,13 @@ export class MapTiles {
     t.group.removeFromParent();
     t.dispose();
     this.material.dispose();
+    this.meshMaterials.dispose();
+  }
+
+  /** Re-apply the mesh materials of every loaded model after the colour mode or the selection changed. */
+  private restyleMeshes(): void {
+    this.tiles.forEachLoadedModel((scene) => scene.traverse((o) => isMesh(o) && this.meshMaterials.apply(o)));
+    this.opts.onChange();
   }
 
   private onNeedsUpdate = (): void => {
@@ -195,6 +393,10 @@ export class MapTiles {
     const scene = e.scene;
     scene.updateMatrixWorld(true);
     scene.traverse((o) => {
+      if (isMesh(o)) {
+        this.meshMaterials.apply(o);
+        return;
+      }
       if (!isPoints(o)) return;
       const source = o.geometry.getAttribute('color');
       if (source) o.geometry.userData[SOURCE_COLOR] = source;

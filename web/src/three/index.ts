@@ -1,3 +1,5 @@
-export { MapTiles, type ColorMode, type MapTilesOptions } from './MapTiles.js';
+export { MapTiles, type ColorMode, type FeaturePick, type MapTilesOptions, type MeshStats } from './MapTiles.js';
+export { FeatureOutline } from './FeatureOutline.js';
+export { type MeshColorMode } from './FeatureMaterials.js';
 export { OpsLayer, type EventMarkerInput, type HeatInput, type SensorMarkerInput } from './OpsLayer.js';
 export { Viewer, BACKGROUND, type RenderInfo } from './Viewer.js';

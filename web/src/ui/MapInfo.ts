@@ -1,23 +1,44 @@
 import { boundsSize, formatBytes, formatCount, formatMetres, formatVec3 } from '../core/format.js';
+import { LOD_LEVELS, type LodFaces, type LodMode } from '../core/lod.js';
 import type { MapPublic } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
 
 export type ColorChoice = 'source' | 'height';
+export type MeshColorChoice = 'feature' | 'natural';
 
 export interface ViewControlsHandlers {
   onPointSize: (px: number) => void;
   onColorMode: (mode: ColorChoice) => void;
+  onShowPoints: (visible: boolean) => void;
+  onMeshColorMode: (mode: MeshColorChoice) => void;
+  onLodMode: (mode: LodMode) => void;
   onResetView: () => void;
+}
+
+export interface ViewInitial {
+  pointSize: number;
+  colorMode: ColorChoice;
+  pointsVisible: boolean;
+  meshColorMode: MeshColorChoice;
+  lodMode: LodMode;
 }
 
 export interface ViewStats {
   tilesLoaded: number;
   pointsDrawn: number;
+  /** faces of the meshes drawn now, in total and per LOD */
+  facesDrawn: number;
+  facesByLod: LodFaces;
   loadErrors: string[];
 }
 
-function row(label: string, value: string, key: string): HTMLElement {
-  return el('div', { class: 'info-row', 'data-key': key }, el('dt', { text: label }), el('dd', { text: value }));
+function row(label: string, value: string, key: string, raw?: number): HTMLElement {
+  return el(
+    'div',
+    { class: 'info-row', 'data-key': key, 'data-value': raw },
+    el('dt', { text: label }),
+    el('dd', { text: value }),
+  );
 }
 
 /** The selected map's facts (size, origin, units, tiles) and the view controls. */
@@ -29,7 +50,8 @@ export class MapInfo {
   private readonly controls: HTMLElement;
   private readonly title: HTMLElement;
 
-  constructor(handlers: ViewControlsHandlers, initialPointSize: number, initialColor: ColorChoice) {
+  constructor(handlers: ViewControlsHandlers, initial: ViewInitial) {
+    const initialPointSize = initial.pointSize;
     this.title = el('h2', { text: 'Map' });
     this.facts = el('dl', { id: 'map-info-facts', class: 'info' });
     this.stats = el('dl', { id: 'view-stats', class: 'info' });
@@ -47,8 +69,26 @@ export class MapInfo {
       el('option', { value: 'source', text: 'colour: from file, else by height' }),
       el('option', { value: 'height', text: 'colour: by height' }),
     );
-    color.value = initialColor;
+    color.value = initial.colorMode;
     color.addEventListener('change', () => handlers.onColorMode(color.value as ColorChoice));
+    const points = el('input', { id: 'show-points', type: 'checkbox', checked: initial.pointsVisible });
+    points.addEventListener('change', () => handlers.onShowPoints(points.checked));
+    const meshColor = el(
+      'select',
+      { id: 'mesh-color', title: 'How the planar meshes are coloured' },
+      el('option', { value: 'feature', text: 'planes: coloured by feature' }),
+      el('option', { value: 'natural', text: 'planes: shaded (own material)' }),
+    );
+    meshColor.value = initial.meshColorMode;
+    meshColor.addEventListener('change', () => handlers.onMeshColorMode(meshColor.value as MeshColorChoice));
+    const lod = el(
+      'select',
+      { id: 'lod-mode', title: 'Level of detail of the meshes' },
+      el('option', { value: 'auto', text: 'LOD: auto (by distance)' }),
+      ...[...LOD_LEVELS].reverse().map((l) => el('option', { value: l, text: `LOD: ${l} everywhere` })),
+    );
+    lod.value = initial.lodMode;
+    lod.addEventListener('change', () => handlers.onLodMode(lod.value as LodMode));
     const reset = el('button', { id: 'reset-view', type: 'button', text: 'Reset view' });
     reset.addEventListener('click', handlers.onResetView);
     this.controls = el(
@@ -56,7 +96,9 @@ export class MapInfo {
       { class: 'view-controls' },
       el('label', { for: 'point-size', text: 'Point size ' }, sizeValue),
       size,
-      color,
+      el('div', { class: 'control-line' }, el('label', { class: 'check' }, points, ' points'), color),
+      meshColor,
+      lod,
       reset,
     );
 
@@ -92,7 +134,16 @@ export class MapInfo {
     replaceChildren(
       this.stats,
       row('Tiles loaded', formatCount(s.tilesLoaded), 'tiles_loaded'),
-      row('Points drawn', formatCount(s.pointsDrawn), 'points_drawn'),
+      row('Points drawn', formatCount(s.pointsDrawn), 'points_drawn', s.pointsDrawn),
+      row('Faces drawn', formatCount(s.facesDrawn), 'faces_drawn', s.facesDrawn),
+      row(
+        'per LOD',
+        LOD_LEVELS.filter((l) => s.facesByLod[l] > 0)
+          .reverse()
+          .map((l) => `${l} ${formatCount(s.facesByLod[l])}`)
+          .join(' · ') || '–',
+        'faces_by_lod',
+      ),
     );
     this.errors.hidden = s.loadErrors.length === 0;
     this.errors.textContent = s.loadErrors.slice(-3).join('\n');
