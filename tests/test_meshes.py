@@ -421,13 +421,13 @@ def test_residual_pieces_are_nested_closed_convex_bodies():
     assert res.meshed_points >= 0.85 * clutter  # trees and vehicles are kept ...
     assert res.dropped_points >= 0.9 * outliers  # ... isolated outliers are not
     assert len(res.pieces) >= len(city.truth["clutter"])
-    for piece in res.pieces:
+    for i, piece in enumerate(res.pieces):
         faces = [len(piece[lod].faces) for lod in LODS]
         assert faces[2] <= faces[1] <= faces[0]
         vols = []
         for lod in LODS:
             m = piece[lod]
-            assert m.feature == -1 and m.lod == lod
+            assert m.feature == -1 - i and m.lod == lod
             vols.append(closed_outward(m.vertices, m.faces))
         assert 0 < vols[0] <= vols[1] + 1e-9 and vols[1] <= vols[2] + 1e-9
         fine = piece["fine"]

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -126,7 +126,7 @@ class FeatureMesh:
 class Residual:
     """The non-planar points as convex pieces.
 
-    pieces: one ``{lod: FeatureMesh}`` per piece (feature -1). points: points given;
+    pieces: one ``{lod: FeatureMesh}`` per piece (feature ``-1 - i`` for piece i). points: points given;
     meshed_points: points inside a piece; dropped_points: the rest (isolated points, clusters
     under ``residual_min_cluster_points``, flat pieces without volume).
     """
@@ -783,7 +783,8 @@ def _nested_hausdorff(outer: tuple[np.ndarray, np.ndarray], inner: tuple[np.ndar
 
 
 def residual_meshes(xyz_unlabelled: np.ndarray, params: MeshParams = MeshParams()) -> Residual:
-    """Convex pieces of the points on no plane (vegetation, vehicles), feature -1, three LODs each.
+    """Convex pieces of the points on no plane (vegetation, vehicles), three LODs each; piece i has
+    feature ``-1 - i`` (negative ids are non-planar, as in the tiles and the navigation content).
 
     xyz_unlabelled: (N,3) map-local metres. Points are binned into ``residual_voxel_m`` voxels;
     voxels with under ``residual_min_voxel_points`` points are empty, 26-connected clusters with under
@@ -820,7 +821,7 @@ def residual_meshes(xyz_unlabelled: np.ndarray, params: MeshParams = MeshParams(
         lods = {}
         for lod, mesh in (("fine", fine), ("medium", medium), ("coarse", coarse)):
             haus = 0.0 if mesh is fine else _nested_hausdorff(mesh, fine)
-            lods[lod] = FeatureMesh(feature=RESIDUAL_FEATURE, lod=lod, vertices=mesh[0], faces=mesh[1],
+            lods[lod] = FeatureMesh(feature=RESIDUAL_FEATURE - len(pieces), lod=lod, vertices=mesh[0], faces=mesh[1],
                                     hausdorff_m=haus, outline_error_m=haus, tolerance_m=haus)
         pieces.append(lods)
         meshed += len(pts)
@@ -845,7 +846,8 @@ def residual_mesh(xyz_unlabelled: np.ndarray, params: MeshParams = MeshParams(),
     """All residual pieces (see :func:`residual_meshes`) at one LOD as one mesh of feature -1; None if none."""
     if lod not in LODS:
         raise InputError(f"lod must be one of {LODS}, got {lod!r}", code="invalid_lod")
-    return merge_meshes([p[lod] for p in residual_meshes(xyz_unlabelled, params).pieces])
+    merged = merge_meshes([p[lod] for p in residual_meshes(xyz_unlabelled, params).pieces])
+    return None if merged is None else replace(merged, feature=RESIDUAL_FEATURE)
 
 
 # ----------------------------------------------------------------------------------------------

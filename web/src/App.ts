@@ -1,5 +1,6 @@
 import { ApiClient } from './core/ApiClient.js';
 import { ApiError } from './core/ApiError.js';
+import { CellsController, type CellsSnapshot, type SelectedCellSnapshot } from './CellsController.js';
 import { emptyLodFaces, type LodMode } from './core/lod.js';
 import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
@@ -65,6 +66,16 @@ export interface DebugView {
   project(p: [number, number, number]): [number, number] | null;
   /** The camera's position and orbit target (map-local metres), or null before the 3D view exists. */
   camera(): { position: [number, number, number]; target: [number, number, number] } | null;
+  /** The LOD the meshes are drawn at now (fine while a cell is selected, else the switch's choice). */
+  readonly effectiveLodMode: LodMode | null;
+  /** The navigation cells of the map shown: counts, filter, toggles, boxes and graph segments drawn, selection. */
+  cells(): CellsSnapshot;
+  /** The selected cell: its facts, PVS as fetched and as painted, LOD counts, thresholds, colour range; or null. */
+  selectedCell(): SelectedCellSnapshot | null;
+  /** The colours PVS faces ([feature, face] pairs) are drawn with now (sRGB 0xRRGGBB; null where not in view). */
+  pvsFaceColors(samples: [number, number][]): Array<{ feature: number; face: number; color: number | null; inPvs: boolean | null }>;
+  /** The map-local centre of a cell of the map shown, or null. */
+  cellCenter(cellId: number): [number, number, number] | null;
 }
 
 /** A map's details and planes, fetched once per map. */
@@ -97,6 +108,7 @@ export class App {
   private readonly ops: OpsDashboard;
   private readonly featurePanel: FeaturePanel;
   private readonly storage: StoragePanel;
+  private readonly cells: CellsController;
 
   private viewer: Viewer | null = null;
   private three: Promise<typeof import('./three/index.js')> | null = null;
@@ -177,6 +189,12 @@ export class App {
     );
     this.featurePanel = new FeaturePanel(() => this.clearSelection());
     this.storage = new StoragePanel();
+    this.cells = new CellsController(this.api, {
+      requestRender: () => this.viewer?.requestRender(),
+      onCellSelected: () => this.clearSelection(),
+      onLodOverride: (level) => this.info.setLodOverride(level),
+      messageOf,
+    });
     this.tabs = new Tabs((tab) => this.setTab(tab));
     this.picker = new MapPicker((id) => this.select(id));
     this.ops = new OpsDashboard(
@@ -185,12 +203,12 @@ export class App {
       () => this.queueOverlay(),
     );
     this.placeholder = el('div', { id: 'viewport-message', class: 'viewport-message' });
-    this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot, this.featurePanel.root);
+    this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot, this.featurePanel.root, this.cells.card, this.cells.legendRoot);
     const side = el(
       'aside',
       { id: 'side' },
       this.tabs.root,
-      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.storage.root),
+      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.cells.side, this.storage.root),
       this.picker.root,
       this.ops.side,
     );
@@ -297,6 +315,21 @@ export class App {
         const v = app.viewer;
         return v ? { position: v.camera.position.toArray(), target: v.controls.target.toArray() } : null;
       },
+      get effectiveLodMode() {
+        return app.tiles?.effectiveLodMode ?? null;
+      },
+      cells() {
+        return app.cells.snapshot();
+      },
+      selectedCell() {
+        return app.cells.selectedSnapshot();
+      },
+      pvsFaceColors(samples: [number, number][]) {
+        return app.cells.faceColors(samples);
+      },
+      cellCenter(cellId: number) {
+        return app.cells.cellCenter(cellId);
+      },
     });
   }
 
@@ -384,6 +417,7 @@ export class App {
     this.info.render(selected);
     this.picker.render(s.maps, s.selectedMapId);
     this.ops.setMap(isViewable(selected) ? selected : null);
+    this.cells.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     if (!prev || prev.selectedMapId !== s.selectedMapId || prev.maps !== s.maps || prev.view !== s.view) {
       this.syncTiles(s, selected);
     }
@@ -569,6 +603,7 @@ export class App {
       },
     });
     viewer.scene.add(this.tiles.group);
+    this.cells.attach(three, viewer, this.tiles);
     this.outline ??= new three.FeatureOutline();
     viewer.scene.add(this.outline.group);
     viewer.frameBounds(selected.bounds);
@@ -616,6 +651,7 @@ export class App {
         if (this.store.get().selectedMapId !== mapId) return;
         const report = m.report?.storage ?? null;
         this.storage.render(mapId, report, report ? null : 'This map has no storage report.');
+        this.tiles?.setResidualPieces(report?.residual?.pieces ?? null);
       },
       (err) => {
         if (this.store.get().selectedMapId === mapId) this.storage.render(mapId, null, `Could not load the storage report: ${messageOf(err)}`);
@@ -634,6 +670,7 @@ export class App {
       return;
     }
     if (pick.feature < 0) {
+      this.cells.clear();
       this.setSelection(mapId, { kind: 'residual', lod: pick.lod });
       this.tiles.setSelectedFeature(null);
       this.outline?.clear();
@@ -641,6 +678,7 @@ export class App {
       return;
     }
     const feature = pick.feature;
+    this.cells.clear();
     this.tiles.setSelectedFeature(feature);
     this.outline?.clear();
     const sel: FeatureSelection = { kind: 'plane', feature, lod: pick.lod, plane: null, loading: true, error: null };
@@ -712,12 +750,15 @@ export class App {
         if (id) this.ops.selectEvent(id, true);
         return;
       }
-      if (this.currentTab() === 'maps' && this.tiles) void this.selectFeature(this.tiles.pickFeature(x, y, viewer.camera));
+      if (this.currentTab() !== 'maps' || !this.tiles) return;
+      if (this.cells.handleClick(x, y)) return;
+      void this.selectFeature(this.tiles.pickFeature(x, y, viewer.camera));
     });
   }
 
   private closeTiles(): void {
     this.disposeOverlay();
+    this.cells.detach();
     if (this.selection) this.clearSelection();
     this.storage.render(null, null, null);
     if (this.tiles) {
@@ -734,6 +775,7 @@ export class App {
     this.statsQueued = true;
     requestAnimationFrame(() => {
       this.statsQueued = false;
+      this.cells.refresh();
       const faces = this.tiles?.facesDrawn() ?? { total: 0, byLod: emptyLodFaces() };
       this.info.renderStats({
         tilesLoaded: this.tiles?.modelsLoaded ?? 0,

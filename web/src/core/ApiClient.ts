@@ -1,6 +1,6 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
-import type { ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, SensorPublic, SensorsPublic, Units } from './types.js';
+import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, SensorPublic, SensorsPublic, Units } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -82,6 +82,30 @@ export class ApiClient {
   async getPlanes(mapId: string): Promise<PlanePublic[]> {
     const body = await this.request<PlanesPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}/planes`);
     return body.planes;
+  }
+
+  /** The map's navigation cells (`GET /api/maps/{id}/cells`), or those meeting `bbox` (min, max). */
+  async getCells(mapId: string, bbox?: { min: readonly number[]; max: readonly number[] }): Promise<CellPublic[]> {
+    const q = bbox ? `?bbox=${encodeURIComponent([...bbox.min, ...bbox.max].join(','))}` : '';
+    const body = await this.request<CellsPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells${q}`);
+    return body.cells;
+  }
+
+  /** The cell holding a map-local point; ApiError 404 `no_cell` when none does. */
+  async locateCell(mapId: string, p: readonly [number, number, number]): Promise<number> {
+    const q = `x=${encodeURIComponent(p[0])}&y=${encodeURIComponent(p[1])}&z=${encodeURIComponent(p[2])}`;
+    const body = await this.request<CellLocated>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells/locate?${q}`);
+    return body.cell_id;
+  }
+
+  /** Per feature visible from the cell: its LOD and L(φ,d) maximum, with the thresholds used. */
+  getCellLod(mapId: string, cellId: number): Promise<CellLod> {
+    return this.request<CellLod>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells/${encodeURIComponent(cellId)}/lod`);
+  }
+
+  /** The cell's PVS: per fine triangle its feature, face index in that feature's fine mesh, and L maximum. */
+  getCellPvs(mapId: string, cellId: number): Promise<CellPvs> {
+    return this.request<CellPvs>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells/${encodeURIComponent(cellId)}/pvs`);
   }
 
   async deleteMap(mapId: string): Promise<void> {

@@ -80,3 +80,16 @@ export function formatSig(v: number | null | undefined, digits = 3): string {
   if (a >= 100) return v.toFixed(0);
   return Number(v.toPrecision(digits)).toString();
 }
+
+/** What a job does, as the map list names it: "build" (build_map), "navigation" (build_nav), "audio". */
+export function jobKindLabel(kind: string | null | undefined): string {
+  if (kind === 'build_map') return 'build';
+  if (kind === 'build_nav') return 'navigation';
+  if (kind === 'analyze_audio') return 'audio';
+  return kind ?? 'job';
+}
+
+/** A job's line in the map list: "navigation · running · pvs". */
+export function jobLine(job: { kind?: string | null; state: string; stage?: string | null }): string {
+  return `${jobKindLabel(job.kind)} · ${job.state}${job.stage ? ` · ${job.stage}` : ''}`;
+}

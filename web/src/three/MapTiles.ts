@@ -17,9 +17,11 @@ import { MeshoptDecoder } from 'three/examples/jsm/libs/meshopt_decoder.module.j
 import { heightColors, srgbToLinear } from '../core/colorRamp.js';
 import { GroundGrid, type HeightField } from '../core/ground.js';
 import { emptyLodFaces, type LodFaces, type LodLevel, type LodMode } from '../core/lod.js';
+import type { PvsPlan } from '../core/pvs.js';
 import type { Bounds } from '../core/types.js';
 import { FeatureMaterials, meshFeature, type MeshColorMode } from './FeatureMaterials.js';
 import { ForcedLodPlugin } from './ForcedLodPlugin.js';
+import { PvsPaint, type PvsPaintStats } from './PvsPaint.js';
 
 export type ColorMode = 'source' | 'height';
 
@@ -107,6 +109,10 @@ export class MapTiles {
   private colorMode: ColorMode;
   private readonly meshMaterials: FeatureMaterials;
   private readonly lod = new ForcedLodPlugin();
+  private readonly pvs = new PvsPaint();
+  /** The LOD switch's choice, and the level a selected cell forces over it (null: none). */
+  private userLod: LodMode;
+  private lodOverride: LodLevel | null = null;
 
   constructor(opts: MapTilesOptions) {
     this.opts = opts;
@@ -122,6 +128,7 @@ export class MapTiles {
     tiles.fetchOptions = { headers: { ...opts.headers } };
     tiles.registerPlugin(new GLTFExtensionsPlugin({ meshoptDecoder: MeshoptDecoder }));
     tiles.registerPlugin(this.lod);
+    this.userLod = opts.lodMode;
     this.lod.setMode(opts.lodMode);
     tiles.errorTarget = 6;
     tiles.setCamera(opts.camera);
@@ -226,14 +233,53 @@ export class MapTiles {
     this.opts.onChange();
   }
 
+  /** The LOD switch's choice. */
   get lodMode(): LodMode {
+    return this.userLod;
+  }
+
+  /** The LOD the meshes are drawn at now: the override while one is set, else the switch's choice. */
+  get effectiveLodMode(): LodMode {
     return this.lod.mode;
   }
 
   /** "auto": the renderer refines by distance; a level: every mesh of the map is drawn at that LOD. */
   setLodMode(mode: LodMode): void {
-    this.lod.setMode(mode);
+    this.userLod = mode;
+    this.lod.setMode(this.lodOverride ?? mode);
     this.opts.onChange();
+  }
+
+  /** Draw every mesh at `level` whatever the LOD switch says (a selected cell's PVS needs fine), or null to follow it again. */
+  setLodOverride(level: LodLevel | null): void {
+    this.lodOverride = level;
+    this.lod.setMode(level ?? this.userLod);
+    this.opts.onChange();
+  }
+
+  /**
+   * Paint a cell's PVS on the fine meshes (see PvsPaint), or with null restore the meshes.
+   * @param hideRest hide the faces and meshes outside the PVS instead of dimming them.
+   */
+  setPvs(plan: PvsPlan | null, hideRest: boolean): void {
+    this.pvs.set(plan, hideRest);
+    this.restyleMeshes();
+  }
+
+  /** How many non-planar pieces the map has (from its storage report), to match them with the PVS. */
+  setResidualPieces(n: number | null): void {
+    this.pvs.setResidualPieces(n);
+    if (this.pvs.active) this.restyleMeshes();
+  }
+
+  /** What the meshes in view show of the painted PVS. */
+  pvsStats(): PvsPaintStats {
+    return this.pvs.stats(this.tiles.group);
+  }
+
+  /** The colour a PVS face is drawn with now (sRGB), or null when that feature's painted fine mesh is not in view. */
+  pvsFaceColor(feature: number, face: number): { color: number; inPvs: boolean } | null {
+    return this.pvs.faceColor(this.tiles.group, feature, face);
   }
 
   get meshColorMode(): MeshColorMode {
@@ -360,12 +406,20 @@ export class MapTiles {
     t.dispose();
     this.material.dispose();
     this.meshMaterials.dispose();
+    this.pvs.dispose();
   }
 
   /** Re-apply the mesh materials of every loaded model after the colour mode or the selection changed. */
   private restyleMeshes(): void {
-    this.tiles.forEachLoadedModel((scene) => scene.traverse((o) => isMesh(o) && this.meshMaterials.apply(o)));
+    this.tiles.forEachLoadedModel((scene) => scene.traverse((o) => isMesh(o) && this.styleMesh(o)));
     this.opts.onChange();
+  }
+
+  /** A mesh's material by the colour mode and the selection, then the PVS paint over it. */
+  private styleMesh(o: Mesh): void {
+    this.pvs.unpaint(o);
+    this.meshMaterials.apply(o);
+    this.pvs.paint(o);
   }
 
   private onNeedsUpdate = (): void => {
@@ -392,9 +446,11 @@ export class MapTiles {
     this.loadedModels += 1;
     const scene = e.scene;
     scene.updateMatrixWorld(true);
+    let renamed = false;
     scene.traverse((o) => {
       if (isMesh(o)) {
-        this.meshMaterials.apply(o);
+        if (this.pvs.observe(o)) renamed = true;
+        this.styleMesh(o);
         return;
       }
       if (!isPoints(o)) return;
@@ -404,10 +460,13 @@ export class MapTiles {
       o.material = this.material;
       this.applyColors(o);
     });
+    // The tiles name their non-planar pieces: the pieces painted before can be matched now.
+    if (renamed && this.pvs.active) this.restyleMeshes();
     this.opts.onChange();
   };
 
-  private onDisposeModel = (): void => {
+  private onDisposeModel = (e: { scene?: Object3D }): void => {
+    if (e.scene) this.pvs.forget(e.scene);
     this.loadedModels = Math.max(0, this.loadedModels - 1);
     this.opts.onChange();
   };

@@ -1,4 +1,4 @@
-import { boundsSize, formatBytes, formatCount, formatMetres, formatVec3 } from '../core/format.js';
+import { boundsSize, formatBytes, formatCount, formatMetres, formatPercent, formatVec3 } from '../core/format.js';
 import { LOD_LEVELS, type LodFaces, type LodMode } from '../core/lod.js';
 import type { MapPublic } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
@@ -41,6 +41,13 @@ function row(label: string, value: string, key: string, raw?: number): HTMLEleme
   );
 }
 
+/** The cells row while the navigation job builds them, else nothing. */
+function navRow(map: MapPublic): HTMLElement | null {
+  const job = map.job;
+  if (!job || job.kind !== 'build_nav' || (job.state !== 'queued' && job.state !== 'running')) return null;
+  return row('Cells', `building · ${job.stage || job.state} ${formatPercent(job.progress)}`, 'cells');
+}
+
 /** The selected map's facts (size, origin, units, tiles) and the view controls. */
 export class MapInfo {
   readonly root: HTMLElement;
@@ -49,6 +56,7 @@ export class MapInfo {
   private readonly errors: HTMLElement;
   private readonly controls: HTMLElement;
   private readonly title: HTMLElement;
+  private readonly lodSelect: HTMLSelectElement;
 
   constructor(handlers: ViewControlsHandlers, initial: ViewInitial) {
     const initialPointSize = initial.pointSize;
@@ -89,6 +97,7 @@ export class MapInfo {
     );
     lod.value = initial.lodMode;
     lod.addEventListener('change', () => handlers.onLodMode(lod.value as LodMode));
+    this.lodSelect = lod;
     const reset = el('button', { id: 'reset-view', type: 'button', text: 'Reset view' });
     reset.addEventListener('click', handlers.onResetView);
     this.controls = el(
@@ -123,11 +132,19 @@ export class MapInfo {
       row('Source', `${map.source_format.toUpperCase()}, ${formatBytes(map.source_bytes)}`, 'source'),
       row('Tileset', formatBytes(map.tileset_bytes), 'tileset_bytes'),
       map.planes !== null ? row('Planes', formatCount(map.planes), 'planes') : null,
-      map.cells !== null ? row('Cells', formatCount(map.cells), 'cells') : null,
+      map.cells !== null ? row('Cells', formatCount(map.cells), 'cells', map.cells) : navRow(map),
       faces.some((f) => f !== null)
         ? row('Faces f/m/c', faces.map((f) => formatCount(f)).join(' / '), 'faces')
         : null,
     );
+  }
+
+  /** Lock the LOD switch while something else forces a level (a selected cell forces fine), or unlock it (null). */
+  setLodOverride(level: string | null): void {
+    this.lodSelect.disabled = level !== null;
+    this.lodSelect.title = level === null ? 'Level of detail of the meshes' : `The meshes are drawn at ${level} while a cell is selected`;
+    if (level === null) delete this.lodSelect.dataset.override;
+    else this.lodSelect.dataset.override = level;
   }
 
   renderStats(s: ViewStats): void {

@@ -1,4 +1,4 @@
-import { formatBytes, formatCount, formatPercent } from '../core/format.js';
+import { formatBytes, formatCount, formatPercent, jobKindLabel, jobLine } from '../core/format.js';
 import { isViewable } from '../core/state.js';
 import type { MapPublic } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
@@ -149,6 +149,7 @@ export class MapList {
     const { li } = row;
     li.dataset.state = m.state;
     li.dataset.jobState = m.job?.state ?? '';
+    li.dataset.jobKind = m.job?.kind ?? '';
     li.classList.toggle('selected', selected);
     li.classList.toggle('viewable', isViewable(m));
     li.classList.toggle('highlight', highlight);
@@ -165,7 +166,9 @@ export class MapList {
     row.job.hidden = job === null;
     if (job) {
       row.job.dataset.jobState = job.state;
-      row.stage.textContent = `${job.state}${job.stage ? ` · ${job.stage}` : ''}`;
+      row.job.dataset.jobKind = job.kind;
+      row.job.title = `the map's latest job: ${jobKindLabel(job.kind)} (${job.kind})`;
+      row.stage.textContent = jobLine(job);
       row.percent.textContent = formatPercent(job.progress);
       const pct = Math.round(Math.min(1, Math.max(0, job.progress)) * 100);
       row.bar.style.width = `${job.state === 'succeeded' ? 100 : pct}%`;
