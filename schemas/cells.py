@@ -40,7 +40,7 @@ class FeatureLod(WireModel):
 class CellLod(WireModel):
     cell_id: int
     levels: list[LodLevel] = Field(description="the levels of detail, finest first")
-    thresholds: list[float] = Field(description="l_max at or above thresholds[0] is fine, above thresholds[1] medium, else coarse (1/m)")
+    thresholds: list[float] = Field(description="l_max at or above thresholds[0] is fine, at or above thresholds[1] medium, else coarse (1/m)")
     features: list[FeatureLod]
 
 

@@ -36,7 +36,7 @@ import numpy as np
 from schemas.errors import ConflictError, InputError
 from workers.base import Progress, no_progress
 from workers.executor import Executor, default_executor
-from workers.lod import LodParams, l_max, quantize
+from workers.lod import LodParams, l_max, l_max_cells, quantize
 from workers.navcells import Cell, CellParams, decompose
 from workers.pvs import PvsParams, compute_pvs_result
 
@@ -107,11 +107,13 @@ def _ragged(parts: Sequence[np.ndarray]) -> np.ndarray:
 
 
 def cell_lod(tri: np.ndarray, feature: np.ndarray, pvs: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-             params: LodParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per feature visible from box [lo, hi]: ascending feature ids, their max L over the box and LOD index."""
+             params: LodParams, lt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per feature visible from box [lo, hi]: ascending feature ids, their max L over the box and LOD index.
+    ``lt``: the PVS triangles' L maxima when already computed."""
     if not len(pvs):
         return np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.uint8)
-    lt = l_max(tri[pvs], lo, hi, params)
+    if lt is None:
+        lt = l_max(tri[pvs], lo, hi, params)
     feats, inv = np.unique(feature[pvs], return_inverse=True)
     best = np.zeros(len(feats))
     np.maximum.at(best, inv, lt)
@@ -140,7 +142,11 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
     stats["rays"] = int(res.rays.sum())
     progress("pvs", 0.9)
     t0 = time.perf_counter()
-    lods = [cell_lod(tri, feature, p, c.min, c.max, params.lod) for c, p in zip(cells, res.pvs, strict=True)]
+    lo = np.array([c.min for c in cells]).reshape(-1, 3)
+    hi = np.array([c.max for c in cells]).reshape(-1, 3)
+    lts = l_max_cells(tri, res.pvs, lo, hi, params.lod) if cells else []
+    lods = [cell_lod(tri, feature, p, c.min, c.max, params.lod, lt)
+            for c, p, lt in zip(cells, res.pvs, lts, strict=True)]
     stats["lod_s"] = time.perf_counter() - t0
     progress("pvs", 1.0)
     return NavMap(
