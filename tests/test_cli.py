@@ -27,7 +27,7 @@ def test_demo_city_then_build(tmp_path):
     truth = json.loads(Path(summary["truth_path"]).read_text())
     assert len(truth["planes"]) == summary["planes"]
 
-    r = subprocess.run([NAVTILES, "build", str(out), "--out", str(tmp_path / "map"), "--json"],
+    r = subprocess.run([NAVTILES, "build", str(out), "--out", str(tmp_path / "map"), "--json", "--no-cells"],
                        capture_output=True, text=True, check=True)
     report = json.loads(r.stdout)
     assert report["points"] == 100_000 and report["tiles"] >= 2
