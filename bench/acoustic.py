@@ -1,7 +1,7 @@
 """Acoustic pipeline speed and detection quality.
 
 Prints one JSON object: model load time, detection and detection + classification time per minute
-of audio (a minute made of the real soundscapes of ../shared when present, else synthesized
+of audio, model load + detection + classification of one minute from a cold process's view (a minute made of the real soundscapes of ../shared when present, else synthesized
 events over coloured noise), and the class-agnostic event-based F1 on the scaper soundscapes.
 
     python bench/acoustic.py [--json] [--repeat 3]
@@ -92,6 +92,7 @@ def main() -> int:
         "first_feature_call_s": round(first_features_s, 4),
         "detect_s_per_min": round(detect_s / minutes, 4),
         "detect_and_classify_s_per_min": round(analyze_s / minutes, 4),
+        "load_detect_classify_s_per_min": round((load_s + analyze_s) / minutes, 4),
         "segments_per_min": round(len(events) / minutes, 1),
         "onnx_predict_ms_per_vector": round(1000 * predict_s / len(feats), 4),
     }

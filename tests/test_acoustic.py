@@ -376,7 +376,8 @@ def test_train_urbansound8k_layout(tmp_path):
     report = train(root, tmp_path / "out", layout="urbansound8k", seed=0)
     assert report["n_clips"] == 24 and report["n_missing"] == 1 and report["folds"] == [1, 2, 3]
     assert report["labels"] == ["applause", "birds", "rain", "train"]
-    for kind in ("mlp", "gbt"):
+    assert list(report["models"]) == ["mlp", "ens"]
+    for kind in ("mlp", "ens"):
         m = report["models"][kind]
         assert set(m["fold_accuracy"]) == {"1", "2", "3"}
         # measured: both models classify every held-out slice of these four recordings correctly
@@ -415,7 +416,7 @@ def test_train_esc50_layout_from_the_command_line(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["n_clips"] == printed["n_clips"] == 24 and report["layout"] == "esc50"
     assert printed["models"]["mlp"]["mean_accuracy"] == report["models"]["mlp"]["mean_accuracy"] >= 0.9
-    assert (out / "mlp.onnx").is_file() and not (out / "gbt.onnx").exists()
+    assert (out / "mlp.onnx").is_file() and not (out / "ens.onnx").exists()
     assert main(["acoustic", "train", str(tmp_path / "absent"), "--layout", "esc50"]) == 2
     assert "dataset_not_found" in capsys.readouterr().err
 
@@ -460,13 +461,16 @@ def test_build_default_model_uses_only_open_licences(tmp_path):
     assert report["n_examples"] == 2 * len(report["labels"])
     assert set(report["sources"]["recorded"]) == used
     assert (tmp_path / "default.onnx").is_file() and (tmp_path / "report.json").is_file()
+    assert list(report["models"]) == ["mlp", "svm", "ens"]
+    for kind, name in report["onnx_files"].items():
+        assert Classifier.load(tmp_path / name).metadata["kind"] == kind
 
 
 # ---------------------------------------------------------------- the shipped model
 
 
 def test_default_model_ships_small_and_loads_fast():
-    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 3 * 1024**2
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 5 * 1024**2
     t0 = time.perf_counter()
     clf = Classifier.load(DEFAULT_MODEL)
     assert time.perf_counter() - t0 < 2.0

@@ -155,12 +155,17 @@ def place_events(background: np.ndarray, sr: int, events: list[np.ndarray], snr_
     return mix, placed
 
 
+#: SNRs (dB) at which an example is mixed over a background recording.
+BACKGROUND_SNRS_DB = (0.0, 5.0, 10.0, 20.0)
+
+
 def random_augment(x: np.ndarray, sr: int, rng: np.random.Generator,
-                   backgrounds: list[np.ndarray] | None = None) -> np.ndarray:
+                   backgrounds: list[np.ndarray] | None = None, *, eq: bool = False) -> np.ndarray:
     """One random training variant of a clip (n,) → (m,) float32: time stretch (0.85–1.15, half the
     time), pitch shift (±2 semitones, half the time), 0–0.5 s of lead and tail (time shift), then
-    either a random excerpt of one of ``backgrounds`` at 0–20 dB SNR (half the time, when given) or
-    coloured noise (white to brown) at 5–30 dB SNR (80 % of the rest), and a gain that puts the
+    either a random excerpt of one of ``backgrounds`` at one of :data:`BACKGROUND_SNRS_DB` ±2.5 dB
+    (half the time, when given) or coloured noise (white to brown) at 5–30 dB SNR (80 % of the
+    rest); with ``eq``, a random channel response (:func:`random_eq`); and a gain that puts the
     peak between −30 dB and −3 dB of full scale."""
     from workers.acoustic.synth import coloured_noise
 
@@ -171,12 +176,35 @@ def random_augment(x: np.ndarray, sr: int, rng: np.random.Generator,
         y = pitch_shift(y, sr, float(rng.uniform(-2.0, 2.0)))
     y = np.pad(y, (int(rng.uniform(0, 0.5) * sr), int(rng.uniform(0, 0.5) * sr)))
     if backgrounds and rng.uniform() < 0.5:
-        y = add_noise(y, backgrounds[int(rng.integers(len(backgrounds)))], float(rng.uniform(0, 20)), rng)
+        snr = float(BACKGROUND_SNRS_DB[int(rng.integers(len(BACKGROUND_SNRS_DB)))] + rng.uniform(-2.5, 2.5))
+        y = add_noise(y, backgrounds[int(rng.integers(len(backgrounds)))], snr, rng)
     elif rng.uniform() < 0.8:
         y = add_noise(y, coloured_noise(rng, len(y), float(rng.uniform(0.0, 2.0))), float(rng.uniform(5, 30)), rng)
+    if eq:
+        y = random_eq(y, sr, rng)
     peak = float(np.max(np.abs(y))) if len(y) else 0.0
     if peak > 0:
         y = gain_db(y / peak, float(rng.uniform(-30.0, -3.0)))
+    return y.astype(np.float32)
+
+
+def random_eq(x: np.ndarray, sr: int, rng: np.random.Generator) -> np.ndarray:
+    """A random microphone / channel response on (n,) → (n,) float32: a 2nd-order high-pass at
+    20–400 Hz, a 2nd-order low-pass at 3–10 kHz (each 70 % of the time) and a peaking band of
+    ±9 dB at 200 Hz–6 kHz (half the time)."""
+    from scipy.signal import butter, sosfilt
+
+    y = np.asarray(x, dtype=np.float64)
+    if rng.uniform() < 0.7:
+        y = sosfilt(butter(2, float(np.exp(rng.uniform(np.log(20.0), np.log(400.0)))), btype="high", fs=sr,
+                           output="sos"), y)
+    if rng.uniform() < 0.7:
+        y = sosfilt(butter(2, float(rng.uniform(3000.0, min(10000.0, 0.45 * sr))), btype="low", fs=sr,
+                           output="sos"), y)
+    if rng.uniform() < 0.5:
+        f0 = float(np.exp(rng.uniform(np.log(200.0), np.log(6000.0))))
+        band = sosfilt(butter(2, [f0 / 1.41, min(f0 * 1.41, 0.45 * sr)], btype="band", fs=sr, output="sos"), y)
+        y = y + (10.0 ** (float(rng.uniform(-9.0, 9.0)) / 20.0) - 1.0) * band
     return y.astype(np.float32)
 
 

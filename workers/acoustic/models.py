@@ -1,9 +1,13 @@
-"""Classifiers on the hand-crafted features: the baseline MLP, gradient boosting, ONNX export and runtime.
+"""Classifiers on the hand-crafted features: the baseline MLP, an RBF SVM, their soft vote, gradient
+boosting; ONNX export and runtime. Every kind standardises each feature first.
 
 * ``mlp``: the sensor's classifier, a multilayer perceptron with two hidden layers of 256 ReLU units
-  (Adam, L2 1e-3), after per-feature standardisation.
+  (Adam, L2 1e-3).
+* ``svm``: a support-vector machine with an RBF kernel (C = 10, γ = 1 / (d · var)), probabilities
+  by Platt scaling (5-fold internal, seeded).
+* ``ens``: the soft vote (mean of the class probabilities) of ``mlp`` and ``svm``.
 * ``gbt``: gradient-boosted decision trees (depth-3 trees, 0.1 learning rate, row subsampling 0.8,
-  √d features per split), after the same standardisation.
+  √d features per split).
 
 Training needs scikit-learn and skl2onnx; running a model needs only onnxruntime and numpy
 (:class:`Classifier`), so a Raspberry Pi class device can classify with the exported ``.onnx`` file.
@@ -21,7 +25,9 @@ import numpy as np
 from schemas.errors import InputError
 from workers.acoustic.features import FEATURE_VERSION, N_FEATURES
 
-MODEL_KINDS = ("mlp", "gbt")
+MODEL_KINDS = ("mlp", "svm", "ens", "gbt")
+#: The kinds the command line trains when none are named: the baseline and the stronger model.
+DEFAULT_KINDS = ("mlp", "ens")
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "default.onnx"
 
@@ -32,10 +38,24 @@ def make_estimator(kind: str, seed: int = 0, n_samples: int | None = None):
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
 
+    def mlp():
+        return MLPClassifier(hidden_layer_sizes=(256, 256), activation="relu", solver="adam", alpha=1e-3,
+                             batch_size=min(64, n_samples or 64), learning_rate_init=1e-3, max_iter=300,
+                             random_state=seed)
+
+    def svm():
+        from sklearn.svm import SVC
+
+        return SVC(C=10.0, kernel="rbf", gamma="scale", probability=True, random_state=seed)
+
     if kind == "mlp":
-        clf = MLPClassifier(hidden_layer_sizes=(256, 256), activation="relu", solver="adam", alpha=1e-3,
-                            batch_size=min(64, n_samples or 64), learning_rate_init=1e-3, max_iter=300,
-                            random_state=seed)
+        clf = mlp()
+    elif kind == "svm":
+        clf = svm()
+    elif kind == "ens":
+        from sklearn.ensemble import VotingClassifier
+
+        clf = VotingClassifier([("mlp", mlp()), ("svm", svm())], voting="soft", flatten_transform=False)
     elif kind == "gbt":
         from sklearn.ensemble import GradientBoostingClassifier
 

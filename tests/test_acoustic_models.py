@@ -1,0 +1,143 @@
+"""The classifiers: ONNX export of every kind, the choice of the shipped model, its recorded figures."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from test_acoustic import AUDIO, SR, shared
+
+from workers.acoustic.augment import random_augment, random_eq
+from workers.acoustic.features import N_FEATURES, extract_features
+from workers.acoustic.models import (
+    DEFAULT_KINDS,
+    DEFAULT_MODEL,
+    MODEL_KINDS,
+    Classifier,
+    export_onnx,
+    make_estimator,
+)
+from workers.acoustic.synth import GENERATORS
+
+# scikit-learn 1.9 deprecates SVC(probability=True) (removal in 1.11); skl2onnx 1.20 converts only that form
+pytestmark = pytest.mark.filterwarnings("ignore:.*probability.*:FutureWarning")
+
+
+def _seeded_features(seed: int, per_class: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Features of synthesized events (every generator), per_class augmented examples each."""
+    rng = np.random.default_rng(seed)
+    labels = sorted(GENERATORS)
+    xs, ys = [], []
+    for k, lab in enumerate(labels):
+        for _ in range(per_class):
+            y = GENERATORS[lab](rng, SR, float(rng.uniform(1.0, 2.0)))
+            xs.append(extract_features(random_augment(y, SR, rng, eq=True), SR))
+            ys.append(k)
+    return np.stack(xs), np.array(ys), labels
+
+
+@pytest.fixture(scope="module")
+def seeded():
+    return _seeded_features(0, 6), _seeded_features(1, 3)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_onnx_predictions_equal_sklearn(kind, seeded, tmp_path):
+    (x, y, labels), (x_new, _, _) = seeded
+    est = make_estimator(kind, seed=0, n_samples=len(y)).fit(x, y)
+    size = export_onnx(est, labels, tmp_path / f"{kind}.onnx", {"kind": kind})
+    clf = Classifier.load(tmp_path / f"{kind}.onnx")
+    assert size == (tmp_path / f"{kind}.onnx").stat().st_size and clf.labels == tuple(labels)
+    for feats in (x, x_new):
+        p_onnx, p_skl = clf.predict_proba(feats), est.predict_proba(feats)
+        np.testing.assert_allclose(p_onnx, p_skl, atol=1e-4)
+        np.testing.assert_array_equal(p_onnx.argmax(axis=1), p_skl.argmax(axis=1))
+        np.testing.assert_allclose(p_onnx.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_estimators_are_deterministic(seeded):
+    (x, y, _), (x_new, _, _) = seeded
+    for kind in DEFAULT_KINDS:
+        a = make_estimator(kind, seed=3, n_samples=len(y)).fit(x, y).predict_proba(x_new)
+        b = make_estimator(kind, seed=3, n_samples=len(y)).fit(x, y).predict_proba(x_new)
+        np.testing.assert_array_equal(a, b)
+
+
+def test_random_eq_is_seeded_and_finite():
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal(SR).astype(np.float32)
+    a = random_eq(x, SR, np.random.default_rng(1))
+    b = random_eq(x, SR, np.random.default_rng(1))
+    assert a.shape == x.shape and a.dtype == np.float32 and np.isfinite(a).all()
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, random_eq(x, SR, np.random.default_rng(2)))
+
+
+def test_choose_default_needs_cv_at_least_the_baseline():
+    from workers.acoustic.train import choose_default
+
+    cv = {"mlp": {"mean_accuracy": 0.90}, "svm": {"mean_accuracy": 0.89}, "ens": {"mean_accuracy": 0.91}}
+    ext = {"mlp": {"accuracy": 0.25}, "svm": {"accuracy": 0.75}, "ens": {"accuracy": 0.5}}
+    assert choose_default(cv, ext) == "ens"  # svm is better on the clips but worse in CV
+    ext["ens"]["accuracy"] = 0.25
+    assert choose_default(cv, ext) == "ens"  # tie on the clips: the higher CV mean
+    cv["ens"]["mean_accuracy"] = 0.90
+    assert choose_default(cv, ext) == "mlp"  # full tie: the baseline
+    ext["mlp"]["accuracy"] = 0.3
+    assert choose_default(cv, ext) == "mlp"
+
+
+# ---------------------------------------------------------------- the shipped model
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    report = json.loads((DEFAULT_MODEL.parent / "report.json").read_text())
+    return report, Classifier.load(DEFAULT_MODEL)
+
+
+def test_shipped_report_compares_kinds_on_the_same_folds(shipped):
+    from workers.acoustic.train import choose_default
+
+    report, clf = shipped
+    models = report["models"]
+    assert list(models) == ["mlp", "svm", "ens"] and report["folds"] == 5
+    for m in models.values():
+        assert list(m["fold_accuracy"]) == ["1", "2", "3", "4", "5"]
+        accs = np.array(list(m["fold_accuracy"].values()))
+        assert m["mean_accuracy"] == pytest.approx(accs.mean(), abs=1e-4)
+        assert m["std_accuracy"] == pytest.approx(accs.std(), abs=1e-4)
+        assert sum(c["support"] for c in m["per_class"].values()) == report["n_examples"]
+        np.testing.assert_allclose(np.array(m["confusion"]["row_normalised"]).sum(axis=1), 1.0, atol=1e-3)
+    best = report["default_kind"]
+    assert best == clf.metadata["kind"] == choose_default(models, report["evaluation_only_clips"])
+    assert models[best]["mean_accuracy"] >= models["mlp"]["mean_accuracy"]
+    ext = report["evaluation_only_clips"]
+    assert ext[best]["accuracy"] >= ext["mlp"]["accuracy"]
+    assert json.loads(clf.metadata["cv_mean_accuracy"]) == models[best]["mean_accuracy"]
+
+
+def test_shipped_real_clip_accuracy_is_what_it_records(shipped):
+    from workers.acoustic.train import evaluate_external, evaluation_sources, redistributable_sources
+
+    report, clf = shipped
+    shared("manifest.csv")
+    sources = evaluation_sources(AUDIO)
+    trained = {p for p, _, _ in redistributable_sources(AUDIO)}
+    assert sources and not trained & {p for p, _ in sources}
+    got = evaluate_external(DEFAULT_MODEL, sources)
+    assert got["n"] == json.loads(clf.metadata["evaluation_only_n"]) == 12
+    assert got["accuracy"] == json.loads(clf.metadata["evaluation_only_accuracy"])
+    assert got == report["evaluation_only_clips"][report["default_kind"]]
+
+
+def test_shipped_model_is_small_and_fast(shipped):
+    report, _ = shipped
+    assert DEFAULT_MODEL.stat().st_size < 5 * 1024**2
+    t0 = time.perf_counter()
+    clf = Classifier.load(DEFAULT_MODEL)
+    x = np.random.default_rng(0).standard_normal((60, N_FEATURES)).astype(np.float32)
+    p = clf.predict_proba(x)
+    assert time.perf_counter() - t0 < 2.0 and p.shape == (60, len(report["labels"]))
