@@ -1,4 +1,5 @@
-# One API process and one worker process sharing a data volume (sqlite in WAL mode + map files).
+# One API process and one worker process sharing a data volume (sqlite in WAL mode + map files), and
+# nginx in front (port 8080) serving the cell and delta tiles straight from the volume (deploy/nginx.conf).
 # Set NAVTILES_BOOTSTRAP_KEY in the environment or an .env file: it is the first admin key.
 services:
   api:
@@ -24,5 +25,15 @@ services:
         condition: service_healthy
     volumes:
       - navtiles-data:/data
+  tiles:
+    image: nginx:1.27-alpine
+    depends_on:
+      api:
+        condition: service_healthy
+    ports:
+      - "8080:80"
+    volumes:
+      - navtiles-data:/data:ro
+      - ./deploy/nginx.conf:/etc/nginx/conf.d/default.conf:ro
 volumes:
   navtiles-data:

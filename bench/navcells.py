@@ -155,8 +155,10 @@ def main() -> int:
     ap.add_argument("--sample", type=int, default=12)
     ap.add_argument("--ref-factor", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="a 100 m x 80 m city only, 4 sample cells, 20x reference")
+    ap.add_argument("--scenes", default="demo_city,delft_testarea", help="comma-separated: demo_city, delft_testarea")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    want = set(args.scenes.split(","))
     cparams, pparams = CellParams(), PvsParams()
     scenes = []
     with LocalExecutor(2) as ex:
@@ -164,10 +166,11 @@ def main() -> int:
             tri, feature, xyz = demo_city(150_000, seed=5, size=(100.0, 80.0))
             scenes.append(run_scene("small_city", tri, feature, xyz, cparams, pparams, ex, 4, 20))
         else:
-            tri, feature, xyz = demo_city(args.points)
-            scenes.append(run_scene("demo_city", tri, feature, xyz, cparams, pparams, ex, args.sample,
-                                    args.ref_factor, subsets=[250, 500, 1000, 2000]))
-            if DELFT.is_file():
+            if "demo_city" in want:
+                tri, feature, xyz = demo_city(args.points)
+                scenes.append(run_scene("demo_city", tri, feature, xyz, cparams, pparams, ex, args.sample,
+                                        args.ref_factor, subsets=[250, 500, 1000, 2000]))
+            if "delft_testarea" in want and DELFT.is_file():
                 tri, feature, xyz = delft()
                 scenes.append(run_scene("delft_testarea", tri, feature, xyz, cparams, pparams, ex, args.sample,
                                         args.ref_factor))

@@ -6,6 +6,7 @@ from pydantic import Field
 
 from schemas.common import Bounds, Vec3, WireModel
 from schemas.jobs import JobPublic
+from schemas.stream import CellContentReport
 
 MapState = Literal["processing", "ready", "failed"]
 Units = Literal["m", "ft", "us-ft"]
@@ -64,6 +65,8 @@ class NavReport(WireModel):
     rays: int = Field(description="rays cast for all PVS")
     kinds: dict[str, int] = Field(description="cells per kind")
     mean_pvs_faces: float
+    content: CellContentReport | None = Field(None, description="the cell and delta GLBs (absent for maps "
+                                                                "built before the content stage existed)")
 
 
 class MapReport(WireModel):

@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
@@ -15,7 +16,7 @@ from server.db import Database
 from server.dependencies import AppState
 from server.errors import install_error_handlers
 from server.jobs import WorkerPool
-from server.routers import audio, cells, events, health, jobs, maps, reports, sensors, tiles
+from server.routers import audio, cells, events, health, jobs, maps, reports, sensors, stream, tiles
 from server.settings import Settings
 from server.version import VERSION
 
@@ -49,8 +50,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
-    for module in (health, maps, cells, jobs, tiles, sensors, reports, events, audio):
+    for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, audio):
         app.include_router(module.router)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "HEAD", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "If-None-Match"],
+            expose_headers=["ETag", "Content-Encoding", "Content-Length", "Cache-Control"], max_age=600)
 
     dist = settings.web_dist or REPO_WEB_DIST
     if (dist / "index.html").is_file():

@@ -211,6 +211,29 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from server.inspector import resolve_map_dir, serve
+
+    map_dir = resolve_map_dir(args.map, _settings(args).maps_dir)
+    return serve(map_dir, args.host, args.port, announce=lambda line: print(line, flush=True))
+
+
+def cmd_report_stream(args: argparse.Namespace) -> int:
+    from workers.stream_report import write_stream_report
+
+    bar = Bar("stream report", enabled=not args.json)
+    summary = write_stream_report(Path(args.map_dir), Path(args.out), speed_mps=args.speed,
+                                  progress=bar.fraction("stream report"))
+    bar.close()
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print((Path(args.out) / "table_5_2.md").read_text(), end="")
+    for path in summary["figures"]:
+        print(f"figure: {path}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     script = REPO / "bench" / f"{args.name}.py"
     if not script.is_file():
@@ -270,6 +293,23 @@ def parser() -> argparse.ArgumentParser:
     from workers.acoustic.cli import add_parser as add_acoustic_parser
 
     add_acoustic_parser(sub)
+
+    i = sub.add_parser("inspect", help="show a built map's cloud, meshes, cells, PVS and LOD in a viser scene")
+    i.add_argument("map", metavar="MAP_OR_BUILD_DIR", help="a `navtiles build --out` directory, or a map id")
+    i.add_argument("--data-dir", type=Path, help="where map ids are looked up (maps live in DATA_DIR/maps/ID)")
+    i.add_argument("--host", default="127.0.0.1")
+    i.add_argument("--port", type=int, default=8080, help="0: any free port")
+    i.set_defaults(func=cmd_inspect)
+
+    rp = sub.add_parser("report", help="write a built map's reports (figures and tables)")
+    rsub = rp.add_subparsers(dest="report_command", required=True)
+    rs = rsub.add_parser("stream", help="bytes and bandwidth of streaming cell content along two paths "
+                                        "(Figure 5.9, Table 5.2)")
+    rs.add_argument("map_dir", help="a map directory built with its navigation stages (navtiles build --out)")
+    rs.add_argument("--out", required=True, help="folder for the PNG figures and the JSON/Markdown tables")
+    rs.add_argument("--speed", type=float, default=20.0, help="flight speed, m/s")
+    rs.add_argument("--json", action="store_true")
+    rs.set_defaults(func=cmd_report_stream)
 
     be = sub.add_parser("bench", help="run a benchmark of bench/ and print its JSON")
     be.add_argument("name")

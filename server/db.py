@@ -46,6 +46,10 @@ class Database:
         conn.execute("PRAGMA synchronous = NORMAL")
         return conn
 
+    def open(self) -> sqlite3.Connection:
+        """A new connection with the project's settings; the caller closes it (see :meth:`connect`)."""
+        return self._open()
+
     def migrate(self) -> int:
         """Bring the schema to the newest version; returns it. Each migration runs in one transaction."""
         self.path.parent.mkdir(parents=True, exist_ok=True)

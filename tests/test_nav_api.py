@@ -53,12 +53,12 @@ def test_build_reports_the_navigation_stages(nav_map):
     c, m = nav_map
     job = m["job"]
     assert job["kind"] == "build_nav" and job["state"] == "succeeded", job
-    assert job["stage"] == "pvs" and job["progress"] == 1.0
+    assert job["stage"] == "content" and job["progress"] == 1.0
     assert m["state"] == "ready" and m["cells"] >= 50
     nav = m["report"]["nav"]
     assert nav["cells"] == m["cells"] and nav["kinds"]["ground"] > 0 and nav["kinds"]["aerial"] > 0
     assert nav["triangles"] >= m["faces"]["fine"] and nav["rays"] > 0
-    assert {"cells", "pvs", "lod"} <= set(m["report"]["timings_s"])
+    assert {"cells", "pvs", "lod", "content"} <= set(m["report"]["timings_s"])
 
 
 def test_cells_list_and_bbox(nav_map):

@@ -21,6 +21,7 @@ Per primitive (``mode`` 4, triangles):
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -87,6 +88,124 @@ def _check(meshes: Sequence[MeshLike]) -> None:
                              f"vertex indices below {len(v)}", code="invalid_mesh", details={"shape": list(f.shape)})
 
 
+@dataclass(frozen=True)
+class EncodedMesh:
+    """One feature mesh as the binary pieces of a GLB (see :func:`encode_mesh`), ready to be assembled
+    with others by :func:`assemble_mesh_glb` without touching numpy again.
+
+    positions: float32 VEC3 little-endian, glTF frame, relative to the centre it was encoded for;
+    normals: the same for NORMAL, or None (non-planar); indices: unsigned short or int, zero-padded
+    to 4 bytes; pos_min, pos_max: the accessor bounds (exact float32 values).
+    """
+
+    feature: int
+    lod: str
+    positions: bytes
+    normals: bytes | None
+    indices: bytes
+    index_type: int
+    index_count: int
+    vertex_count: int
+    pos_min: list[float]
+    pos_max: list[float]
+
+    @property
+    def material(self) -> int:
+        """0: a planar feature (material "plane"); 1: non-planar or residual ("non-planar")."""
+        return 0 if self.normals is not None and self.feature >= 0 else 1
+
+
+def encode_mesh(m: MeshLike, center_gltf: np.ndarray) -> EncodedMesh:
+    """The GLB pieces of one mesh, positions stored relative to ``center_gltf`` (3,) (glTF frame)."""
+    verts = np.asarray(m.vertices, dtype=np.float64)
+    faces = np.asarray(m.faces, dtype=np.int64)
+    rel = np.ascontiguousarray(local_to_gltf(verts) - center_gltf, dtype="<f4")
+    lo32, hi32 = column_bounds(rel)
+    normal = planar_normal(verts, faces)
+    normals = None
+    if normal is not None:
+        n64 = local_to_gltf(normal[None, :])[0]
+        n32 = (n64 / np.linalg.norm(n64)).astype("<f4")
+        normals = np.ascontiguousarray(np.broadcast_to(n32, rel.shape)).tobytes()
+    small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
+    data = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4").tobytes()
+    return EncodedMesh(
+        feature=int(m.feature), lod=str(m.lod), positions=rel.tobytes(), normals=normals,
+        indices=data + b"\x00" * (-len(data) % 4), index_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
+        index_count=int(faces.size), vertex_count=len(verts), pos_min=_f32_list(lo32), pos_max=_f32_list(hi32))
+
+
+def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *, double_sided: bool = False,
+                      generator: str | None = None) -> bytes:
+    """A GLB of already encoded meshes (all encoded for ``center_gltf``), in the given order.
+
+    No meshes gives a valid empty GLB: a default scene without nodes (and no BIN chunk).
+    """
+    gen = generator or generator_name()
+    if not encoded:
+        return assemble_glb({"asset": {"version": "2.0", "generator": gen}, "scene": 0, "scenes": [{}]}, b"")
+    vertex_blobs: list[bytes] = []  # bufferView 0: every POSITION and NORMAL (float32 VEC3, stride 12)
+    index_blobs: list[bytes] = []  # bufferView 1: every index array, each 4-byte aligned
+    vertex_len = index_len = 0
+    accessors: list[dict[str, Any]] = []
+    gl_meshes: list[dict[str, Any]] = []
+    nodes: list[dict[str, Any]] = []
+    used_materials: set[int] = set()
+    for e in encoded:
+        accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
+                          "count": e.vertex_count, "type": "VEC3", "min": e.pos_min, "max": e.pos_max})
+        vertex_blobs.append(e.positions)
+        vertex_len += len(e.positions)
+        attributes = {"POSITION": len(accessors) - 1}
+        if e.normals is not None:
+            accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
+                              "count": e.vertex_count, "type": "VEC3"})
+            vertex_blobs.append(e.normals)
+            vertex_len += len(e.normals)
+            attributes["NORMAL"] = len(accessors) - 1
+        accessors.append({"bufferView": 1, "byteOffset": index_len, "componentType": e.index_type,
+                          "count": e.index_count, "type": "SCALAR"})
+        index_blobs.append(e.indices)
+        index_len += len(e.indices)
+        material = e.material
+        used_materials.add(material)
+        gl_meshes.append({"primitives": [{"attributes": attributes, "indices": len(accessors) - 1,
+                                          "material": material, "mode": MODE_TRIANGLES}]})
+        nodes.append({"mesh": len(gl_meshes) - 1, "extras": {"feature": e.feature, "lod": e.lod}})
+    views = [
+        {"buffer": 0, "byteOffset": 0, "byteLength": vertex_len, "byteStride": 12, "target": ARRAY_BUFFER},
+        {"buffer": 0, "byteOffset": vertex_len, "byteLength": index_len, "target": ELEMENT_ARRAY_BUFFER},
+    ]
+    materials = []
+    for name, colour in (("plane", PLANE_COLOUR), ("non-planar", RESIDUAL_COLOUR)):
+        materials.append({"name": name, "doubleSided": bool(double_sided),
+                          "pbrMetallicRoughness": {"baseColorFactor": colour, "metallicFactor": 0.0,
+                                                   "roughnessFactor": 1.0}})
+    if used_materials == {0}:
+        materials = materials[:1]
+    elif used_materials == {1}:  # only non-planar meshes: renumber their material to 0
+        materials = materials[1:]
+        for gm in gl_meshes:
+            gm["primitives"][0]["material"] = 0
+    binary = b"".join(vertex_blobs + index_blobs)
+    top: dict[str, Any] = {"children": list(range(1, len(nodes) + 1))}
+    c_gltf = np.asarray(center_gltf, dtype=np.float64).reshape(3)
+    if np.any(c_gltf != 0.0):
+        top["translation"] = [float(x) for x in c_gltf]
+    gltf = {
+        "asset": {"version": "2.0", "generator": gen},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [top, *nodes],
+        "meshes": gl_meshes,
+        "materials": materials,
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(binary)}],
+    }
+    return assemble_glb(gltf, binary)
+
+
 def mesh_glb(meshes: Sequence[MeshLike], *, center: np.ndarray | None = None, double_sided: bool = False) -> bytes:
     """A GLB with one node and mesh per feature mesh (see the module doc).
 
@@ -102,79 +221,7 @@ def mesh_glb(meshes: Sequence[MeshLike], *, center: np.ndarray | None = None, do
     else:
         c_local = np.asarray(center, dtype=np.float64).reshape(3)
     c_gltf = local_to_gltf(c_local[None, :])[0]
-    vertex_blobs: list[bytes] = []  # bufferView 0: every POSITION and NORMAL (float32 VEC3, stride 12)
-    index_blobs: list[bytes] = []  # bufferView 1: every index array, each 4-byte aligned
-    vertex_len = index_len = 0
-    accessors: list[dict[str, Any]] = []
-    gl_meshes: list[dict[str, Any]] = []
-    nodes: list[dict[str, Any]] = []
-    used_materials: set[int] = set()
-
-    def add_vertex_data(a: np.ndarray, **extra: Any) -> int:
-        nonlocal vertex_len
-        accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
-                          "count": len(a), "type": "VEC3", **extra})
-        vertex_blobs.append(a.tobytes())
-        vertex_len += a.nbytes
-        return len(accessors) - 1
-
-    for m in meshes:
-        verts = np.asarray(m.vertices, dtype=np.float64)
-        faces = np.asarray(m.faces, dtype=np.int64)
-        rel = np.ascontiguousarray(local_to_gltf(verts) - c_gltf, dtype="<f4")
-        lo32, hi32 = column_bounds(rel)
-        attributes = {"POSITION": add_vertex_data(rel, min=_f32_list(lo32), max=_f32_list(hi32))}
-        normal = planar_normal(verts, faces)
-        if normal is not None:
-            n64 = local_to_gltf(normal[None, :])[0]
-            n32 = (n64 / np.linalg.norm(n64)).astype("<f4")
-            attributes["NORMAL"] = add_vertex_data(np.ascontiguousarray(np.broadcast_to(n32, rel.shape)))
-        small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
-        idx = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4")
-        accessors.append({"bufferView": 1, "byteOffset": index_len,
-                          "componentType": UNSIGNED_SHORT if small else UNSIGNED_INT,
-                          "count": len(idx), "type": "SCALAR"})
-        data = idx.tobytes()
-        index_blobs.append(data + b"\x00" * (-len(data) % 4))
-        index_len += len(index_blobs[-1])
-        material = 0 if normal is not None and m.feature >= 0 else 1
-        used_materials.add(material)
-        gl_meshes.append({"primitives": [{"attributes": attributes, "indices": len(accessors) - 1,
-                                          "material": material, "mode": MODE_TRIANGLES}]})
-        nodes.append({"mesh": len(gl_meshes) - 1, "extras": {"feature": int(m.feature), "lod": str(m.lod)}})
-    views = [
-        {"buffer": 0, "byteOffset": 0, "byteLength": vertex_len, "byteStride": 12, "target": ARRAY_BUFFER},
-        {"buffer": 0, "byteOffset": vertex_len, "byteLength": index_len, "target": ELEMENT_ARRAY_BUFFER},
-    ]
-    blobs = vertex_blobs + index_blobs
-
-    materials = []
-    for name, colour in (("plane", PLANE_COLOUR), ("non-planar", RESIDUAL_COLOUR)):
-        materials.append({"name": name, "doubleSided": bool(double_sided),
-                          "pbrMetallicRoughness": {"baseColorFactor": colour, "metallicFactor": 0.0,
-                                                   "roughnessFactor": 1.0}})
-    if used_materials == {0}:
-        materials = materials[:1]
-    elif used_materials == {1}:  # only non-planar meshes: renumber their material to 0
-        materials = materials[1:]
-        for gm in gl_meshes:
-            gm["primitives"][0]["material"] = 0
-    binary = b"".join(blobs)
-    top: dict[str, Any] = {"children": list(range(1, len(nodes) + 1))}
-    if np.any(c_gltf != 0.0):
-        top["translation"] = [float(x) for x in c_gltf]
-    gltf = {
-        "asset": {"version": "2.0", "generator": generator_name()},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": [top, *nodes],
-        "meshes": gl_meshes,
-        "materials": materials,
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": len(binary)}],
-    }
-    return assemble_glb(gltf, binary)
+    return assemble_mesh_glb([encode_mesh(m, c_gltf) for m in meshes], c_gltf, double_sided=double_sided)
 
 
 def decode_meshes(data: bytes) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
@@ -186,7 +233,7 @@ def decode_meshes(data: bytes) -> list[tuple[dict[str, Any], np.ndarray, np.ndar
     gltf, binary = read_glb(data)
     nodes = gltf.get("nodes", [])
     scenes = gltf.get("scenes", [])
-    roots = scenes[gltf.get("scene", 0)]["nodes"] if scenes else list(range(len(nodes)))
+    roots = scenes[gltf.get("scene", 0)].get("nodes", []) if scenes else list(range(len(nodes)))
     out: list[tuple[dict[str, Any], np.ndarray, np.ndarray]] = []
     stack = [(i, np.eye(4)) for i in reversed(roots)]
     while stack:

@@ -13,6 +13,7 @@ import math
 import shutil
 import struct
 import subprocess
+import tempfile
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -364,18 +365,23 @@ def validate_glb(paths: list[Path]) -> dict[Path, dict]:
             code="gltf_validator_unavailable",
         )
     listing = "\n".join(str(p.resolve()) for p in paths) + "\n"
-    proc = subprocess.run(
-        [node, str(VALIDATE_GLTF_SCRIPT)],
-        input=listing,
-        capture_output=True,
-        text=True,
-        cwd=str(REPO_ROOT / "web"),
-        check=False,
-    )
-    if proc.returncode not in (0, 1) or not proc.stdout.strip():
+    # stdout goes to a file: node writes to a file synchronously, while output to a pipe beyond its
+    # buffer (64 KB) may be cut short when the script exits
+    with tempfile.TemporaryFile() as out:
+        proc = subprocess.run(
+            [node, str(VALIDATE_GLTF_SCRIPT)],
+            input=listing.encode("utf-8"),
+            stdout=out,
+            stderr=subprocess.PIPE,
+            cwd=str(REPO_ROOT / "web"),
+            check=False,
+        )
+        out.seek(0)
+        stdout = out.read().decode("utf-8")
+    if proc.returncode not in (0, 1) or not stdout.strip():
         raise NavtilesError(
-            f"the glTF validator failed (exit {proc.returncode}): {proc.stderr.strip()[:2000]}",
+            f"the glTF validator failed (exit {proc.returncode}): {proc.stderr.decode(errors='replace').strip()[:2000]}",
             code="gltf_validator_unavailable",
         )
-    files = json.loads(proc.stdout)["files"]
+    files = json.loads(stdout)["files"]
     return {p: files[str(p.resolve())] for p in paths}

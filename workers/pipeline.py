@@ -11,6 +11,9 @@ Layout of a map directory::
     planes/planes.json    {"planes": [PlanePublic...]} (schemas/planes.py)
     planes/labels.npy     (N,) int32 plane id of each point, -1 on no plane
     tiles/                the tileset (tileset.json, mesh content, points/tileset.json + content)
+    meshes/meshes.npz     every feature's mesh at each LOD (:func:`save_meshes`)
+    nav/                  navigation cells, PVS, per-cell LOD (workers/navmap.py)
+    navtiles/             cell and delta GLBs with their index (workers/celltiles.py, tiles/cells.py)
 
 Every stage writes into a ``*.partial`` directory and renames it when complete, so a crash or a
 cancellation never leaves a half-written artefact under its final name.
@@ -40,8 +43,8 @@ STAGES = ("planes", "meshes", "tiles")
 #: share of a build's time each stage takes (measured on the demo city), for overall progress
 STAGE_WEIGHTS = {"planes": 0.5, "meshes": 0.25, "tiles": 0.25}
 #: the navigation stages, run by :func:`build_nav_stage` after :func:`build_map` (a job of their own)
-NAV_STAGES = ("cells", "pvs")
-NAV_STAGE_WEIGHTS = {"cells": 0.02, "pvs": 0.98}
+NAV_STAGES = ("cells", "pvs", "content")
+NAV_STAGE_WEIGHTS = {"cells": 0.02, "pvs": 0.9, "content": 0.08}
 
 
 def overall_progress(stage: str, fraction: float) -> float:
@@ -213,20 +216,31 @@ def nav_progress(stage: str, fraction: float) -> float:
 
 
 def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> dict:
-    """The navigation stages on a built map (cells, PVS, LOD; see workers/navmap.py): writes
-    ``map_dir/nav`` and returns its report (cells, triangles, rays, kinds, mean_pvs_faces, timings_s)."""
+    """The navigation stages on a built map: cells, PVS and LOD (see workers/navmap.py) written to
+    ``map_dir/nav``, then ``content``, every cell GLB and every neighbour delta GLB (workers/celltiles.py)
+    written to ``map_dir/navtiles``, and the cells described in ``tiles/tileset.json`` (3D Tiles 1.1
+    metadata). Returns their report (cells, triangles, rays, kinds,
+    mean_pvs_faces, content totals, timings_s)."""
+    from workers.celltiles import build_cell_tiles
     from workers.navmap import NavParams, build_nav, save_nav
 
     xyz, _rgb, _meta = load_cloud(map_dir)
-    fine = load_meshes(map_dir)["fine"]
-    tri, feature = triangles_of(fine)
+    meshes = load_meshes(map_dir)
+    tri, feature = triangles_of(meshes["fine"])
     with default_executor(params.processes) as ex:
         nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params or NavParams(), ex, progress)
-    save_nav(nav, map_dir)
+        save_nav(nav, map_dir)
+        t0 = time.perf_counter()
+        progress("content", 0.0)
+        content = build_cell_tiles(map_dir, nav, meshes, progress=lambda f: progress("content", f), executor=ex)
+        progress("content", 1.0)
+        content_s = time.perf_counter() - t0
     return {"cells": len(nav.cells), "triangles": int(len(tri)), "rays": nav.stats["rays"],
             "kinds": {k: sum(c.kind == k for c in nav.cells) for k in ("ground", "aerial")},
             "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1) if nav.cells else 0.0,
-            "timings_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"]}}
+            "content": content,
+            "timings_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"],
+                          "content": round(content_s, 3)}}
 
 
 def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:

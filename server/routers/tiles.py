@@ -1,4 +1,8 @@
-"""The map's tiles as plain cacheable files: ETag/If-None-Match → 304, gzip when the client accepts it."""
+"""The map's tiles as plain cacheable files: ETag/If-None-Match → 304, gzip when the client accepts it.
+
+Besides the tileset, every navigation cell's GLB and the delta GLB between two neighbouring cells
+(docs/streaming.md): immutable, content-addressed files with strong ETags and a negotiated coding.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ from fastapi.responses import FileResponse
 
 from schemas.errors import ErrorBody, NotFoundError
 from server.dependencies import MapRow, StateDep
+from server.navcontent import MEDIA_TYPE, TileMapRow, content_response, tile_content
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
@@ -46,6 +51,33 @@ def _gzipped(path: Path) -> Path:
 def _not_found(map_id: str, rel: str) -> NotFoundError:
     return NotFoundError(f"map {map_id!r} has no tile {rel!r}; its tileset.json lists the tiles",
                          code="tile_not_found")
+
+
+_CELL_RESPONSES = {
+    200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
+    304: {"description": "the client's copy (If-None-Match) is current"},
+    401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody},
+}
+
+
+@router.get("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+@router.head("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+async def get_cell_tile(cell_id: int, row: TileMapRow, request: Request) -> Response:
+    """Everything potentially visible from anywhere in the cell, each feature at the cell's LOD: one glTF
+    node per feature with ``extras: {"feature", "lod"}``. 404 ``cell_not_found``; 409 while the map's
+    navigation job runs."""
+    content = await tile_content(row, request)
+    return await content_response(content, content.cell(cell_id), request)
+
+
+@router.get("/{map_id}/cells/{from_id}/to/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+@router.head("/{map_id}/cells/{from_id}/to/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+async def get_delta_tile(from_id: int, to_id: int, row: TileMapRow, request: Request) -> Response:
+    """What cell ``to_id`` needs that cell ``from_id`` does not hold: features new to it, or a feature at
+    another LOD. Only between neighbours: 404 ``delta_not_found`` otherwise, ``cell_not_found`` for an
+    unknown cell."""
+    content = await tile_content(row, request)
+    return await content_response(content, content.delta(from_id, to_id), request)
 
 
 @router.get(

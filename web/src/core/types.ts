@@ -16,6 +16,8 @@ export type PositionFrame = "map_local" | "wgs84";
 export type ReportType = "acoustic_event" | "radiation";
 export type Role = "admin" | "operator" | "ingest";
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
+export type StreamLod = "auto" | "fine" | "medium" | "coarse";
+export type TransitionKind = "delta" | "cell";
 export type Units = "m" | "ft" | "us-ft";
 
 /** Answer of ``POST /api/sensors/{sensor_id}/audio``: the clip is stored and queued for analysis. */
@@ -31,6 +33,26 @@ export interface Bounds {
   max: Vec3;
 }
 
+/** The cell and delta GLBs of a map (``/tiles/{map_id}/cells/...``), as the content stage wrote them. */
+export interface CellContentReport {
+  /** cell GLBs, one per navigation cell */
+  cells: number;
+  /** delta GLBs, one per ordered pair of neighbouring cells */
+  deltas: number;
+  /** distinct files (identical content is stored once) */
+  files: number;
+  /** the distinct files, uncompressed */
+  bytes: number;
+  /** the distinct files as served with Content-Encoding: gzip */
+  gzip_bytes: number;
+  cell_gzip_bytes_mean: number;
+  cell_gzip_bytes_max: number;
+  delta_gzip_bytes_mean: number;
+  delta_gzip_bytes_max: number;
+  /** deltas with no mesh: the source cell already holds all the target needs */
+  empty_deltas: number;
+}
+
 export interface CellLocated {
   cell_id: number;
 }
@@ -39,7 +61,7 @@ export interface CellLod {
   cell_id: number;
   /** the levels of detail, finest first */
   levels: LodLevel[];
-  /** l_max at or above thresholds[0] is fine, above thresholds[1] medium, else coarse (1/m) */
+  /** l_max at or above thresholds[0] is fine, at or above thresholds[1] medium, else coarse (1/m) */
   thresholds: number[];
   features: FeatureLod[];
 }
@@ -327,6 +349,8 @@ export interface NavReport {
   /** cells per kind */
   kinds: Record<string, number>;
   mean_pvs_faces: number;
+  /** the cell and delta GLBs (absent for maps built before the content stage existed) */
+  content: CellContentReport | null;
 }
 
 /** A planar feature: ``normal · p + offset = 0`` in the map-local frame; descriptor D = [normal, offset, inliers]. */
@@ -451,4 +475,52 @@ export interface StorageReport {
   cloud: CloudStorage;
   lods: LodsStorage;
   residual: ResidualStorage | null;
+}
+
+/** What streaming a map along a path costs. Bytes are as sent with ``Content-Encoding: gzip``. */
+export interface StreamPlan {
+  /** the cells the path crosses, in order (a cell re-entered appears again) */
+  cells: number[];
+  /** the first cell's GLB, fetched before take-off */
+  initial_bytes: number;
+  transitions: StreamTransition[];
+  /** initial_bytes plus every transition's bytes */
+  total_bytes: number;
+  /** path length / speed_mps */
+  duration_s: number;
+  /** total_bytes / duration_s, bytes per second */
+  mean_bandwidth_bps: number;
+  lod: StreamLod;
+  speed_mps: number;
+  /** length of the path */
+  length_m: number;
+  /** length of the path inside no cell (skipped) */
+  outside_m: number;
+  /** path points inside no cell */
+  skipped_points: number;
+  encoding: "gzip";
+}
+
+/** A flight path to price: which cells it crosses and what streaming their content costs. */
+export interface StreamPlanRequest {
+  /** polyline in the map-local frame, metres; at least two points */
+  path: Vec3[];
+  /** ground speed along the path, m/s */
+  speed_mps?: number;
+  /** auto: each cell's own levels (the served GLBs); fine, medium, coarse: every feature forced to that level */
+  lod?: StreamLod;
+}
+
+/** Entering cell ``to`` from cell ``from``: what must be downloaded then. */
+export interface StreamTransition {
+  /** time along the path at which ``to`` is entered, s */
+  t_s: number;
+  /** the cell left */
+  from: number;
+  /** the cell entered */
+  to: number;
+  /** bytes sent for the transition (gzip) */
+  bytes: number;
+  /** delta: the delta GLB from → to; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
+  kind: TransitionKind;
 }

@@ -1,0 +1,69 @@
+"""Streaming a map cell by cell: what the content stage built, and stream plans along a path."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import ConfigDict, Field
+
+from schemas.common import Vec3, WireModel
+
+StreamLod = Literal["auto", "fine", "medium", "coarse"]
+TransitionKind = Literal["delta", "cell"]
+
+MAX_PATH_POINTS = 20_000
+
+
+class CellContentReport(WireModel):
+    """The cell and delta GLBs of a map (``/tiles/{map_id}/cells/...``), as the content stage wrote them."""
+
+    cells: int = Field(description="cell GLBs, one per navigation cell")
+    deltas: int = Field(description="delta GLBs, one per ordered pair of neighbouring cells")
+    files: int = Field(description="distinct files (identical content is stored once)")
+    bytes: int = Field(description="the distinct files, uncompressed")
+    gzip_bytes: int = Field(description="the distinct files as served with Content-Encoding: gzip")
+    cell_gzip_bytes_mean: float
+    cell_gzip_bytes_max: int
+    delta_gzip_bytes_mean: float
+    delta_gzip_bytes_max: int
+    empty_deltas: int = Field(description="deltas with no mesh: the source cell already holds all the target needs")
+
+
+class StreamPlanRequest(WireModel):
+    """A flight path to price: which cells it crosses and what streaming their content costs."""
+
+    path: list[Vec3] = Field(min_length=2, max_length=MAX_PATH_POINTS,
+                             description="polyline in the map-local frame, metres; at least two points")
+    speed_mps: float = Field(20.0, gt=0, le=500, description="ground speed along the path, m/s")
+    lod: StreamLod = Field("auto", description="auto: each cell's own levels (the served GLBs); fine, medium, "
+                                               "coarse: every feature forced to that level")
+
+
+class StreamTransition(WireModel):
+    """Entering cell ``to`` from cell ``from``: what must be downloaded then."""
+
+    t_s: float = Field(description="time along the path at which ``to`` is entered, s")
+    from_: int = Field(alias="from", serialization_alias="from", description="the cell left")
+    to: int = Field(description="the cell entered")
+    bytes: int = Field(description="bytes sent for the transition (gzip)")
+    kind: TransitionKind = Field(description="delta: the delta GLB from → to; cell: the whole cell GLB of "
+                                             "``to`` (the two cells are not neighbours, so no delta exists)")
+
+    model_config = ConfigDict(populate_by_name=True)
+
+
+class StreamPlan(WireModel):
+    """What streaming a map along a path costs. Bytes are as sent with ``Content-Encoding: gzip``."""
+
+    cells: list[int] = Field(description="the cells the path crosses, in order (a cell re-entered appears again)")
+    initial_bytes: int = Field(description="the first cell's GLB, fetched before take-off")
+    transitions: list[StreamTransition]
+    total_bytes: int = Field(description="initial_bytes plus every transition's bytes")
+    duration_s: float = Field(description="path length / speed_mps")
+    mean_bandwidth_bps: float = Field(description="total_bytes / duration_s, bytes per second")
+    lod: StreamLod
+    speed_mps: float
+    length_m: float = Field(description="length of the path")
+    outside_m: float = Field(description="length of the path inside no cell (skipped)")
+    skipped_points: int = Field(description="path points inside no cell")
+    encoding: Literal["gzip"] = "gzip"

@@ -1,0 +1,260 @@
+"""Cell and delta GLBs (tiles/cells.py), path splitting and stream plans (workers/stream.py), coding
+negotiation (server/navcontent.py): on small synthetic inputs, no map build."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from schemas.errors import InputError, UnprocessableError
+from server.navcontent import _matches, negotiate
+from tiles.cells import LEVELS, SetEncoder, delta_set, load_cell_content, write_cell_content
+from tiles.compress import ENCODERS, decode, gzip_bytes
+from tiles.meshes import decode_meshes
+from tiles.validate import validate_glb
+from workers.stream import EncodedSizes, IndexSizes, plan_stream, split_path
+
+
+def _store(n_features: int, seed: int = 0) -> dict:
+    """A mesh store of ``n_features`` planar quads (fine: 8 triangles, medium: 4, coarse: 2) and two
+    non-planar tetrahedra (features -1, -2), 1-3 km from the origin."""
+    rng = np.random.default_rng(seed)
+    store: dict = {lod: {} for lod in LEVELS}
+    for f in range(n_features):
+        origin = rng.uniform(1000, 3000, 3)
+        u, v = rng.normal(size=3), rng.normal(size=3)
+        for lod, k in zip(LEVELS, (4, 2, 1), strict=True):
+            s = np.linspace(0, 1, k + 1)
+            grid = np.array([origin + a * 10 * u + b * 5 * v for a in s for b in (0.0, 1.0)])
+            faces = []
+            for i in range(k):
+                a, b, c, d = 2 * i, 2 * i + 1, 2 * i + 2, 2 * i + 3
+                faces += [[a, c, b], [b, c, d]]
+            store[lod][f] = (grid.astype(np.float32), np.array(faces, np.int32))
+    for f in (-1, -2):
+        base = rng.uniform(1000, 3000, 3)
+        tet = (base + np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 2]])).astype(np.float32)
+        faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int32)
+        for lod in LEVELS:
+            store[lod][f] = (tet, faces)
+    return store
+
+
+def _decoded(data: bytes) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for extras, v, f in decode_meshes(data):
+        key = (int(extras["feature"]), extras["lod"])
+        assert key not in out, f"{key} twice in one GLB"
+        out[key] = (v, f)
+    return out
+
+
+def _keys(items) -> set[tuple[int, str]]:
+    return {(int(f), LEVELS[int(lev)]) for f, lev in zip(*items, strict=True)}
+
+
+def _check_geometry(decoded: dict, store: dict) -> None:
+    for (f, lod), (v, faces) in decoded.items():
+        want_v, want_f = store[lod][f]
+        assert np.array_equal(faces, want_f)
+        assert np.allclose(v, want_v, rtol=0, atol=5e-4), np.abs(v - want_v).max()
+
+
+STORE = _store(12)
+ENCODER = SetEncoder(STORE)
+FEATURES = sorted(STORE["fine"])
+
+
+def _set(draw_features: list[int], draw_levels: list[int]):
+    order = np.argsort(draw_features)
+    return (np.array(draw_features, np.int32)[order], np.array(draw_levels, np.uint8)[order])
+
+
+cell_sets = st.lists(st.tuples(st.sampled_from(FEATURES), st.integers(0, 2)), max_size=len(FEATURES),
+                     unique_by=lambda x: x[0]).map(lambda xs: _set([x[0] for x in xs], [x[1] for x in xs]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=cell_sets, b=cell_sets)
+def test_a_delta_completes_its_target(a, b):
+    """set(a) ∪ delta(a → b) ⊇ set(b), the delta holds nothing a already has, and every mesh decodes
+    to the store's geometry (at any distance from the origin)."""
+    cell_a, delta = _decoded(ENCODER.glb(a)), _decoded(ENCODER.glb(delta_set(a, b)))
+    assert set(cell_a) == _keys(a)
+    assert set(delta) == _keys(b) - _keys(a)
+    assert _keys(b) <= set(cell_a) | set(delta)
+    _check_geometry(cell_a, STORE)
+    _check_geometry(delta, STORE)
+
+
+def test_encoded_glbs_are_valid_and_deterministic(tmp_path):
+    full = _set(FEATURES, [i % 3 for i in range(len(FEATURES))])
+    empty = _set([], [])
+    paths = []
+    for name, items in (("full", full), ("empty", empty), ("one", _set([-1], [2]))):
+        data = ENCODER.glb(items)
+        assert data == SetEncoder(STORE).glb(items)
+        (tmp_path / f"{name}.glb").write_bytes(data)
+        paths.append(tmp_path / f"{name}.glb")
+    assert _decoded((tmp_path / "empty.glb").read_bytes()) == {}
+    for path, report in validate_glb(paths).items():
+        assert (report["errors"], report["warnings"], report["infos"], report["hints"]) == (0, 0, 0, 0), \
+            (path, report["messages"])
+    gltf = json.loads((tmp_path / "full.glb").read_bytes()[20:20 + int.from_bytes(
+        (tmp_path / "full.glb").read_bytes()[12:16], "little")])
+    extras = [n["extras"] for n in gltf["nodes"] if "mesh" in n]
+    assert [e["feature"] for e in extras] == sorted(FEATURES)
+    assert all(e["lod"] in LEVELS for e in extras)
+
+
+def test_write_cell_content_layout(tmp_path):
+    rng = np.random.default_rng(1)
+    sets = [_set(sorted(rng.choice(FEATURES, 6, replace=False).tolist()), rng.integers(0, 3, 6).tolist())
+            for _ in range(5)]
+    sets.append(_set([], []))
+    neighbors = [[1], [0, 2], [1, 3], [2, 4, 5], [3], [3]]
+    seen = []
+    totals = write_cell_content(tmp_path / "navtiles", ENCODER, sets, neighbors, progress=seen.append)
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
+    assert not (tmp_path / "navtiles.partial").exists()
+    index = load_cell_content(tmp_path / "navtiles")
+    assert totals["cells"] == 6 and totals["deltas"] == 10 == len(index.deltas)
+    assert set(index.deltas) == {(a, b) for a, nb in enumerate(neighbors) for b in nb}
+    names = {e.file for e in index.cells} | {e.file for e in index.deltas.values()}
+    assert totals["files"] == len(names) == len(list((tmp_path / "navtiles" / "content").glob("*.glb")))
+    for (a, b), e in index.deltas.items():
+        data = index.path(e).read_bytes()
+        assert data == ENCODER.glb(delta_set(sets[a], sets[b])) and len(data) == e.bytes
+        gz = index.path(e, "gzip").read_bytes()
+        assert gz == gzip_bytes(data) and len(gz) == e.gzip_bytes
+        link = tmp_path / "navtiles" / "cells" / str(a) / "to" / f"{b}.glb"
+        assert link.is_symlink() and link.read_bytes() == data
+        assert (link.parent / f"{b}.glb.gz").read_bytes() == gz
+    for c in range(len(index.cells)):
+        assert (tmp_path / "navtiles" / "cells" / f"{c}.glb").read_bytes() == ENCODER.glb(sets[c])
+    assert index.deltas[(5, 3)].features == len(sets[3][0]) and index.deltas[(3, 5)].features == 0
+    # rewriting replaces the directory as a whole
+    write_cell_content(tmp_path / "navtiles", ENCODER, sets[:2], [[1], [0]])
+    assert len(load_cell_content(tmp_path / "navtiles").cells) == 2
+    with pytest.raises(InputError):
+        write_cell_content(tmp_path / "bad", ENCODER, sets[:2], [[1], [5]])
+
+
+def test_codings_round_trip():
+    data = ENCODER.glb(_set(FEATURES, [0] * len(FEATURES)))
+    assert "gzip" in ENCODERS
+    for name, enc in ENCODERS.items():
+        coded = enc(data)
+        assert decode(coded, name) == data and len(coded) < len(data)
+    assert gzip_bytes(data) == gzip_bytes(data)
+
+
+def test_negotiate():
+    have_zstd = "zstd" in ENCODERS
+    assert negotiate(None) == "identity" and negotiate("") == "identity"
+    assert negotiate("gzip") == "gzip" and negotiate("deflate, gzip") == "gzip"
+    assert negotiate("gzip, zstd") == ("zstd" if have_zstd else "gzip")
+    assert negotiate("gzip;q=0.5, zstd;q=0.4") == "gzip"
+    assert negotiate("gzip;q=0") == "identity" and negotiate("identity") == "identity"
+    assert negotiate("*;q=0") == "identity" and negotiate("compress") == "identity"
+    assert negotiate("zstd;q=0, *") == "gzip"
+    assert _matches('"abc"', '"abc"') and _matches('W/"abc", "x"', '"abc"') and _matches("*", '"abc"')
+    assert not _matches('"abd"', '"abc"')
+
+
+# --------------------------------------------------------------------------- paths
+
+
+def _row_of_boxes(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n unit-width boxes along x: [i, i+1] x [0, 1] x [0, 1], plus one box on top of box 0."""
+    lo = np.array([[i, 0.0, 0.0] for i in range(n)] + [[0.0, 0.0, 1.0]])
+    hi = np.array([[i + 1.0, 1.0, 1.0] for i in range(n)] + [[1.0, 1.0, 2.0]])
+    return lo, hi
+
+
+def test_split_path_is_exact():
+    lo, hi = _row_of_boxes(5)
+    split = split_path(lo, hi, np.array([[0.5, 0.5, 0.5], [4.5, 0.5, 0.5]]))
+    assert [v.cell for v in split.visits] == [0, 1, 2, 3, 4]
+    assert [round(v.s_in, 9) for v in split.visits] == [0.0, 0.5, 1.5, 2.5, 3.5]
+    assert split.length_m == 4.0 and split.outside_m == pytest.approx(0.0) and split.skipped_points == 0
+    # up into the box above, back down, then out of every box and back in
+    path = np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 1.5], [0.5, 0.5, 0.5], [2.5, 0.5, 0.5], [2.5, 3.0, 0.5],
+                     [2.5, 0.5, 0.5], [2.5, 0.5, 0.7]])
+    split = split_path(lo, hi, path)
+    assert [v.cell for v in split.visits] == [0, 5, 0, 1, 2]  # 2 is still held after the stretch outside
+    assert split.outside_m == pytest.approx(2 * 2.0) and split.skipped_points == 1
+    # a path along a shared face belongs to the box above it (half-open boxes)
+    split = split_path(lo, hi, np.array([[0.2, 0.5, 1.0], [0.8, 0.5, 1.0]]))
+    assert [v.cell for v in split.visits] == [5]
+    with pytest.raises(UnprocessableError) as e:
+        split_path(lo, hi, np.array([[10.0, 10, 10], [11, 10, 10]]))
+    assert e.value.code == "path_outside_cells"
+    with pytest.raises(UnprocessableError):
+        split_path(lo, hi, np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 0.5]]))
+
+
+def test_plan_prices_deltas_and_falls_back_to_cells(tmp_path):
+    lo, hi = _row_of_boxes(3)
+    sets = [_set([0, 1], [0, 0]), _set([1, 2], [1, 0]), _set([2, 3], [2, 2]), _set([3, 4], [0, 1])]
+    neighbors = [[1, 3], [0, 2], [1], [0]]
+    write_cell_content(tmp_path / "c", ENCODER, sets, neighbors)
+    index = load_cell_content(tmp_path / "c")
+    split = split_path(lo, hi, np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 1.5], [0.5, 0.5, 0.5], [2.5, 0.5, 0.5]]))
+    # cells 0 → 3 (neighbours) → 0 → 1 → 2; 3 is the box above 0
+    plan = plan_stream(split, IndexSizes(index), 2.0)
+    assert plan["cells"] == [0, 3, 0, 1, 2]
+    assert plan["initial_bytes"] == index.cells[0].gzip_bytes
+    want = [index.deltas[(0, 3)], index.deltas[(3, 0)], index.deltas[(0, 1)], index.deltas[(1, 2)]]
+    assert [t["bytes"] for t in plan["transitions"]] == [e.gzip_bytes for e in want]
+    assert [t["t_s"] for t in plan["transitions"]] == [0.25, 0.75, 1.25, 1.75]
+    assert plan["total_bytes"] == index.cells[0].gzip_bytes + sum(e.gzip_bytes for e in want)
+    assert plan["duration_s"] == 2.0 and plan["mean_bandwidth_bps"] == pytest.approx(plan["total_bytes"] / 2.0)
+    # without the (0, 3) pair, entering 3 costs its whole cell GLB
+    sizes = EncodedSizes(ENCODER, sets, [[1], [0, 2], [1], []])
+    plan = plan_stream(split, sizes, 2.0)
+    assert plan["transitions"][0]["kind"] == "cell" and plan["transitions"][0]["bytes"] == index.cells[3].gzip_bytes
+    assert plan["transitions"][2]["bytes"] == index.deltas[(0, 1)].gzip_bytes
+    full = plan_stream(split, IndexSizes(index), 2.0, full_cells=True)
+    assert [t["bytes"] for t in full["transitions"]] == [index.cells[c].gzip_bytes for c in (3, 0, 1, 2)]
+
+
+def _town() -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """2 m columns over 40 m x 20 m: a street along x (y 7-13 m: ground cells z 1-3, aerial above),
+    a parked vehicle at x 10-14, y 7-10 (only air from z 4), buildings elsewhere (air from z 12)."""
+    lo, hi, kinds = [], [], []
+    for x in range(0, 40, 2):
+        for y in range(0, 20, 2):
+            street = 7 <= y + 1 < 13
+            vehicle = street and 10 <= x < 14 and y + 1 < 10
+            if street and not vehicle:
+                lo.append([x, y, 1.0]), hi.append([x + 2, y + 2, 3.0]), kinds.append("ground")
+            bottom = 3.0 if street and not vehicle else 4.0 if vehicle else 12.0
+            lo.append([x, y, bottom]), hi.append([x + 2, y + 2, 20.0]), kinds.append("aerial")
+    return np.array(lo, float), np.array(hi, float), kinds
+
+
+def test_reference_paths_follow_the_street_and_clear_the_roofs():
+    from workers.stream import ground_path, roof_path
+
+    lo, hi, kinds = _town()
+    path = ground_path(lo, hi, kinds)
+    split = split_path(lo, hi, path)
+    assert split.outside_m == pytest.approx(0.0, abs=1e-9)
+    assert all(kinds[v.cell] == "ground" for v in split.visits)
+    assert path[:, 0].min() < 0.5 and path[:, 0].max() > 39.5  # the whole street
+    assert (path[:, 1] > 6).all() and (path[:, 1] < 14).all() and (path[:, 2] == 2.0).all()
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    dense = np.column_stack([np.interp(np.arange(0, s[-1], 0.05), s, path[:, k]) for k in range(3)])
+    beside = (dense[:, 0] > 9.9) & (dense[:, 0] < 14.1)
+    assert beside.any() and (dense[beside, 1] > 10).all()  # around the vehicle
+    roof = roof_path(lo, hi, kinds)
+    assert roof[0, 2] == roof[1, 2] == 12.25  # the lowest altitude tried above the roofs (12 m)
+    split = split_path(lo, hi, roof)
+    assert split.outside_m == pytest.approx(0.0, abs=1e-9) and all(kinds[v.cell] == "aerial" for v in split.visits)
+    assert np.linalg.norm(roof[1] - roof[0]) == pytest.approx(0.9 * np.hypot(40, 20))

@@ -1,0 +1,441 @@
+"""Cell and delta GLBs of a real (small) map: the content stage, the tile routes, stream plans and
+the streaming report. One cropped demo city is uploaded and built with cheap navigation parameters."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.settings import Settings
+from tests.conftest import BOOTSTRAP, make_key, wait_job
+from tiles.cells import LEVELS, SetEncoder, delta_set, load_cell_content
+from tiles.compress import ENCODERS, gzip_bytes
+from tiles.meshes import decode_meshes
+from tiles.validate import validate_glb
+from workers.celltiles import content_dir, force_level, load_cell_sets
+from workers.democity import CityParams, generate_city
+from workers.io.writers import write_point_cloud
+from workers.navmap import load_nav
+from workers.pipeline import load_meshes
+
+ADMIN = {"Authorization": f"Bearer {BOOTSTRAP}"}
+#: cheap navigation parameters: a few hundred cells, seconds of PVS
+NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
+              "pvs": {"uniform_rays": 512, "initial_rays": 1, "adaptive_rays": 1, "adaptive_rounds": 1,
+                      "coherence_passes": 1, "sample_edge_m": 8.0}}
+CACHE_CONTROL = "public, max-age=31536000, immutable"
+
+
+def _wait_nav(c: TestClient, map_id: str, timeout: float = 300) -> dict:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        m = c.get(f"/api/maps/{map_id}", headers=ADMIN).json()
+        job = m["job"]
+        if m["state"] == "failed" or (job["kind"] == "build_nav" and job["state"] in ("succeeded", "failed")):
+            return m
+        time.sleep(0.1)
+    pytest.fail(f"the navigation job of {map_id} did not finish: {m}")
+
+
+@pytest.fixture(scope="module")
+def city(tmp_path_factory):
+    """(client, map, map_dir): a 50 m x 44 m cut of a seeded demo city around its main street."""
+    tmp = tmp_path_factory.mktemp("stream")
+    full = generate_city(CityParams(seed=5, points=120_000, size_m=(100.0, 80.0)))
+    rel = full.xyz - full.xyz.min(axis=0)
+    keep = (np.abs(rel[:, 0] - 50.0) < 25.0) & (np.abs(rel[:, 1] - 40.0) < 22.0)
+    path = tmp / "city.laz"
+    write_point_cloud(path, full.xyz[keep], full.rgb[keep])
+    settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
+                        nav_params=NAV_PARAMS)
+    with TestClient(create_app(settings)) as c:
+        with open(path, "rb") as f:
+            r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "cut", "sigma_m": "0.03"})
+        assert r.status_code == 202, r.text
+        assert wait_job(c, r.json()["job_id"], ADMIN, timeout=120)["state"] == "succeeded"
+        m = _wait_nav(c, r.json()["map_id"])
+        assert m["job"]["state"] == "succeeded", m["job"]
+        yield c, m, settings.maps_dir / m["id"]
+
+
+@pytest.fixture(scope="module")
+def store(city):
+    """The map's nav, mesh store, cell sets and content index, read from its directory."""
+    _c, _m, map_dir = city
+    return {"nav": load_nav(map_dir), "meshes": load_meshes(map_dir), "sets": load_cell_sets(map_dir),
+            "index": load_cell_content(content_dir(map_dir))}
+
+
+def _decode(data: bytes) -> dict[tuple[int, str], tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for extras, v, f in decode_meshes(data):
+        key = (int(extras["feature"]), extras["lod"])
+        assert set(extras) == {"feature", "lod"} and key not in out
+        out[key] = (v, f)
+    return out
+
+
+def test_content_stage_is_reported(city, store):
+    _c, m, map_dir = city
+    job = m["job"]
+    assert job["stage"] == "content" and job["progress"] == 1.0
+    content = m["report"]["nav"]["content"]
+    nav, index = store["nav"], store["index"]
+    assert content["cells"] == m["cells"] == len(nav.cells) == len(index.cells) >= 50
+    assert content["deltas"] == sum(len(c.neighbors) for c in nav.cells) == len(index.deltas)
+    assert content["files"] == len(list((map_dir / "navtiles" / "content").glob("*.glb")))
+    assert content["bytes"] == sum(p.stat().st_size for p in (map_dir / "navtiles" / "content").glob("*.glb"))
+    assert content["empty_deltas"] == sum(e.features == 0 for e in index.deltas.values())
+    assert "content" in m["report"]["timings_s"]
+    assert not (map_dir / "navtiles.partial").exists()
+
+
+def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
+    """For every ordered neighbour pair: cell(from) ∪ delta(from → to) ⊇ cell(to) as (feature, lod) items,
+    the delta holds exactly what from lacks, each cell GLB holds exactly its NavMap.lod set, and every
+    mesh decoded from the GLBs equals the mesh store's."""
+    nav, meshes, index = store["nav"], store["meshes"], store["index"]
+    decoded: dict[str, dict] = {}
+
+    def items(entry) -> dict:
+        if entry.file not in decoded:
+            data = index.path(entry).read_bytes()
+            assert len(data) == entry.bytes
+            got = _decode(data)
+            for (f, lod), (v, faces) in got.items():
+                want_v, want_f = meshes[lod][f]
+                assert np.array_equal(faces, want_f), (f, lod)
+                assert np.allclose(v, want_v, rtol=0, atol=2e-5), (f, lod, np.abs(v - want_v).max())
+            assert len(got) == entry.features
+            decoded[entry.file] = got
+        return decoded[entry.file]
+
+    want = []
+    for c in nav.cells:
+        f, _l, lev = nav.lod(c.id)
+        want.append({(int(a), LEVELS[int(b)]) for a, b in zip(f, lev, strict=True)})
+        assert set(items(index.cells[c.id])) == want[-1]
+    pairs = 0
+    for c in nav.cells:
+        for j in c.neighbors:
+            delta = set(items(index.deltas[(c.id, j)]))
+            assert delta == want[j] - want[c.id]
+            assert want[j] <= want[c.id] | delta
+            pairs += 1
+    assert pairs == len(index.deltas) > 100
+
+
+def test_every_cell_and_delta_glb_passes_the_khronos_validator(city, store):
+    _c, _m, map_dir = city
+    files = sorted((map_dir / "navtiles" / "content").glob("*.glb"))
+    assert len(files) == store["index"].totals["files"]
+    for path, report in validate_glb(files).items():
+        assert report["errors"] == 0 and report["warnings"] == 0, (path.name, report["messages"][:5])
+        assert report["infos"] == 0 and report["hints"] == 0, (path.name, report["messages"][:5])
+    for path in files[:50]:
+        assert (path.parent / f"{path.name}.gz").read_bytes() == gzip_bytes(path.read_bytes())
+
+
+def _conforms(entity: dict, schema: dict) -> list[str]:
+    """Problems of a metadata entity against its class (3D Tiles 1.1 metadata semantics)."""
+    cls = schema["classes"][entity["class"]]["properties"]
+    problems = [f"unknown property {k}" for k in entity["properties"] if k not in cls]
+    problems += [f"missing {k}" for k, p in cls.items() if p.get("required") and k not in entity["properties"]]
+    for k, v in entity["properties"].items():
+        p = cls.get(k, {})
+        values = v if p.get("array") else [v]
+        for x in values:
+            if p.get("type") == "ENUM":
+                ok = x in [e["name"] for e in schema["enums"][p["enumType"]]["values"]]
+            elif p.get("type") == "VEC3":
+                ok = isinstance(x, list) and len(x) == 3 and all(isinstance(c, float) for c in x)
+            elif p.get("type") == "SCALAR" and p["componentType"].startswith("UINT"):
+                ok = isinstance(x, int) and 0 <= x < 2**32
+            elif p.get("type") == "STRING":
+                ok = isinstance(x, str)
+            else:
+                ok = False
+            if not ok:
+                problems.append(f"{k}: {x!r} is not a {p.get('type')}")
+    return problems
+
+
+def test_the_tileset_describes_the_cells_with_3d_tiles_metadata(city, store):
+    from tests.conftest import SHARED
+    from tiles.validate import validate_tileset
+
+    c, m, map_dir = city
+    spec = SHARED / "spec" / "3d-tiles-1.1-schema"
+    if not spec.is_dir():
+        pytest.skip("../shared/spec is not here")
+    assert validate_tileset(map_dir / "tiles" / "tileset.json", spec) == []
+    doc = c.get(f"/tiles/{m['id']}/tileset.json", headers=ADMIN).json()
+    nav, index = store["nav"], store["index"]
+    assert doc["metadata"] == {"class": "map", "properties": {
+        "cells": len(nav.cells), "cellUri": "cells/{cell}.glb", "deltaUri": "cells/{from}/to/{to}.glb"}}
+    assert _conforms(doc["metadata"], doc["schema"]) == []
+    assert len(doc["groups"]) == len(nav.cells)
+    for cell, group in zip(nav.cells, doc["groups"], strict=True):
+        assert _conforms(group, doc["schema"]) == []
+        p = group["properties"]
+        assert (p["id"], p["kind"], p["min"], p["max"]) == (cell.id, cell.kind, cell.min.tolist(), cell.max.tolist())
+        assert p.get("neighbors", []) == cell.neighbors
+        assert (p["features"], p["gzipBytes"]) == (index.cells[cell.id].features, index.cells[cell.id].gzip_bytes)
+    # the templates resolve, relative to the tileset, to the served cell and delta GLBs
+    a, b = _pair(store, adjacent=True)
+    base = f"/tiles/{m['id']}/"
+    for rel in (doc["metadata"]["properties"]["cellUri"].format(cell=a),
+                doc["metadata"]["properties"]["deltaUri"].replace("{from}", str(a)).replace("{to}", str(b))):
+        assert c.get(base + rel, headers=ADMIN).status_code == 200
+
+
+# --------------------------------------------------------------------------- HTTP
+
+
+def _pair(store, adjacent: bool) -> tuple[int, int]:
+    nav = store["nav"]
+    for c in nav.cells:
+        if adjacent and c.neighbors:
+            return c.id, c.neighbors[0]
+        if not adjacent:
+            far = [j for j in range(len(nav.cells)) if j != c.id and j not in c.neighbors]
+            if far:
+                return c.id, far[-1]
+    raise AssertionError("no such pair")
+
+
+def test_cell_tile_headers_etag_and_codings(city, store):
+    c, m, _ = city
+    cid = max(range(len(store["index"].cells)), key=lambda i: store["index"].cells[i].bytes)
+    entry = store["index"].cells[cid]
+    url = f"/tiles/{m['id']}/cells/{cid}.glb"
+    raw = store["index"].path(entry).read_bytes()
+
+    r = c.get(url, headers={**ADMIN, "Accept-Encoding": "identity"})
+    assert r.status_code == 200 and r.content == raw
+    assert r.headers["content-type"] == "model/gltf-binary"
+    assert r.headers["cache-control"] == CACHE_CONTROL and "accept-encoding" in r.headers["vary"].lower()
+    assert "content-encoding" not in r.headers and int(r.headers["content-length"]) == len(raw)
+    tag = r.headers["etag"]
+    assert tag == f'"{entry.file}"' and not tag.startswith("W/")
+
+    g = c.get(url, headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert g.status_code == 200 and g.headers["content-encoding"] == "gzip" and g.content == raw
+    assert int(g.headers["content-length"]) == entry.gzip_bytes
+    assert g.headers["etag"] != tag and g.headers["cache-control"] == CACHE_CONTROL
+    if "zstd" in ENCODERS:
+        z = c.get(url, headers={**ADMIN, "Accept-Encoding": "gzip, zstd"})
+        assert z.headers["content-encoding"] == "zstd" and z.content == raw
+        assert int(z.headers["content-length"]) < len(raw)
+
+    for inm, enc in ((tag, "identity"), (f"W/{tag}", "identity"), (f'"x", {g.headers["etag"]}', "gzip"), ("*", "gzip")):
+        r304 = c.get(url, headers={**ADMIN, "Accept-Encoding": enc, "If-None-Match": inm})
+        assert r304.status_code == 304 and r304.content == b"", inm
+        assert r304.headers["etag"] == (tag if enc == "identity" else g.headers["etag"])
+        assert r304.headers["cache-control"] == CACHE_CONTROL
+    assert c.get(url, headers={**ADMIN, "If-None-Match": '"other"'}).status_code == 200
+    # a coded representation's tag does not validate the identity one
+    assert c.get(url, headers={**ADMIN, "Accept-Encoding": "identity", "If-None-Match": g.headers["etag"]}).status_code == 200
+
+    h = c.head(url, headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert h.status_code == 200 and h.content == b"" and h.headers["etag"] == g.headers["etag"]
+    assert int(h.headers["content-length"]) == entry.gzip_bytes and h.headers["content-type"] == "model/gltf-binary"
+
+
+def test_delta_tile_and_errors(city, store):
+    c, m, _ = city
+    a, b = _pair(store, adjacent=True)
+    entry = store["index"].deltas[(a, b)]
+    r = c.get(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert r.status_code == 200 and r.content == store["index"].path(entry).read_bytes()
+    assert int(r.headers["content-length"]) == entry.gzip_bytes and r.headers["cache-control"] == CACHE_CONTROL
+    assert c.get(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb",
+                 headers={**ADMIN, "If-None-Match": r.headers["etag"], "Accept-Encoding": "gzip"}).status_code == 304
+    assert c.head(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb", headers=ADMIN).status_code == 200
+
+    x, y = _pair(store, adjacent=False)
+    n = len(store["nav"].cells)
+    for url, code in ((f"/tiles/{m['id']}/cells/{x}/to/{y}.glb", "delta_not_found"),
+                      (f"/tiles/{m['id']}/cells/{a}/to/{a}.glb", "delta_not_found"),
+                      (f"/tiles/{m['id']}/cells/{n}.glb", "cell_not_found"),
+                      (f"/tiles/{m['id']}/cells/-1.glb", "cell_not_found"),
+                      (f"/tiles/{m['id']}/cells/{a}/to/{n + 5}.glb", "cell_not_found"),
+                      ("/tiles/nope/cells/0.glb", "map_not_found")):
+        r = c.get(url, headers=ADMIN)
+        assert r.status_code == 404 and r.json()["error"]["code"] == code, (url, r.text)
+    assert c.head(f"/tiles/{m['id']}/cells/{n}.glb", headers=ADMIN).status_code == 404
+
+    assert c.get(f"/tiles/{m['id']}/cells/0.glb").status_code == 401
+    assert c.get(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb").status_code == 401
+    r = c.get(f"/tiles/{m['id']}/cells/0.glb", headers={"Authorization": "Bearer nt_wrong"})
+    assert r.status_code == 401 and r.json()["error"]["code"] == "invalid_key"
+    settings = c.app.state.navtiles.settings
+    assert c.get(f"/tiles/{m['id']}/cells/0.glb", headers=make_key(settings, "operator")).status_code == 200
+    assert c.get(f"/tiles/{m['id']}/cells/0.glb", headers=make_key(settings, "ingest", ["s1"])).status_code == 403
+
+
+def test_cell_tiles_are_409_while_the_nav_job_runs(city):
+    c, m, _ = city
+    db = c.app.state.navtiles.db
+    with db.transaction() as conn:  # a rebuild of the navigation stages, claimed by no worker
+        conn.execute("INSERT INTO jobs (id, map_id, kind, state, stage, progress, created_at) "
+                     "VALUES ('job_fake_nav', ?, 'build_nav', 'running', 'pvs', 0.5, '9999-01-01T00:00:00.000Z')",
+                     (m["id"],))
+    try:
+        for r in (c.get(f"/tiles/{m['id']}/cells/0.glb", headers=ADMIN),
+                  c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN, json={"path": [[0, 0, 0], [1, 1, 1]]})):
+            assert r.status_code == 409 and r.json()["error"]["code"] == "cells_not_ready"
+    finally:
+        with db.transaction() as conn:
+            conn.execute("DELETE FROM jobs WHERE id = 'job_fake_nav'")
+    assert c.get(f"/tiles/{m['id']}/cells/0.glb", headers=ADMIN).status_code == 200
+
+
+def test_cors_when_configured(city):
+    _c, m, _ = city
+    base = _c.app.state.navtiles.settings
+    settings = Settings(data_dir=base.data_dir, bootstrap_key=BOOTSTRAP, workers=0,
+                        cors_origins=["https://viewer.example"])
+    with TestClient(create_app(settings)) as c:
+        pre = c.options(f"/tiles/{m['id']}/cells/0.glb", headers={
+            "Origin": "https://viewer.example", "Access-Control-Request-Method": "GET",
+            "Access-Control-Request-Headers": "authorization, if-none-match"})
+        assert pre.status_code == 200 and pre.headers["access-control-allow-origin"] == "https://viewer.example"
+        r = c.get(f"/tiles/{m['id']}/cells/0.glb", headers={**ADMIN, "Origin": "https://viewer.example"})
+        assert r.headers["access-control-allow-origin"] == "https://viewer.example"
+        assert "etag" in r.headers["access-control-expose-headers"].lower()
+        other = c.get(f"/tiles/{m['id']}/cells/0.glb", headers={**ADMIN, "Origin": "https://evil.example"})
+        assert "access-control-allow-origin" not in other.headers
+    assert "access-control-allow-origin" not in _c.get(
+        f"/tiles/{m['id']}/cells/0.glb", headers={**ADMIN, "Origin": "https://viewer.example"}).headers
+
+
+# --------------------------------------------------------------------------- stream plans
+
+
+def _chain(store, length: int = 8, seed: int = 3) -> list[int]:
+    """A walk through neighbouring cells without repeats."""
+    nav = store["nav"]
+    rng = np.random.default_rng(seed)
+    best: list[int] = []
+    for start in rng.permutation(len(nav.cells))[:50]:
+        chain = [int(start)]
+        while len(chain) < length:
+            options = [j for j in nav.cells[chain[-1]].neighbors if j not in chain]
+            if not options:
+                break
+            chain.append(int(rng.choice(options)))
+        if len(chain) > len(best):
+            best = chain
+        if len(best) == length:
+            break
+    return best
+
+
+def _through(store, chain: list[int]) -> np.ndarray:
+    """Centre of each cell, joined through the middle of the face it shares with the next one."""
+    cells = store["nav"].cells
+    pts = [(cells[chain[0]].min + cells[chain[0]].max) / 2]
+    for a, b in zip(chain, chain[1:], strict=False):
+        lo = np.maximum(cells[a].min, cells[b].min)
+        hi = np.minimum(cells[a].max, cells[b].max)
+        pts += [(lo + hi) / 2, (cells[b].min + cells[b].max) / 2]
+    return np.array(pts)
+
+
+def test_stream_plan_follows_the_cells_and_counts_served_bytes(city, store):
+    c, m, _ = city
+    chain = _chain(store)
+    assert len(chain) >= 4
+    path = _through(store, chain)
+    r = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+               json={"path": path.tolist(), "speed_mps": 20, "lod": "auto"})
+    assert r.status_code == 200, r.text
+    plan = r.json()
+    assert plan["cells"] == chain and plan["skipped_points"] == 0 and plan["outside_m"] == pytest.approx(0, abs=1e-6)
+    head = c.head(f"/tiles/{m['id']}/cells/{chain[0]}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert plan["initial_bytes"] == int(head.headers["content-length"])
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    for k, t in enumerate(plan["transitions"]):
+        assert (t["from"], t["to"], t["kind"]) == (chain[k], chain[k + 1], "delta")
+        served = c.get(f"/tiles/{m['id']}/cells/{t['from']}/to/{t['to']}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
+        assert t["bytes"] == int(served.headers["content-length"])
+        assert t["t_s"] == pytest.approx(s[2 * k + 1] / 20.0, abs=1e-3)  # on the shared face
+    assert plan["total_bytes"] == plan["initial_bytes"] + sum(t["bytes"] for t in plan["transitions"])
+    assert plan["length_m"] == pytest.approx(s[-1], abs=1e-3)
+    assert plan["duration_s"] == pytest.approx(s[-1] / 20.0, abs=1e-3)
+    assert plan["mean_bandwidth_bps"] == pytest.approx(plan["total_bytes"] / plan["duration_s"], rel=1e-6)
+
+    # a forced LOD: the same cells, the sizes of the GLBs with every feature at that level
+    encoder = SetEncoder(store["meshes"], center=np.asarray(store["index"].center))
+    coarse = force_level(store["sets"], "coarse")
+    plan_c = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                    json={"path": path.tolist(), "speed_mps": 10, "lod": "coarse"}).json()
+    assert plan_c["cells"] == chain and plan_c["lod"] == "coarse"
+    assert plan_c["initial_bytes"] == len(gzip_bytes(encoder.glb(coarse[chain[0]])))
+    assert [t["bytes"] for t in plan_c["transitions"]] == [
+        len(gzip_bytes(encoder.glb(delta_set(coarse[a], coarse[b])))) for a, b in zip(chain, chain[1:], strict=False)]
+    assert plan_c["duration_s"] == pytest.approx(2 * plan["duration_s"], rel=1e-6)
+
+
+def test_stream_plan_outside_and_invalid(city, store):
+    c, m, _ = city
+    url = f"/api/maps/{m['id']}/stream-plan"
+    chain = _chain(store, 3)
+    path = _through(store, chain)
+    far = np.array(m["bounds"]["min"]) - 100.0
+    r = c.post(url, headers=ADMIN, json={"path": [far.tolist(), path[0].tolist(), *path[1:].tolist()]})
+    assert r.status_code == 200
+    plan = r.json()
+    assert plan["cells"][-len(chain):] == chain and plan["skipped_points"] >= 1 and plan["outside_m"] > 0
+    r = c.post(url, headers=ADMIN, json={"path": [far.tolist(), (far - 5).tolist()]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "path_outside_cells"
+    for body in ({"path": [[0, 0, 0]]}, {"path": [[0, 0, 0], [1, 1, 1]], "speed_mps": 0},
+                 {"path": [[0, 0, 0], [1, 1, 1]], "lod": "ultra"}, {"path": [[0, 0], [1, 1]]},
+                 {"path": [[0, 0, 0], [1, 1, 1]], "extra": 1}):
+        r = c.post(url, headers=ADMIN, json=body)
+        assert r.status_code == 422 and r.json()["error"]["code"] == "validation_error", body
+    r = c.post(url, headers=ADMIN, json={"path": [path[0].tolist(), path[0].tolist()]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_path"
+    assert c.post(url, json={"path": path.tolist()}).status_code == 401
+
+
+# --------------------------------------------------------------------------- report
+
+
+def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
+    from server.cli import main
+
+    c, m, map_dir = city
+    out = tmp_path / "report"
+    assert main(["report", "stream", str(map_dir), "--out", str(out), "--json"]) == 0
+    for name in ("figure_5_9_roof.png", "figure_5_9_ground.png"):
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    table = json.loads((out / "table_5_2.json").read_text())
+    rows = {(r["path"], r["strategy"]): r for r in table["rows"]}
+    strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto"}
+    assert set(rows) == {(p, s) for p in ("roof", "ground") for s in strategies}
+    md = (out / "table_5_2.md").read_text()
+    assert md.count("\n| roof |") == 6 and md.count("\n| ground |") == 6
+    nav = store["nav"]
+    paths = json.loads((out / "paths.json").read_text())
+    for name, kind in (("roof", "aerial"), ("ground", "ground")):
+        p = paths[name]
+        assert p["outside_m"] <= 0.05 * p["length_m"] and p["length_m"] > 20
+        plan = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN, json={"path": p["points"]}).json()
+        assert sum(nav.cells[x].kind == kind for x in plan["cells"]) >= 0.9 * len(plan["cells"])
+        auto = rows[(name, "delta_auto")]
+        assert auto["total_bytes"] == plan["total_bytes"] and auto["cells"] == len(plan["cells"])
+        assert auto["mean_bandwidth_bps"] == pytest.approx(plan["mean_bandwidth_bps"], rel=1e-6)
+        full = rows[(name, "full_pvs")]
+        assert full["initial_bytes"] == auto["initial_bytes"] and full["total_bytes"] >= auto["total_bytes"]
+        assert rows[(name, "delta_coarse")]["total_bytes"] <= rows[(name, "delta_fine")]["total_bytes"]
+        assert rows[(name, "whole_map")]["in_flight_bytes"] == 0
+        assert rows[(name, "full_pvs_fine")]["total_bytes"] >= rows[(name, "delta_fine")]["total_bytes"]

@@ -1,0 +1,368 @@
+"""Cell content: per navigation cell, one GLB of everything it may see; per neighbour pair, a delta GLB.
+
+A cell's *set* is a list of (feature, level) items: every feature potentially visible from the cell,
+each at the cell's level of detail for it (``levels`` index :data:`LEVELS`). The cell GLB holds the
+set; the delta GLB ``from → to`` holds the items of ``to``'s set that ``from``'s set lacks (features
+new to ``to``, or a feature at a level ``from`` does not hold). So ``set(from) ∪ delta(from → to) ⊇
+set(to)``: a client holding ``from`` completes ``to`` with one small download.
+
+GLBs are :func:`tiles.meshes.assemble_mesh_glb` files, one node per item with ``extras: {"feature",
+"lod"}``, items in ascending feature id. Every file of a map stores its positions relative to the same
+centre (the root node's translation), so meshes from different files line up without any bookkeeping.
+
+Files are content-addressed: a file's name is a hash of its bytes, so it never changes once written
+and identical content (e.g. every empty delta) is one file. Layout written by
+:func:`write_cell_content` (into a ``.partial`` directory renamed when complete)::
+
+    index.json                    cell id → file, (from, to) → file, with raw and gzip byte sizes
+    content/<hash>.glb            the GLB
+    content/<hash>.glb.gz         its gzip coding, byte-identical to tiles.compress.gzip_bytes
+    cells/<id>.glb(.gz)           symbolic links into content/, mirroring the URL paths
+    cells/<from>/to/<to>.glb(.gz) (so a static file server such as nginx can serve them directly)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.errors import InputError
+from tiles.compress import GZIP_LEVEL, gzip_bytes
+from tiles.glb import generator_name, local_to_gltf
+from tiles.meshes import EncodedMesh, assemble_mesh_glb, encode_mesh
+
+LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
+INDEX_VERSION = 1
+
+#: a cell's set: (features (K,) int ascending, level indices (K,) into LEVELS)
+CellSet = tuple[np.ndarray, np.ndarray]
+MeshStore = Mapping[str, Mapping[int, tuple[np.ndarray, np.ndarray]]]
+
+
+def item_keys(features: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """One int64 per (feature, level) item (features may be negative: residual pieces)."""
+    return np.asarray(features, np.int64) * len(LEVELS) + np.asarray(levels, np.int64)
+
+
+def delta_set(src: CellSet, dst: CellSet) -> CellSet:
+    """The items of ``dst`` missing from ``src`` (ascending features, as in ``dst``)."""
+    f, lev = np.asarray(dst[0]), np.asarray(dst[1])
+    keep = ~np.isin(item_keys(f, lev), item_keys(src[0], src[1]))
+    return f[keep], lev[keep]
+
+
+def content_name(data: bytes) -> str:
+    """The content address of a file: 32 hex digits of its SHA-256."""
+    return hashlib.sha256(data).hexdigest()[:32]
+
+
+@dataclass
+class _Item:
+    feature: int
+    lod: str
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+class SetEncoder:
+    """Encodes cell sets of one map's mesh store into GLBs (each mesh encoded once, then reused).
+
+    meshes: ``{lod: {feature: (vertices (V,3) map-local metres, faces (F,3))}}``
+    (``workers.pipeline.load_meshes``); center: (3,) map-local point every file stores positions
+    relative to (default: the centre of the bounding box of all vertices).
+    """
+
+    def __init__(self, meshes: MeshStore, *, center: np.ndarray | None = None, double_sided: bool = True):
+        self.meshes = meshes
+        if center is None:
+            verts = [np.asarray(v) for lod in LEVELS for v, _f in meshes.get(lod, {}).values() if len(v)]
+            if verts:
+                lo = np.min([v.min(axis=0) for v in verts], axis=0).astype(np.float64)
+                hi = np.max([v.max(axis=0) for v in verts], axis=0).astype(np.float64)
+                center = np.round((lo + hi) * 0.5, 3)
+            else:
+                center = np.zeros(3)
+        self.center = np.asarray(center, np.float64).reshape(3)
+        self.center_gltf = local_to_gltf(self.center[None, :])[0]
+        self.double_sided = double_sided
+        self.generator = generator_name()
+        self._encoded: dict[tuple[int, int], EncodedMesh] = {}
+
+    def encoded(self, feature: int, level: int) -> EncodedMesh:
+        key = (int(feature), int(level))
+        hit = self._encoded.get(key)
+        if hit is None:
+            lod = LEVELS[key[1]]
+            try:
+                v, f = self.meshes[lod][key[0]]
+            except KeyError:
+                raise InputError(f"feature {key[0]} has no {lod} mesh in the map's mesh store",
+                                 code="invalid_meshes", details={"feature": key[0], "lod": lod}) from None
+            hit = encode_mesh(_Item(key[0], lod, v, f), self.center_gltf)
+            self._encoded[key] = hit
+        return hit
+
+    def glb(self, items: CellSet) -> bytes:
+        """The GLB of a set (ascending features; an empty set gives a valid empty GLB)."""
+        features, levels = items
+        order = np.argsort(np.asarray(features), kind="stable")
+        parts = [self.encoded(features[i], levels[i]) for i in order]
+        return assemble_mesh_glb(parts, self.center_gltf, double_sided=self.double_sided, generator=self.generator)
+
+
+@dataclass(frozen=True)
+class ContentEntry:
+    """A content file: its name (hash), raw and gzip sizes and how many meshes it holds."""
+
+    file: str
+    bytes: int
+    gzip_bytes: int
+    features: int
+
+
+@dataclass
+class CellContentIndex:
+    """What :func:`write_cell_content` wrote, as read back by :func:`load_cell_content`."""
+
+    root: Path
+    cells: list[ContentEntry]
+    deltas: dict[tuple[int, int], ContentEntry]
+    center: list[float] = field(default_factory=list)
+    totals: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        """The root as a string (a cheap cache key)."""
+        return str(self.root)
+
+    def path(self, entry: ContentEntry, encoding: str = "identity") -> Path:
+        """The file holding ``entry`` in ``encoding`` (identity or gzip)."""
+        suffix = {"identity": ".glb", "gzip": ".glb.gz"}[encoding]
+        return self.root / "content" / f"{entry.file}{suffix}"
+
+
+def _entries(doc: Mapping[str, list]) -> list[ContentEntry]:
+    return [ContentEntry(file=f, bytes=int(b), gzip_bytes=int(g), features=int(n))
+            for f, b, g, n in zip(doc["file"], doc["bytes"], doc["gzip_bytes"], doc["features"], strict=True)]
+
+
+def load_cell_content(root: Path) -> CellContentIndex:
+    """Read ``root/index.json`` (see the module doc). Raises FileNotFoundError when absent."""
+    root = Path(root)
+    doc = json.loads((root / "index.json").read_text(encoding="utf-8"))
+    if doc.get("version") != INDEX_VERSION:
+        raise InputError(f"{root}/index.json has version {doc.get('version')}, expected {INDEX_VERSION}",
+                         code="invalid_cell_content")
+    cells = _entries(doc["cells"])
+    deltas = dict(zip(zip(doc["deltas"]["from"], doc["deltas"]["to"], strict=True), _entries(doc["deltas"]),
+                      strict=True))
+    return CellContentIndex(root=root, cells=cells, deltas=deltas, center=doc.get("center", []),
+                            totals=doc.get("totals", {}))
+
+
+def _link(target: Path, link: Path) -> None:
+    link.parent.mkdir(parents=True, exist_ok=True)
+    link.symlink_to(os.path.relpath(target, link.parent))
+
+
+def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, bytes, bytes, int]:
+    data = encoder.glb(items)
+    return content_name(data), data, gzip_bytes(data), len(items[0])
+
+
+def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
+    """Encode a chunk of cells: ``job = (meshes, center, double_sided, [(set, [neighbour sets])])``.
+    Per cell: (name, GLB, its gzip, meshes) of the cell GLB, then of the delta to each neighbour.
+    A module-level function of plain data, so an executor can run it in another process."""
+    meshes, center, double_sided, work = job
+    encoder = SetEncoder(meshes, center=center, double_sided=double_sided)
+    return [[_encode(encoder, own)] + [_encode(encoder, delta_set(own, other)) for other in others]
+            for own, others in work]
+
+
+Mapper = Callable[[Callable[[Any], Any], list], list]
+
+
+def write_cell_content(
+    out_dir: Path,
+    encoder: SetEncoder,
+    sets: Sequence[CellSet],
+    neighbors: Sequence[Sequence[int]],
+    *,
+    progress: Callable[[float], None] | None = None,
+    mapper: Mapper | None = None,
+    chunk_cells: int = 64,
+) -> dict[str, Any]:
+    """Write every cell GLB and every delta GLB between neighbours (both directions) into ``out_dir``.
+
+    sets: per cell id (list index), its set; neighbors: per cell id, the ids of its neighbours.
+    mapper: an order-preserving ``map(fn, items)`` to encode chunks of ``chunk_cells`` cells with
+    (e.g. ``workers.executor.LocalExecutor(2).map``: processes); default: two threads here.
+    The directory is written as ``out_dir.partial`` and renamed over ``out_dir`` when complete.
+    Returns the totals stored in the index (counts, unique files, bytes).
+    """
+    out_dir = Path(out_dir)
+    if len(sets) != len(neighbors):
+        raise InputError("sets and neighbors need one entry per cell", code="invalid_parameter",
+                         details={"sets": len(sets), "neighbors": len(neighbors)})
+    n = len(sets)
+    for c, nb in enumerate(neighbors):
+        bad = [j for j in nb if not 0 <= j < n or j == c]
+        if bad:
+            raise InputError(f"cell {c} has neighbours {bad} that are not other cells", code="invalid_parameter")
+    if mapper is None:
+        pool = ThreadPoolExecutor(max_workers=2)
+        mapper = lambda fn, items: list(pool.map(fn, items))  # noqa: E731
+    else:
+        pool = None
+    partial = out_dir.with_name(out_dir.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    (partial / "content").mkdir(parents=True)
+    written: dict[str, tuple[int, int]] = {}
+
+    def report(value: float) -> None:
+        if progress is not None:
+            progress(min(1.0, max(0.0, value)))
+
+    def job(ids: range) -> tuple:
+        return (encoder.meshes, encoder.center, encoder.double_sided,
+                [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids])
+
+    chunks = [range(a, min(a + chunk_cells, n)) for a in range(0, n, chunk_cells)]
+    per_round = 4
+    cells: list[ContentEntry] = []
+    deltas: list[tuple[int, int, ContentEntry]] = []
+    try:
+        report(0.0)
+        for r in range(0, len(chunks), per_round):
+            batch = chunks[r:r + per_round]
+            for ids, results in zip(batch, mapper(encode_chunk, [job(ids) for ids in batch]), strict=True):
+                for c, per_cell in zip(ids, results, strict=True):
+                    entries = []
+                    for name, data, gz, count in per_cell:
+                        if name not in written:
+                            (partial / "content" / f"{name}.glb").write_bytes(data)
+                            (partial / "content" / f"{name}.glb.gz").write_bytes(gz)
+                            written[name] = (len(data), len(gz))
+                        entries.append(ContentEntry(name, len(data), len(gz), count))
+                    cells.append(entries[0])
+                    deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:], strict=True)]
+                    links = [(entries[0].file, partial / "cells" / f"{c}.glb")]
+                    links += [(e.file, partial / "cells" / str(c) / "to" / f"{j}.glb")
+                              for j, e in zip(neighbors[c], entries[1:], strict=True)]
+                    for name, link in links:
+                        _link(partial / "content" / f"{name}.glb", link)
+                        _link(partial / "content" / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
+            report(0.98 * min(n, (r + per_round) * chunk_cells) / max(n, 1))
+        totals = {
+            "cells": n, "deltas": len(deltas), "files": len(written),
+            "bytes": int(sum(b for b, _ in written.values())), "gzip_bytes": int(sum(g for _, g in written.values())),
+            "cell_gzip_bytes_mean": round(float(np.mean([e.gzip_bytes for e in cells])), 1) if cells else 0.0,
+            "cell_gzip_bytes_max": max((e.gzip_bytes for e in cells), default=0),
+            "delta_gzip_bytes_mean": round(float(np.mean([e.gzip_bytes for _, _, e in deltas])), 1) if deltas else 0.0,
+            "delta_gzip_bytes_max": max((e.gzip_bytes for _, _, e in deltas), default=0),
+            "empty_deltas": sum(e.features == 0 for _, _, e in deltas),
+        }
+
+        def columns(entries: Sequence[ContentEntry]) -> dict[str, list]:
+            return {"file": [e.file for e in entries], "bytes": [e.bytes for e in entries],
+                    "gzip_bytes": [e.gzip_bytes for e in entries], "features": [e.features for e in entries]}
+
+        doc = {
+            "version": INDEX_VERSION, "generator": encoder.generator, "levels": list(LEVELS),
+            "center": [float(v) for v in encoder.center], "gzip_level": GZIP_LEVEL, "totals": totals,
+            "cells": columns(cells),
+            "deltas": {"from": [a for a, _, _ in deltas], "to": [b for _, b, _ in deltas],
+                       **columns([e for _, _, e in deltas])},
+        }
+        (partial / "index.json").write_text(json.dumps(doc, separators=(",", ":")), encoding="utf-8")
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+    shutil.rmtree(out_dir, ignore_errors=True)
+    partial.rename(out_dir)
+    report(1.0)
+    return totals
+
+
+# --------------------------------------------------------------------------- tileset metadata
+
+METADATA_SCHEMA: dict[str, Any] = {
+    "id": "navtiles_cells",
+    "name": "navtiles navigation cells",
+    "description": "The map's navigation cells and where their content is served (docs/streaming.md).",
+    "enums": {"cellKind": {"valueType": "UINT8", "values": [{"name": "ground", "value": 0},
+                                                            {"name": "aerial", "value": 1}]}},
+    "classes": {
+        "map": {
+            "description": "The tileset's navigation content.",
+            "properties": {
+                "cells": {"type": "SCALAR", "componentType": "UINT32", "required": True,
+                          "description": "navigation cells; group i describes cell i"},
+                "cellUri": {"type": "STRING", "required": True,
+                            "description": "URI template of a cell GLB, relative to this tileset: {cell} is its id"},
+                "deltaUri": {"type": "STRING", "required": True,
+                             "description": "URI template of the delta GLB from cell {from} to its neighbour {to}"},
+            },
+        },
+        "cell": {
+            "description": "A navigation cell: an axis-aligned box of free space in the map-local frame (metres).",
+            "properties": {
+                "id": {"type": "SCALAR", "componentType": "UINT32", "required": True},
+                "kind": {"type": "ENUM", "enumType": "cellKind", "required": True},
+                "min": {"type": "VEC3", "componentType": "FLOAT64", "required": True},
+                "max": {"type": "VEC3", "componentType": "FLOAT64", "required": True},
+                "neighbors": {"type": "SCALAR", "componentType": "UINT32", "array": True,
+                              "description": "cells sharing a face with this one (a delta GLB exists to each)"},
+                "features": {"type": "SCALAR", "componentType": "UINT32", "required": True,
+                             "description": "meshes in the cell GLB: every potentially visible feature"},
+                "gzipBytes": {"type": "SCALAR", "componentType": "UINT32", "required": True,
+                              "description": "size of the cell GLB as served with Content-Encoding: gzip"},
+            },
+        },
+    },
+}
+CELL_URI = "cells/{cell}.glb"
+DELTA_URI = "cells/{from}/to/{to}.glb"
+
+
+def add_cell_metadata(tileset_path: Path, cells: Sequence[Mapping[str, Any]], entries: Sequence[ContentEntry]) -> None:
+    """Describe the navigation cells in a 3D Tiles 1.1 tileset with metadata (no extension): the schema
+    :data:`METADATA_SCHEMA`, a tileset ``metadata`` entity of class ``map`` and one ``groups`` entity of
+    class ``cell`` per cell (group i is cell i). Rewrites ``tileset_path`` atomically (.part + rename);
+    any previous navtiles metadata is replaced.
+
+    cells: per cell id, ``{"id", "kind", "min", "max", "neighbors"}``; entries: their cell GLBs.
+    """
+    tileset_path = Path(tileset_path)
+    doc = json.loads(tileset_path.read_text(encoding="utf-8"))
+    doc["schema"] = METADATA_SCHEMA
+    doc["metadata"] = {"class": "map", "properties": {"cells": len(cells), "cellUri": CELL_URI,
+                                                      "deltaUri": DELTA_URI}}
+    groups = []
+    for c, e in zip(cells, entries, strict=True):
+        props: dict[str, Any] = {"id": int(c["id"]), "kind": str(c["kind"]),
+                                 "min": [float(v) for v in c["min"]], "max": [float(v) for v in c["max"]],
+                                 "features": e.features, "gzipBytes": e.gzip_bytes}
+        if c["neighbors"]:
+            props["neighbors"] = [int(j) for j in c["neighbors"]]
+        groups.append({"class": "cell", "properties": props})
+    if groups:
+        doc["groups"] = groups
+    else:
+        doc.pop("groups", None)
+    tmp = tileset_path.with_name(tileset_path.name + ".part")
+    tmp.write_bytes(json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8"))
+    os.replace(tmp, tileset_path)

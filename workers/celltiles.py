@@ -1,0 +1,77 @@
+"""The ``content`` navigation stage: cell and delta GLBs of a map from its PVS and per-cell LOD.
+
+A cell's set is every feature of ``NavMap.lod(cell)`` at the level that cell gives it
+(:func:`cell_sets`); :func:`forced_sets` puts every visible feature at one level instead (the
+fixed-LOD strategies of stream plans). :func:`build_cell_tiles` writes ``map_dir/navtiles``
+(tiles/cells.py has the layout), describes the cells in the map's tileset (3D Tiles 1.1 metadata:
+one group per cell) and returns its totals for the map's nav report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from tiles.cells import LEVELS, CellSet, SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
+from workers.executor import Executor
+from workers.navmap import NavMap
+
+CONTENT_DIR = "navtiles"
+
+
+def cell_sets(nav: NavMap) -> list[CellSet]:
+    """Per cell: (features ascending, level index of each) as the LOD stage chose them."""
+    out = []
+    for c in nav.cells:
+        f, _l, lev = nav.lod(c.id)
+        out.append((np.asarray(f, np.int32), np.asarray(lev, np.uint8)))
+    return out
+
+
+def forced_sets(nav: NavMap, lod: str) -> list[CellSet]:
+    """Per cell: every potentially visible feature, all at ``lod`` (fine, medium or coarse)."""
+    return force_level(cell_sets(nav), lod)
+
+
+def load_cell_sets(map_dir: Path) -> list[CellSet]:
+    """:func:`cell_sets` of a saved map, read from ``nav/lod.npz`` alone (no triangles, no PVS)."""
+    with np.load(Path(map_dir) / "nav" / "lod.npz") as z:
+        off, feature, level = z["offsets"], z["feature"], z["lod"]
+    return [(feature[off[c]:off[c + 1]].astype(np.int32), level[off[c]:off[c + 1]].astype(np.uint8))
+            for c in range(len(off) - 1)]
+
+
+def force_level(sets: list[CellSet], lod: str) -> list[CellSet]:
+    """The same features with every level set to ``lod``."""
+    level = LEVELS.index(lod)
+    return [(f, np.full(len(f), level, np.uint8)) for f, _lev in sets]
+
+
+def content_dir(map_dir: Path) -> Path:
+    return Path(map_dir) / CONTENT_DIR
+
+
+def has_cell_tiles(map_dir: Path) -> bool:
+    return (content_dir(map_dir) / "index.json").is_file()
+
+
+def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
+                     progress: Callable[[float], None] | None = None, executor: Executor | None = None) -> dict:
+    """Write every cell GLB and every neighbour delta of ``nav`` into ``map_dir/navtiles``.
+
+    meshes: the map's mesh store (``workers.pipeline.load_meshes``). progress(fraction) in [0, 1].
+    executor: encodes chunks of cells (e.g. the PVS stage's process pool); default: two threads.
+    """
+    encoder = SetEncoder(meshes)
+    totals = write_cell_content(content_dir(map_dir), encoder, cell_sets(nav), [c.neighbors for c in nav.cells],
+                                progress=progress, mapper=None if executor is None else executor.map)
+    tileset = Path(map_dir) / "tiles" / "tileset.json"
+    if tileset.is_file():
+        add_cell_metadata(tileset, [c.to_json() for c in nav.cells], load_cell_content(content_dir(map_dir)).cells)
+    return totals
+
+
+__all__ = ["CONTENT_DIR", "build_cell_tiles", "cell_sets", "content_dir", "force_level", "forced_sets",
+           "has_cell_tiles", "load_cell_content", "load_cell_sets"]

@@ -1,0 +1,326 @@
+"""Stream plans: the cells a flight path crosses and the bytes streaming their content costs.
+
+:func:`split_path` cuts a polyline (N, 3) into the cells it crosses by exact segment/box intersection
+(slab method): the visits are the path's stretches inside each cell, in order. Stretches in no cell
+(through geometry, below the ground, above the ceiling) are skipped and measured (``outside_m``);
+so are path points in no cell (``skipped_points``). A path that meets no cell is an error.
+
+:func:`plan_stream` prices the visits: the first cell's GLB before take-off, then at every cell
+change the delta GLB ``from → to`` (or the whole cell GLB of ``to`` when the two are not neighbours,
+e.g. a path through the edge between two cells, or resuming after a stretch outside every cell).
+Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served files' gzip sizes from
+the content index (LOD ``auto``), :class:`EncodedSizes` encodes the sets of a forced LOD with the
+same encoder and gzip settings and caches the sizes.
+
+:func:`auto_paths` derives the two reference paths of the streaming report (docs/streaming.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from schemas.errors import UnprocessableError
+from tiles.cells import LEVELS, CellContentIndex, CellSet, SetEncoder, delta_set
+from tiles.compress import gzip_bytes
+
+_EPS = 1e-9
+
+
+@dataclass
+class Visit:
+    """The path's time in one cell: arc length (m) where it enters and where it last leaves."""
+
+    cell: int
+    s_in: float
+    s_out: float
+
+
+@dataclass
+class PathSplit:
+    visits: list[Visit]
+    length_m: float
+    outside_m: float
+    skipped_points: int
+    vertex_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def _segment_intervals(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cell indices, t_in, t_out) of the boxes ``lo, hi`` (C, 3) the segment p0→p1 passes through
+    over a positive length, t in [0, 1] along the segment, sorted by t_in. A segment running in a
+    box face plane belongs to the box on the face's upper side (half-open boxes, as locate)."""
+    d = p1 - p0
+    t_in = np.zeros(len(lo))
+    t_out = np.ones(len(lo))
+    for a in range(3):
+        if d[a] == 0.0:
+            inside = (lo[:, a] <= p0[a]) & (p0[a] < hi[:, a])
+            t_in = np.where(inside, t_in, np.inf)
+            t_out = np.where(inside, t_out, -np.inf)
+            continue
+        ta = (lo[:, a] - p0[a]) / d[a]
+        tb = (hi[:, a] - p0[a]) / d[a]
+        t_in = np.maximum(t_in, np.minimum(ta, tb))
+        t_out = np.minimum(t_out, np.maximum(ta, tb))
+    length = float(np.linalg.norm(d))
+    hit = np.flatnonzero((t_out - t_in) * length > _EPS)
+    order = np.argsort(t_in[hit], kind="stable")
+    hit = hit[order]
+    return hit, t_in[hit], t_out[hit]
+
+
+def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray, ids: Sequence[int] | None = None) -> PathSplit:
+    """The cells (boxes ``lo``, ``hi`` (C, 3), ids ``ids`` or 0..C-1) the polyline ``path`` (N, 3) crosses.
+
+    Consecutive stretches in the same cell are merged (also across a stretch in no cell). Raises UnprocessableError
+    (``path_outside_cells``) when the path meets no cell, ``invalid_path`` when it has no length.
+    """
+    lo = np.asarray(lo, np.float64).reshape(-1, 3)
+    hi = np.asarray(hi, np.float64).reshape(-1, 3)
+    p = np.asarray(path, np.float64).reshape(-1, 3)
+    ids_arr = np.arange(len(lo)) if ids is None else np.asarray(ids)
+    if len(p) < 2 or not np.isfinite(p).all():
+        raise UnprocessableError("a path needs at least two finite points", code="invalid_path")
+    seg_len = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    length = float(seg_len.sum())
+    if length <= 0.0:
+        raise UnprocessableError("the path has no length: its points coincide", code="invalid_path")
+    vertex_s = np.concatenate([[0.0], np.cumsum(seg_len)])
+    visits: list[Visit] = []
+    covered_s: list[tuple[float, float]] = []  # every stretch inside a cell, in order
+    inside = 0.0
+    for k in range(len(p) - 1):
+        if seg_len[k] == 0.0:
+            continue
+        a, b = p[k], p[k + 1]
+        near = np.flatnonzero((lo <= np.maximum(a, b)).all(axis=1) & (hi >= np.minimum(a, b)).all(axis=1))
+        cells, t0, t1 = _segment_intervals(a, b, lo[near], hi[near])
+        for c, u, v in zip(near[cells], t0, t1, strict=True):
+            s_in, s_out = vertex_s[k] + u * seg_len[k], vertex_s[k] + v * seg_len[k]
+            inside += s_out - s_in
+            covered_s.append((s_in, s_out))
+            cid = int(ids_arr[c])
+            if visits and visits[-1].cell == cid:  # also after a stretch outside: the cell is still held
+                visits[-1].s_out = max(visits[-1].s_out, s_out)
+            else:
+                visits.append(Visit(cid, float(s_in), float(s_out)))
+    if not visits:
+        raise UnprocessableError("the path enters no navigation cell; GET /api/maps/{map_id}/cells lists them",
+                                 code="path_outside_cells")
+    s_in = np.array([a for a, _ in covered_s])
+    s_out = np.array([b for _, b in covered_s])
+    j = np.searchsorted(s_in, vertex_s + 1e-6, side="right") - 1
+    covered = (j >= 0) & (vertex_s <= s_out[np.clip(j, 0, None)] + 1e-6)
+    return PathSplit(visits=visits, length_m=length, outside_m=max(0.0, length - inside),
+                     skipped_points=int((~covered).sum()), vertex_s=vertex_s)
+
+
+class Sizes(Protocol):
+    """Bytes sent for a cell GLB and for a delta GLB (None: no such delta)."""
+
+    def cell(self, cell: int) -> int: ...
+
+    def delta(self, src: int, dst: int) -> int | None: ...
+
+
+class IndexSizes:
+    """The gzip sizes of the served files (LOD ``auto``), from the content index."""
+
+    def __init__(self, index: CellContentIndex):
+        self.index = index
+
+    def cell(self, cell: int) -> int:
+        return self.index.cells[cell].gzip_bytes
+
+    def delta(self, src: int, dst: int) -> int | None:
+        e = self.index.deltas.get((src, dst))
+        return None if e is None else e.gzip_bytes
+
+
+class EncodedSizes:
+    """The gzip sizes of the GLBs of arbitrary sets (e.g. every feature forced to one LOD), encoded
+    on demand with the served files' encoder and cached. ``neighbors``: per cell, its neighbours."""
+
+    def __init__(self, encoder: SetEncoder, sets: Sequence[CellSet], neighbors: Sequence[Sequence[int]]):
+        self.encoder = encoder
+        self.sets = sets
+        self.neighbors = [set(n) for n in neighbors]
+        self._cache: dict[tuple[int, int], int] = {}
+
+    def _size(self, items: CellSet) -> int:
+        return len(gzip_bytes(self.encoder.glb(items)))
+
+    def cell(self, cell: int) -> int:
+        key = (cell, cell)
+        if key not in self._cache:
+            self._cache[key] = self._size(self.sets[cell])
+        return self._cache[key]
+
+    def delta(self, src: int, dst: int) -> int | None:
+        if dst not in self.neighbors[src]:
+            return None
+        key = (src, dst)
+        if key not in self._cache:
+            self._cache[key] = self._size(delta_set(self.sets[src], self.sets[dst]))
+        return self._cache[key]
+
+
+def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
+                full_cells: bool = False) -> dict:
+    """The stream plan of a split path (the wire form of ``schemas.stream.StreamPlan``).
+
+    full_cells: every transition downloads the whole cell GLB of ``to`` (no deltas), the baseline.
+    """
+    if not (np.isfinite(speed_mps) and speed_mps > 0):
+        raise UnprocessableError("speed_mps must be a positive number", code="invalid_speed")
+    visits = split.visits
+    initial = sizes.cell(visits[0].cell)
+    transitions = []
+    for a, b in zip(visits, visits[1:], strict=False):
+        size = None if full_cells else sizes.delta(a.cell, b.cell)
+        kind = "delta"
+        if size is None:
+            size, kind = sizes.cell(b.cell), "cell"
+        transitions.append({"t_s": round(b.s_in / speed_mps, 6), "from": a.cell, "to": b.cell,
+                            "bytes": int(size), "kind": kind})
+    total = initial + sum(t["bytes"] for t in transitions)
+    duration = round(split.length_m / speed_mps, 6)
+    return {"cells": [v.cell for v in visits], "initial_bytes": int(initial), "transitions": transitions,
+            "total_bytes": int(total), "duration_s": duration,
+            "mean_bandwidth_bps": round(total / duration, 3), "lod": lod, "speed_mps": float(speed_mps),
+            "length_m": round(split.length_m, 6), "outside_m": round(split.outside_m, 6),
+            "skipped_points": split.skipped_points, "encoding": "gzip"}
+
+
+# --------------------------------------------------------------------------- reference paths
+
+
+def _best_monotone_path(ok: np.ndarray, width: np.ndarray) -> tuple[int, np.ndarray]:
+    """(first column, rows (K,)) of the best path through the True pixels of ``ok`` (nx, ny): one pixel
+    per consecutive column, moving at most one row between columns. Best: the longest, then the one
+    with the largest sum of ``width`` (nx, ny) (the middle of the widest street)."""
+    nx, ny = ok.shape
+    bonus = width / ((float(width.max()) + 1.0) * (nx + 1))  # all bonuses together stay below one pixel
+    score = np.zeros((nx, ny))
+    step = np.zeros((nx, ny), np.int8)  # row change from the previous column: -1, 0, +1
+    score[0] = np.where(ok[0], 1.0 + bonus[0], 0.0)
+    for i in range(1, nx):
+        prev = score[i - 1]
+        best = prev.copy()
+        move = np.zeros(ny, np.int8)
+        for shift, from_prev in ((1, np.r_[0.0, prev[:-1]]), (-1, np.r_[prev[1:], 0.0])):
+            better = from_prev > best
+            best[better], move[better] = from_prev[better], shift
+        score[i] = np.where(ok[i], best + 1.0 + bonus[i], 0.0)
+        step[i] = move
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+    rows = []
+    while i >= 0 and score[i, j] > 0:
+        rows.append(j)
+        j -= int(step[i, j])
+        i -= 1
+    return int(i + 1), np.array(rows[::-1], np.int64)
+
+
+def ground_path(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str], *, pixel_m: float = 0.5,
+                height_m: float = 1.0, low_m: float = 1.5, window_m: float = 20.0,
+                margin: float = 0.1) -> np.ndarray:
+    """The main street, flown ``height_m`` above the bottom of the lowest free cell (N, 3).
+
+    The cells' footprints are rasterised at ``pixel_m`` (pixel centres off the cell lattice), keeping
+    per pixel the lowest cell above it. A pixel is street where that cell starts at most ``low_m``
+    above the lowest cell bottom within ``window_m`` (so roofs and, mostly, vehicles are not): a ground
+    cell, or the aerial cell just above where the ground band is empty. The path runs along the x or
+    the y axis through street pixels, moving at most one pixel sideways per pixel forward (it dodges
+    parked vehicles), keeping ``margin`` of the map's width from its sides; it is the longest such
+    path, and of those the one furthest from the street's edges (the middle of the widest street).
+    Its height is capped at the middle of the cell under each point.
+    """
+    from scipy import ndimage
+
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    if not len(lo):
+        raise UnprocessableError("the map has no cells", code="no_ground_path")
+    origin = lo[:, :2].min(axis=0)
+    shape = np.ceil((hi[:, :2].max(axis=0) - origin) / pixel_m).astype(int)
+    zlow = np.full(shape, np.inf)
+    ztop = np.full(shape, np.inf)
+    for c in np.argsort(-lo[:, 2], kind="stable"):  # lowest cells last: they win
+        i0, j0 = np.floor((lo[c, :2] - origin) / pixel_m + 1e-9).astype(int)
+        i1, j1 = np.ceil((hi[c, :2] - origin) / pixel_m - 1e-9).astype(int)
+        zlow[i0:i1, j0:j1] = lo[c, 2]
+        ztop[i0:i1, j0:j1] = hi[c, 2]
+    free = np.isfinite(zlow)
+    window = max(1, int(round(window_m / pixel_m)))
+    ground = ndimage.minimum_filter(np.where(free, zlow, np.inf), size=window, mode="nearest")
+    street = free & (zlow <= ground + low_m)
+    width = ndimage.distance_transform_edt(np.pad(street, 1))[1:-1, 1:-1]  # outside the map is no street
+    best: tuple[int, int, np.ndarray] = (0, 0, np.zeros(0, np.int64))  # axis, start, rows
+    best_score = (-1, -1.0)
+    for axis in (0, 1):  # 0: along x (columns are x), 1: along y
+        ok = street if axis == 0 else street.T
+        w = width if axis == 0 else width.T
+        ok = ok.copy()
+        m = int(margin * ok.shape[1])
+        ok[:, :m] = False
+        ok[:, ok.shape[1] - m:] = False
+        start, rows = _best_monotone_path(ok, w)
+        along = np.arange(start, start + len(rows))
+        score = (len(rows), float(w[along, rows].sum()) if len(rows) else 0.0)
+        if score > best_score:
+            best_score, best = score, (axis, start, rows)
+    axis, start, rows = best
+    if len(rows) < 2:
+        raise UnprocessableError("the map's cells hold no street path", code="no_ground_path")
+    along = np.arange(start, start + len(rows))
+    ij = np.column_stack([along, rows]) if axis == 0 else np.column_stack([rows, along])
+    xy = origin + (ij + 0.5) * pixel_m
+    zl, zt = zlow[ij[:, 0], ij[:, 1]], ztop[ij[:, 0], ij[:, 1]]
+    pts = np.column_stack([xy, np.minimum(zl + height_m, (zl + zt) * 0.5)])
+    d = np.diff(pts, axis=0)
+    turn = np.r_[True, np.any(d[1:] != d[:-1], axis=1), True]  # keep the points where the direction changes
+    return pts[turn]
+
+
+def roof_path(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str], *, step_m: float = 0.5,
+              margin: float = 0.05) -> np.ndarray:
+    """A straight line along the diagonal of the cells' footprint (``margin`` of it cut at each end)
+    at the lowest altitude where it lies in aerial cells all the way: just above the tallest roof
+    under it. Altitudes are tried every ``step_m`` upwards from the lowest aerial cell."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    kinds_arr = np.asarray(kinds)
+    a = np.flatnonzero(kinds_arr == "aerial")
+    if not len(a):
+        raise UnprocessableError("the map has no aerial cells", code="no_aerial_cells")
+    xy0, xy1 = lo[a, :2].min(axis=0), hi[a, :2].max(axis=0)
+    start = xy0 + margin * (xy1 - xy0)
+    end = xy1 - margin * (xy1 - xy0)
+    best: tuple[float, float] | None = None  # (outside fraction, z)
+    for z in np.arange(lo[a, 2].min() + step_m / 2, hi[a, 2].max(), step_m):
+        path = np.array([[*start, z], [*end, z]])
+        try:
+            split = split_path(lo[a], hi[a], path, ids=a)
+        except UnprocessableError:
+            continue
+        frac = split.outside_m / split.length_m
+        if best is None or frac < best[0] - 1e-12:
+            best = (frac, float(z))
+        if frac <= 1e-9:
+            break
+    if best is None:
+        raise UnprocessableError("no straight path across the map lies in aerial cells", code="no_roof_path")
+    z = best[1]
+    return np.array([[*start, z], [*end, z]])
+
+
+def auto_paths(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str]) -> dict[str, np.ndarray]:
+    """The two reference paths of the streaming report: ``roof`` (:func:`roof_path`) and
+    ``ground`` (:func:`ground_path`)."""
+    return {"roof": roof_path(lo, hi, kinds), "ground": ground_path(lo, hi, kinds)}
+
+
+__all__ = ["LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths", "ground_path",
+           "plan_stream", "roof_path", "split_path"]
