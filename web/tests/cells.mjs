@@ -203,6 +203,18 @@ export async function runCells(browser, h) {
       null,
       h.mapTimeout,
     );
+    // the list refreshes on its own schedule: wait for it to show the finished job, then let the watcher see it
+    await h.waitInPage(
+      page,
+      'the map list showing the build_nav job succeeded',
+      (id) => {
+        const li = document.querySelector(`#map-list li[data-map-id="${id}"]`);
+        return li !== null && li.dataset.jobKind === 'build_nav' && li.dataset.jobState === 'succeeded';
+      },
+      mapId,
+      30000,
+    );
+    await new Promise((resolve) => setTimeout(resolve, 900));
   } finally {
     clearInterval(watch);
   }
