@@ -17,6 +17,7 @@ import sqlite3
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from schemas.errors import ErrorInfo, NavtilesError
@@ -150,8 +151,9 @@ class Runner:
                 code="internal_error", message=f"{type(exc).__name__}: {exc}", details={"stage": job.kind}))
         return True
 
-    def _build_map(self, job: Claimed) -> None:
-        map_dir = self.settings.maps_dir / str(job.map_id)
+    def _heartbeat(self, job: Claimed, overall: Callable[[str, float], float]) -> Callable[[str, float], None]:
+        """A stage progress callback that renews the job's lease (at most every 0.2 s) with
+        ``overall(stage, fraction)`` as the job's progress, and raises Cancelled once the job is gone."""
         last = [0.0]
 
         def progress(stage: str, fraction: float) -> None:
@@ -159,8 +161,14 @@ class Runner:
             if now - last[0] < 0.2 and fraction < 1.0:
                 return
             last[0] = now
-            if not self.queue.heartbeat(job.id, self.owner, stage, overall_progress(stage, fraction)):
+            if not self.queue.heartbeat(job.id, self.owner, stage, overall(stage, fraction)):
                 raise Cancelled(job.id)
+
+        return progress
+
+    def _build_map(self, job: Claimed) -> None:
+        map_dir = self.settings.maps_dir / str(job.map_id)
+        progress = self._heartbeat(job, overall_progress)
 
         with self.db.connect() as conn:
             row = conn.execute("SELECT params FROM maps WHERE id = ?", (job.map_id,)).fetchone()
@@ -183,15 +191,7 @@ class Runner:
     def _build_nav(self, job: Claimed) -> None:
         """The navigation stages of a ready map: cells, PVS, LOD (the map stays viewable meanwhile)."""
         map_dir = self.settings.maps_dir / str(job.map_id)
-        last = [0.0]
-
-        def progress(stage: str, fraction: float) -> None:
-            now = time.monotonic()
-            if now - last[0] < 0.2 and fraction < 1.0:
-                return
-            last[0] = now
-            if not self.queue.heartbeat(job.id, self.owner, stage, nav_progress(stage, fraction)):
-                raise Cancelled(job.id)
+        progress = self._heartbeat(job, nav_progress)
 
         with self.db.connect() as conn:
             row = conn.execute("SELECT params, report FROM maps WHERE id = ?", (job.map_id,)).fetchone()

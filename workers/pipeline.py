@@ -47,14 +47,20 @@ NAV_STAGES = ("cells", "pvs", "content")
 NAV_STAGE_WEIGHTS = {"cells": 0.02, "pvs": 0.9, "content": 0.08}
 
 
+def _weighted(stages: tuple[str, ...], weights: dict[str, float], stage: str, fraction: float) -> float | None:
+    """Share of the work done when ``stage`` (one of ``stages``, in order) is ``fraction`` done; None if unknown."""
+    done = 0.0
+    for name in stages:
+        if name == stage:
+            return min(1.0, done + weights[name] * min(max(fraction, 0.0), 1.0))
+        done += weights[name]
+    return None
+
+
 def overall_progress(stage: str, fraction: float) -> float:
     """Progress of the whole build when ``stage`` is ``fraction`` done."""
-    done = 0.0
-    for name in STAGES:
-        if name == stage:
-            return min(1.0, done + STAGE_WEIGHTS[name] * min(max(fraction, 0.0), 1.0))
-        done += STAGE_WEIGHTS[name]
-    return 0.0
+    p = _weighted(STAGES, STAGE_WEIGHTS, stage, fraction)
+    return 0.0 if p is None else p
 
 
 @dataclass(frozen=True)
@@ -207,12 +213,8 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
 
 def nav_progress(stage: str, fraction: float) -> float:
     """Progress of the navigation stages when ``stage`` is ``fraction`` done."""
-    done = 0.0
-    for name in NAV_STAGES:
-        if name == stage:
-            return min(1.0, done + NAV_STAGE_WEIGHTS[name] * min(max(fraction, 0.0), 1.0))
-        done += NAV_STAGE_WEIGHTS[name]
-    return done
+    p = _weighted(NAV_STAGES, NAV_STAGE_WEIGHTS, stage, fraction)
+    return min(1.0, sum(NAV_STAGE_WEIGHTS.values())) if p is None else p
 
 
 def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> dict:
