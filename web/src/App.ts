@@ -1,6 +1,7 @@
 import { ApiClient } from './core/ApiClient.js';
 import { ApiError } from './core/ApiError.js';
 import { CellsController, type CellsSnapshot, type SelectedCellSnapshot } from './CellsController.js';
+import { MissionController, type MissionSnapshot } from './MissionController.js';
 import { emptyLodFaces, type LodMode } from './core/lod.js';
 import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
@@ -76,6 +77,8 @@ export interface DebugView {
   pvsFaceColors(samples: [number, number][]): Array<{ feature: number; face: number; color: number | null; inPvs: boolean | null }>;
   /** The map-local centre of a cell of the map shown, or null. */
   cellCenter(cellId: number): [number, number, number] | null;
+  /** The mission: clicked points, path, stream plan, fly-through counters and what it holds. */
+  mission(): MissionSnapshot;
 }
 
 /** A map's details and planes, fetched once per map. */
@@ -109,6 +112,7 @@ export class App {
   private readonly featurePanel: FeaturePanel;
   private readonly storage: StoragePanel;
   private readonly cells: CellsController;
+  private readonly mission: MissionController;
 
   private viewer: Viewer | null = null;
   private three: Promise<typeof import('./three/index.js')> | null = null;
@@ -195,6 +199,7 @@ export class App {
       onLodOverride: (level) => this.info.setLodOverride(level),
       messageOf,
     });
+    this.mission = new MissionController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
     this.tabs = new Tabs((tab) => this.setTab(tab));
     this.picker = new MapPicker((id) => this.select(id));
     this.ops = new OpsDashboard(
@@ -208,7 +213,7 @@ export class App {
       'aside',
       { id: 'side' },
       this.tabs.root,
-      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.cells.side, this.storage.root),
+      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.cells.side, this.mission.side, this.storage.root),
       this.picker.root,
       this.ops.side,
     );
@@ -330,6 +335,9 @@ export class App {
       cellCenter(cellId: number) {
         return app.cells.cellCenter(cellId);
       },
+      mission() {
+        return app.mission.snapshot();
+      },
     });
   }
 
@@ -418,6 +426,7 @@ export class App {
     this.picker.render(s.maps, s.selectedMapId);
     this.ops.setMap(isViewable(selected) ? selected : null);
     this.cells.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
+    this.mission.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     if (!prev || prev.selectedMapId !== s.selectedMapId || prev.maps !== s.maps || prev.view !== s.view) {
       this.syncTiles(s, selected);
     }
@@ -604,6 +613,7 @@ export class App {
     });
     viewer.scene.add(this.tiles.group);
     this.cells.attach(three, viewer, this.tiles);
+    this.mission.attach(three, viewer, this.tiles);
     this.outline ??= new three.FeatureOutline();
     viewer.scene.add(this.outline.group);
     viewer.frameBounds(selected.bounds);
@@ -751,6 +761,7 @@ export class App {
         return;
       }
       if (this.currentTab() !== 'maps' || !this.tiles) return;
+      if (this.mission.handleClick(x, y)) return;
       if (this.cells.handleClick(x, y)) return;
       void this.selectFeature(this.tiles.pickFeature(x, y, viewer.camera));
     });
@@ -759,6 +770,7 @@ export class App {
   private closeTiles(): void {
     this.disposeOverlay();
     this.cells.detach();
+    this.mission.detach();
     if (this.selection) this.clearSelection();
     this.storage.render(null, null, null);
     if (this.tiles) {

@@ -1,8 +1,31 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
-import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, SensorPublic, SensorsPublic, Units } from './types.js';
+import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, Units } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
+
+/** A downloaded binary resource and what it cost on the wire. */
+export interface Download {
+  /** the decoded body */
+  data: ArrayBuffer;
+  /** the Content-Encoding it was sent with ('identity' when none) */
+  encoding: string;
+  /** bytes transferred for the body (before decoding), or null when the answer does not say */
+  transferBytes: number | null;
+}
+
+/**
+ * The bytes a response's body took on the wire: its Content-Length (the length of the coded
+ * body), else the Resource Timing entry's `encodedBodySize`, else, when it was sent uncoded, the
+ * decoded length; null when none of these is known.
+ */
+export function transferSize(headers: { get(name: string): string | null }, decodedLength: number, encodedBodySize: number | null = null): { encoding: string; bytes: number | null } {
+  const encoding = (headers.get('content-encoding') ?? '').trim().toLowerCase() || 'identity';
+  const cl = headers.get('content-length');
+  if (cl !== null && /^\d+$/.test(cl.trim())) return { encoding, bytes: Number(cl.trim()) };
+  if (encodedBodySize !== null && encodedBodySize > 0) return { encoding, bytes: encodedBodySize };
+  return { encoding, bytes: encoding === 'identity' ? decodedLength : null };
+}
 
 export interface UploadRequest {
   file: Blob;
@@ -108,6 +131,43 @@ export class ApiClient {
     return this.request<CellPvs>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells/${encodeURIComponent(cellId)}/pvs`);
   }
 
+  /** What flying a path costs in cell content (`POST /api/maps/{id}/stream-plan`). */
+  streamPlan(mapId: string, body: StreamPlanRequest): Promise<StreamPlan> {
+    return this.request<StreamPlan>('POST', `/api/maps/${encodeURIComponent(mapId)}/stream-plan`, JSON.stringify(body), 'application/json');
+  }
+
+  /**
+   * GET a tile (a cell or delta GLB) with the key, bypassing the browser's cache so every call is
+   * a real transfer; throws ApiError on a non-2xx answer.
+   */
+  async fetchTile(path: string, signal?: AbortSignal): Promise<Download> {
+    const url = this.resolve(path);
+    let res: Response;
+    try {
+      res = await this.fetchFn(url, { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal });
+    } catch (err) {
+      if (signal?.aborted) throw err;
+      throw new ApiError(0, {
+        code: 'network_error',
+        message: `Could not reach the server (${err instanceof Error ? err.message : String(err)}); check that it is running.`,
+        details: null,
+      });
+    }
+    if (!res.ok) {
+      const text = await res.text().catch(() => '');
+      let parsed: unknown = text;
+      try {
+        parsed = JSON.parse(text);
+      } catch {
+        parsed = text;
+      }
+      throw errorFromBody(res.status, res.statusText, parsed);
+    }
+    const data = await res.arrayBuffer();
+    const size = transferSize(res.headers, data.byteLength, encodedBodySize(url));
+    return { data, encoding: size.encoding, transferBytes: size.bytes };
+  }
+
   async deleteMap(mapId: string): Promise<void> {
     await this.request<null>('DELETE', `/api/maps/${encodeURIComponent(mapId)}`);
   }
@@ -209,12 +269,12 @@ export class ApiClient {
     });
   }
 
-  private async request<T>(method: string, path: string, body?: BodyInit): Promise<T> {
+  private async request<T>(method: string, path: string, body?: BodyInit, contentType?: string): Promise<T> {
     let res: Response;
     try {
       res = await this.fetchFn(this.resolve(path), {
         method,
-        headers: { Accept: 'application/json', ...this.authHeaders() },
+        headers: { Accept: 'application/json', ...(contentType ? { 'Content-Type': contentType } : {}), ...this.authHeaders() },
         body,
       });
     } catch (err) {
@@ -244,4 +304,14 @@ export class ApiClient {
     }
     return parsed as T;
   }
+}
+
+/** The last Resource Timing entry's encoded body size for a URL (null outside a browser or without one). */
+function encodedBodySize(url: string): number | null {
+  const perf = (globalThis as { performance?: Performance }).performance;
+  if (!perf || typeof perf.getEntriesByName !== 'function') return null;
+  const abs = (globalThis as { location?: Location }).location ? new URL(url, (globalThis as { location: Location }).location.href).href : url;
+  const entries = perf.getEntriesByName(abs, 'resource') as PerformanceResourceTiming[];
+  const last = entries[entries.length - 1];
+  return last && last.encodedBodySize > 0 ? last.encodedBodySize : null;
 }

@@ -5,3 +5,4 @@ export { OpsLayer, type EventMarkerInput, type HeatInput, type SensorMarkerInput
 export { Viewer, BACKGROUND, type RenderInfo } from './Viewer.js';
 export { CellsLayer } from './CellsLayer.js';
 export { type PvsPaintStats } from './PvsPaint.js';
+export { MissionLayer } from './MissionLayer.js';
