@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMPS := .stamps
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SYSTEM_PACKAGES := libusb-1.0-0 chromium
-BENCH_PACKAGES := nginx
+BENCH_PACKAGES := nginx wrk
 
 .DEFAULT_GOAL := help
 
@@ -55,7 +55,7 @@ test: setup ## run all tests (unit, API, tiles validation, browser)
 $(STAMPS)/bench: $(STAMPS)/venv | system
 	@missing=$$(for p in $(BENCH_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
-	  echo "installing $$missing (the tile-serving bench compares with nginx)"; \
+	  echo "installing $$missing (the tile-serving bench loads navtiles and nginx with wrk)"; \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing \
 	  || { $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing; }; \
 	fi

@@ -16,6 +16,7 @@ from server.db import Database
 from server.dependencies import AppState
 from server.errors import install_error_handlers
 from server.jobs import WorkerPool
+from server.middleware import TileFastPath
 from server.routers import audio, cells, events, health, jobs, maps, reports, sensors, stream, tiles
 from server.settings import Settings
 from server.version import VERSION
@@ -52,6 +53,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, audio):
         app.include_router(module.router)
+    # the cell and delta tiles' successful answers, before routing (inside CORS, added after it)
+    app.add_middleware(TileFastPath, state=app.state.navtiles)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "HEAD", "POST", "DELETE"],

@@ -112,8 +112,23 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"navtiles {VERSION}: open the viewer at {base}/?token={key}", flush=True)
     else:
         print(f"navtiles {VERSION}: serving on {base}/ (create a key with `navtiles keys create --role admin`)", flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
-                timeout_graceful_shutdown=5)
+    if args.processes <= 1:
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
+                    timeout_graceful_shutdown=5)
+        return 0
+    # several HTTP processes (uvicorn workers, each building its app from the environment) on one
+    # socket; the embedded job workers run once, here in the supervising process
+    from server.jobs import WorkerPool
+
+    os.environ.update({"NAVTILES_DATA_DIR": str(settings.data_dir.resolve()), "NAVTILES_WORKERS": "0"})
+    settings.tmp_dir.mkdir(parents=True, exist_ok=True)
+    pool = WorkerPool(settings, db, settings.workers)
+    pool.start()
+    try:
+        uvicorn.run("server.app:create_app", factory=True, workers=args.processes, host=settings.host,
+                    port=settings.port, log_level="warning", timeout_graceful_shutdown=5)
+    finally:
+        pool.stop()
     return 0
 
 
@@ -254,6 +269,8 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int)
     s.add_argument("--data-dir", type=Path)
     s.add_argument("--workers", type=int, help="embedded worker threads (0: leave jobs to `navtiles worker`)")
+    s.add_argument("--processes", type=int, default=1,
+                   help="HTTP server processes sharing the port (the embedded worker threads run once, in the parent)")
     s.add_argument("--demo", action="store_true", help="ingest the demo city on first start and print a login URL")
     s.set_defaults(func=cmd_serve)
 

@@ -114,10 +114,20 @@ async def get_tile_map_row(map_id: str, request: Request,
 TileMapRow = Annotated[sqlite3.Row, Depends(get_tile_map_row)]
 
 
-def _nav_job_state(conn: sqlite3.Connection, map_id: str) -> str | None:
+def nav_job_state(conn: sqlite3.Connection, map_id: str) -> str | None:
     job = conn.execute("SELECT state FROM jobs WHERE map_id = ? AND kind = 'build_nav' "
                        "ORDER BY created_at DESC, id DESC LIMIT 1", (map_id,)).fetchone()
     return None if job is None else job["state"]
+
+
+def cached_map_content(maps_dir: Path, map_id: str) -> MapContent | None:
+    """The map's content if it is loaded for the current version of its index, else None."""
+    try:
+        key = (map_id, (content_dir(maps_dir / map_id) / "index.json").stat().st_mtime_ns)
+    except FileNotFoundError:
+        return None
+    with _MAPS_LOCK:
+        return _MAPS.get(key)
 
 
 def map_content(row, state: AppState) -> MapContent:
@@ -127,7 +137,7 @@ def map_content(row, state: AppState) -> MapContent:
         raise ConflictError(f"map {map_id!r} is {row['state']}; its cell tiles exist once its jobs have succeeded",
                             code="map_not_ready", details={"state": row["state"]})
     with state.db.connect() as conn:
-        job_state = _nav_job_state(conn, map_id)
+        job_state = nav_job_state(conn, map_id)
     if job_state in ("queued", "running"):
         raise ConflictError(f"map {map_id!r} is still building its navigation cells and their tiles: follow its job",
                             code="cells_not_ready", details={"job_state": job_state})
@@ -241,9 +251,13 @@ def negotiate(accept_encoding: str | None) -> str:
     return best if weight_of(best) > 0 else "identity"
 
 
+def etag_of(file: str, encoding: str) -> str:
+    """Strong ETag of one representation: the content hash (the file's name), plus the coding for coded ones."""
+    return f'"{file}{_SUFFIX[encoding]}"'
+
+
 def etag(entry: ContentEntry, encoding: str) -> str:
-    """Strong ETag of one representation: the content hash, plus the coding for coded ones."""
-    return f'"{entry.file}{_SUFFIX[encoding]}"'
+    return etag_of(entry.file, encoding)
 
 
 def _matches(if_none_match: str, tag: str) -> bool:
@@ -275,15 +289,8 @@ async def content_response(content: MapContent, entry: ContentEntry, request: Re
 async def tile_content(row: sqlite3.Row, request: Request) -> MapContent:
     """:func:`map_content` for the async tile routes: the cached case on the event loop, a load in a thread."""
     state: AppState = request.app.state.navtiles
-    map_id = row["id"]
-    map_dir = state.settings.maps_dir / map_id
-    try:
-        key = (map_id, (content_dir(map_dir) / "index.json").stat().st_mtime_ns)
-    except FileNotFoundError:
-        key = None
-    if key is not None and row["state"] == "ready":
-        with _MAPS_LOCK:
-            hit = _MAPS.get(key)
-        if hit is not None and _nav_job_state(reader(state.db), map_id) not in ("queued", "running"):
+    if row["state"] == "ready":
+        hit = cached_map_content(state.settings.maps_dir, row["id"])
+        if hit is not None and nav_job_state(reader(state.db), row["id"]) not in ("queued", "running"):
             return hit
     return await run_in_threadpool(map_content, row, state)

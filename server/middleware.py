@@ -1,0 +1,151 @@
+"""The hot path of the cell and delta tile routes, as plain ASGI in front of FastAPI's router.
+
+``GET``/``HEAD /tiles/{map_id}/cells/{id}.glb`` and ``.../cells/{from}/to/{to}.glb`` are most of a
+flight's requests. :class:`TileFastPath` answers the ones that succeed (200, or 304 when
+``If-None-Match`` matches) without routing, dependency injection or validation; it hands every other
+request on unchanged, so errors (401, 403, 404, 409, the unknown cell or pair) and everything else
+come from the routes of server/routers/tiles.py, which stay the documented interface (OpenAPI) and
+answer exactly the same headers and bytes on the same requests.
+
+What it keeps between requests, and when it drops it:
+
+- **Admission** of an ``(Authorization, map)`` pair: the key is valid with role admin or operator,
+  the map exists and is ready, no navigation job of it is queued or running, and its content index
+  is loaded (:mod:`server.navcontent` holds it). Kept until the database changes: every request
+  reads ``PRAGMA data_version`` on the process's reader connection (a few microseconds), which moves
+  whenever any other connection, in this process or another, commits. A deleted map, a revoked key
+  or a new navigation job therefore takes effect on the next request.
+- **Headers** of each representation (ETag from the content hash, Content-Length, Content-Encoding)
+  and the negotiated coding of each ``Accept-Encoding`` value, in bounded LRU caches.
+- **Bytes** in :data:`server.navcontent.BYTES` (bounded LRU, shared with the routes). A 304 needs
+  none: the ETag comes from the index. A miss (a file read, a zstd encoding) runs in a thread.
+"""
+
+from __future__ import annotations
+
+import re
+import sqlite3
+from functools import lru_cache
+
+from starlette.concurrency import run_in_threadpool
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from schemas.errors import NavtilesError
+from server import auth
+from server.dependencies import AppState
+from server.navcontent import (
+    BYTES,
+    CACHE_CONTROL,
+    MEDIA_TYPE,
+    MapContent,
+    _matches,
+    cached_map_content,
+    etag,
+    etag_of,
+    nav_job_state,
+    negotiate,
+    reader,
+)
+
+#: the two routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
+_PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/to/([0-9]{1,9}))?\.glb")
+_ADMITTED_MAX = 4096
+
+_CACHE_CONTROL = CACHE_CONTROL.encode()
+_MEDIA = MEDIA_TYPE.encode()
+_VARY = b"Accept-Encoding"
+
+
+@lru_cache(maxsize=256)
+def _coding(accept_encoding: bytes | None) -> str:
+    return negotiate(None if accept_encoding is None else accept_encoding.decode("latin-1"))
+
+
+@lru_cache(maxsize=65536)
+def _headers(file: str, encoding: str, length: int) -> tuple[bytes, list[tuple[bytes, bytes]], list[tuple[bytes, bytes]]]:
+    """(ETag, headers of a 200, headers of a 304) of one representation, in the order the routes send them."""
+    tag = etag_of(file, encoding).encode()
+    common = [(b"etag", tag), (b"cache-control", _CACHE_CONTROL), (b"vary", _VARY)]
+    coded = [] if encoding == "identity" else [(b"content-encoding", encoding.encode())]
+    return tag, [*common, *coded, (b"content-length", str(length).encode()), (b"content-type", _MEDIA)], common
+
+
+class TileFastPath:
+    """ASGI middleware answering successful cell and delta GETs/HEADs (see the module doc)."""
+
+    def __init__(self, app: ASGIApp, state: AppState):
+        self.app = app
+        self.state = state
+        bootstrap = state.settings.bootstrap_key
+        self._bootstrap = bootstrap.get_secret_value() if bootstrap else None
+        self._version: int | None = None
+        self._admitted: dict[tuple[bytes, str], MapContent] = {}
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
+            return await self.app(scope, receive, send)
+        m = _PATH.fullmatch(scope["path"])
+        if m is None:
+            return await self.app(scope, receive, send)
+        authorization = accept = inm = None
+        for name, value in scope["headers"]:
+            if name == b"authorization":
+                authorization = value
+            elif name == b"accept-encoding":
+                accept = value if accept is None else accept + b"," + value
+            elif name == b"if-none-match":
+                inm = value if inm is None else inm + b"," + value
+        content = self.admitted(authorization, m[1])
+        if content is None:
+            return await self.app(scope, receive, send)
+        src = int(m[2])
+        if m[3] is None:
+            entry = content.index.cells[src] if src < len(content.index.cells) else None
+        else:
+            entry = content.index.deltas.get((src, int(m[3])))
+        if entry is None:
+            return await self.app(scope, receive, send)
+        encoding = _coding(accept)
+        if inm is not None:
+            tag = etag(entry, encoding)
+            if _matches(inm.decode("latin-1"), tag):
+                _tag, _ok, common = _headers(entry.file, encoding, 0)
+                await send({"type": "http.response.start", "status": 304, "headers": common})
+                await send({"type": "http.response.body", "body": b""})
+                return
+        data = BYTES.cached(content.index, entry, encoding)
+        if data is None:
+            data = await run_in_threadpool(BYTES.get, content.index, entry, encoding)
+        _tag, ok, _common = _headers(entry.file, encoding, len(data))
+        await send({"type": "http.response.start", "status": 200, "headers": ok})
+        await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
+
+    def admitted(self, authorization: bytes | None, map_id: str) -> MapContent | None:
+        """The map's content when this key may read its tiles now, else None (the routes answer)."""
+        if authorization is None:
+            return None
+        conn = reader(self.state.db)
+        version = conn.execute("PRAGMA data_version").fetchone()[0]
+        if version != self._version:
+            self._admitted.clear()
+            self._version = version
+        key = (authorization, map_id)
+        hit = self._admitted.get(key)
+        if hit is not None:
+            return hit
+        content = self._admit(conn, authorization.decode("latin-1"), map_id)
+        if content is not None:
+            if len(self._admitted) >= _ADMITTED_MAX:
+                self._admitted.clear()
+            self._admitted[key] = content
+        return content
+
+    def _admit(self, conn: sqlite3.Connection, authorization: str, map_id: str) -> MapContent | None:
+        try:
+            auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
+        except NavtilesError:
+            return None
+        row = conn.execute("SELECT id, state FROM maps WHERE id = ?", (map_id,)).fetchone()
+        if row is None or row["state"] != "ready" or nav_job_state(conn, map_id) in ("queued", "running"):
+            return None
+        return cached_map_content(self.state.settings.maps_dir, map_id)
