@@ -5,8 +5,10 @@
    names a built map (``navtiles build --out DIR``); a ``--map-dir`` without cell tiles is built there.
 2. ``workers.stream_report.stream_report`` prices the roof-top and ground paths at 20 m/s (gzip
    bytes as served): whole map up front, full PVS per cell, deltas at fine, coarse and automatic
-   LOD. Reported: the reductions delta vs full PVS per cell and automatic vs fine LOD, and the mean
-   bandwidths next to the dissertation's 51 kB/s and 24 kB/s.
+   LOD, upgrade deltas at automatic LOD, and a client cache at fine and automatic LOD. Reported per
+   way of sending deltas at automatic LOD (exact, upgrade, cached): the reductions against full PVS
+   per cell (goal 5x) and against deltas at fine LOD (goal 3x), and the mean bandwidths next to the
+   dissertation's 51 kB/s and 24 kB/s.
 
 Tile serving speed (navtiles against nginx on the same files) is bench/tiles_serving.py.
 
@@ -62,28 +64,40 @@ def _ratio(a: float, b: float) -> float | None:
     return round(a / b, 2) if b else None
 
 
+AUTO_STRATEGIES = {"exact": "delta_auto", "upgrade": "upgrade_auto", "cached": "cached_auto"}
+
+
 def summary(doc: dict) -> dict:
+    """Per path: totals, bandwidths and the two goals for each way of sending deltas at automatic LOD
+    (exact deltas, upgrade deltas, client cache): at least 5x fewer bytes than the full PVS per cell,
+    and at least 3x fewer than the deltas at fine LOD (also given like for like: the cache at fine)."""
     rows = {(r["path"], r["strategy"]): r for r in doc["rows"]}
     out = {}
     for path in doc["paths"]:
-        r = {s: rows[(path, s)] for s in ("whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse",
-                                          "delta_auto")}
+        r = {s: rows[(path, s)] for s in doc["strategies"]}
+        full, fine = r["full_pvs"]["total_bytes"], r["delta_fine"]["total_bytes"]
+        ratios = {mode: {"full_pvs_over_auto": _ratio(full, r[s]["total_bytes"]),
+                         "full_pvs_over_auto_in_flight": _ratio(r["full_pvs"]["in_flight_bytes"],
+                                                                r[s]["in_flight_bytes"]),
+                         "delta_fine_over_auto": _ratio(fine, r[s]["total_bytes"]),
+                         "mean_kBps": round(r[s]["mean_bandwidth_bps"] / 1e3, 1)}
+                  for mode, s in AUTO_STRATEGIES.items()}
+        ratios["cached"]["cached_fine_over_cached_auto"] = _ratio(r["cached_fine"]["total_bytes"],
+                                                                  r["cached_auto"]["total_bytes"])
         out[path] = {
             "length_m": doc["paths"][path]["length_m"], "cells": doc["paths"][path]["cells"],
             "outside_m": doc["paths"][path]["outside_m"],
             "total_bytes": {s: x["total_bytes"] for s, x in r.items()},
             "mean_kBps": {s: round(x["mean_bandwidth_bps"] / 1e3, 1) for s, x in r.items()},
             "peak_kBps_1s": {s: round(x["peak_bandwidth_1s_bps"] / 1e3, 1) for s, x in r.items()},
-            "full_pvs_over_delta_auto": _ratio(r["full_pvs"]["total_bytes"], r["delta_auto"]["total_bytes"]),
-            "full_pvs_over_delta_auto_in_flight": _ratio(r["full_pvs"]["in_flight_bytes"],
-                                                         r["delta_auto"]["in_flight_bytes"]),
-            "full_pvs_fine_over_delta_fine": _ratio(r["full_pvs_fine"]["total_bytes"], r["delta_fine"]["total_bytes"]),
-            "full_pvs_fine_over_delta_auto": _ratio(r["full_pvs_fine"]["total_bytes"], r["delta_auto"]["total_bytes"]),
-            "full_pvs_fine_over_full_pvs": _ratio(r["full_pvs_fine"]["total_bytes"], r["full_pvs"]["total_bytes"]),
-            "delta_fine_over_delta_auto": _ratio(r["delta_fine"]["total_bytes"], r["delta_auto"]["total_bytes"]),
-            "delta_fine_over_delta_coarse": _ratio(r["delta_fine"]["total_bytes"], r["delta_coarse"]["total_bytes"]),
-            "goals": {"delta_vs_full_pvs_5x": _ratio(r["full_pvs"]["total_bytes"], r["delta_auto"]["total_bytes"]) >= 5,
-                      "auto_vs_fine_3x": _ratio(r["delta_fine"]["total_bytes"], r["delta_auto"]["total_bytes"]) >= 3},
+            "auto": ratios,
+            "full_pvs_fine_over_delta_fine": _ratio(r["full_pvs_fine"]["total_bytes"], fine),
+            "full_pvs_fine_over_full_pvs": _ratio(r["full_pvs_fine"]["total_bytes"], full),
+            "delta_fine_over_delta_coarse": _ratio(fine, r["delta_coarse"]["total_bytes"]),
+            "whole_map_fine_bytes": r["whole_map"]["total_bytes"],
+            "goals": {mode: {"delta_vs_full_pvs_5x": x["full_pvs_over_auto"] >= 5,
+                             "auto_vs_fine_3x": x["delta_fine_over_auto"] >= 3}
+                      for mode, x in ratios.items()},
         }
     return out
 

@@ -9,7 +9,8 @@ from pydantic import ConfigDict, Field
 from schemas.common import Vec3, WireModel
 
 StreamLod = Literal["auto", "fine", "medium", "coarse"]
-TransitionKind = Literal["delta", "cell"]
+TransitionKind = Literal["delta", "upgrade", "missing", "cell"]
+StreamDeltas = Literal["exact", "upgrade", "cached"]
 
 MAX_PATH_POINTS = 20_000
 
@@ -27,6 +28,10 @@ class CellContentReport(WireModel):
     delta_gzip_bytes_mean: float
     delta_gzip_bytes_max: int
     empty_deltas: int = Field(description="deltas with no mesh: the source cell already holds all the target needs")
+    upgrades: int | None = Field(None, description="upgrade GLBs, one per ordered pair of neighbouring cells "
+                                                   "(absent for content built before they existed)")
+    upgrade_gzip_bytes_mean: float | None = None
+    empty_upgrades: int | None = Field(None, description="upgrades with no mesh: the source cell covers the target")
 
 
 class StreamPlanRequest(WireModel):
@@ -37,6 +42,11 @@ class StreamPlanRequest(WireModel):
     speed_mps: float = Field(20.0, gt=0, le=500, description="ground speed along the path, m/s")
     lod: StreamLod = Field("auto", description="auto: each cell's own levels (the served GLBs); fine, medium, "
                                                "coarse: every feature forced to that level")
+    deltas: StreamDeltas = Field("exact", description="exact: the delta GLB of each transition (what `to` needs "
+                                                      "that `from` does not hold); upgrade: the upgrade GLB (what "
+                                                      "`from` does not cover: a finer level held is kept); cached: "
+                                                      "the client keeps everything it received and downloads only "
+                                                      "the items it does not cover yet (the missing route)")
 
 
 class StreamTransition(WireModel):
@@ -46,10 +56,21 @@ class StreamTransition(WireModel):
     from_: int = Field(alias="from", serialization_alias="from", description="the cell left")
     to: int = Field(description="the cell entered")
     bytes: int = Field(description="bytes sent for the transition (gzip)")
-    kind: TransitionKind = Field(description="delta: the delta GLB from → to; cell: the whole cell GLB of "
-                                             "``to`` (the two cells are not neighbours, so no delta exists)")
+    kind: TransitionKind = Field(description="delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; "
+                                             "missing: the items of ``to`` the client does not cover yet; cell: the "
+                                             "whole cell GLB of ``to`` (the two cells are not neighbours, so no "
+                                             "delta exists)")
 
     model_config = ConfigDict(populate_by_name=True)
+
+
+class MissingRequest(WireModel):
+    """What a client holds: (feature, level) items, any features, possibly several levels of one."""
+
+    features: list[int] = Field(max_length=1_000_000, description="feature ids (planes, and -1 - i for residual "
+                                                                  "piece i), as in the GLBs' node extras")
+    lods: list[Literal["fine", "medium", "coarse"]] = Field(max_length=1_000_000,
+                                                            description="the level held of each feature")
 
 
 class StreamPlan(WireModel):
@@ -62,6 +83,7 @@ class StreamPlan(WireModel):
     duration_s: float = Field(description="path length / speed_mps")
     mean_bandwidth_bps: float = Field(description="total_bytes / duration_s, bytes per second")
     lod: StreamLod
+    deltas: StreamDeltas = "exact"
     speed_mps: float
     length_m: float = Field(description="length of the path")
     outside_m: float = Field(description="length of the path inside no cell (skipped)")

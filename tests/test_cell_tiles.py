@@ -12,7 +12,16 @@ from hypothesis import strategies as st
 
 from schemas.errors import InputError, UnprocessableError
 from server.navcontent import _matches, negotiate
-from tiles.cells import LEVELS, SetEncoder, delta_set, load_cell_content, write_cell_content
+from tiles.cells import (
+    LEVELS,
+    SetEncoder,
+    covers,
+    delta_set,
+    load_cell_content,
+    missing_set,
+    upgrade_set,
+    write_cell_content,
+)
 from tiles.compress import ENCODERS, decode, gzip_bytes
 from tiles.meshes import decode_meshes
 from tiles.validate import validate_glb
@@ -91,6 +100,71 @@ def test_a_delta_completes_its_target(a, b):
     _check_geometry(delta, STORE)
 
 
+def _finest(keys: set[tuple[int, str]]) -> dict[int, int]:
+    """Per feature, the finest level index among the items."""
+    out: dict[int, int] = {}
+    for f, lod in keys:
+        out[f] = min(out.get(f, 9), LEVELS.index(lod))
+    return out
+
+
+def _covered(held: set[tuple[int, str]], want: set[tuple[int, str]]) -> bool:
+    finest = _finest(held)
+    return all(f in finest and finest[f] <= LEVELS.index(lod) for f, lod in want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=cell_sets, b=cell_sets)
+def test_an_upgrade_covers_its_target_with_what_a_lacks(a, b):
+    """set(a) ∪ upgrade(a → b) covers set(b) (every feature of b at its level or finer), the upgrade
+    holds exactly the items of b that a does not cover (so nothing a holds at that level or finer, and
+    only items of the exact delta), and its meshes decode to the store's geometry."""
+    up = _decoded(ENCODER.glb(upgrade_set(a, b)))
+    ka, kb = _keys(a), _keys(b)
+    held = _finest(ka)
+    assert set(up) == {(f, lod) for f, lod in kb if f not in held or held[f] > LEVELS.index(lod)}
+    assert set(up) <= kb - ka  # a subset of the exact delta
+    assert _covered(ka | set(up), kb) and covers((np.r_[a[0], b[0]], np.r_[a[1], b[1]]), b)
+    assert all(not _covered(ka, {item}) for item in up)
+    _check_geometry(up, STORE)
+
+
+held_sets = st.lists(st.tuples(st.sampled_from(FEATURES), st.integers(0, 2)), max_size=3 * len(FEATURES),
+                     unique=True)
+
+
+@settings(max_examples=60, deadline=None)
+@given(held=held_sets, b=cell_sets)
+def test_the_missing_items_complete_any_held_set(held, b):
+    """For a client holding any items (several levels of one feature allowed), held ∪ missing covers
+    set(b), and missing holds exactly the items of b no held item covers."""
+    h = (np.array([f for f, _ in held], np.int32), np.array([lev for _, lev in held], np.uint8))
+    kh = {(f, LEVELS[lev]) for f, lev in held}
+    miss = missing_set(h, b)
+    assert _keys(miss) == {item for item in _keys(b) if not _covered(kh, {item})}
+    assert _covered(kh | _keys(miss), _keys(b))
+    assert covers((np.r_[h[0], miss[0]], np.r_[h[1], miss[1]]), b)
+    assert covers(h, b) == (len(miss[0]) == 0)
+    assert np.array_equal(miss[0], np.sort(miss[0]))
+
+
+def test_canonical_levels_name_identical_meshes_by_their_finest_level():
+    store = {lod: dict(STORE[lod]) for lod in LEVELS}
+    store["coarse"][0] = store["medium"][0]  # feature 0: coarse is the medium mesh
+    store["medium"][1] = (store["fine"][1][0].copy(), store["fine"][1][1].copy())  # 1: medium equals fine
+    enc = SetEncoder(store)
+    assert enc.canonical_levels(0) == (0, 1, 1) and enc.canonical_levels(1) == (0, 0, 2)
+    assert enc.canonical_levels(2) == (0, 1, 2) and enc.canonical_levels(-1) == (0, 0, 0)  # tetrahedra: all one
+    items = _set([-1, 0, 1, 2], [2, 2, 1, 1])
+    f, lev = enc.canonical(items)
+    assert f.tolist() == [-1, 0, 1, 2] and lev.tolist() == [0, 1, 0, 1]
+    # the same geometry: the GLBs differ only in the node labels
+    before, after = _decoded(enc.glb(items)), _decoded(enc.glb((f, lev)))
+    for (fid, lod), (v, faces) in before.items():
+        v2, faces2 = after[(fid, LEVELS[enc.canonical_levels(fid)[LEVELS.index(lod)]])]
+        assert np.array_equal(v, v2) and np.array_equal(faces, faces2)
+
+
 def test_encoded_glbs_are_valid_and_deterministic(tmp_path):
     full = _set(FEATURES, [i % 3 for i in range(len(FEATURES))])
     empty = _set([], [])
@@ -125,7 +199,6 @@ def test_write_cell_content_layout(tmp_path):
     assert totals["cells"] == 6 and totals["deltas"] == 10 == len(index.deltas)
     assert set(index.deltas) == {(a, b) for a, nb in enumerate(neighbors) for b in nb}
     names = {e.file for e in index.cells} | {e.file for e in index.deltas.values()}
-    assert totals["files"] == len(names) == len(list((tmp_path / "navtiles" / "content").glob("*.glb")))
     for (a, b), e in index.deltas.items():
         data = index.path(e).read_bytes()
         assert data == ENCODER.glb(delta_set(sets[a], sets[b])) and len(data) == e.bytes
@@ -137,6 +210,17 @@ def test_write_cell_content_layout(tmp_path):
     for c in range(len(index.cells)):
         assert (tmp_path / "navtiles" / "cells" / f"{c}.glb").read_bytes() == ENCODER.glb(sets[c])
     assert index.deltas[(5, 3)].features == len(sets[3][0]) and index.deltas[(3, 5)].features == 0
+    assert totals["upgrades"] == 10 and set(index.upgrades) == set(index.deltas)
+    for (a, b), e in index.upgrades.items():
+        data = index.path(e).read_bytes()
+        assert data == ENCODER.glb(upgrade_set(sets[a], sets[b])) and len(data) == e.bytes
+        link = tmp_path / "navtiles" / "cells" / str(a) / "upgrade" / f"{b}.glb"
+        assert link.is_symlink() and link.read_bytes() == data
+        assert (link.parent / f"{b}.glb.gz").read_bytes() == index.path(e, "gzip").read_bytes()
+        assert len(gzip_bytes(data)) == e.gzip_bytes and e.features <= index.deltas[(a, b)].features
+    assert totals["empty_upgrades"] == sum(e.features == 0 for e in index.upgrades.values())
+    names |= {e.file for e in index.upgrades.values()}
+    assert totals["files"] == len(names) == len(list((tmp_path / "navtiles" / "content").glob("*.glb")))
     # rewriting replaces the directory as a whole
     write_cell_content(tmp_path / "navtiles", ENCODER, sets[:2], [[1], [0]])
     assert len(load_cell_content(tmp_path / "navtiles").cells) == 2
@@ -221,6 +305,31 @@ def test_plan_prices_deltas_and_falls_back_to_cells(tmp_path):
     assert plan["transitions"][2]["bytes"] == index.deltas[(0, 1)].gzip_bytes
     full = plan_stream(split, IndexSizes(index), 2.0, full_cells=True)
     assert [t["bytes"] for t in full["transitions"]] == [index.cells[c].gzip_bytes for c in (3, 0, 1, 2)]
+    # upgrades: the served upgrade GLBs, the same fallback
+    up = plan_stream(split, IndexSizes(index), 2.0, deltas="upgrade")
+    pairs = [(0, 3), (3, 0), (0, 1), (1, 2)]
+    assert [t["bytes"] for t in up["transitions"]] == [index.upgrades[p].gzip_bytes for p in pairs]
+    assert [t["kind"] for t in up["transitions"]] == ["upgrade"] * 4 and up["deltas"] == "upgrade"
+    up = plan_stream(split, sizes, 2.0, deltas="upgrade")
+    assert up["transitions"][0]["kind"] == "cell"
+    assert [t["bytes"] for t in up["transitions"][1:]] == [index.upgrades[p].gzip_bytes for p in pairs[1:]]
+    # 0 → 1: feature 1 is held at fine, cell 1 wants it at medium: only feature 2 is sent
+    assert _keys(upgrade_set(sets[0], sets[1])) == {(2, "fine")}
+    # cached: whatever was received is kept, so coming back to 0 costs nothing
+    cached = plan_stream(split, EncodedSizes(ENCODER, sets, neighbors), 2.0, deltas="cached")
+    held = sets[0]
+    want = []
+    for c in (3, 0, 1, 2):
+        need = missing_set(held, sets[c])
+        want.append(len(gzip_bytes(ENCODER.glb(need))))
+        held = (np.r_[held[0], need[0]], np.r_[held[1], need[1]])
+    assert [t["bytes"] for t in cached["transitions"]] == want and cached["deltas"] == "cached"
+    assert [t["kind"] for t in cached["transitions"]] == ["missing"] * 4
+    assert cached["transitions"][1]["bytes"] == len(gzip_bytes(ENCODER.glb(_set([], []))))  # back in 0
+    with pytest.raises(TypeError):
+        plan_stream(split, IndexSizes(index), 2.0, deltas="cached")
+    with pytest.raises(UnprocessableError):
+        plan_stream(split, IndexSizes(index), 2.0, deltas="sometimes")
 
 
 def _town() -> tuple[np.ndarray, np.ndarray, list[str]]:

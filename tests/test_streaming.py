@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, make_key, wait_job
-from tiles.cells import LEVELS, SetEncoder, delta_set, load_cell_content
+from tiles.cells import LEVELS, SetEncoder, covers, delta_set, load_cell_content, missing_set, upgrade_set
 from tiles.compress import ENCODERS, gzip_bytes
 from tiles.meshes import decode_meshes
 from tiles.validate import validate_glb
@@ -95,10 +95,24 @@ def test_content_stage_is_reported(city, store):
     assert not (map_dir / "navtiles.partial").exists()
 
 
+def _content_set(nav, meshes, cell: int) -> set[tuple[int, str]]:
+    """The cell's NavMap.lod set with each level replaced by the finest level of the feature whose mesh
+    in the store is identical (what the cell GLB sends)."""
+    f, _l, lev = nav.lod(cell)
+    out = set()
+    for a, b in zip(f.tolist(), lev.tolist(), strict=True):
+        v, faces = meshes[LEVELS[b]][a]
+        k = next(k for k in range(b + 1) if np.array_equal(meshes[LEVELS[k]][a][0], v)
+                 and np.array_equal(meshes[LEVELS[k]][a][1], faces))
+        out.add((a, LEVELS[k]))
+    return out
+
+
 def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
     """For every ordered neighbour pair: cell(from) ∪ delta(from → to) ⊇ cell(to) as (feature, lod) items,
-    the delta holds exactly what from lacks, each cell GLB holds exactly its NavMap.lod set, and every
-    mesh decoded from the GLBs equals the mesh store's."""
+    the delta holds exactly what from lacks, each cell GLB holds exactly its NavMap.lod set (each level
+    taken as the finest with an identical mesh), and every mesh decoded from the GLBs equals the mesh
+    store's."""
     nav, meshes, index = store["nav"], store["meshes"], store["index"]
     decoded: dict[str, dict] = {}
 
@@ -116,10 +130,14 @@ def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
         return decoded[entry.file]
 
     want = []
+    relabelled = 0
     for c in nav.cells:
         f, _l, lev = nav.lod(c.id)
-        want.append({(int(a), LEVELS[int(b)]) for a, b in zip(f, lev, strict=True)})
-        assert set(items(index.cells[c.id])) == want[-1]
+        literal = {(int(a), LEVELS[int(b)]) for a, b in zip(f, lev, strict=True)}
+        want.append(_content_set(nav, meshes, c.id))
+        assert set(items(index.cells[c.id])) == want[-1] and len(want[-1]) == len(literal)
+        relabelled += len(literal - want[-1])
+    assert relabelled > 0  # the map has medium meshes equal to their fine ones
     pairs = 0
     for c in nav.cells:
         for j in c.neighbors:
@@ -128,6 +146,40 @@ def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
             assert want[j] <= want[c.id] | delta
             pairs += 1
     assert pairs == len(index.deltas) > 100
+
+
+def _finest(items) -> dict[int, int]:
+    out: dict[int, int] = {}
+    for f, lod in items:
+        out[f] = min(out.get(f, 9), LEVELS.index(lod))
+    return out
+
+
+def _covers(held, want) -> bool:
+    finest = _finest(held)
+    return all(f in finest and finest[f] <= LEVELS.index(lod) for f, lod in want)
+
+
+def test_every_upgrade_covers_its_target_and_decodes_to_the_store(store):
+    """For every ordered neighbour pair: cell(from) ∪ upgrade(from → to) covers cell(to) (every feature of to
+    at its level or finer), the upgrade holds exactly the items of to that from does not cover (a subset of
+    the exact delta), and every mesh decoded from it equals the mesh store's."""
+    nav, meshes, index = store["nav"], store["meshes"], store["index"]
+    assert index.upgrades is not None and set(index.upgrades) == set(index.deltas)
+    want = [_content_set(nav, meshes, c.id) for c in nav.cells]
+    smaller = 0
+    for (a, b), entry in index.upgrades.items():
+        data = index.path(entry).read_bytes()
+        got = _decode(data)
+        assert len(data) == entry.bytes and len(got) == entry.features
+        held = _finest(want[a])
+        assert set(got) == {(f, lod) for f, lod in want[b] if f not in held or held[f] > LEVELS.index(lod)}
+        assert set(got) <= want[b] - want[a] and _covers(want[a] | set(got), want[b])
+        for (f, lod), (v, faces) in got.items():
+            assert np.array_equal(faces, meshes[lod][f][1])
+            assert np.allclose(v, meshes[lod][f][0], rtol=0, atol=2e-5)
+        smaller += entry.features < index.deltas[(a, b)].features
+    assert smaller > 0  # some pair changes a level to a coarser one: the upgrade skips it
 
 
 def test_every_cell_and_delta_glb_passes_the_khronos_validator(city, store):
@@ -258,9 +310,18 @@ def test_delta_tile_and_errors(city, store):
                  headers={**ADMIN, "If-None-Match": r.headers["etag"], "Accept-Encoding": "gzip"}).status_code == 304
     assert c.head(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb", headers=ADMIN).status_code == 200
 
+    up = store["index"].upgrades[(a, b)]
+    r = c.get(f"/tiles/{m['id']}/cells/{a}/upgrade/{b}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert r.status_code == 200 and r.content == store["index"].path(up).read_bytes()
+    assert int(r.headers["content-length"]) == up.gzip_bytes and r.headers["etag"] == f'"{up.file}.gz"'
+    assert r.headers["cache-control"] == CACHE_CONTROL and r.headers["content-type"] == "model/gltf-binary"
+    assert c.head(f"/tiles/{m['id']}/cells/{a}/upgrade/{b}.glb", headers=ADMIN).status_code == 200
+
     x, y = _pair(store, adjacent=False)
     n = len(store["nav"].cells)
     for url, code in ((f"/tiles/{m['id']}/cells/{x}/to/{y}.glb", "delta_not_found"),
+                      (f"/tiles/{m['id']}/cells/{x}/upgrade/{y}.glb", "delta_not_found"),
+                      (f"/tiles/{m['id']}/cells/{a}/upgrade/{n}.glb", "cell_not_found"),
                       (f"/tiles/{m['id']}/cells/{a}/to/{a}.glb", "delta_not_found"),
                       (f"/tiles/{m['id']}/cells/{n}.glb", "cell_not_found"),
                       (f"/tiles/{m['id']}/cells/-1.glb", "cell_not_found"),
@@ -383,6 +444,68 @@ def test_stream_plan_follows_the_cells_and_counts_served_bytes(city, store):
         len(gzip_bytes(encoder.glb(delta_set(coarse[a], coarse[b])))) for a, b in zip(chain, chain[1:], strict=False)]
     assert plan_c["duration_s"] == pytest.approx(2 * plan["duration_s"], rel=1e-6)
 
+    # upgrades: each transition is the served upgrade GLB
+    plan_u = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                    json={"path": path.tolist(), "deltas": "upgrade"}).json()
+    assert plan_u["cells"] == chain and plan_u["deltas"] == "upgrade" and plan_u["initial_bytes"] == plan["initial_bytes"]
+    for t in plan_u["transitions"]:
+        served = c.head(f"/tiles/{m['id']}/cells/{t['from']}/upgrade/{t['to']}.glb",
+                        headers={**ADMIN, "Accept-Encoding": "gzip"})
+        assert t["kind"] == "upgrade" and t["bytes"] == int(served.headers["content-length"])
+    assert plan_u["total_bytes"] <= plan["total_bytes"]
+
+
+def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
+    """A client that keeps everything: along a walk (and back to its start), each transition of a
+    ``deltas: cached`` plan is the gzip size of the missing route's answer for what the client holds, the
+    answer holds exactly the items it does not cover, and after it the client covers the cell."""
+    c, m, _ = city
+    nav, meshes = store["nav"], store["meshes"]
+    chain = _chain(store)
+    path = _through(store, chain + chain[-2::-1])
+    plan = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                  json={"path": path.tolist(), "deltas": "cached"}).json()
+    assert plan["cells"] == chain + chain[-2::-1] and plan["deltas"] == "cached"
+    first = c.get(f"/tiles/{m['id']}/cells/{chain[0]}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
+    assert plan["initial_bytes"] == int(first.headers["content-length"])
+    held = set(_decode(first.content))
+    for t in plan["transitions"]:
+        body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)]}
+        r = c.post(f"/api/maps/{m['id']}/cells/{t['to']}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"},
+                   json=body)
+        assert r.status_code == 200 and r.headers["content-encoding"] == "gzip"
+        assert r.headers["content-type"] == "model/gltf-binary" and r.headers["cache-control"] == "no-store"
+        assert t["kind"] == "missing" and t["bytes"] == int(r.headers["content-length"])
+        got = _decode(r.content)
+        want = _content_set(nav, meshes, t["to"])
+        assert set(got) == {item for item in want if not _covers(held, {item})}
+        for (fid, lod), (v, faces) in got.items():
+            assert np.array_equal(faces, meshes[lod][fid][1])
+            assert np.allclose(v, meshes[lod][fid][0], rtol=0, atol=2e-5)
+        held |= set(got)
+        assert _covers(held, want)
+    back = plan["transitions"][len(chain) - 1:]
+    assert back and all(t["bytes"] == plan["transitions"][-1]["bytes"] for t in back)  # all empty on the way back
+    # the same set logic in the library: after the walk the client covers every cell it crossed
+    sets = store["sets"]
+    h = sets[chain[0]]
+    for x in chain[1:]:
+        need = missing_set(h, sets[x])
+        assert len(need[0]) <= len(upgrade_set(sets[chain[chain.index(x) - 1]], sets[x])[0])
+        h = (np.r_[h[0], need[0]], np.r_[h[1], need[1]])
+    assert all(covers(h, sets[x]) for x in chain) and len(missing_set(h, sets[chain[0]])[0]) == 0
+    url = f"/api/maps/{m['id']}/cells/{chain[0]}/missing"
+    r = c.post(url, headers=ADMIN, json={"features": [1, 2], "lods": ["fine"]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_held_set"
+    r = c.post(url, headers=ADMIN, json={"features": [1], "lods": ["ultra"]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "validation_error"
+    r = c.post(f"/api/maps/{m['id']}/cells/{len(nav.cells)}/missing", headers=ADMIN, json={"features": [], "lods": []})
+    assert r.status_code == 404 and r.json()["error"]["code"] == "cell_not_found"
+    assert c.post(url, json={"features": [], "lods": []}).status_code == 401
+    whole = c.post(url, headers={**ADMIN, "Accept-Encoding": "identity"}, json={"features": [], "lods": []})
+    assert "content-encoding" not in whole.headers
+    assert whole.content == store["index"].path(store["index"].cells[chain[0]]).read_bytes()  # nothing held: the cell
+
 
 def test_stream_plan_outside_and_invalid(city, store):
     c, m, _ = city
@@ -420,10 +543,11 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     table = json.loads((out / "table_5_2.json").read_text())
     rows = {(r["path"], r["strategy"]): r for r in table["rows"]}
-    strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto"}
+    strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto",
+                  "upgrade_auto", "cached_fine", "cached_auto"}
     assert set(rows) == {(p, s) for p in ("roof", "ground") for s in strategies}
     md = (out / "table_5_2.md").read_text()
-    assert md.count("\n| roof |") == 6 and md.count("\n| ground |") == 6
+    assert md.count("\n| roof |") == 9 and md.count("\n| ground |") == 9
     nav = store["nav"]
     paths = json.loads((out / "paths.json").read_text())
     for name, kind in (("roof", "aerial"), ("ground", "ground")):
@@ -439,3 +563,10 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
         assert rows[(name, "delta_coarse")]["total_bytes"] <= rows[(name, "delta_fine")]["total_bytes"]
         assert rows[(name, "whole_map")]["in_flight_bytes"] == 0
         assert rows[(name, "full_pvs_fine")]["total_bytes"] >= rows[(name, "delta_fine")]["total_bytes"]
+        for mode in ("upgrade", "cached"):
+            other = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                           json={"path": p["points"], "deltas": mode}).json()
+            assert rows[(name, f"{mode}_auto")]["total_bytes"] == other["total_bytes"]
+        assert (rows[(name, "cached_auto")]["total_bytes"] <= rows[(name, "upgrade_auto")]["total_bytes"]
+                <= auto["total_bytes"])
+        assert rows[(name, "cached_fine")]["total_bytes"] <= rows[(name, "delta_fine")]["total_bytes"]

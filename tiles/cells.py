@@ -6,6 +6,16 @@ set; the delta GLB ``from → to`` holds the items of ``to``'s set that ``from``
 new to ``to``, or a feature at a level ``from`` does not hold). So ``set(from) ∪ delta(from → to) ⊇
 set(to)``: a client holding ``from`` completes ``to`` with one small download.
 
+Two looser deltas for clients that keep what they received (a finer level serves wherever a coarser
+one is wanted, since its error is smaller):
+
+- the *upgrade* ``from → to`` (:func:`upgrade_set`) holds the items of ``to``'s set that ``from``'s
+  set does not cover: features new to ``to``, or wanted finer than ``from`` holds them. A feature
+  ``to`` wants coarser than ``from`` holds is not sent again. So ``set(from) ∪ upgrade(from → to)``
+  covers ``set(to)``: every feature of ``to`` at its level or finer;
+- the *missing* items of a cell for a client holding any set (:func:`missing_set`): what that client
+  needs to cover the cell, encoded on demand (it depends on the client's whole history).
+
 GLBs are :func:`tiles.meshes.assemble_mesh_glb` files, one node per item with ``extras: {"feature",
 "lod"}``, items in ascending feature id. Every file of a map stores its positions relative to the same
 centre (the root node's translation), so meshes from different files line up without any bookkeeping.
@@ -14,11 +24,12 @@ Files are content-addressed: a file's name is a hash of its bytes, so it never c
 and identical content (e.g. every empty delta) is one file. Layout written by
 :func:`write_cell_content` (into a ``.partial`` directory renamed when complete)::
 
-    index.json                    cell id → file, (from, to) → file, with raw and gzip byte sizes
-    content/<hash>.glb            the GLB
-    content/<hash>.glb.gz         its gzip coding, byte-identical to tiles.compress.gzip_bytes
-    cells/<id>.glb(.gz)           symbolic links into content/, mirroring the URL paths
-    cells/<from>/to/<to>.glb(.gz) (so a static file server such as nginx can serve them directly)
+    index.json                         cell id → file, (from, to) → file (deltas and upgrades), sizes
+    content/<hash>.glb                 the GLB
+    content/<hash>.glb.gz              its gzip coding, byte-identical to tiles.compress.gzip_bytes
+    cells/<id>.glb(.gz)                symbolic links into content/, mirroring the URL paths
+    cells/<from>/to/<to>.glb(.gz)      (so a static file server such as nginx can serve them directly)
+    cells/<from>/upgrade/<to>.glb(.gz)
 """
 
 from __future__ import annotations
@@ -60,6 +71,39 @@ def delta_set(src: CellSet, dst: CellSet) -> CellSet:
     return f[keep], lev[keep]
 
 
+def upgrade_set(src: CellSet, dst: CellSet) -> CellSet:
+    """The items of ``dst`` that ``src`` does not cover: features ``src`` lacks, or holds only at a
+    coarser level (a larger index) than ``dst`` wants (ascending features, as in ``dst``)."""
+    f, lev = np.asarray(dst[0]), np.asarray(dst[1])
+    sf, sl = np.asarray(src[0], np.int64), np.asarray(src[1], np.int64)
+    order = np.argsort(sf, kind="stable")
+    sf, sl = sf[order], sl[order]
+    at = np.searchsorted(sf, f)
+    ok = at < len(sf)
+    held = np.zeros(len(f), bool)
+    held[ok] = sf[at[ok]] == f[ok]
+    covered = held.copy()
+    covered[held] = sl[at[held]] <= lev[held]
+    return f[~covered], lev[~covered]
+
+
+def missing_set(held: CellSet, dst: CellSet) -> CellSet:
+    """The items of ``dst`` a client holding the items ``held`` (any features, possibly several
+    levels of one) does not cover: no held item of the feature is at ``dst``'s level or finer."""
+    hf, hl = np.asarray(held[0], np.int64), np.asarray(held[1], np.int64)
+    if len(hf):  # the finest level held per feature
+        order = np.lexsort((hl, hf))
+        hf, hl = hf[order], hl[order]
+        first = np.r_[True, hf[1:] != hf[:-1]]
+        hf, hl = hf[first], hl[first]
+    return upgrade_set((hf, hl), dst)
+
+
+def covers(held: CellSet, dst: CellSet) -> bool:
+    """Whether the items ``held`` hold every feature of ``dst`` at its level or finer."""
+    return len(missing_set(held, dst)[0]) == 0
+
+
 def content_name(data: bytes) -> str:
     """The content address of a file: 32 hex digits of its SHA-256."""
     return hashlib.sha256(data).hexdigest()[:32]
@@ -96,6 +140,37 @@ class SetEncoder:
         self.double_sided = double_sided
         self.generator = generator_name()
         self._encoded: dict[tuple[int, int], EncodedMesh] = {}
+        self._canonical: dict[int, tuple[int, ...]] = {}
+
+    def canonical_levels(self, feature: int) -> tuple[int, ...]:
+        """Per level index of ``feature``, the finest level whose mesh is identical (same vertices and faces)."""
+        key = int(feature)
+        hit = self._canonical.get(key)
+        if hit is None:
+            meshes = [self.meshes.get(lod, {}).get(key) for lod in LEVELS]
+            out = []
+            for level, mesh in enumerate(meshes):
+                same = level
+                if mesh is not None:
+                    for finer in range(level):
+                        other = meshes[finer]
+                        if (other is not None and np.array_equal(other[0], mesh[0])
+                                and np.array_equal(other[1], mesh[1])):
+                            same = finer
+                            break
+                out.append(same)
+            hit = tuple(out)
+            self._canonical[key] = hit
+        return hit
+
+    def canonical(self, items: CellSet) -> CellSet:
+        """The set with each level replaced by the finest level of the feature whose mesh is identical
+        (the map's planes mostly have a medium mesh equal to the fine one): the same geometry, labelled
+        by its finest level, so a client holding it at one level knows it holds it at the other."""
+        features, levels = items
+        table = [self.canonical_levels(f) for f in np.asarray(features).tolist()]
+        out = np.array([t[int(lv)] for t, lv in zip(table, np.asarray(levels).tolist(), strict=True)], np.uint8)
+        return np.asarray(features), out
 
     def encoded(self, feature: int, level: int) -> EncodedMesh:
         key = (int(feature), int(level))
@@ -138,6 +213,8 @@ class CellContentIndex:
     deltas: dict[tuple[int, int], ContentEntry]
     center: list[float] = field(default_factory=list)
     totals: dict[str, Any] = field(default_factory=dict)
+    #: the upgrade deltas (:func:`upgrade_set`); None for content written before they existed
+    upgrades: dict[tuple[int, int], ContentEntry] | None = None
 
     @property
     def key(self) -> str:
@@ -163,10 +240,13 @@ def load_cell_content(root: Path) -> CellContentIndex:
         raise InputError(f"{root}/index.json has version {doc.get('version')}, expected {INDEX_VERSION}",
                          code="invalid_cell_content")
     cells = _entries(doc["cells"])
-    deltas = dict(zip(zip(doc["deltas"]["from"], doc["deltas"]["to"], strict=True), _entries(doc["deltas"]),
-                      strict=True))
-    return CellContentIndex(root=root, cells=cells, deltas=deltas, center=doc.get("center", []),
-                            totals=doc.get("totals", {}))
+
+    def pairs(cols: Mapping[str, list]) -> dict[tuple[int, int], ContentEntry]:
+        return dict(zip(zip(cols["from"], cols["to"], strict=True), _entries(cols), strict=True))
+
+    return CellContentIndex(root=root, cells=cells, deltas=pairs(doc["deltas"]), center=doc.get("center", []),
+                            totals=doc.get("totals", {}),
+                            upgrades=pairs(doc["upgrades"]) if "upgrades" in doc else None)
 
 
 def _link(target: Path, link: Path) -> None:
@@ -181,11 +261,13 @@ def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, bytes, bytes, int
 
 def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
     """Encode a chunk of cells: ``job = (meshes, center, double_sided, [(set, [neighbour sets])])``.
-    Per cell: (name, GLB, its gzip, meshes) of the cell GLB, then of the delta to each neighbour.
-    A module-level function of plain data, so an executor can run it in another process."""
+    Per cell: (name, GLB, its gzip, meshes) of the cell GLB, then of the delta to each neighbour,
+    then of the upgrade to each neighbour. A module-level function of plain data, so an executor can
+    run it in another process."""
     meshes, center, double_sided, work = job
     encoder = SetEncoder(meshes, center=center, double_sided=double_sided)
     return [[_encode(encoder, own)] + [_encode(encoder, delta_set(own, other)) for other in others]
+            + [_encode(encoder, upgrade_set(own, other)) for other in others]
             for own, others in work]
 
 
@@ -208,6 +290,7 @@ def write_cell_content(
     mapper: an order-preserving ``map(fn, items)`` to encode chunks of ``chunk_cells`` cells with
     (e.g. ``workers.executor.LocalExecutor(2).map``: processes); default: two threads here.
     The directory is written as ``out_dir.partial`` and renamed over ``out_dir`` when complete.
+    Writes the upgrade deltas (:func:`upgrade_set`) beside the deltas, for the same pairs.
     Returns the totals stored in the index (counts, unique files, bytes).
     """
     out_dir = Path(out_dir)
@@ -241,6 +324,7 @@ def write_cell_content(
     per_round = 4
     cells: list[ContentEntry] = []
     deltas: list[tuple[int, int, ContentEntry]] = []
+    upgrades: list[tuple[int, int, ContentEntry]] = []
     try:
         report(0.0)
         for r in range(0, len(chunks), per_round):
@@ -254,11 +338,15 @@ def write_cell_content(
                             (partial / "content" / f"{name}.glb.gz").write_bytes(gz)
                             written[name] = (len(data), len(gz))
                         entries.append(ContentEntry(name, len(data), len(gz), count))
+                    k = len(neighbors[c])
                     cells.append(entries[0])
-                    deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:], strict=True)]
+                    deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
+                    upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
                     links = [(entries[0].file, partial / "cells" / f"{c}.glb")]
                     links += [(e.file, partial / "cells" / str(c) / "to" / f"{j}.glb")
-                              for j, e in zip(neighbors[c], entries[1:], strict=True)]
+                              for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
+                    links += [(e.file, partial / "cells" / str(c) / "upgrade" / f"{j}.glb")
+                              for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
                     for name, link in links:
                         _link(partial / "content" / f"{name}.glb", link)
                         _link(partial / "content" / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
@@ -271,6 +359,10 @@ def write_cell_content(
             "delta_gzip_bytes_mean": round(float(np.mean([e.gzip_bytes for _, _, e in deltas])), 1) if deltas else 0.0,
             "delta_gzip_bytes_max": max((e.gzip_bytes for _, _, e in deltas), default=0),
             "empty_deltas": sum(e.features == 0 for _, _, e in deltas),
+            "upgrades": len(upgrades),
+            "upgrade_gzip_bytes_mean": (round(float(np.mean([e.gzip_bytes for _, _, e in upgrades])), 1)
+                                        if upgrades else 0.0),
+            "empty_upgrades": sum(e.features == 0 for _, _, e in upgrades),
         }
 
         def columns(entries: Sequence[ContentEntry]) -> dict[str, list]:
@@ -283,6 +375,8 @@ def write_cell_content(
             "cells": columns(cells),
             "deltas": {"from": [a for a, _, _ in deltas], "to": [b for _, b, _ in deltas],
                        **columns([e for _, _, e in deltas])},
+            "upgrades": {"from": [a for a, _, _ in upgrades], "to": [b for _, b, _ in upgrades],
+                         **columns([e for _, _, e in upgrades])},
         }
         (partial / "index.json").write_text(json.dumps(doc, separators=(",", ":")), encoding="utf-8")
     except BaseException:

@@ -1,8 +1,10 @@
 """The ``content`` navigation stage: cell and delta GLBs of a map from its PVS and per-cell LOD.
 
 A cell's set is every feature of ``NavMap.lod(cell)`` at the level that cell gives it
-(:func:`cell_sets`); :func:`forced_sets` puts every visible feature at one level instead (the
-fixed-LOD strategies of stream plans). :func:`build_cell_tiles` writes ``map_dir/navtiles``
+(:func:`cell_sets`), taken as the finest level whose mesh is identical (``SetEncoder.canonical``:
+a plane whose medium mesh is its fine mesh is sent, and labelled, as fine), which is what the
+content stage stores (:func:`content_sets`); :func:`forced_sets` puts every visible feature at one
+level instead (the fixed-LOD strategies of stream plans). :func:`build_cell_tiles` writes ``map_dir/navtiles``
 (tiles/cells.py has the layout), describes the cells in the map's tileset (3D Tiles 1.1 metadata:
 one group per cell) and returns its totals for the map's nav report.
 """
@@ -28,6 +30,12 @@ def cell_sets(nav: NavMap) -> list[CellSet]:
         f, _l, lev = nav.lod(c.id)
         out.append((np.asarray(f, np.int32), np.asarray(lev, np.uint8)))
     return out
+
+
+def content_sets(sets: list[CellSet], encoder: SetEncoder) -> list[CellSet]:
+    """The sets the content stage stores: each level replaced by the finest level of the feature with an
+    identical mesh (``SetEncoder.canonical``)."""
+    return [encoder.canonical(s) for s in sets]
 
 
 def forced_sets(nav: NavMap, lod: str) -> list[CellSet]:
@@ -65,7 +73,8 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
     executor: encodes chunks of cells (e.g. the PVS stage's process pool); default: two threads.
     """
     encoder = SetEncoder(meshes)
-    totals = write_cell_content(content_dir(map_dir), encoder, cell_sets(nav), [c.neighbors for c in nav.cells],
+    totals = write_cell_content(content_dir(map_dir), encoder, content_sets(cell_sets(nav), encoder),
+                                [c.neighbors for c in nav.cells],
                                 progress=progress, mapper=None if executor is None else executor.map)
     tileset = Path(map_dir) / "tiles" / "tileset.json"
     if tileset.is_file():
@@ -73,5 +82,5 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
     return totals
 
 
-__all__ = ["CONTENT_DIR", "build_cell_tiles", "cell_sets", "content_dir", "force_level", "forced_sets",
+__all__ = ["CONTENT_DIR", "build_cell_tiles", "cell_sets", "content_dir", "content_sets", "force_level", "forced_sets",
            "has_cell_tiles", "load_cell_content", "load_cell_sets"]

@@ -6,11 +6,20 @@
 so are path points in no cell (``skipped_points``). A path that meets no cell is an error.
 
 :func:`plan_stream` prices the visits: the first cell's GLB before take-off, then at every cell
-change the delta GLB ``from → to`` (or the whole cell GLB of ``to`` when the two are not neighbours,
-e.g. a path through the edge between two cells, or resuming after a stretch outside every cell).
+change what the client downloads, by ``deltas``:
+
+- ``exact``: the delta GLB ``from → to`` (or the whole cell GLB of ``to`` when the two are not
+  neighbours, e.g. a path through the edge between two cells, or resuming after a stretch outside
+  every cell);
+- ``upgrade``: the upgrade GLB ``from → to`` (only what ``from``'s set does not cover: a client that
+  holds a finer level keeps it), with the same whole-cell fallback;
+- ``cached``: the client keeps everything it received during the flight and downloads, on entering
+  any cell, only the items it does not cover yet (``tiles.cells.missing_set``, the GLB the missing
+  route encodes for it).
+
 Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served files' gzip sizes from
-the content index (LOD ``auto``), :class:`EncodedSizes` encodes the sets of a forced LOD with the
-same encoder and gzip settings and caches the sizes.
+the content index (LOD ``auto``), :class:`EncodedSizes` encodes the GLBs of any sets (a forced LOD,
+or the missing items of a held set) with the same encoder and gzip settings and caches the sizes.
 
 :func:`auto_paths` derives the two reference paths of the streaming report (docs/streaming.md).
 """
@@ -23,8 +32,8 @@ from typing import Protocol
 
 import numpy as np
 
-from schemas.errors import UnprocessableError
-from tiles.cells import LEVELS, CellContentIndex, CellSet, SetEncoder, delta_set
+from schemas.errors import ConflictError, UnprocessableError
+from tiles.cells import LEVELS, CellContentIndex, CellSet, SetEncoder, delta_set, missing_set, upgrade_set
 from tiles.compress import gzip_bytes
 
 _EPS = 1e-9
@@ -118,12 +127,17 @@ def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray, ids: Sequence[i
                      skipped_points=int((~covered).sum()), vertex_s=vertex_s)
 
 
+DELTA_MODES = ("exact", "upgrade", "cached")
+
+
 class Sizes(Protocol):
-    """Bytes sent for a cell GLB and for a delta GLB (None: no such delta)."""
+    """Bytes sent for a cell GLB, a delta GLB and an upgrade GLB (None: no such file)."""
 
     def cell(self, cell: int) -> int: ...
 
     def delta(self, src: int, dst: int) -> int | None: ...
+
+    def upgrade(self, src: int, dst: int) -> int | None: ...
 
 
 class IndexSizes:
@@ -137,6 +151,13 @@ class IndexSizes:
 
     def delta(self, src: int, dst: int) -> int | None:
         e = self.index.deltas.get((src, dst))
+        return None if e is None else e.gzip_bytes
+
+    def upgrade(self, src: int, dst: int) -> int | None:
+        if self.index.upgrades is None:
+            raise ConflictError("this map's cell content has no upgrade deltas (built before they existed); "
+                                "build its navigation stage again", code="upgrades_not_built")
+        e = self.index.upgrades.get((src, dst))
         return None if e is None else e.gzip_bytes
 
 
@@ -153,6 +174,10 @@ class EncodedSizes:
     def _size(self, items: CellSet) -> int:
         return len(gzip_bytes(self.encoder.glb(items)))
 
+    def items(self, items: CellSet) -> int:
+        """The gzip size of the GLB of any set (not cached)."""
+        return self._size(items)
+
     def cell(self, cell: int) -> int:
         key = (cell, cell)
         if key not in self._cache:
@@ -167,21 +192,54 @@ class EncodedSizes:
             self._cache[key] = self._size(delta_set(self.sets[src], self.sets[dst]))
         return self._cache[key]
 
+    def upgrade(self, src: int, dst: int) -> int | None:
+        if dst not in self.neighbors[src]:
+            return None
+        key = (-1 - src, dst)
+        if key not in self._cache:
+            self._cache[key] = self._size(upgrade_set(self.sets[src], self.sets[dst]))
+        return self._cache[key]
+
+
+def _union(a: CellSet, b: CellSet) -> CellSet:
+    return np.concatenate([a[0], b[0]]).astype(np.int32), np.concatenate([a[1], b[1]]).astype(np.uint8)
+
 
 def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
-                full_cells: bool = False) -> dict:
+                full_cells: bool = False, deltas: str = "exact") -> dict:
     """The stream plan of a split path (the wire form of ``schemas.stream.StreamPlan``).
 
     full_cells: every transition downloads the whole cell GLB of ``to`` (no deltas), the baseline.
+    deltas: ``exact``, ``upgrade`` or ``cached`` (module doc); ``cached`` needs an
+    :class:`EncodedSizes` (it encodes the missing items of the set held so far).
     """
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise UnprocessableError("speed_mps must be a positive number", code="invalid_speed")
+    if deltas not in DELTA_MODES:
+        raise UnprocessableError(f"deltas must be one of {DELTA_MODES}", code="invalid_deltas")
     visits = split.visits
     initial = sizes.cell(visits[0].cell)
     transitions = []
+    held: CellSet | None = None
+    if deltas == "cached" and not full_cells:
+        if not isinstance(sizes, EncodedSizes):
+            raise TypeError("deltas='cached' prices encoded sets: pass an EncodedSizes")
+        held = sizes.sets[visits[0].cell]
     for a, b in zip(visits, visits[1:], strict=False):
-        size = None if full_cells else sizes.delta(a.cell, b.cell)
-        kind = "delta"
+        if held is not None:
+            assert isinstance(sizes, EncodedSizes)
+            need = missing_set(held, sizes.sets[b.cell])
+            held = _union(held, need)
+            transitions.append({"t_s": round(b.s_in / speed_mps, 6), "from": a.cell, "to": b.cell,
+                                "bytes": int(sizes.items(need)), "kind": "missing"})
+            continue
+        if full_cells:
+            size = None
+        elif deltas == "upgrade":
+            size = sizes.upgrade(a.cell, b.cell)
+        else:
+            size = sizes.delta(a.cell, b.cell)
+        kind = "upgrade" if deltas == "upgrade" else "delta"
         if size is None:
             size, kind = sizes.cell(b.cell), "cell"
         transitions.append({"t_s": round(b.s_in / speed_mps, 6), "from": a.cell, "to": b.cell,
@@ -190,7 +248,8 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     duration = round(split.length_m / speed_mps, 6)
     return {"cells": [v.cell for v in visits], "initial_bytes": int(initial), "transitions": transitions,
             "total_bytes": int(total), "duration_s": duration,
-            "mean_bandwidth_bps": round(total / duration, 3), "lod": lod, "speed_mps": float(speed_mps),
+            "mean_bandwidth_bps": round(total / duration, 3), "lod": lod,
+            "deltas": deltas, "speed_mps": float(speed_mps),
             "length_m": round(split.length_m, 6), "outside_m": round(split.outside_m, 6),
             "skipped_points": split.skipped_points, "encoding": "gzip"}
 
@@ -322,5 +381,5 @@ def auto_paths(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str]) -> dict[str
     return {"roof": roof_path(lo, hi, kinds), "ground": ground_path(lo, hi, kinds)}
 
 
-__all__ = ["LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths", "ground_path",
+__all__ = ["DELTA_MODES", "LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths", "ground_path",
            "plan_stream", "roof_path", "split_path"]

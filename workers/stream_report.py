@@ -9,7 +9,12 @@ flown at ``speed_mps``, six strategies are priced, all in gzip bytes as served:
 - ``full_pvs_fine``: the same with every feature at fine;
 - ``delta_fine`` / ``delta_coarse``: the first cell's set, then per transition the delta, with every
   feature forced to fine / coarse;
-- ``delta_auto``: the first cell GLB, then the delta GLBs the server serves (per-cell L(φ,d) LOD).
+- ``delta_auto``: the first cell GLB, then the delta GLBs the server serves (per-cell L(φ,d) LOD);
+- ``upgrade_auto``: the first cell GLB, then the upgrade GLBs the server serves (a client keeps the
+  finer level it holds, so only what ``from``'s set does not cover is sent);
+- ``cached_fine`` / ``cached_auto``: the client keeps everything it received during the flight and,
+  on entering a cell, downloads only the items it does not cover yet (the missing route), with every
+  feature at fine / at the cells' own levels.
 
 :func:`stream_report` computes the numbers; :func:`write_stream_report` writes
 ``figure_5_9_<path>.png``, ``table_5_2.json``, ``table_5_2.md``, ``paths.json`` and ``plans.json`` into a folder.
@@ -25,7 +30,7 @@ import numpy as np
 
 from tiles.cells import SetEncoder
 from tiles.compress import gzip_bytes
-from workers.celltiles import content_dir, force_level, load_cell_content, load_cell_sets
+from workers.celltiles import content_dir, content_sets, force_level, load_cell_content, load_cell_sets
 from workers.navmap import LEVELS, load_cells_json
 from workers.stream import EncodedSizes, IndexSizes, auto_paths, plan_stream, split_path
 
@@ -36,6 +41,9 @@ STRATEGIES: dict[str, str] = {
     "delta_fine": "delta, fine LOD",
     "delta_coarse": "delta, coarse LOD",
     "delta_auto": "delta, automatic LOD",
+    "upgrade_auto": "upgrade deltas (finer kept), automatic LOD",
+    "cached_fine": "client cache, fine LOD",
+    "cached_auto": "client cache, automatic LOD",
 }
 PATH_LABELS = {"roof": "roof-top path (aerial cells just above the roofs)",
                "ground": "ground path (the lowest cells along the main street)"}
@@ -81,6 +89,7 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     everything = np.array(sorted(meshes["fine"]), np.int32)
     whole = len(gzip_bytes(encoder.glb((everything, np.full(len(everything), fine, np.uint8)))))
     sizes = {"auto": IndexSizes(index),
+             "auto_encoded": EncodedSizes(encoder, content_sets(sets, encoder), neighbors),
              "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
              "coarse": EncodedSizes(encoder, force_level(sets, "coarse"), neighbors)}
     paths = auto_paths(lo, hi, kinds)
@@ -97,6 +106,9 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             "delta_fine": plan_stream(split, sizes["fine"], speed_mps, lod="fine"),
             "delta_coarse": plan_stream(split, sizes["coarse"], speed_mps, lod="coarse"),
             "delta_auto": plan_stream(split, sizes["auto"], speed_mps),
+            "upgrade_auto": plan_stream(split, sizes["auto"], speed_mps, deltas="upgrade"),
+            "cached_fine": plan_stream(split, sizes["fine"], speed_mps, lod="fine", deltas="cached"),
+            "cached_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached"),
         }
         plans[name] = p
         for strategy, plan in p.items():
@@ -110,7 +122,7 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             })
         report((k + 1) / len(paths))
     return {
-        "speed_mps": speed_mps, "encoding": "gzip", "cells": len(cells),
+        "speed_mps": speed_mps, "encoding": "gzip", "cells": len(cells), "strategies": list(STRATEGIES),
         "paths": {name: {"label": PATH_LABELS[name], "points": np.round(path, 4).tolist(),
                          "length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
                          "outside_m": plans[name]["delta_auto"]["outside_m"],

@@ -1,15 +1,23 @@
-"""Stream plans: what flying a path costs in cell content, as the tile routes would serve it."""
+"""Stream plans: what flying a path costs in cell content, as the tile routes would serve it; and the
+missing items of a cell for a client that keeps what it received."""
 
 from __future__ import annotations
 
-import numpy as np
-from fastapi import APIRouter
+import threading
+from collections import OrderedDict
 
-from schemas.errors import ErrorBody
-from schemas.stream import StreamPlan, StreamPlanRequest
+import numpy as np
+from fastapi import APIRouter, Request, Response
+from starlette.concurrency import run_in_threadpool
+
+from schemas.errors import ErrorBody, UnprocessableError
+from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
 from server.dependencies import MapRow, StateDep
-from server.navcontent import map_content
-from workers.stream import IndexSizes, plan_stream, split_path
+from server.navcontent import MEDIA_TYPE, MapContent, map_content, negotiate
+from tiles.cells import LEVELS, SetEncoder, missing_set
+from tiles.compress import ENCODERS, gzip_bytes
+from workers.celltiles import content_sets, load_cell_sets
+from workers.stream import EncodedSizes, IndexSizes, plan_stream, split_path
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["stream"])
 _ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
@@ -29,5 +37,69 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     """
     content = map_content(row, state)
     split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
-    sizes = IndexSizes(content.index) if body.lod == "auto" else content.forced_sizes(body.lod)
-    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod))
+    if body.lod != "auto":
+        sizes = content.forced_sizes(body.lod)
+    elif body.deltas == "cached":
+        sizes = auto_sizes(content)
+    else:
+        sizes = IndexSizes(content.index)
+    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas))
+
+
+_AUTO: OrderedDict[int, tuple[object, EncodedSizes]] = OrderedDict()
+_AUTO_LOCK = threading.Lock()
+
+
+def auto_sizes(content: MapContent) -> EncodedSizes:
+    """The map's own cell sets with the served files' encoder (loaded once per content index, kept for 8)."""
+    key = id(content.index)
+    with _AUTO_LOCK:
+        hit = _AUTO.get(key)
+        if hit is not None and hit[0] is content.index:
+            _AUTO.move_to_end(key)
+            return hit[1]
+    from workers.pipeline import load_meshes
+
+    encoder = SetEncoder(load_meshes(content.map_dir), center=np.asarray(content.index.center))
+    sizes = EncodedSizes(encoder, content_sets(load_cell_sets(content.map_dir), encoder),
+                         [sorted(n) for n in content.neighbors])
+    with _AUTO_LOCK:
+        _AUTO[key] = (content.index, sizes)
+        while len(_AUTO) > 8:
+            _AUTO.popitem(last=False)
+    return sizes
+
+
+_MISSING_RESPONSES = {200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
+                      **_ERRORS}
+
+
+@router.post("/cells/{cell_id}/missing", response_class=Response, responses=_MISSING_RESPONSES)
+async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: StateDep, request: Request) -> Response:
+    """The items of cell ``cell_id``'s set that a client holding ``body`` does not cover (no held level of the
+    feature at the cell's level or finer), as a GLB like the cell and delta GLBs (one node per item with
+    ``extras: {"feature", "lod"}``). So held ∪ answer covers the cell: a client that keeps everything it
+    received downloads each (feature, level) at most once per flight. Encoded on demand, not cached
+    (``Cache-Control: no-store``); gzip is byte for byte what stream plans with ``deltas: cached`` count."""
+    if len(body.features) != len(body.lods):
+        raise UnprocessableError("features and lods need one entry per held item", code="invalid_held_set",
+                                 details={"features": len(body.features), "lods": len(body.lods)})
+    content = await run_in_threadpool(map_content, row, state)
+    content.cell(cell_id)
+    held = (np.asarray(body.features, np.int64), np.asarray([LEVELS.index(x) for x in body.lods], np.uint8))
+
+    def encode() -> tuple[bytes, str]:
+        sizes = auto_sizes(content)
+        data = sizes.encoder.glb(missing_set(held, sizes.sets[cell_id]))
+        coding = negotiate(request.headers.get("accept-encoding"))
+        if coding == "gzip":
+            return gzip_bytes(data), coding
+        if coding != "identity":
+            return ENCODERS[coding](data), coding
+        return data, coding
+
+    data, coding = await run_in_threadpool(encode)
+    headers = {"Cache-Control": "no-store", "Vary": "Accept-Encoding"}
+    if coding != "identity":
+        headers["Content-Encoding"] = coding
+    return Response(data, media_type=MEDIA_TYPE, headers=headers)

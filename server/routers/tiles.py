@@ -14,9 +14,10 @@ from pathlib import Path
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
-from schemas.errors import ErrorBody, NotFoundError
+from schemas.errors import ConflictError, ErrorBody, NotFoundError
 from server.dependencies import MapRow, StateDep
-from server.navcontent import MEDIA_TYPE, TileMapRow, content_response, tile_content
+from server.navcontent import MEDIA_TYPE, MapContent, TileMapRow, content_response, tile_content
+from tiles.cells import ContentEntry
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
@@ -78,6 +79,25 @@ async def get_delta_tile(from_id: int, to_id: int, row: TileMapRow, request: Req
     unknown cell."""
     content = await tile_content(row, request)
     return await content_response(content, content.delta(from_id, to_id), request)
+
+
+def _upgrade_entry(content: MapContent, src: int, dst: int) -> ContentEntry:
+    content.delta(src, dst)  # the same 404s as the delta route
+    if content.index.upgrades is None:
+        raise ConflictError("this map's cell content has no upgrade deltas (built before they existed); build its "
+                            "navigation stage again, or use the delta route", code="upgrades_not_built")
+    return content.index.upgrades[(src, dst)]
+
+
+@router.get("/{map_id}/cells/{from_id}/upgrade/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+@router.head("/{map_id}/cells/{from_id}/upgrade/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
+async def get_upgrade_tile(from_id: int, to_id: int, row: TileMapRow, request: Request) -> Response:
+    """What cell ``to_id`` needs that cell ``from_id``'s set does not cover: features new to it, or a feature
+    wanted finer than ``from_id`` holds it (a client keeps the finer level it holds, so a feature ``to_id``
+    wants coarser is not sent again). Only between neighbours: 404 ``delta_not_found`` otherwise; 409
+    ``upgrades_not_built`` for content built before upgrades existed."""
+    content = await tile_content(row, request)
+    return await content_response(content, _upgrade_entry(content, from_id, to_id), request)
 
 
 @router.get(

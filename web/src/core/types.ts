@@ -16,8 +16,9 @@ export type PositionFrame = "map_local" | "wgs84";
 export type ReportType = "acoustic_event" | "radiation";
 export type Role = "admin" | "operator" | "ingest";
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
+export type StreamDeltas = "exact" | "upgrade" | "cached";
 export type StreamLod = "auto" | "fine" | "medium" | "coarse";
-export type TransitionKind = "delta" | "cell";
+export type TransitionKind = "delta" | "upgrade" | "missing" | "cell";
 export type Units = "m" | "ft" | "us-ft";
 
 /** Answer of ``POST /api/sensors/{sensor_id}/audio``: the clip is stored and queued for analysis. */
@@ -51,6 +52,11 @@ export interface CellContentReport {
   delta_gzip_bytes_max: number;
   /** deltas with no mesh: the source cell already holds all the target needs */
   empty_deltas: number;
+  /** upgrade GLBs, one per ordered pair of neighbouring cells (absent for content built before they existed) */
+  upgrades: number | null;
+  upgrade_gzip_bytes_mean: number | null;
+  /** upgrades with no mesh: the source cell covers the target */
+  empty_upgrades: number | null;
 }
 
 export interface CellLocated {
@@ -339,6 +345,14 @@ export interface MapsPublic {
   maps: MapPublic[];
 }
 
+/** What a client holds: (feature, level) items, any features, possibly several levels of one. */
+export interface MissingRequest {
+  /** feature ids (planes, and -1 - i for residual piece i), as in the GLBs' node extras */
+  features: number[];
+  /** the level held of each feature */
+  lods: LodLevel[];
+}
+
 /** What the navigation stages built. */
 export interface NavReport {
   cells: number;
@@ -491,6 +505,7 @@ export interface StreamPlan {
   /** total_bytes / duration_s, bytes per second */
   mean_bandwidth_bps: number;
   lod: StreamLod;
+  deltas: StreamDeltas;
   speed_mps: number;
   /** length of the path */
   length_m: number;
@@ -509,6 +524,8 @@ export interface StreamPlanRequest {
   speed_mps?: number;
   /** auto: each cell's own levels (the served GLBs); fine, medium, coarse: every feature forced to that level */
   lod?: StreamLod;
+  /** exact: the delta GLB of each transition (what `to` needs that `from` does not hold); upgrade: the upgrade GLB (what `from` does not cover: a finer level held is kept); cached: the client keeps everything it received and downloads only the items it does not cover yet (the missing route) */
+  deltas?: StreamDeltas;
 }
 
 /** Entering cell ``to`` from cell ``from``: what must be downloaded then. */
@@ -521,6 +538,6 @@ export interface StreamTransition {
   to: number;
   /** bytes sent for the transition (gzip) */
   bytes: number;
-  /** delta: the delta GLB from → to; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
+  /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
   kind: TransitionKind;
 }
