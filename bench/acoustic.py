@@ -22,7 +22,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from workers.acoustic.analyze import analyze_clip  # noqa: E402
 from workers.acoustic.audio import load_audio, resample  # noqa: E402
 from workers.acoustic.detect import DetectParams, detect_events  # noqa: E402
-from workers.acoustic.features import extract_features  # noqa: E402
 from workers.acoustic.metrics import read_annotation_jams, relabel, total_scores  # noqa: E402
 from workers.acoustic.models import DEFAULT_MODEL, Classifier  # noqa: E402
 from workers.acoustic.synth import GENERATORS, coloured_noise  # noqa: E402
@@ -74,12 +73,13 @@ def main() -> int:
     clf = Classifier.load(DEFAULT_MODEL)
     load_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    extract_features(audio[: 2 * SR], SR)
+    clf.features(audio[: 2 * SR], SR)
     first_features_s = time.perf_counter() - t0
+    _, features_s = best_of(args.repeat, clf.features, audio[: 4 * SR], SR)
 
     segs, detect_s = best_of(args.repeat, detect_events, audio, SR, DetectParams())
     events, analyze_s = best_of(args.repeat, analyze_clip, audio, SR, clf)
-    feats = np.stack([extract_features(audio[: 2 * SR], SR)] * 32)
+    feats = np.stack([clf.features(audio[: 2 * SR], SR)] * 32)
     _, predict_s = best_of(args.repeat, clf.predict_proba, feats)
 
     result = {
@@ -87,9 +87,12 @@ def main() -> int:
         "audio_s": round(len(audio) / SR, 2),
         "model": DEFAULT_MODEL.name,
         "model_kind": clf.metadata.get("kind"),
+        "model_feature_set": clf.feature_set,
+        "n_features": clf.n_features,
         "model_bytes": DEFAULT_MODEL.stat().st_size,
         "model_load_s": round(load_s, 4),
         "first_feature_call_s": round(first_features_s, 4),
+        "features_s_per_4s_clip": round(features_s, 4),
         "detect_s_per_min": round(detect_s / minutes, 4),
         "detect_and_classify_s_per_min": round(analyze_s / minutes, 4),
         "load_detect_classify_s_per_min": round((load_s + analyze_s) / minutes, 4),

@@ -19,7 +19,16 @@ from workers.acoustic.analyze import analyze_clip
 from workers.acoustic.audio import load_audio, resample
 from workers.acoustic.augment import active_span, mix_at_snr, pitch_shift, place_events, rms, time_stretch
 from workers.acoustic.detect import DetectParams, detect_events
-from workers.acoustic.features import FEATURE_NAMES, N_FEATURES, extract_features, feature_frames
+from workers.acoustic.features import (
+    EXTENDED_NAMES,
+    FEATURE_NAMES,
+    N_EXTENDED,
+    N_FEATURES,
+    extract_extended_features,
+    extract_features,
+    feature_frames,
+    pcen,
+)
 from workers.acoustic.metrics import (
     event_scores,
     read_annotation_jams,
@@ -342,6 +351,41 @@ def test_feature_vector_layout():
     assert np.linalg.norm(siren - horn) > 10.0
 
 
+def test_extended_features_extend_the_dissertation_vector():
+    assert N_EXTENDED == len(EXTENDED_NAMES) == 644 == len(set(EXTENDED_NAMES))
+    assert EXTENDED_NAMES[:N_FEATURES] == FEATURE_NAMES
+    for rel in ("scaper_fixtures/lufs/dogbark.wav", "mikesmales_eval/siren_1.wav", "freesound_ibm_max/gunshots.wav"):
+        y = clip(rel)
+        v = extract_extended_features(y, SR)
+        assert v.shape == (N_EXTENDED,) and v.dtype == np.float32 and np.isfinite(v).all()
+        np.testing.assert_array_equal(v[:N_FEATURES], extract_features(y, SR))
+        mod = v[EXTENDED_NAMES.index("modulation_0_0"):EXTENDED_NAMES.index("modulation_3_4") + 1].reshape(4, 5)
+        np.testing.assert_allclose(mod.sum(axis=1), 1.0, atol=1e-5)  # modulation energies are fractions
+        frac10, frac20 = (v[EXTENDED_NAMES.index(f"energy_frac_within_{d}db")] for d in (10, 20))
+        assert 0.0 < frac10 <= frac20 <= 1.0
+    # impulsive (gun shots) against steady (a siren): a larger share of frames far below the peak
+    shots, siren = (extract_extended_features(clip(r), SR) for r in ("freesound_ibm_max/gunshots.wav",
+                                                                      "mikesmales_eval/siren_1.wav"))
+    i = EXTENDED_NAMES.index("energy_frac_within_10db")
+    assert shots[i] < siren[i]
+
+
+def test_pcen_divides_out_a_steady_level():
+    rng = np.random.default_rng(0)
+    mel = rng.uniform(0.5, 1.5, size=(8, 400))
+    a, b = pcen(mel * 1e6), pcen(mel * 1e9)  # 30 dB apart: PCEN with gain 0.98 is nearly level-free
+    assert np.abs(a - b).max() < 0.15 * np.abs(a).max()
+    if importlib.util.find_spec("librosa") is None:
+        pytest.skip("librosa is not installed")
+    import librosa
+
+    # librosa's defaults, except that the smoother starts at the first frame's level (librosa: at 1)
+    t = 0.4 * SR / 512
+    coef = (np.sqrt(1 + 4 * t**2) - 1) / (2 * t**2)
+    ref = librosa.pcen(mel * 1e6, sr=SR, hop_length=512, zi=(1 - coef) * mel[:, :1] * 1e6)
+    np.testing.assert_allclose(a, ref, rtol=1e-5, atol=1e-6)
+
+
 # ---------------------------------------------------------------- models, training
 
 
@@ -376,26 +420,34 @@ def test_train_urbansound8k_layout(tmp_path):
     report = train(root, tmp_path / "out", layout="urbansound8k", seed=0)
     assert report["n_clips"] == 24 and report["n_missing"] == 1 and report["folds"] == [1, 2, 3]
     assert report["labels"] == ["applause", "birds", "rain", "train"]
-    assert list(report["models"]) == ["mlp", "ens"]
-    for kind in ("mlp", "ens"):
+    assert list(report["models"]) == ["mlp", "logreg"]
+    for kind, n_features in (("mlp", N_FEATURES), ("logreg", N_EXTENDED)):
         m = report["models"][kind]
         assert set(m["fold_accuracy"]) == {"1", "2", "3"}
         # measured: both models classify every held-out slice of these four recordings correctly
         assert m["mean_accuracy"] >= 0.9, m
         cm = np.array(m["confusion"]["row_normalised"])
         np.testing.assert_allclose(cm.sum(axis=1), 1.0)
-        assert sum(c["support"] for c in m["per_class"].values()) == 24
+        counts = np.array(m["confusion"]["counts"])
+        assert counts.sum() == 24 and m["pooled_accuracy"] == pytest.approx(np.trace(counts) / 24, abs=1e-4)
+        for i, lab in enumerate(report["labels"]):  # per-class P/R/F1 are those of the confusion counts
+            c = m["per_class"][lab]
+            p, r = counts[i, i] / max(counts[:, i].sum(), 1), counts[i, i] / counts[i].sum()
+            assert c["support"] == counts[i].sum() == 6
+            assert (c["precision"], c["recall"]) == (pytest.approx(p, abs=1e-4), pytest.approx(r, abs=1e-4))
+            assert c["f1"] == pytest.approx(2 * p * r / (p + r) if p + r else 0.0, abs=1e-4)
         saved = json.loads((tmp_path / "out" / f"confusion_{kind}.json").read_text())
-        assert saved["labels"] == report["labels"]
+        assert saved["labels"] == report["labels"] and saved["counts"] == m["confusion"]["counts"]
         clf = Classifier.load(tmp_path / "out" / f"{kind}.onnx")
-        assert clf.labels == tuple(report["labels"])
-        label, conf = clf.predict(extract_features(clip("freesound_ibm_max/rain.wav")[:2 * SR], SR))
+        assert clf.labels == tuple(report["labels"]) and clf.n_features == n_features
+        assert m["feature_set"] == clf.feature_set == ("dissertation" if kind == "mlp" else "extended")
+        label, conf = clf.predict(clf.features(clip("freesound_ibm_max/rain.wav")[:2 * SR], SR))
         assert label == "rain" and 0.5 < conf <= 1.0
-    png = tmp_path / "out" / "confusion_mlp.png"
-    if importlib.util.find_spec("matplotlib") is not None:
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    else:
-        assert not png.exists()
+        png = tmp_path / "out" / f"confusion_{kind}.png"
+        if importlib.util.find_spec("matplotlib") is not None:
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        else:
+            assert not png.exists()
 
 
 def test_train_esc50_layout_from_the_command_line(tmp_path, capsys):
@@ -461,7 +513,7 @@ def test_build_default_model_uses_only_open_licences(tmp_path):
     assert report["n_examples"] == 2 * len(report["labels"])
     assert set(report["sources"]["recorded"]) == used
     assert (tmp_path / "default.onnx").is_file() and (tmp_path / "report.json").is_file()
-    assert list(report["models"]) == ["mlp", "svm", "ens"]
+    assert list(report["models"]) == ["mlp", "mlpx", "logreg"]
     for kind, name in report["onnx_files"].items():
         assert Classifier.load(tmp_path / name).metadata["kind"] == kind
 

@@ -4,36 +4,37 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 
 import numpy as np
 import pytest
 from test_acoustic import AUDIO, SR, shared
 
+from schemas.errors import InputError
 from workers.acoustic.augment import random_augment, random_eq
-from workers.acoustic.features import N_FEATURES, extract_features
+from workers.acoustic.features import N_EXTENDED, N_FEATURES, extract_extended_features
 from workers.acoustic.models import (
     DEFAULT_KINDS,
     DEFAULT_MODEL,
+    KIND_FEATURES,
     MODEL_KINDS,
     Classifier,
     export_onnx,
     make_estimator,
 )
 from workers.acoustic.synth import GENERATORS
-
-# scikit-learn 1.9 deprecates SVC(probability=True) (removal in 1.11); skl2onnx 1.20 converts only that form
-pytestmark = pytest.mark.filterwarnings("ignore:.*probability.*:FutureWarning")
+from workers.acoustic.train import columns
 
 
 def _seeded_features(seed: int, per_class: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Features of synthesized events (every generator), per_class augmented examples each."""
+    """Extended features of synthesized events (every generator), per_class augmented examples each."""
     rng = np.random.default_rng(seed)
     labels = sorted(GENERATORS)
     xs, ys = [], []
     for k, lab in enumerate(labels):
         for _ in range(per_class):
             y = GENERATORS[lab](rng, SR, float(rng.uniform(1.0, 2.0)))
-            xs.append(extract_features(random_augment(y, SR, rng, eq=True), SR))
+            xs.append(extract_extended_features(random_augment(y, SR, rng, eq=True), SR))
             ys.append(k)
     return np.stack(xs), np.array(ys), labels
 
@@ -46,10 +47,15 @@ def seeded():
 @pytest.mark.parametrize("kind", MODEL_KINDS)
 def test_onnx_predictions_equal_sklearn(kind, seeded, tmp_path):
     (x, y, labels), (x_new, _, _) = seeded
-    est = make_estimator(kind, seed=0, n_samples=len(y)).fit(x, y)
-    size = export_onnx(est, labels, tmp_path / f"{kind}.onnx", {"kind": kind})
+    x, x_new = columns(x, kind), columns(x_new, kind)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)  # nothing deprecated (SVC(probability=True) is gone)
+        est = make_estimator(kind, seed=0, n_samples=len(y)).fit(x, y)
+        size = export_onnx(est, labels, tmp_path / f"{kind}.onnx", {"kind": kind}, feature_set=KIND_FEATURES[kind])
     clf = Classifier.load(tmp_path / f"{kind}.onnx")
     assert size == (tmp_path / f"{kind}.onnx").stat().st_size and clf.labels == tuple(labels)
+    assert clf.feature_set == KIND_FEATURES[kind] and clf.n_features == x.shape[1]
+    assert x.shape[1] == (N_EXTENDED if KIND_FEATURES[kind] == "extended" else N_FEATURES)
     for feats in (x, x_new):
         p_onnx, p_skl = clf.predict_proba(feats), est.predict_proba(feats)
         np.testing.assert_allclose(p_onnx, p_skl, atol=1e-4)
@@ -60,9 +66,45 @@ def test_onnx_predictions_equal_sklearn(kind, seeded, tmp_path):
 def test_estimators_are_deterministic(seeded):
     (x, y, _), (x_new, _, _) = seeded
     for kind in DEFAULT_KINDS:
-        a = make_estimator(kind, seed=3, n_samples=len(y)).fit(x, y).predict_proba(x_new)
-        b = make_estimator(kind, seed=3, n_samples=len(y)).fit(x, y).predict_proba(x_new)
+        xk, xk_new = columns(x, kind), columns(x_new, kind)
+        a = make_estimator(kind, seed=3, n_samples=len(y)).fit(xk, y).predict_proba(xk_new)
+        b = make_estimator(kind, seed=3, n_samples=len(y)).fit(xk, y).predict_proba(xk_new)
         np.testing.assert_array_equal(a, b)
+
+
+def test_classifier_reads_its_own_feature_set(seeded, tmp_path):
+    import onnx
+
+    (x, y, labels), _ = seeded
+    for kind in ("mlp", "logreg"):
+        est = make_estimator(kind, seed=0, n_samples=len(y)).fit(columns(x, kind), y)
+        export_onnx(est, labels, tmp_path / f"{kind}.onnx", feature_set=KIND_FEATURES[kind])
+    ext, base = Classifier.load(tmp_path / "logreg.onnx"), Classifier.load(tmp_path / "mlp.onnx")
+    clip = GENERATORS["siren"](np.random.default_rng(7), SR, 1.5)
+    np.testing.assert_array_equal(ext.features(clip, SR)[:N_FEATURES], base.features(clip, SR))
+    assert ext.features(clip, SR).shape == (N_EXTENDED,) and base.features(clip, SR).shape == (N_FEATURES,)
+    for clf, wrong in ((ext, x[:, :N_FEATURES]), (base, x)):
+        with pytest.raises(InputError) as err:
+            clf.predict_proba(wrong)
+        assert err.value.code == "bad_features"
+    # a model written before feature sets existed (no feature_set key) reads the dissertation's 434
+    old = onnx.load(str(tmp_path / "mlp.onnx"))
+    keep = [(p.key, p.value) for p in old.metadata_props if p.key != "feature_set"]
+    del old.metadata_props[:]
+    for k, v in keep:
+        prop = old.metadata_props.add()
+        prop.key, prop.value = k, v
+    (tmp_path / "old.onnx").write_bytes(old.SerializeToString())
+    legacy = Classifier.load(tmp_path / "old.onnx")
+    assert legacy.feature_set == "dissertation" and "feature_set" not in legacy.metadata
+    np.testing.assert_array_equal(legacy.predict_proba(x[:, :N_FEATURES]), base.predict_proba(x[:, :N_FEATURES]))
+    # an unknown feature set is refused at load time
+    bad = onnx.load(str(tmp_path / "mlp.onnx"))
+    next(p for p in bad.metadata_props if p.key == "feature_set").value = "future"
+    (tmp_path / "bad.onnx").write_bytes(bad.SerializeToString())
+    with pytest.raises(InputError) as err:
+        Classifier.load(tmp_path / "bad.onnx")
+    assert err.value.code == "bad_model_file"
 
 
 def test_random_eq_is_seeded_and_finite():
@@ -103,7 +145,7 @@ def test_shipped_report_compares_kinds_on_the_same_folds(shipped):
 
     report, clf = shipped
     models = report["models"]
-    assert list(models) == ["mlp", "svm", "ens"] and report["folds"] == 5
+    assert list(models) == ["mlp", "mlpx", "logreg"] and report["folds"] == 5
     for m in models.values():
         assert list(m["fold_accuracy"]) == ["1", "2", "3", "4", "5"]
         accs = np.array(list(m["fold_accuracy"].values()))
@@ -138,6 +180,7 @@ def test_shipped_model_is_small_and_fast(shipped):
     assert DEFAULT_MODEL.stat().st_size < 5 * 1024**2
     t0 = time.perf_counter()
     clf = Classifier.load(DEFAULT_MODEL)
-    x = np.random.default_rng(0).standard_normal((60, N_FEATURES)).astype(np.float32)
+    x = np.random.default_rng(0).standard_normal((60, clf.n_features)).astype(np.float32)
     p = clf.predict_proba(x)
     assert time.perf_counter() - t0 < 2.0 and p.shape == (60, len(report["labels"]))
+    assert clf.feature_set == report["models"][report["default_kind"]]["feature_set"]

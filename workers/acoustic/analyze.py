@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from workers.acoustic.detect import DetectParams, detect_events
-from workers.acoustic.features import extract_features
 from workers.acoustic.models import Classifier
 
 
@@ -23,7 +22,7 @@ def analyze_clip(samples: np.ndarray, sr: int, classifier: Classifier, params: D
     for seg in detect_events(x, sr, params):
         a = max(0, int(np.floor(seg.onset_s * sr)))
         b = min(len(x), int(np.ceil(seg.offset_s * sr)))
-        ranked = classifier.top_k(extract_features(x[a:b], sr), k=top_k)
+        ranked = classifier.top_k(classifier.features(x[a:b], sr), k=top_k)
         out.append({
             "onset_s": seg.onset_s,
             "offset_s": seg.offset_s,

@@ -67,8 +67,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     t.add_argument("dataset_dir", help="UrbanSound8K folder (metadata/ + audio/foldN/) or ESC-50 (meta/ + audio/)")
     t.add_argument("--layout", choices=["urbansound8k", "esc50"], default="urbansound8k")
     t.add_argument("--out", help="output folder (default: <dataset name>-models)")
-    t.add_argument("--models", default="mlp,ens",
-                   help="comma-separated model kinds: mlp (baseline), ens (MLP + RBF SVM soft vote), svm, gbt")
+    t.add_argument("--models", default="mlp,logreg",
+                   help="comma-separated model kinds: mlp (baseline), logreg (logistic regression on the extended "
+                        "features), mlpx (the baseline MLP on the extended features), svm, ens (MLP + SVM soft "
+                        "vote), gbt")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     t.add_argument("--json", action="store_true")

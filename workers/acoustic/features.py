@@ -11,6 +11,12 @@ tonnetz is computed from the STFT chroma rather than a constant-Q one.
 
 All clips are first resampled to :data:`FEATURE_SR`; an STFT frame is 2048 samples (93 ms) with a
 hop of 512 (23 ms).
+
+Two feature sets (:data:`FEATURE_SETS`): ``dissertation``, the 434 values above
+(:func:`extract_features`), and ``extended`` (:func:`extract_extended_features`), those 434
+followed by 210 values describing how the sound evolves over time (:data:`EXTRA_NAMES`): MFCC
+deltas, per-channel energy normalised (PCEN) mel bands, frame-energy statistics, spectral
+flatness / centroid / roll-off, and the envelope modulation spectrum of four mel regions.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.fft import dct
+from scipy.signal import lfilter
 
 from workers.acoustic.audio import resample
 
@@ -169,6 +176,11 @@ def feature_frames(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
 
     y (n,) at sr; resampled to FEATURE_SR and zero-padded to MIN_SAMPLES when shorter.
     """
+    return _frames_and_spectra(y, sr)[0]
+
+
+def _frames_and_spectra(y: np.ndarray, sr: int) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """(:func:`feature_frames`, STFT power (bins, frames), mel power (N_MELS, frames))."""
     x = resample(np.asarray(y, dtype=np.float32), sr, FEATURE_SR).astype(np.float64)
     if len(x) < MIN_SAMPLES:
         extra = MIN_SAMPLES - len(x)
@@ -188,7 +200,7 @@ def feature_frames(y: np.ndarray, sr: int) -> dict[str, np.ndarray]:
         "contrast": spectral_contrast(mag),
         "tonnetz": tonnetz_from_chroma(chroma),
         "tempogram": tempogram(onset_strength(mel_db)),
-    }
+    }, power, mel
 
 
 def _tempo_groups(t: np.ndarray) -> np.ndarray:
@@ -214,10 +226,98 @@ def extract_features(y: np.ndarray, sr: int) -> np.ndarray:
 
     y (n,) float at sr → (N_FEATURES,) float32, ordered as FEATURE_NAMES.
     """
-    frames = feature_frames(y, sr)
-    frames["tempogram"] = _tempo_groups(frames["tempogram"])
+    return _summary(feature_frames(y, sr)).astype(np.float32)
+
+
+def _summary(frames: dict[str, np.ndarray]) -> np.ndarray:
     parts = []
     for fam in ("mfcc", "chroma", "mel", "contrast", "tonnetz", "tempogram"):
-        f = frames[fam]
+        f = _tempo_groups(frames[fam]) if fam == "tempogram" else frames[fam]
         parts += [f.mean(axis=1), f.std(axis=1)]
-    return np.concatenate(parts).astype(np.float32)
+    return np.concatenate(parts)
+
+
+# ---------------------------------------------------------------- the extended set
+
+PCEN_GROUPS = 32
+MOD_REGIONS = 4
+#: Edges (Hz) of the envelope modulation bands; the frame rate (43 Hz) puts Nyquist at 21.5 Hz.
+MOD_EDGES_HZ = (0.5, 2.0, 4.0, 8.0, 16.0, 22.0)
+ENERGY_STATS = ("p10", "p50", "p90", "std", "frac_within_10db", "frac_within_20db", "delta_std", "delta_max")
+SHAPE_STATS = ("flatness_mean", "flatness_std", "centroid_mean", "centroid_std", "rolloff_mean", "rolloff_std")
+
+
+def pcen(mel: np.ndarray, sr: int = FEATURE_SR, hop: int = HOP, gain: float = 0.98, bias: float = 2.0,
+         power: float = 0.5, time_constant_s: float = 0.4, eps: float = 1e-6) -> np.ndarray:
+    """Per-channel energy normalisation of a mel power spectrogram (bands, frames) → (bands, frames):
+    each band divided by its own first-order IIR smoothed level (time constant 0.4 s, started at the
+    first frame's level) to the power ``gain``, then root compression (librosa's ``pcen`` defaults).
+    A slowly varying background is divided out; onsets stand out."""
+    t = time_constant_s * sr / hop
+    b = (np.sqrt(1.0 + 4.0 * t**2) - 1.0) / (2.0 * t**2)
+    smooth, _ = lfilter([b], [1.0, b - 1.0], mel, axis=1, zi=(1.0 - b) * mel[:, :1])
+    return (mel / (eps + smooth) ** gain + bias) ** power - bias**power
+
+
+def _extra(frames: dict[str, np.ndarray], power: np.ndarray, mel: np.ndarray) -> np.ndarray:
+    mfcc = frames["mfcc"]
+    d = np.diff(mfcc, axis=1) if mfcc.shape[1] > 1 else np.zeros((mfcc.shape[0], 1))
+    parts = [np.abs(d).mean(axis=1), d.std(axis=1)]
+    # PCEN on the mel power scaled to 32-bit integer range (as librosa recommends for float audio)
+    p = pcen(mel * 2.0**31).reshape(PCEN_GROUPS, N_MELS // PCEN_GROUPS, -1).mean(axis=1)
+    parts += [p.mean(axis=1), p.std(axis=1), p.max(axis=1)]
+    e = 10.0 * np.log10(power.sum(axis=0) + 1e-12)
+    e = e - e.max()
+    de = np.diff(e) if len(e) > 1 else np.zeros(1)
+    parts.append(np.array([*np.percentile(e, [10, 50, 90]), e.std(), np.mean(e > -10.0), np.mean(e > -20.0),
+                           de.std(), de.max()]))
+    freqs = np.fft.rfftfreq(N_FFT, 1.0 / FEATURE_SR)
+    total = power.sum(axis=0) + 1e-20
+    flat = np.exp(np.mean(np.log(power + 1e-20), axis=0)) / (power.mean(axis=0) + 1e-20)
+    centroid = (freqs[:, None] * power).sum(axis=0) / total / (FEATURE_SR / 2.0)
+    rolloff = (np.cumsum(power, axis=0) < 0.85 * total).sum(axis=0) / power.shape[0]
+    parts.append(np.array([flat.mean(), flat.std(), centroid.mean(), centroid.std(), rolloff.mean(), rolloff.std()]))
+    env = np.log(mel.reshape(MOD_REGIONS, N_MELS // MOD_REGIONS, -1).sum(axis=1) + 1e-12)
+    env = env - env.mean(axis=1, keepdims=True)
+    n = max(256, env.shape[1])
+    spec = np.abs(np.fft.rfft(env, n=n, axis=1)) ** 2
+    mf = np.fft.rfftfreq(n, HOP / FEATURE_SR)
+    bands = np.stack([spec[:, (mf >= lo) & (mf < hi)].sum(axis=1)
+                      for lo, hi in zip(MOD_EDGES_HZ[:-1], MOD_EDGES_HZ[1:], strict=True)], axis=1)
+    parts.append((bands / (bands.sum(axis=1, keepdims=True) + 1e-20)).ravel())
+    return np.concatenate(parts)
+
+
+def _extra_names() -> list[str]:
+    names = [f"mfcc_delta_{s}_{i}" for s in ("absmean", "std") for i in range(N_MFCC)]
+    names += [f"pcen_{s}_{i}" for s in ("mean", "std", "max") for i in range(PCEN_GROUPS)]
+    names += [f"energy_{s}" for s in ENERGY_STATS] + list(SHAPE_STATS)
+    names += [f"modulation_{r}_{i}" for r in range(MOD_REGIONS) for i in range(len(MOD_EDGES_HZ) - 1)]
+    return names
+
+
+#: The components the extended set adds after the dissertation's.
+EXTRA_NAMES: tuple[str, ...] = tuple(_extra_names())
+EXTENDED_NAMES: tuple[str, ...] = FEATURE_NAMES + EXTRA_NAMES
+N_EXTENDED = len(EXTENDED_NAMES)
+#: Feature set name → component names; a model records the set it was trained on.
+FEATURE_SETS: dict[str, tuple[str, ...]] = {"dissertation": FEATURE_NAMES, "extended": EXTENDED_NAMES}
+
+
+def extract_extended_features(y: np.ndarray, sr: int) -> np.ndarray:
+    """The extended vector: :func:`extract_features`'s 434 values then the 210 of :data:`EXTRA_NAMES`.
+
+    y (n,) float at sr → (N_EXTENDED,) float32, ordered as EXTENDED_NAMES; its first N_FEATURES
+    values equal :func:`extract_features`'s.
+    """
+    frames, power, mel = _frames_and_spectra(y, sr)
+    return np.concatenate([_summary(frames), _extra(frames, power, mel)]).astype(np.float32)
+
+
+def extract_feature_set(y: np.ndarray, sr: int, feature_set: str = "dissertation") -> np.ndarray:
+    """The vector of the named feature set (a key of :data:`FEATURE_SETS`)."""
+    if feature_set == "extended":
+        return extract_extended_features(y, sr)
+    if feature_set == "dissertation":
+        return extract_features(y, sr)
+    raise ValueError(f"unknown feature set {feature_set!r}; use one of {', '.join(FEATURE_SETS)}")

@@ -25,8 +25,8 @@ from schemas.errors import InputError
 from workers.acoustic.audio import load_audio, resample
 from workers.acoustic.augment import active_span, distance_and_reverb, random_augment
 from workers.acoustic.dataset import Clip, read_layout
-from workers.acoustic.features import FEATURE_SR, FEATURE_VERSION, extract_features
-from workers.acoustic.models import DEFAULT_KINDS, export_onnx, make_estimator
+from workers.acoustic.features import FEATURE_SETS, FEATURE_SR, FEATURE_VERSION, extract_extended_features
+from workers.acoustic.models import DEFAULT_KINDS, export_onnx, kind_features, make_estimator
 from workers.acoustic.synth import DURATIONS, GENERATORS
 
 Progress = Callable[[str, float], None]
@@ -54,13 +54,13 @@ def _noop(_stage: str, _fraction: float) -> None:
 def _clip_features(path: str) -> np.ndarray | str:
     try:
         y, sr = load_audio(path)
-        return extract_features(y, sr)
+        return extract_extended_features(y, sr)
     except InputError as exc:
         return f"{exc.code}: {exc.message}"
 
 
 def extract_clips(clips: Sequence[Clip], jobs: int = 1, progress: Progress = _noop) -> tuple[np.ndarray, list[int], dict]:
-    """Feature vectors of the readable clips: (X (m, N_FEATURES), indices into clips, {path: error})."""
+    """Extended feature vectors of the readable clips: (X (m, N_EXTENDED), indices into clips, {path: error})."""
     paths = [str(c.path) for c in clips]
     results: list[np.ndarray | str] = []
     if jobs > 1 and len(paths) > 1:
@@ -92,11 +92,21 @@ def class_metrics(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> dic
     return {"counts": cm, "normalised": norm, "precision": precision, "recall": recall, "f1": f1, "support": support}
 
 
+def columns(x: np.ndarray, kind: str) -> np.ndarray:
+    """The columns of extended feature vectors x (n, N_EXTENDED) that a model kind reads (its feature
+    set is a prefix of the extended layout)."""
+    d = len(FEATURE_SETS[kind_features(kind)])
+    if x.shape[1] < d:
+        raise ValueError(f"kind {kind!r} reads {d} features, x has {x.shape[1]}")
+    return x[:, :d]
+
+
 def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequence[str],
                    kinds: Sequence[str] = DEFAULT_KINDS, seed: int = 0, progress: Progress = _noop) -> dict:
     """Leave-one-fold-out evaluation of each model kind on the same folds.
 
-    x (n, d) features, y (n,) integer classes, folds (n,) fold ids. Returns, per kind, the accuracy
+    x (n, N_EXTENDED) extended features (each kind reads its own feature set, :func:`columns`),
+    y (n,) integer classes, folds (n,) fold ids. Returns, per kind, the accuracy
     of each held-out fold, their mean and standard deviation, the pooled accuracy and the pooled
     per-class metrics and confusion matrix.
     """
@@ -107,6 +117,7 @@ def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequ
     steps = len(kinds) * len(fold_ids)
     done = 0
     for kind in kinds:
+        xk = columns(x, kind)
         pred = np.full(len(y), -1)
         per_fold = {}
         for f in fold_ids:
@@ -115,14 +126,15 @@ def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequ
             est = make_estimator(kind, seed, n_samples=int(train_idx.sum()))
             present = np.unique(y[train_idx])
             remap = {int(c): i for i, c in enumerate(present)}
-            est.fit(x[train_idx], np.array([remap[int(c)] for c in y[train_idx]]))
-            pred[test] = present[est.predict(x[test])]
+            est.fit(xk[train_idx], np.array([remap[int(c)] for c in y[train_idx]]))
+            pred[test] = present[est.predict(xk[test])]
             per_fold[str(f)] = round(float(np.mean(pred[test] == y[test])), 4)
             done += 1
             progress(f"cv {kind}", done / steps)
         m = class_metrics(y, pred, len(labels))
         accs = np.array(list(per_fold.values()))
         out[kind] = {
+            "feature_set": kind_features(kind),
             "fold_accuracy": per_fold,
             "mean_accuracy": round(float(accs.mean()), 4),
             "std_accuracy": round(float(accs.std()), 4),
@@ -179,12 +191,14 @@ def write_outputs(out_dir: Path, cv: dict, labels: Sequence[str], title: str) ->
 
 def fit_and_export(x: np.ndarray, y: np.ndarray, labels: Sequence[str], kinds: Sequence[str], out_dir: Path,
                    seed: int, metadata: dict) -> dict[str, int]:
-    """Fit each kind on all of x and export it as <kind>.onnx; returns the file sizes in bytes."""
+    """Fit each kind on all of x (extended features) and export it as <kind>.onnx; returns the file
+    sizes in bytes."""
     sizes = {}
     for kind in kinds:
         est = make_estimator(kind, seed, n_samples=len(y))
-        est.fit(x, y)
-        sizes[kind] = export_onnx(est, list(labels), out_dir / f"{kind}.onnx", {**metadata, "kind": kind})
+        est.fit(columns(x, kind), y)
+        sizes[kind] = export_onnx(est, list(labels), out_dir / f"{kind}.onnx", {**metadata, "kind": kind},
+                                  feature_set=kind_features(kind))
     return sizes
 
 
@@ -285,13 +299,13 @@ def _default_item(args: tuple) -> np.ndarray:
         clip = region[s:s + length]
         if version >= 2 and rng.uniform() < 0.3:
             clip = distance_and_reverb(clip, FEATURE_SR, rng)
-    return extract_features(random_augment(clip, FEATURE_SR, rng, backgrounds, eq=version >= 2), FEATURE_SR)
+    return extract_extended_features(random_augment(clip, FEATURE_SR, rng, backgrounds, eq=version >= 2), FEATURE_SR)
 
 
 def default_dataset(shared_audio_dir: Path, seed: int = 0, per_fold: int = 24, folds: int = 5,
                     jobs: int = 1, augment_version: int = AUGMENT_VERSION
                     ) -> tuple[np.ndarray, list[str], np.ndarray, dict]:
-    """The default model's training set: (X (n, N_FEATURES), class per row, fold per row, sources).
+    """The default model's training set: (X (n, N_EXTENDED), class per row, fold per row, sources).
 
     Recorded classes: each recording is cut into ``folds`` contiguous regions and fold f draws its
     augmented 1–4 s crops from region f only, and the backgrounds mixed into fold f come from
@@ -344,7 +358,9 @@ def default_dataset(shared_audio_dir: Path, seed: int = 0, per_fold: int = 24, f
 
 
 def evaluate_external(classifier_path: Path, sources: Sequence[tuple[Path, str]]) -> dict:
-    """Accuracy of an exported model on clips it never saw, restricted to the classes it knows."""
+    """Accuracy of an exported model on clips it never saw, restricted to the classes it knows: the
+    overall accuracy, the clips right per true class (``per_class``: {class: {"n", "correct"}}) and
+    every clip's prediction."""
     from workers.acoustic.models import Classifier
 
     clf = Classifier.load(classifier_path)
@@ -354,14 +370,20 @@ def evaluate_external(classifier_path: Path, sources: Sequence[tuple[Path, str]]
             continue
         y, sr = load_audio(path)
         a, b = active_span(y, sr)
-        pred, conf = clf.predict(extract_features(y[a:b], sr))
+        pred, conf = clf.predict(clf.features(y[a:b], sr))
         rows.append({"clip": path.name, "true": lab, "predicted": pred, "confidence": round(conf, 4)})
     acc = float(np.mean([r["true"] == r["predicted"] for r in rows])) if rows else float("nan")
-    return {"n": len(rows), "accuracy": round(acc, 4), "clips": rows}
+    per_class: dict[str, dict[str, int]] = {}
+    for r in rows:
+        c = per_class.setdefault(r["true"], {"n": 0, "correct": 0})
+        c["n"] += 1
+        c["correct"] += int(r["true"] == r["predicted"])
+    return {"n": len(rows), "accuracy": round(acc, 4), "per_class": dict(sorted(per_class.items())), "clips": rows}
 
 
-#: Candidates for the default model, the baseline first.
-DEFAULT_MODEL_KINDS = ("mlp", "svm", "ens")
+#: Candidates for the default model, the baseline first; ``mlpx`` (the baseline's network on the
+#: extended features) is there to separate what the features bring from what the model brings.
+DEFAULT_MODEL_KINDS = ("mlp", "mlpx", "logreg")
 
 
 def choose_default(cv: dict, external: dict, baseline: str = "mlp") -> str:
