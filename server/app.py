@@ -48,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=VERSION,
         summary="Planar city maps as OGC 3D Tiles, streamed cell by cell to drones where GPS fails.",
         lifespan=lifespan,
+        telemetry=None if settings.otel else {"tracing": False, "metrics": False, "logs": False},
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)

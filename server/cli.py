@@ -114,7 +114,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"navtiles {VERSION}: serving on {base}/ (create a key with `navtiles keys create --role admin`)", flush=True)
     if args.processes <= 1:
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
-                    timeout_graceful_shutdown=5)
+                    access_log=False, timeout_graceful_shutdown=5)
         return 0
     # several HTTP processes (uvicorn workers, each building its app from the environment) on one
     # socket; the embedded job workers run once, here in the supervising process
@@ -126,7 +126,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     pool.start()
     try:
         uvicorn.run("server.app:create_app", factory=True, workers=args.processes, host=settings.host,
-                    port=settings.port, log_level="warning", timeout_graceful_shutdown=5)
+                    port=settings.port, log_level="warning", access_log=False, timeout_graceful_shutdown=5)
     finally:
         pool.stop()
     return 0

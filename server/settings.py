@@ -32,6 +32,8 @@ class Settings(BaseSettings):
     demo_points: int = Field(1_000_000, ge=100_000, le=5_000_000)
     demo_seed: int = 7
 
+    otel: bool = Field(False, description="FastAPI's OpenTelemetry spans, metrics and logs, for a process with an "
+                                           "OpenTelemetry SDK configured; off, requests skip its check")
     web_dist: Path | None = Field(None, description="built viewer to serve at /; default web/dist of the checkout")
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="origins whose browser pages may call the API and fetch tiles "
