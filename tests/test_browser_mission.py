@@ -106,6 +106,7 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     m = _wait_for_cells(cs)
     _, steps, context = _run_mission_e2e(cs)
     expected = ["mission panel", "mission path", "mission plan", "mission flight browser", "mission flight gzip",
+                "mission plan upgrade", "mission flight upgrade", "mission plan cached", "mission flight cached",
                 "mission ended"]
     missing = [s for s in expected if s not in steps]
     assert not missing, f"e2e steps missing: {missing}{context}"
@@ -191,6 +192,37 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     for q, want in zip(br["requests"], planned, strict=True):
         assert _served(cs, q["url"], q["requestAcceptEncoding"] or "identity") == (q["encoding"], q["bodyBytes"]), q
         assert _served(cs, q["url"], "gzip") == ("gzip", want), q
+
+    # 6. Upgrade and cached deltas on the same path (gzip): the plan's routes and bytes, download by download,
+    # and at the end the last cell's features, none coarser than the cell wants.
+    fineness = {"coarse": 0, "medium": 1, "fine": 2}
+    want_level = dict(last_set)
+    for deltas in ("upgrade", "cached"):
+        ps = steps[f"mission plan {deltas}"]
+        assert ps["planPath"] == path
+        r = httpx.post(f"{cs.base}/api/maps/{cs.map_id}/stream-plan", headers={"Authorization": f"Bearer {cs.key}"},
+                       json={"path": path, "speed_mps": SPEED_MPS, "lod": "auto", "deltas": deltas}, timeout=120)
+        assert r.status_code == 200, r.text
+        p2 = r.json()
+        assert ps["plan"] == p2 and p2["cells"] == plan["cells"], f"the viewer's {deltas} plan differs from the API's"
+        assert int(ps["totals"]["total_bytes"]["value"]) == p2["total_bytes"] and ps["totals"]["deltas"]["value"] == deltas
+        kinds = {"upgrade": {"upgrade", "cell"}, "cached": {"missing"}}[deltas]
+        assert {t["kind"] for t in p2["transitions"]} <= kinds, {t["kind"] for t in p2["transitions"]}
+        want = [("GET", f"{base}/{p2['cells'][0]}.glb")] + [
+            ("GET", f"{base}/{t['from']}/upgrade/{t['to']}.glb") if t["kind"] == "upgrade"
+            else ("POST", f"/api/maps/{cs.map_id}/cells/{t['to']}/missing") if t["kind"] == "missing"
+            else ("GET", f"{base}/{t['to']}.glb") for t in p2["transitions"]]
+        fl = steps[f"mission flight {deltas}"]
+        f, reqs = fl["flight"], fl["requests"]
+        assert f["state"] == "done" and f["error"] is None, f
+        assert [(q["method"], q["url"]) for q in reqs] == want, f"the {deltas} fly-through did not fetch the plan's routes"
+        assert all(q["status"] == 200 and q["encoding"] == "gzip" for q in reqs), deltas
+        assert [q["bodyBytes"] for q in reqs] == [p2["initial_bytes"]] + [t["bytes"] for t in p2["transitions"]], deltas
+        assert f["bytesReceived"] == f["bytesPlanned"] == p2["total_bytes"], deltas
+        assert all(e["missing"] == 0 for e in f["log"]), deltas
+        held = {h["feature"]: h["lod"] for h in f["held"]}
+        assert sorted(held) == sorted(want_level), f"{deltas}: the held features are not the last cell's"
+        assert all(fineness[held[k]] >= fineness[v] for k, v in want_level.items()), f"{deltas}: a feature held coarser"
 
     for name in ("mission-chart.png", "mission-plan.png", "mission-flight.png", "mission-flight-done.png",
                  "mission-flight-canvas.png", "mission-flight-gzip.png"):

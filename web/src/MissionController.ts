@@ -8,12 +8,13 @@ import {
   flightSchedule,
   missionPath,
   pointAt,
+  unflyableReason,
   type AltitudeMode,
   type FlightDownload,
   type PathPreset,
 } from './core/mission.js';
 import type { SeriesPoint } from './core/streamChart.js';
-import type { CellLod, CellPublic, MapPublic, StreamLod, StreamPlan, Vec3 } from './core/types.js';
+import type { CellLod, CellPublic, MapPublic, StreamDeltas, StreamLod, StreamPlan, Vec3 } from './core/types.js';
 import type { MapTiles, MissionLayer, Viewer } from './three/index.js';
 import { MissionPanel, type FlightView, type MissionView } from './ui/MissionPanel.js';
 import type { Mesh } from 'three';
@@ -33,6 +34,7 @@ export interface MissionHooks {
 export interface FlightLogEntry {
   index: number;
   path: string;
+  method: FlightDownload['method'];
   kind: FlightDownload['kind'];
   cell: number;
   t_s: number;
@@ -74,6 +76,12 @@ interface Flight {
   held: HeldSet<Mesh>;
   abort: AbortController;
   lastLive: number;
+}
+
+/** The body of the missing route: every (feature, lod) the client keeps. */
+function heldBody(held: HeldSet<Mesh>): { features: number[]; lods: FeatureLevel['lod'][] } {
+  const kept = held.kept();
+  return { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod) };
 }
 
 /** What the mission looks like now, for `window.navtiles.mission()`. */
@@ -179,7 +187,7 @@ export class MissionController {
           this.clicks = [];
           this.pathChanged();
         },
-        onPlan: (speed, lod) => void this.runPlan(speed, lod),
+        onPlan: (speed, lod, deltas) => void this.runPlan(speed, lod, deltas),
         onFly: (scale) => this.startFlight(scale),
         onStop: () => (this.flight?.state === 'flying' ? this.stopFlight() : this.endFlight()),
         onFollow: (on) => {
@@ -358,7 +366,7 @@ export class MissionController {
     return p;
   }
 
-  private async runPlan(speedMps: number, lod: StreamLod): Promise<void> {
+  private async runPlan(speedMps: number, lod: StreamLod, deltas: StreamDeltas): Promise<void> {
     const map = this.map;
     const path = this.path();
     if (!map || path.length < 2) return;
@@ -369,7 +377,7 @@ export class MissionController {
     this.plan = null;
     this.render();
     try {
-      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod }), this.cellsOf(map.id)]);
+      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }) }), this.cellsOf(map.id)]);
       if (seq !== this.planSeq || this.map?.id !== map.id) return;
       this.plan = { plan, path };
     } catch (err) {
@@ -390,6 +398,8 @@ export class MissionController {
     this.timeScale = timeScale;
     let schedule: FlightDownload[];
     try {
+      const reason = unflyableReason(plan.plan);
+      if (reason) throw new Error(reason);
       schedule = flightSchedule(map.id, plan.plan);
     } catch (err) {
       this.error = `Cannot fly this plan: ${this.hooks.messageOf(err)}`;
@@ -418,7 +428,8 @@ export class MissionController {
       encodings: new Set(),
       received: [],
       log: [],
-      held: new HeldSet<Mesh>(),
+      // a client that asks for what it does not cover keeps everything it received
+      held: new HeldSet<Mesh>(plan.plan.deltas === 'cached' ? Infinity : undefined),
       abort: new AbortController(),
       lastLive: 0,
     };
@@ -514,7 +525,7 @@ export class MissionController {
         const whole = d.kind === 'cell';
         const target = whole ? null : this.lodOf(f.mapId, d.cell);
         target?.catch(() => {});
-        const dl = await this.api.fetchTile(d.path, f.abort.signal);
+        const dl = await this.api.fetchTile(d.path, f.abort.signal, d.method === 'POST' ? heldBody(f.held) : undefined);
         if (this.flight !== f || !this.layer) return;
         f.glbRequests += 1;
         if (dl.transferBytes === null) f.unknownSizes += 1;
@@ -534,6 +545,7 @@ export class MissionController {
         f.log.push({
           index: d.index,
           path: d.path,
+          method: d.method,
           kind: d.kind,
           cell: d.cell,
           t_s: d.t_s,

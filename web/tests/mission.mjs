@@ -7,8 +7,9 @@
 // request the page makes during the fly-through is recorded with what the server sent (status,
 // Content-Encoding, Content-Length, the body's bytes on the wire). The summary carries the path,
 // the plan, the panel's totals and live counters, the fly-through's log and held set, and the
-// requests, for tests/test_browser_mission.py to check against the API.
-const GLB_RE = /\/tiles\/[^/]+\/cells\/(\d+)(?:\/to\/(\d+))?\.glb(?:\?|$)/;
+// requests, for tests/test_browser_mission.py to check against the API. Then the same path is
+// planned and flown (gzip) with upgrade deltas and with cached deltas (the missing route).
+const GLB_RE = /^\/(?:tiles\/[^/]+\/cells\/\d+(?:\/(?:to|upgrade)\/\d+)?\.glb|api\/maps\/[^/]+\/cells\/\d+\/missing)$/;
 
 function rows(page, selector) {
   return page.evaluate((sel) => {
@@ -118,6 +119,7 @@ export async function runMission(browser, h) {
         const sizes = await res.request().sizes().catch(() => null);
         requests.push({
           url: new URL(url).pathname,
+          method: res.request().method(),
           status: res.status(),
           encoding: headers['content-encoding'] ?? 'identity',
           contentLength: headers['content-length'] !== undefined ? Number(headers['content-length']) : null,
@@ -139,6 +141,23 @@ export async function runMission(browser, h) {
     await page.click('#mission-stop');
     const ended = await page.evaluate(() => window.navtiles.mission());
     check(ended.flight === null && ended.tilesetVisible, `after ending: flight ${JSON.stringify(ended.flight?.state)}, tileset visible ${ended.tilesetVisible}`);
+  }
+  // 5. The other delta strategies on the same path, still asking for gzip.
+  for (const deltas of ['upgrade', 'cached']) {
+    await page.selectOption('#mission-deltas', deltas);
+    await page.click('#mission-plan');
+    const p = await h.waitInPage(page, `the ${deltas} stream plan`, (d) => {
+      const s = window.navtiles.mission();
+      if (s.error) return { error: s.error };
+      return s.plan && s.plan.deltas === d && !s.planning ? s : null;
+    }, deltas, 60000);
+    check(!p.error, `planning with ${deltas} deltas failed: ${p.error}`);
+    const t = await rows(page, '#mission-totals');
+    step(`mission plan ${deltas}`, { plan: p.plan, planPath: p.planPath, totals: t });
+    requests = [];
+    pending = [];
+    await flyOnce(page, h, deltas, () => ({ requests, pending }));
+    await page.click('#mission-stop');
   }
   step('mission ended', { tilesetVisible: true });
   await ctx.close();

@@ -7,7 +7,7 @@ import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
 
 const core = '../node_modules/.navtiles-test/core';
-const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, downloadsDue, cellGlbPath, deltaGlbPath, planTotals, wallSeconds, isAltitudeMode, isPathPreset, isStreamLod, STREAM_LODS } =
+const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, downloadsDue, cellGlbPath, deltaGlbPath, upgradeGlbPath, missingPath, unflyableReason, planTotals, wallSeconds, isAltitudeMode, isPathPreset, isStreamLod, isStreamDeltas, STREAM_LODS, STREAM_DELTAS } =
   await import(`${core}/mission.js`);
 const { HeldSet, glbFeatureLevels } = await import(`${core}/heldSet.js`);
 const { cumulativeBytes, bandwidthBins, binWidth, niceTicks, linearScale, chartLayout, formatSiBytes } = await import(`${core}/streamChart.js`);
@@ -51,6 +51,8 @@ describe('missionPath', () => {
     assert.ok(isPathPreset('loop') && !isPathPreset('circle'));
     assert.deepEqual([...STREAM_LODS], ['auto', 'fine', 'medium', 'coarse']);
     assert.ok(STREAM_LODS.every(isStreamLod) && !isStreamLod('ultra'));
+    assert.deepEqual([...STREAM_DELTAS], ['exact', 'upgrade', 'cached']);
+    assert.ok(STREAM_DELTAS.every(isStreamDeltas) && !isStreamDeltas('fuzzy'));
   });
 });
 
@@ -121,12 +123,24 @@ describe('flightSchedule', () => {
     assert.deepEqual(s.map((d) => d.plannedBytes), [1000, 200, 800, 300]);
     assert.equal(s.reduce((a, d) => a + d.plannedBytes, 0), PLAN.total_bytes);
     assert.deepEqual(s.map((d) => d.kind), ['cell', 'delta', 'cell', 'delta']);
+    assert.ok(s.every((d) => d.method === 'GET'));
     assert.equal(cellGlbPath('a', 3), '/tiles/a/cells/3.glb');
     assert.equal(deltaGlbPath('a', 3, 7), '/tiles/a/cells/3/to/7.glb');
+    assert.equal(upgradeGlbPath('a', 3, 7), '/tiles/a/cells/3/upgrade/7.glb');
+    assert.equal(missingPath('a', 7), '/api/maps/a/cells/7/missing');
   });
-  it('refuses a transition kind it cannot stream, and an empty plan', () => {
-    assert.throws(() => flightSchedule('m', { ...PLAN, transitions: [{ ...PLAN.transitions[0], kind: 'missing' }] }), RangeError);
+  it('upgrade and missing transitions: their routes, the missing one a POST', () => {
+    const kinds = (k) => ({ ...PLAN, transitions: PLAN.transitions.map((t) => ({ ...t, kind: t.kind === 'cell' ? 'cell' : k })) });
+    const up = flightSchedule('m', kinds('upgrade'));
+    assert.deepEqual(up.map((d) => d.path), ['/tiles/m/cells/4.glb', '/tiles/m/cells/4/upgrade/5.glb', '/tiles/m/cells/9.glb', '/tiles/m/cells/9/upgrade/5.glb']);
+    const miss = flightSchedule('m', kinds('missing'));
+    assert.deepEqual(miss.map((d) => [d.method, d.path]), [['GET', '/tiles/m/cells/4.glb'], ['POST', '/api/maps/m/cells/5/missing'], ['GET', '/tiles/m/cells/9.glb'], ['POST', '/api/maps/m/cells/5/missing']]);
+  });
+  it('refuses an unknown transition kind and an empty plan; forced-LOD plans cannot be flown', () => {
+    assert.throws(() => flightSchedule('m', { ...PLAN, transitions: [{ ...PLAN.transitions[0], kind: 'teleport' }] }), RangeError);
     assert.throws(() => flightSchedule('m', { ...PLAN, cells: [] }), RangeError);
+    assert.equal(unflyableReason(PLAN), null);
+    assert.match(unflyableReason({ lod: 'coarse' }), /forced to coarse/);
   });
   it('downloads due by flight time', () => {
     const s = flightSchedule('m', PLAN);
@@ -223,6 +237,26 @@ describe('HeldSet', () => {
     assert.deepEqual(h.clear().sort(), ['a', 'b2', 'c', 'z']);
     assert.equal(h.size + h.retiredSize, 0);
     assert.throws(() => new HeldSet(-1), RangeError);
+  });
+  it('cached: asking for what the kept items do not cover leaves every entered cell covered (seeded walks)', () => {
+    const r = rng(31);
+    for (let trial = 0; trial < 30; trial += 1) {
+      const sets = randomSets(r, 6, 25);
+      const held = new HeldSet(Infinity);
+      held.loadCell(items(sets[0], 'c'));
+      for (let step = 0; step < 20; step += 1) {
+        const next = Math.floor(r() * sets.length);
+        const kept = new Map(held.kept().map((x) => [x.feature, x.lod]));
+        // the missing route: the cell's items no kept level of the feature covers (same or finer)
+        const need = new Map([...sets[next]].filter(([f, l]) => !kept.has(f) || FINENESS[kept.get(f)] < FINENESS[l]));
+        const change = held.mergeDelta(items(need, `m${step}`), sets[next].keys());
+        assert.deepEqual(change.missing, []);
+        assert.deepEqual(held.features(), [...sets[next].keys()].sort((a, b) => a - b));
+        for (const x of held.levels()) assert.ok(FINENESS[x.lod] >= FINENESS[sets[next].get(x.feature)]);
+        // everything ever received is kept, at the finest level received
+        for (const [f, l] of kept) assert.ok(FINENESS[held.kept().find((x) => x.feature === f).lod] >= FINENESS[l]);
+      }
+    }
   });
   it('retired items beyond the limit are discarded oldest first', () => {
     const h = new HeldSet(2);
@@ -343,5 +377,13 @@ describe('transfer sizes and the API client', () => {
     assert.equal(calls[1].init.headers.Authorization, 'Bearer k');
     assert.deepEqual([dl.encoding, dl.transferBytes, dl.data.byteLength], ['gzip', 31, 40]);
     await assert.rejects(api.fetchTile('/tiles/m/cells/1/to/9.glb'), (err) => err.status === 404 && err.code === 'delta_not_found');
+    const held = { features: [3, -1], lods: ['fine', 'coarse'] };
+    await api.fetchTile('/api/maps/m/cells/4.glb', undefined, held);
+    const post = calls[calls.length - 1];
+    assert.equal(post.init.method, 'POST');
+    assert.equal(post.init.cache, 'no-store');
+    assert.equal(post.init.headers['Content-Type'], 'application/json');
+    assert.equal(post.init.headers.Authorization, 'Bearer k');
+    assert.deepEqual(JSON.parse(post.init.body), held);
   });
 });

@@ -137,14 +137,19 @@ export class ApiClient {
   }
 
   /**
-   * GET a tile (a cell or delta GLB) with the key, bypassing the browser's cache so every call is
-   * a real transfer; throws ApiError on a non-2xx answer.
+   * GET a tile (a cell, delta or upgrade GLB) with the key, or with `json` POST it to a route that
+   * answers a GLB (the missing route), bypassing the browser's cache so every call is a real
+   * transfer; throws ApiError on a non-2xx answer.
    */
-  async fetchTile(path: string, signal?: AbortSignal): Promise<Download> {
+  async fetchTile(path: string, signal?: AbortSignal, json?: unknown): Promise<Download> {
     const url = this.resolve(path);
     let res: Response;
     try {
-      res = await this.fetchFn(url, { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal });
+      const init: RequestInit =
+        json === undefined
+          ? { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal }
+          : { method: 'POST', headers: { 'Content-Type': 'application/json', ...this.authHeaders() }, body: JSON.stringify(json), cache: 'no-store', signal };
+      res = await this.fetchFn(url, init);
     } catch (err) {
       if (signal?.aborted) throw err;
       throw new ApiError(0, {

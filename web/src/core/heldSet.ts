@@ -82,6 +82,18 @@ export class HeldSet<T> {
     return [...this.items.keys()].sort((a, b) => a - b);
   }
 
+  /**
+   * Everything kept, drawn or retired: per feature the item that arrived last. A client that keeps
+   * what it received (unbounded `retiredLimit`) and only ever receives what it does not cover yet
+   * holds there the finest level it received of each feature.
+   */
+  kept(): FeatureLevel[] {
+    const out = new Map<number, FeatureLevel>();
+    for (const i of this.retired.values()) out.set(i.feature, { feature: i.feature, lod: i.lod });
+    for (const i of this.items.values()) out.set(i.feature, { feature: i.feature, lod: i.lod });
+    return [...out.values()].sort((a, b) => a.feature - b.feature);
+  }
+
   /** The held items (insertion order). */
   values(): StreamItem<T>[] {
     return [...this.items.values()];

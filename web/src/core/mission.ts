@@ -7,7 +7,7 @@
  *
  * Points are map-local metres, z up.
  */
-import type { StreamLod, StreamPlan, Vec3 } from './types.js';
+import type { StreamDeltas, StreamLod, StreamPlan, Vec3 } from './types.js';
 
 /**
  * How the path's altitude follows the clicked points. `ground`: each point flies `height_m` above
@@ -25,6 +25,12 @@ export const PATH_PRESETS: readonly PathPreset[] = Object.freeze(['clicked', 'lo
 
 /** The LOD strategies the stream-plan route takes (schemas/stream.py `StreamLod`). */
 export const STREAM_LODS: readonly StreamLod[] = Object.freeze(['auto', 'fine', 'medium', 'coarse'] as StreamLod[]);
+/**
+ * The delta strategies (schemas/stream.py `StreamDeltas`): `exact` deltas (what the entered cell
+ * needs that the cell left does not hold), `upgrade` deltas (a finer level held is kept), or
+ * `cached` (the client keeps everything it received and asks for what it does not cover yet).
+ */
+export const STREAM_DELTAS: readonly StreamDeltas[] = Object.freeze(['exact', 'upgrade', 'cached'] as StreamDeltas[]);
 export const DEFAULT_SPEED_MPS = 20;
 /** Time scales offered for watching a fly-through faster than real time. */
 export const TIME_SCALES: readonly number[] = Object.freeze([1, 2, 5, 10, 25, 50]);
@@ -39,6 +45,10 @@ export function isPathPreset(v: unknown): v is PathPreset {
 
 export function isStreamLod(v: unknown): v is StreamLod {
   return typeof v === 'string' && (STREAM_LODS as readonly string[]).includes(v);
+}
+
+export function isStreamDeltas(v: unknown): v is StreamDeltas {
+  return typeof v === 'string' && (STREAM_DELTAS as readonly string[]).includes(v);
 }
 
 /**
@@ -115,11 +125,16 @@ export interface FlightDownload {
   /** the cell entered (held after this download) and the one left (null before take-off) */
   cell: number;
   from: number | null;
-  /** cell: the whole cell GLB; delta: the delta GLB from → cell */
-  kind: 'cell' | 'delta';
+  /**
+   * cell: the whole cell GLB; delta: the delta GLB from → cell; upgrade: the upgrade GLB from → cell;
+   * missing: the cell's items the client does not cover yet (POST with what it holds)
+   */
+  kind: 'cell' | 'delta' | 'upgrade' | 'missing';
+  /** GET for the tile routes, POST for the missing route */
+  method: 'GET' | 'POST';
   /** bytes the plan counts for it (gzip, as served with Accept-Encoding: gzip) */
   plannedBytes: number;
-  /** the tile route, relative to the server */
+  /** the route, relative to the server */
   path: string;
 }
 
@@ -133,27 +148,41 @@ export function deltaGlbPath(mapId: string, from: number, to: number): string {
   return `/tiles/${encodeURIComponent(mapId)}/cells/${from}/to/${to}.glb`;
 }
 
+/** The tile route of the upgrade GLB from one cell to its neighbour. */
+export function upgradeGlbPath(mapId: string, from: number, to: number): string {
+  return `/tiles/${encodeURIComponent(mapId)}/cells/${from}/upgrade/${to}.glb`;
+}
+
+/** The route answering a cell's items that a client holding a set does not cover (POST). */
+export function missingPath(mapId: string, cell: number): string {
+  return `/api/maps/${encodeURIComponent(mapId)}/cells/${cell}/missing`;
+}
+
+/**
+ * Why a plan cannot be flown, or null when it can: the tile routes serve each cell's own levels,
+ * so a plan with every feature forced to one level prices files no route serves.
+ */
+export function unflyableReason(plan: Pick<StreamPlan, 'lod'>): string | null {
+  return plan.lod === 'auto'
+    ? null
+    : `the tile routes serve each cell's own levels (LOD auto); a plan forced to ${plan.lod} prices sets that no route serves: plan with LOD auto to fly it`;
+}
+
 /** The downloads a plan implies, in order: 1 + the number of transitions. */
 export function flightSchedule(mapId: string, plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'>): FlightDownload[] {
   if (plan.cells.length === 0) throw new RangeError('the plan crosses no cell');
   const first = plan.cells[0];
   const out: FlightDownload[] = [
-    { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first) },
+    { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', method: 'GET', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first) },
   ];
   plan.transitions.forEach((t, i) => {
     const kind: string = t.kind;
-    if (kind !== 'delta' && kind !== 'cell') {
-      throw new RangeError(`transition ${i} is of kind ${JSON.stringify(kind)}: the fly-through streams plans of delta and cell GLBs (deltas: "exact")`);
-    }
-    out.push({
-      index: i + 1,
-      t_s: t.t_s,
-      cell: t.to,
-      from: t.from,
-      kind,
-      plannedBytes: t.bytes,
-      path: kind === 'delta' ? deltaGlbPath(mapId, t.from, t.to) : cellGlbPath(mapId, t.to),
-    });
+    const base = { index: i + 1, t_s: t.t_s, cell: t.to, from: t.from, plannedBytes: t.bytes };
+    if (kind === 'delta') out.push({ ...base, kind, method: 'GET', path: deltaGlbPath(mapId, t.from, t.to) });
+    else if (kind === 'upgrade') out.push({ ...base, kind, method: 'GET', path: upgradeGlbPath(mapId, t.from, t.to) });
+    else if (kind === 'cell') out.push({ ...base, kind, method: 'GET', path: cellGlbPath(mapId, t.to) });
+    else if (kind === 'missing') out.push({ ...base, kind, method: 'POST', path: missingPath(mapId, t.to) });
+    else throw new RangeError(`transition ${i} is of an unknown kind ${JSON.stringify(kind)}`);
   });
   return out;
 }

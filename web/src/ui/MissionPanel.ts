@@ -1,17 +1,20 @@
 import { formatCount, formatMetres } from '../core/format.js';
 import {
   DEFAULT_SPEED_MPS,
+  STREAM_DELTAS,
   STREAM_LODS,
   TIME_SCALES,
   isAltitudeMode,
   isPathPreset,
+  isStreamDeltas,
   isStreamLod,
   planTotals,
+  unflyableReason,
   type AltitudeMode,
   type PathPreset,
 } from '../core/mission.js';
 import { formatSiBytes } from '../core/streamChart.js';
-import type { StreamLod, StreamPlan } from '../core/types.js';
+import type { StreamDeltas, StreamLod, StreamPlan } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
 import { StreamChart } from './StreamChart.js';
 
@@ -21,7 +24,7 @@ export interface MissionPanelHandlers {
   onPreset: (preset: PathPreset) => void;
   onUndo: () => void;
   onClear: () => void;
-  onPlan: (speedMps: number, lod: StreamLod) => void;
+  onPlan: (speedMps: number, lod: StreamLod, deltas: StreamDeltas) => void;
   onFly: (timeScale: number) => void;
   onStop: () => void;
   onFollow: (on: boolean) => void;
@@ -94,6 +97,8 @@ export class MissionPanel {
   private readonly live: HTMLElement;
   private readonly speed: HTMLInputElement;
   private readonly lod: HTMLSelectElement;
+  private readonly deltas: HTMLSelectElement;
+  private readonly flyNote: HTMLElement;
   private readonly scale: HTMLSelectElement;
   private shownPlan: StreamPlan | null = null;
 
@@ -135,6 +140,15 @@ export class MissionPanel {
     this.lod = el('select', { id: 'mission-lod', title: 'Level-of-detail strategy of the streamed content' });
     for (const l of STREAM_LODS) this.lod.append(el('option', { value: l, text: l === 'auto' ? 'LOD: auto (per cell)' : `LOD: ${l} (forced)` }));
     this.lod.value = 'auto';
+    this.deltas = el('select', { id: 'mission-deltas', title: 'What is downloaded on entering a cell' });
+    const deltaText: Record<StreamDeltas, string> = {
+      exact: 'deltas: exact (what the cell left lacks)',
+      upgrade: 'deltas: upgrade (a finer level held is kept)',
+      cached: 'deltas: cached (keep all, fetch what is missing)',
+    };
+    for (const d of STREAM_DELTAS) this.deltas.append(el('option', { value: d, text: deltaText[d] }));
+    this.deltas.value = 'exact';
+    this.flyNote = el('p', { id: 'mission-fly-note', class: 'muted small', hidden: true });
     this.planButton = el('button', { id: 'mission-plan', type: 'button', text: 'Plan stream' });
     this.planButton.addEventListener('click', () => {
       const v = Number(this.speed.value);
@@ -142,7 +156,7 @@ export class MissionPanel {
         this.setError('The speed must be a positive number of m/s.');
         return;
       }
-      if (isStreamLod(this.lod.value)) handlers.onPlan(v, this.lod.value);
+      if (isStreamLod(this.lod.value) && isStreamDeltas(this.deltas.value)) handlers.onPlan(v, this.lod.value, this.deltas.value);
     });
     this.error = el('p', { id: 'mission-error', class: 'error small', hidden: true });
     this.totals = el('dl', { id: 'mission-totals', class: 'info', hidden: true });
@@ -163,6 +177,7 @@ export class MissionPanel {
       'div',
       { class: 'view-controls', hidden: true },
       el('div', { class: 'control-line' }, this.scale, this.fly, this.stop),
+      this.flyNote,
       el('label', { class: 'check' }, follow, ' camera follows the drone'),
       el('label', { class: 'check' }, only, ' show only the streamed content'),
       this.live,
@@ -183,6 +198,7 @@ export class MissionPanel {
         this.pointsInfo,
         el('div', { class: 'control-line' }, el('label', { text: 'speed ' }), this.speed, ' m/s'),
         this.lod,
+        this.deltas,
         this.planButton,
       ),
       this.error,
@@ -224,7 +240,10 @@ export class MissionPanel {
       this.chart.setPlan(v.plan);
     }
     this.flyBox.hidden = v.plan === null;
-    this.fly.disabled = v.plan === null || v.flight?.state === 'flying';
+    const reason = v.plan ? unflyableReason(v.plan) : null;
+    this.flyNote.hidden = reason === null;
+    this.flyNote.textContent = reason ? `Cannot fly: ${reason}.` : '';
+    this.fly.disabled = v.plan === null || reason !== null || v.flight?.state === 'flying';
     this.stop.disabled = v.flight === null;
     this.stop.textContent = v.flight?.state === 'flying' ? 'Stop' : 'End fly-through';
     this.renderLive(v.flight);
@@ -248,6 +267,7 @@ export class MissionPanel {
       row('length_m', 'Path length', formatMetres(t.lengthM), t.lengthM),
       row('outside_m', 'Outside every cell', formatMetres(t.outsideM), t.outsideM),
       row('lod', 'LOD strategy', plan.lod, plan.lod),
+      row('deltas', 'Deltas', plan.deltas ?? 'exact', plan.deltas ?? 'exact'),
     );
   }
 
