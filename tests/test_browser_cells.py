@@ -135,23 +135,25 @@ def cells_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CellsServ
             proc.wait(timeout=5)
 
 
-def _run_cells_e2e(cs: CellsServer) -> tuple[dict, dict[str, dict], str]:
+def _run_cells_e2e(cs: CellsServer, scenario: str = "cells",
+                   timeout_s: float = E2E_TIMEOUT_S) -> tuple[dict, dict[str, dict], str]:
+    """Run an e2e.mjs scenario against the map; (summary, steps by name, log context) once it passed."""
     node = _node()
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     try:
         run = subprocess.run(
             [node, str(WEB / "tests" / "e2e.mjs"), "--url", f"{cs.base}/?token={cs.key}", "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM), "--scenario", "cells", "--map-id", cs.map_id,
+             "--chromium", str(CHROMIUM), "--scenario", scenario, "--map-id", cs.map_id,
              "--map-timeout-s", str(NAV_TIMEOUT_S), *VIEW],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
+            cwd=WEB, capture_output=True, text=True, timeout=timeout_s,
         )
     except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{cs.server.log_tail()}")
+        pytest.fail(f"e2e.mjs ran longer than {timeout_s} s; its log:\n{exc.stderr}\nserver:\n{cs.server.log_tail()}")
     lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
     summary = json.loads(lines[-1])
     context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{cs.server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"cells e2e failed: {summary.get('error')}{context}"
+    assert run.returncode == 0 and summary["ok"], f"{scenario} e2e failed: {summary.get('error')}{context}"
     assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
     return summary, {s["step"]: s for s in summary["steps"]}, context
 

@@ -1,6 +1,6 @@
 """The viewer's mission planning end to end: a path clicked on the map, its stream plan, a fly-through.
 
-The server and map are those of tests/test_browser_cells.py (its ``cells_server`` fixture: `navtiles
+The server, map and e2e runner are those of tests/test_browser_cells.py (its ``cells_server`` fixture: `navtiles
 serve` with the navigation stages on, a seeded 100 m x 80 m demo city uploaded through the API);
 this module waits for the map's build_nav job to succeed, then `web/tests/e2e.mjs --scenario
 mission` (steps in `web/tests/mission.mjs`) drives headless Chromium: four clicks across the map
@@ -25,7 +25,7 @@ import httpx
 import pytest
 
 from tests.test_browser import ARTIFACTS, WEB, _node, _require
-from tests.test_browser_cells import NAV_TIMEOUT_S, VIEW, CellsServer, cells_server  # noqa: F401
+from tests.test_browser_cells import NAV_TIMEOUT_S, CellsServer, _run_cells_e2e, cells_server  # noqa: F401
 
 E2E_TIMEOUT_S = 300
 SPEED_MPS = 20.0
@@ -52,27 +52,6 @@ def _wait_for_cells(cs: CellsServer) -> dict:
         if job.get("state") == "failed" or time.monotonic() > deadline:
             pytest.fail(f"the build_nav job did not succeed: {job}\n{cs.server.log_tail()}")
         time.sleep(1.0)
-
-
-def _run_mission_e2e(cs: CellsServer) -> tuple[dict, dict[str, dict], str]:
-    node = _node()
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", f"{cs.base}/?token={cs.key}", "--out", str(ARTIFACTS),
-             "--chromium", "/usr/bin/chromium", "--scenario", "mission", "--map-id", cs.map_id, *VIEW],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{cs.server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{cs.server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"mission e2e failed: {summary.get('error')}{context}"
-    assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
-    assert summary["httpErrors"] == [], f"{summary['httpErrors']}{context}"
-    return summary, {s["step"]: s for s in summary["steps"]}, context
 
 
 def _served(cs: CellsServer, path: str, accept_encoding: str) -> tuple[str, int]:
@@ -104,7 +83,8 @@ def test_mission_core_units() -> None:
 def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  # noqa: F811
     cs = cells_server
     m = _wait_for_cells(cs)
-    _, steps, context = _run_mission_e2e(cs)
+    summary, steps, context = _run_cells_e2e(cs, "mission", E2E_TIMEOUT_S)
+    assert summary["httpErrors"] == [], f"{summary['httpErrors']}{context}"
     expected = ["mission panel", "mission path", "mission plan", "mission flight browser", "mission flight gzip",
                 "mission plan upgrade", "mission flight upgrade", "mission plan cached", "mission flight cached",
                 "mission ended"]
