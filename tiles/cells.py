@@ -266,9 +266,16 @@ def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
     run it in another process."""
     meshes, center, double_sided, work = job
     encoder = SetEncoder(meshes, center=center, double_sided=double_sided)
-    return [[_encode(encoder, own)] + [_encode(encoder, delta_set(own, other)) for other in others]
-            + [_encode(encoder, upgrade_set(own, other)) for other in others]
-            for own, others in work]
+    out = []
+    for own, others in work:
+        deltas = [delta_set(own, other) for other in others]
+        upgrades = [upgrade_set(own, other) for other in others]
+        coded = [_encode(encoder, d) for d in deltas]
+        # an upgrade is a subset of its delta: as many items means the same file
+        coded_up = [c if len(u[0]) == len(d[0]) else _encode(encoder, u)
+                    for c, d, u in zip(coded, deltas, upgrades, strict=True)]
+        out.append([_encode(encoder, own), *coded, *coded_up])
+    return out
 
 
 Mapper = Callable[[Callable[[Any], Any], list], list]

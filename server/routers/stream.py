@@ -32,8 +32,10 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     GLB from the cell before it, or its whole cell GLB when the two are not neighbours. Bytes are the
     gzip sizes of the files the tile routes serve (``lod: auto``), or, for ``fine``, ``medium`` and
     ``coarse``, of the same files with every feature forced to that level (encoded once, cached).
-    Stretches of the path in no cell are skipped and reported (``outside_m``, ``skipped_points``);
-    a path that meets no cell is 422 ``path_outside_cells``.
+    ``deltas: upgrade`` prices the upgrade GLBs instead (only what the cell before does not cover: a finer
+    level held is kept); ``deltas: cached`` a client that keeps everything it received, each transition
+    being the missing route's answer for what it holds then. Stretches of the path in no cell are skipped
+    and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
     """
     content = map_content(row, state)
     split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
