@@ -96,12 +96,15 @@ def test_compose_nginx_serves_the_cell_tiles_from_the_volume():
     assert "alias /data/maps/$tile_map/navtiles/cells/$tile_rel;" in conf
     location = re.search(r'location ~ "(\^/tiles/[^"]+)"', conf).group(1)
     pattern = re.compile(location.replace("(?<", "(?P<"))
-    for url in ("/tiles/map_0123456789abcdef/cells/12.glb", "/tiles/map_0123456789abcdef/cells/3/to/41.glb"):
+    for url in ("/tiles/map_0123456789abcdef/cells/12.glb", "/tiles/map_0123456789abcdef/cells/3/to/41.glb",
+                "/tiles/map_0123456789abcdef/cells/3/upgrade/41.glb"):
         assert pattern.match(url), url
     for url in ("/tiles/map_0123456789abcdef/tileset.json", "/tiles/map_0123456789abcdef/cells/3/to/x.glb",
+                "/tiles/map_0123456789abcdef/cells/3/missing", "/tiles/map_0123456789abcdef/cells/3/from/4.glb",
                 "/tiles/../cells/1.glb"):
         assert not pattern.match(url), url
     assert pattern.match("/tiles/map_0123456789abcdef/cells/3/to/41.glb").group("tile_rel") == "3/to/41.glb"
+    assert pattern.match("/tiles/map_0123456789abcdef/cells/3/upgrade/41.glb").group("tile_rel") == "3/upgrade/41.glb"
     from workers.celltiles import CONTENT_DIR
 
     assert CONTENT_DIR == "navtiles"
