@@ -2,7 +2,9 @@
 
 Per scene:
 - ``cells``: the decomposition (best of 3 wall times), cell counts per kind.
-- ``pvs``: every cell's PVS through a 2-process local executor: wall time, cells/s, rays/s.
+- ``pvs``: every cell's PVS through a 2-process local executor: wall time, cells/s, rays/s, and
+  the triangles the dilation added (``--pvs-cells N`` takes a random N of the cells instead; the
+  Delft mesh defaults to 600 of its 22 k cells, so the bench stays in minutes).
 - ``lod``: L(φ,d) maxima for every (cell, PVS triangle) pair: time and evaluations/s.
 - ``recall``: for ``--sample`` random cells, a dense reference casts ``--ref-factor`` times the
   cell's own PVS rays from uniform points inside the cell in uniform directions; reported per
@@ -89,7 +91,7 @@ def summary(rows: list[dict], key: str) -> dict:
 
 
 def run_scene(name: str, tri, feature, xyz, cparams: CellParams, pparams: PvsParams, ex, sample: int,
-              ref_factor: int, subsets: list[int] | None = None) -> dict:
+              ref_factor: int, subsets: list[int] | None = None, pvs_cells: int = 0) -> dict:
     out: dict = {"scene": name, "triangles": int(len(tri))}
     times = []
     for _ in range(3):
@@ -99,15 +101,22 @@ def run_scene(name: str, tri, feature, xyz, cparams: CellParams, pparams: PvsPar
     out["cells"] = {"count": len(cells), "s": round(min(times), 3),
                     "kinds": {k: sum(c.kind == k for c in cells) for k in ("ground", "aerial")},
                     "cells_per_s": round(len(cells) / min(times))}
+    all_cells = cells
+    if pvs_cells and pvs_cells < len(cells):
+        pick = np.sort(np.random.default_rng(1).choice(len(cells), pvs_cells, replace=False))
+        cells = [cells[i] for i in pick]
     compute_pvs_result(cells[:4], tri, pparams, ex)  # warm the workers (scene built, kernels loaded)
     t0 = time.perf_counter()
     res = compute_pvs_result(cells, tri, pparams, ex)
     dt = time.perf_counter() - t0
     sizes = np.array([len(p) for p in res.pvs])
-    out["pvs"] = {"s": round(dt, 2), "cells_per_s": round(len(cells) / dt, 1), "rays": int(res.rays.sum()),
+    out["pvs"] = {"cells": len(cells), "of_cells": len(all_cells), "s": round(dt, 2),
+                  "cells_per_s": round(len(cells) / dt, 1), "rays": int(res.rays.sum()),
                   "rays_per_s": round(float(res.rays.sum()) / dt), "rays_per_cell": round(float(res.rays.mean())),
                   "mean_pvs_faces": round(float(sizes.mean()), 1), "max_pvs_faces": int(sizes.max()),
-                  "found_by_pass": res.found_by_pass}
+                  "found_by_pass": res.found_by_pass, "mean_dilated_faces": round(float(res.dilated.mean()), 1)}
+    if len(cells) < len(all_cells):
+        out["pvs"]["all_cells_s_estimate"] = round(len(all_cells) / (len(cells) / dt))
     t0 = time.perf_counter()
     lp = LodParams()
     for c, p in zip(cells, res.pvs, strict=True):
@@ -156,6 +165,8 @@ def main() -> int:
     ap.add_argument("--ref-factor", type=int, default=100)
     ap.add_argument("--quick", action="store_true", help="a 100 m x 80 m city only, 4 sample cells, 20x reference")
     ap.add_argument("--scenes", default="demo_city,delft_testarea", help="comma-separated: demo_city, delft_testarea")
+    ap.add_argument("--pvs-cells", type=int, default=0, help="PVS of this many random cells (0: all; Delft: 600)")
+    ap.add_argument("--no-scaling", action="store_true", help="skip the demo city's subset timings")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     want = set(args.scenes.split(","))
@@ -169,11 +180,12 @@ def main() -> int:
             if "demo_city" in want:
                 tri, feature, xyz = demo_city(args.points)
                 scenes.append(run_scene("demo_city", tri, feature, xyz, cparams, pparams, ex, args.sample,
-                                        args.ref_factor, subsets=[250, 500, 1000, 2000]))
+                                        args.ref_factor, subsets=None if args.no_scaling else [250, 500, 1000, 2000],
+                                        pvs_cells=args.pvs_cells))
             if "delft_testarea" in want and DELFT.is_file():
                 tri, feature, xyz = delft()
                 scenes.append(run_scene("delft_testarea", tri, feature, xyz, cparams, pparams, ex, args.sample,
-                                        args.ref_factor))
+                                        args.ref_factor, pvs_cells=args.pvs_cells or 600))
     out = {
         "bench": "navcells", "cell_params": {"voxel_m": cparams.voxel_m, "clearance_m": cparams.clearance_m},
         "scenes": scenes,

@@ -13,9 +13,11 @@ from workers.pvs import (
     as_triangles,
     compute_pvs,
     compute_pvs_result,
+    dilate,
     recall,
     reference_hits,
     triangle_areas,
+    vertex_incidence,
 )
 
 
@@ -96,9 +98,30 @@ def test_pvs_recall_against_a_dense_reference(city_cells):
         hits = reference_hits(cells[i].min, cells[i].max, tri, n_rays=int(30 * res.rays[i]), seed=s)
         r = recall(res.pvs[i], hits, areas)
         assert r["ray_recall"] >= 0.9995, r
-        assert r["triangle_recall"] >= 0.95, r
+        assert r["triangle_recall"] >= 0.99, r
         assert r["overestimate"] <= 1.5, r
         assert r["pvs"] >= 0.5 * r["visible"]
+
+
+def test_dilation_adds_the_smallest_vertex_neighbours_within_its_area_budget():
+    """A strip of unit squares (2 triangles of 0.5 m² each) and a big triangle sharing a vertex:
+    dilating triangle 0 adds vertex neighbours only, smallest first, never beyond the budget."""
+    strip = np.concatenate([_quad((x, 0, 0), (x + 1, 0, 0), (x + 1, 1, 0), (x, 1, 0)) for x in range(4)])
+    big = np.array([[[4, 0, 0], [14, 0, 0], [4, 10, 0]]], float)  # shares (4, 0, 0) with the last square
+    far = np.array([[[20, 0, 0], [21, 0, 0], [20, 1, 0]]], float)
+    tri = np.concatenate([strip, big, far])
+    vinc, areas = vertex_incidence(tri), triangle_areas(tri)
+    # triangle 0 = (0,0)-(1,0)-(1,1) shares vertices with 1 and 3 (its square's other half and the
+    # next square's), and with 2 at (1,0); all are 0.5 m²
+    assert dilate(np.array([0]), vinc, areas, 0.0).tolist() == [0]
+    assert dilate(np.array([0]), vinc, areas, 1.0).tolist() == [0, 1]  # one 0.5 m² fits in 0.5 m²
+    assert dilate(np.array([0]), vinc, areas, 2.0).tolist() == [0, 1, 2]
+    assert dilate(np.array([0]), vinc, areas, 10.0).tolist() == [0, 1, 2, 3]
+    assert dilate(np.array([0]), vinc, areas, 2.0, allowed=np.arange(len(tri)) != 1).tolist() == [0, 2, 3]
+    last = np.array([6, 7])  # the last square; its ring: triangles 4, 5 (0.5 m² each) and the 50 m² big one
+    grown = dilate(last, vinc, areas, 1.0).tolist()  # 1 m² budget: the two small ones, not the big one
+    assert set(grown) == {4, 5, 6, 7}
+    assert 8 in dilate(last, vinc, areas, 100.0).tolist() and 9 not in dilate(last, vinc, areas, 100.0).tolist()
 
 
 def test_executors_give_identical_results(city_cells):

@@ -8,8 +8,8 @@ measured recall):
   visible from the box are the triangles visible from its faces. Rays therefore start on the faces
   of the cell enlarged by a guard band ``guard_m`` (kept at or below the cells' clearance, so the
   enlarged box is still free), and only on faces whose outer side holds the target.
-- **Every first hit is visible.** A ray's first hit is seen from the ray's origin, so the PVS only
-  ever grows by triangles that truly are visible from the (guarded) cell; nothing is guessed.
+- **Every first hit is visible.** A ray's first hit is seen from the ray's origin, so sampling only
+  ever adds triangles that truly are visible from the (guarded) cell.
 - **Sampling.** (1) ``uniform_rays`` rays from random face points in cosine-distributed outward
   directions; (2) ``initial_rays`` targeted rays per triangle, each from a random face point toward
   a random point of the triangle (faces chosen by the solid angle they subtend at the target),
@@ -19,6 +19,11 @@ measured recall):
 - **Neighbour coherence.** After every cell has its first PVS, each cell tests the triangles in its
   neighbours' PVS that it does not hold with ``neighbor_rays`` rays each (plus adaptive rounds), for
   up to ``coherence_passes`` passes (only new finds propagate).
+- **Dilation.** Sampling misses triangles that only a sliver of the cell's rays reach, and those
+  misses sit next to what was found (on the demo city 93 % of them share a vertex with a sampled PVS
+  triangle, and their median area is 1.4 m²). So the triangles sharing a vertex with the sampled set
+  join it, smallest first, until they add ``dilate_budget`` of its area. These few are the only PVS
+  triangles not seen by a ray; the budget bounds what they can add to the overestimate.
 
 Ray casting is Embree through Open3D's ``RaycastingScene``. Each cell's random stream is seeded by
 ``(seed, cell index, pass)``, so the result does not depend on the executor or the chunking.
@@ -60,6 +65,8 @@ class PvsParams:
         so a large, partly hidden triangle is found from whichever part is visible.
     adjacency_m: units whose centroids share a bucket of this size are adjacent (as are units
         sharing a vertex).
+    dilate_budget: after sampling, triangles sharing a vertex with the cell's PVS join it, smallest
+        first, while their total area stays within this share of the sampled PVS area (0: none).
     chunk_cells: cells per executor item; ray_threads: Embree threads per worker (0 = all cores).
     seed: seeds every cell's random stream.
     """
@@ -75,6 +82,7 @@ class PvsParams:
     pool_jitter: float = 0.25
     sample_edge_m: float = 4.0
     adjacency_m: float = 2.0
+    dilate_budget: float = 0.3
     chunk_cells: int = 32
     ray_threads: int = 1
     seed: int = 0
@@ -83,11 +91,13 @@ class PvsParams:
 @dataclass
 class PvsResult:
     """pvs: per cell (in the order given) the sorted int32 triangle ids; rays: rays cast per cell;
-    found_by_pass: triangles added by each pass (pass 0 is the first PVS, then coherence passes)."""
+    found_by_pass: triangles added by each pass (pass 0 is the first PVS, then coherence passes);
+    dilated: (n,) triangles added per cell by the dilation (not seen by a ray)."""
 
     pvs: list[np.ndarray]
     rays: np.ndarray
     found_by_pass: list[int]
+    dilated: np.ndarray
 
 
 def _check(p: PvsParams) -> None:
@@ -97,9 +107,10 @@ def _check(p: PvsParams) -> None:
         if getattr(p, name) < 0:
             raise InputError(f"PVS parameter {name}={getattr(p, name)} must be 0 or more",
                              code="invalid_pvs_params", details={"field": name})
-    if p.chunk_cells < 1 or p.guard_m < 0 or not p.adjacency_m > 0 or not p.sample_edge_m > 0:
-        raise InputError("PVS parameters need chunk_cells >= 1, guard_m >= 0, adjacency_m > 0 and sample_edge_m > 0",
-                         code="invalid_pvs_params")
+    if (p.chunk_cells < 1 or p.guard_m < 0 or not p.adjacency_m > 0 or not p.sample_edge_m > 0
+            or not p.dilate_budget >= 0):
+        raise InputError("PVS parameters need chunk_cells >= 1, guard_m >= 0, adjacency_m > 0, sample_edge_m > 0 "
+                         "and dilate_budget >= 0", code="invalid_pvs_params")
 
 
 def as_triangles(triangles: np.ndarray) -> np.ndarray:
@@ -133,6 +144,37 @@ def adjacency(triangles: np.ndarray, bucket_m: float) -> sparse.csr_matrix:
     cols = np.concatenate([vid, nv + bid.reshape(-1)])
     m = sparse.csr_matrix((np.ones(len(rows), np.float32), (rows, cols)), shape=(T, nv + (int(bid.max()) + 1 if T else 0)))
     return m
+
+
+def vertex_incidence(triangles: np.ndarray) -> sparse.csr_matrix:
+    """(T, V) 0/1 incidence of triangles on their vertices (positions equal to 0.1 mm are one vertex)."""
+    t = np.asarray(triangles, dtype=np.float64)
+    T = len(t)
+    if not T:
+        return sparse.csr_matrix((0, 0), dtype=np.float32)
+    _, vid = np.unique(np.round(t.reshape(-1, 3) / 1e-4).astype(np.int64), axis=0, return_inverse=True)
+    vid = vid.reshape(-1)
+    return sparse.csr_matrix((np.ones(3 * T, np.float32), (np.repeat(np.arange(T), 3), vid)),
+                             shape=(T, int(vid.max()) + 1))
+
+
+def dilate(ids: np.ndarray, vinc: sparse.csr_matrix, areas: np.ndarray, budget: float,
+           allowed: np.ndarray | None = None) -> np.ndarray:
+    """``ids`` plus the triangles sharing a vertex with them, smallest first, while the added area
+    stays within ``budget`` times the area of ``ids``. vinc: :func:`vertex_incidence`; areas: (T,);
+    allowed: (T,) bool, the triangles that may be added (None: all). Returns sorted int32 ids."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if budget <= 0 or not len(ids):
+        return ids.astype(np.int32)
+    m = np.zeros(vinc.shape[0], dtype=bool)
+    m[ids] = True
+    near = _neighbors_of(vinc, m) & ~m
+    if allowed is not None:
+        near &= allowed
+    ring = np.flatnonzero(near)
+    ring = ring[np.argsort(areas[ring], kind="stable")]
+    m[ring[np.cumsum(areas[ring]) <= budget * float(areas[ids].sum())]] = True
+    return np.flatnonzero(m).astype(np.int32)
 
 
 def _neighbors_of(inc: sparse.csr_matrix, mask: np.ndarray) -> np.ndarray:
@@ -550,7 +592,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     front = _one_sided(one_sided, len(tri))
     n = len(cells)
     if n == 0:
-        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[])
+        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=np.zeros(0, np.int64))
     lo, hi = _boxes(cells)
     lo, hi = lo - params.guard_m, hi + params.guard_m
     pos = {int(c.id): i for i, c in enumerate(cells)}
@@ -593,7 +635,19 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     finally:
         if own:
             ex.close()  # type: ignore[union-attr]
-    return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass)
+    dilated = np.zeros(n, dtype=np.int64)
+    if params.dilate_budget > 0:
+        vinc, areas = vertex_incidence(tri), triangle_areas(tri)
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
+        for i in range(n):
+            allowed = None
+            if front.any():  # a one-sided triangle joins only if the box reaches its front
+                corner = np.where(normal > 0, hi[i], lo[i])
+                allowed = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
+            grown = dilate(pvs[i], vinc, areas, params.dilate_budget, allowed)
+            dilated[i] = len(grown) - len(pvs[i])
+            pvs[i] = grown
+    return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated)
 
 
 def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
@@ -605,8 +659,9 @@ def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams =
     boxes of free space (no triangle inside); triangles: (T, 3, 3) map-local metres. ``executor``
     runs the chunks (default: :func:`workers.executor.default_executor`). ``one_sided`` (T,) marks
     triangles seen only from their normal's side (see :func:`scene_for`). Every listed triangle is
-    seen by some ray from the cell enlarged by ``guard_m``; how many visible triangles are missed is
-    measured by :func:`reference_hits` and :func:`recall` (bench/pvs.py).
+    seen by some ray from the cell enlarged by ``guard_m``, or shares a vertex with one (the
+    ``dilate_budget``); how many visible triangles are missed is measured by :func:`reference_hits`
+    and :func:`recall` (bench/navcells.py).
     """
     return compute_pvs_result(cells, triangles, params, executor, one_sided=one_sided).pvs
 
