@@ -1,11 +1,12 @@
-"""The hot path of the cell and delta tile routes, as plain ASGI in front of FastAPI's router.
+"""The hot path of the cell, delta and upgrade tile routes, as plain ASGI in front of FastAPI's router.
 
-``GET``/``HEAD /tiles/{map_id}/cells/{id}.glb`` and ``.../cells/{from}/to/{to}.glb`` are most of a
-flight's requests. :class:`TileFastPath` answers the ones that succeed (200, or 304 when
-``If-None-Match`` matches) without routing, dependency injection or validation; it hands every other
-request on unchanged, so errors (401, 403, 404, 409, the unknown cell or pair) and everything else
-come from the routes of server/routers/tiles.py, which stay the documented interface (OpenAPI) and
-answer exactly the same headers and bytes on the same requests.
+``GET``/``HEAD /tiles/{map_id}/cells/{id}.glb``, ``.../cells/{from}/to/{to}.glb`` and
+``.../cells/{from}/upgrade/{to}.glb`` are most of a flight's requests. :class:`TileFastPath`
+answers the ones that succeed (200, or 304 when ``If-None-Match`` matches) without routing,
+dependency injection or validation; it hands every other request on unchanged, so errors (401, 403,
+404, 409, the unknown cell or pair) and everything else come from the routes of
+server/routers/tiles.py, which stay the documented interface (OpenAPI) and answer exactly the same
+headers and bytes on the same requests (of a header sent twice, both read the first).
 
 What it keeps between requests, and when it drops it:
 
@@ -48,7 +49,7 @@ from server.navcontent import (
 )
 
 #: the two routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
-_PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/to/([0-9]{1,9}))?\.glb")
+_PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/(to|upgrade)/([0-9]{1,9}))?\.glb")
 _ADMITTED_MAX = 4096
 
 _CACHE_CONTROL = CACHE_CONTROL.encode()
@@ -71,7 +72,7 @@ def _headers(file: str, encoding: str, length: int) -> tuple[bytes, list[tuple[b
 
 
 class TileFastPath:
-    """ASGI middleware answering successful cell and delta GETs/HEADs (see the module doc)."""
+    """ASGI middleware answering successful cell, delta and upgrade GETs/HEADs (see the module doc)."""
 
     def __init__(self, app: ASGIApp, state: AppState):
         self.app = app
@@ -90,19 +91,21 @@ class TileFastPath:
         authorization = accept = inm = None
         for name, value in scope["headers"]:
             if name == b"authorization":
-                authorization = value
+                authorization = value if authorization is None else authorization
             elif name == b"accept-encoding":
-                accept = value if accept is None else accept + b"," + value
+                accept = value if accept is None else accept
             elif name == b"if-none-match":
-                inm = value if inm is None else inm + b"," + value
+                inm = value if inm is None else inm
         content = self.admitted(authorization, m[1])
         if content is None:
             return await self.app(scope, receive, send)
-        src = int(m[2])
+        src, index = int(m[2]), content.index
         if m[3] is None:
-            entry = content.index.cells[src] if src < len(content.index.cells) else None
-        else:
-            entry = content.index.deltas.get((src, int(m[3])))
+            entry = index.cells[src] if src < len(index.cells) else None
+        elif m[3] == "to":
+            entry = index.deltas.get((src, int(m[4])))
+        else:  # content built before the upgrades has none: the route's 409
+            entry = None if index.upgrades is None else index.upgrades.get((src, int(m[4])))
         if entry is None:
             return await self.app(scope, receive, send)
         encoding = _coding(accept)

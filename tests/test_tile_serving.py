@@ -1,4 +1,4 @@
-"""The fast path of the cell and delta tile routes (server/middleware.py) on a synthetic map: it
+"""The fast path of the cell, delta and upgrade tile routes (server/middleware.py) on a synthetic map: it
 answers exactly what the routes answer, and a deleted map, a revoked key, a map no longer ready, a
 navigation job or a rebuilt index takes effect on the very next request. ``navtiles serve
 --processes 2`` serves from two processes and runs its job workers once, in the parent."""
@@ -102,6 +102,8 @@ def test_the_fast_path_answers_exactly_as_the_routes(served, route_calls):
     index = load_cell_content(settings.maps_dir / MAP_ID / "navtiles")
     urls = [f"/tiles/{MAP_ID}/cells/{i}.glb" for i in range(len(NEIGHBORS))]
     urls += [f"/tiles/{MAP_ID}/cells/{a}/to/{b}.glb" for a, b in index.deltas]
+    assert index.upgrades is not None and set(index.upgrades) == set(index.deltas)
+    urls += [f"/tiles/{MAP_ID}/cells/{a}/upgrade/{b}.glb" for a, b in index.upgrades]
     assert c.get(urls[0], headers=ADMIN).status_code == 200  # loads the map's index (through the route)
     assert route_calls == [urls[0]]
     route_calls.clear()
@@ -109,7 +111,7 @@ def test_the_fast_path_answers_exactly_as_the_routes(served, route_calls):
     if "zstd" in ENCODERS:
         codings += ["zstd", "gzip, zstd"]
     operator = make_key(settings, "operator")
-    full = [urls[3], urls[len(NEIGHBORS) + 2]]  # one cell and one delta: every variant
+    full = [urls[3], urls[len(NEIGHBORS) + 2], urls[-3]]  # a cell, a delta and an upgrade: every variant
     compared = 0
     for url in urls:
         for coding in codings if url in full else ["gzip", "identity"]:
@@ -130,6 +132,11 @@ def test_the_fast_path_answers_exactly_as_the_routes(served, route_calls):
                     assert (fast.content == b"") == (method == "HEAD" or fast.status_code == 304)
                     compared += 1
     assert compared == len(full) * len(codings) * 7 * 2 + (len(urls) - len(full)) * 2 * 2
+    # a header sent twice: both read the first
+    for twice in ([("Accept-Encoding", "identity"), ("Accept-Encoding", "gzip")],
+                  [("If-None-Match", '"other"'), ("If-None-Match", "*")]):
+        h = [("Authorization", ADMIN["Authorization"]), *twice]
+        assert _answer(c.get(urls[-1], headers=h)) == _answer(routes.get(urls[-1], headers=h))
     entry = index.cells[3]
     g = c.get(urls[3], headers={**ADMIN, "Accept-Encoding": "gzip"})
     assert g.headers["etag"] == f'"{entry.file}.gz"' and int(g.headers["content-length"]) == entry.gzip_bytes
@@ -146,6 +153,8 @@ def test_what_the_fast_path_does_not_answer_gets_the_routes_errors(served, route
              (f"/tiles/{MAP_ID}/cells/0/to/2.glb", ADMIN, 404, "delta_not_found"),
              (f"/tiles/{MAP_ID}/cells/1/to/1.glb", ADMIN, 404, "delta_not_found"),
              (f"/tiles/{MAP_ID}/cells/1/to/9.glb", ADMIN, 404, "cell_not_found"),
+             (f"/tiles/{MAP_ID}/cells/0/upgrade/2.glb", ADMIN, 404, "delta_not_found"),
+             (f"/tiles/{MAP_ID}/cells/0/upgrade/7.glb", ADMIN, 404, "cell_not_found"),
              ("/tiles/map_ffffffffffffffff/cells/0.glb", ADMIN, 404, "map_not_found"),
              (f"/tiles/{MAP_ID}/cells/0.glb", {}, 401, "missing_key"),
              (f"/tiles/{MAP_ID}/cells/0.glb", {"Authorization": "Bearer nt_wrong"}, 401, "invalid_key"),
@@ -159,6 +168,20 @@ def test_what_the_fast_path_does_not_answer_gets_the_routes_errors(served, route
         if code in ("cell_not_found", "delta_not_found"):
             assert url in route_calls  # the map admitted, the entry missing: the route answers
     assert c.get(f"/tiles/{MAP_ID}/cells/x.glb", headers=ADMIN).status_code == 422
+    # content written before the upgrades existed: its deltas are served, its upgrades are the route's 409
+    old = "map_00112233445566cc"
+    _write_map(settings.maps_dir / old, seed=3)
+    path = settings.maps_dir / old / "navtiles" / "index.json"
+    doc = json.loads(path.read_text())
+    del doc["upgrades"]
+    path.write_text(json.dumps(doc))
+    _register(Database(settings.db_path), old)
+    for _ in range(2):
+        assert c.get(f"/tiles/{old}/cells/0/to/1.glb", headers=ADMIN).status_code == 200
+    route_calls.clear()
+    r = c.get(f"/tiles/{old}/cells/0/upgrade/1.glb", headers=ADMIN)
+    assert r.status_code == 409 and _error_code(r) == "upgrades_not_built"
+    assert route_calls == [f"/tiles/{old}/cells/0/upgrade/1.glb"]
     assert c.post(f"/tiles/{MAP_ID}/cells/0.glb", headers=ADMIN).status_code == 405
 
 
