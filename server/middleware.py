@@ -41,14 +41,13 @@ from server.navcontent import (
     MapContent,
     _matches,
     cached_map_content,
-    etag,
     etag_of,
     nav_job_state,
     negotiate,
     reader,
 )
 
-#: the two routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
+#: the three routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
 _PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/(to|upgrade)/([0-9]{1,9}))?\.glb")
 _ADMITTED_MAX = 4096
 
@@ -63,12 +62,18 @@ def _coding(accept_encoding: bytes | None) -> str:
 
 
 @lru_cache(maxsize=65536)
-def _headers(file: str, encoding: str, length: int) -> tuple[bytes, list[tuple[bytes, bytes]], list[tuple[bytes, bytes]]]:
-    """(ETag, headers of a 200, headers of a 304) of one representation, in the order the routes send them."""
-    tag = etag_of(file, encoding).encode()
-    common = [(b"etag", tag), (b"cache-control", _CACHE_CONTROL), (b"vary", _VARY)]
+def _not_modified(file: str, encoding: str) -> tuple[str, list[tuple[bytes, bytes]]]:
+    """(ETag, headers of a 304) of one representation, in the order the routes send them."""
+    tag = etag_of(file, encoding)
+    return tag, [(b"etag", tag.encode()), (b"cache-control", _CACHE_CONTROL), (b"vary", _VARY)]
+
+
+@lru_cache(maxsize=65536)
+def _ok(file: str, encoding: str, length: int) -> list[tuple[bytes, bytes]]:
+    """Headers of a 200 (or of its HEAD) of one representation, in the order the routes send them."""
     coded = [] if encoding == "identity" else [(b"content-encoding", encoding.encode())]
-    return tag, [*common, *coded, (b"content-length", str(length).encode()), (b"content-type", _MEDIA)], common
+    return [*_not_modified(file, encoding)[1], *coded, (b"content-length", str(length).encode()),
+            (b"content-type", _MEDIA)]
 
 
 class TileFastPath:
@@ -110,17 +115,15 @@ class TileFastPath:
             return await self.app(scope, receive, send)
         encoding = _coding(accept)
         if inm is not None:
-            tag = etag(entry, encoding)
+            tag, headers = _not_modified(entry.file, encoding)
             if _matches(inm.decode("latin-1"), tag):
-                _tag, _ok, common = _headers(entry.file, encoding, 0)
-                await send({"type": "http.response.start", "status": 304, "headers": common})
+                await send({"type": "http.response.start", "status": 304, "headers": headers})
                 await send({"type": "http.response.body", "body": b""})
                 return
-        data = BYTES.cached(content.index, entry, encoding)
+        data = BYTES.cached(index, entry, encoding)
         if data is None:
-            data = await run_in_threadpool(BYTES.get, content.index, entry, encoding)
-        _tag, ok, _common = _headers(entry.file, encoding, len(data))
-        await send({"type": "http.response.start", "status": 200, "headers": ok})
+            data = await run_in_threadpool(BYTES.get, index, entry, encoding)
+        await send({"type": "http.response.start", "status": 200, "headers": _ok(entry.file, encoding, len(data))})
         await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
 
     def admitted(self, authorization: bytes | None, map_id: str) -> MapContent | None:
