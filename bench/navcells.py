@@ -114,7 +114,7 @@ def run_scene(name: str, tri, feature, xyz, cparams: CellParams, pparams: PvsPar
                   "cells_per_s": round(len(cells) / dt, 1), "rays": int(res.rays.sum()),
                   "rays_per_s": round(float(res.rays.sum()) / dt), "rays_per_cell": round(float(res.rays.mean())),
                   "mean_pvs_faces": round(float(sizes.mean()), 1), "max_pvs_faces": int(sizes.max()),
-                  "found_by_pass": res.found_by_pass, "mean_dilated_faces": round(float(res.dilated.mean()), 1)}
+                  "found_by_pass": res.found_by_pass, "mean_dilated_faces": round(float(np.mean([len(d) for d in res.dilated])), 1)}
     if len(cells) < len(all_cells):
         out["pvs"]["all_cells_s_estimate"] = round(len(all_cells) / (len(cells) / dt))
     t0 = time.perf_counter()
@@ -132,12 +132,19 @@ def run_scene(name: str, tri, feature, xyz, cparams: CellParams, pparams: PvsPar
     rows, naive = [], []
     for i, h in zip(idx, refs, strict=True):
         r = recall(res.pvs[i], h, areas)
+        # the sampled part of the PVS is certified visible (a ray from the guarded cell hit each
+        # triangle first): measured against reference ∪ sampled, the overestimate is the dilation's
+        certified = np.zeros(len(h), dtype=bool)
+        certified[np.setdiff1d(res.pvs[i], res.dilated[i])] = True
+        certified |= h > 0
+        r["overestimate_certified"] = float(areas[res.pvs[i]].sum() / areas[certified].sum())
         rows.append({"cell": i, "kind": cells[i].kind, **r})
         nh = naive_hits(cells[i].min, cells[i].max, tri, int(res.rays[i]), seed=i)
         naive.append(recall(np.flatnonzero(nh > 0), h, areas))
     out["recall"] = {"cells": len(idx), "ref_factor": ref_factor, "s": round(time.perf_counter() - t0, 2),
                      "ray_recall": summary(rows, "ray_recall"), "triangle_recall": summary(rows, "triangle_recall"),
-                     "overestimate": summary(rows, "overestimate"), "per_cell": rows,
+                     "overestimate": summary(rows, "overestimate"),
+                     "overestimate_certified": summary(rows, "overestimate_certified"), "per_cell": rows,
                      "naive": {"ray_recall": summary(naive, "ray_recall"),
                                "triangle_recall": summary(naive, "triangle_recall")}}
     if subsets:

@@ -92,6 +92,9 @@ def test_pvs_recall_against_a_dense_reference(city_cells):
     with LocalExecutor(2) as ex:
         res = compute_pvs_result(cells, tri, PvsParams(), ex)
     areas = triangle_areas(as_triangles(tri))
+    for p, d in zip(res.pvs, res.dilated, strict=True):
+        assert np.isin(d, p).all()
+        assert areas[d].sum() <= 0.3 * areas[np.setdiff1d(p, d)].sum() + 1e-6  # the dilation's budget
     pos = {c.id: i for i, c in enumerate(cells)}
     for s in seeds:
         i = pos[s]

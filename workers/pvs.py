@@ -77,7 +77,7 @@ class PvsParams:
     adaptive_rays: int = 8
     adaptive_rounds: int = 8
     neighbor_rays: int = 16
-    coherence_passes: int = 3
+    coherence_passes: int = 0
     pool_share: float = 0.5
     pool_jitter: float = 0.25
     sample_edge_m: float = 4.0
@@ -92,12 +92,12 @@ class PvsParams:
 class PvsResult:
     """pvs: per cell (in the order given) the sorted int32 triangle ids; rays: rays cast per cell;
     found_by_pass: triangles added by each pass (pass 0 is the first PVS, then coherence passes);
-    dilated: (n,) triangles added per cell by the dilation (not seen by a ray)."""
+    dilated: per cell the sorted int32 ids the dilation added (no ray saw them), a subset of pvs."""
 
     pvs: list[np.ndarray]
     rays: np.ndarray
     found_by_pass: list[int]
-    dilated: np.ndarray
+    dilated: list[np.ndarray]
 
 
 def _check(p: PvsParams) -> None:
@@ -592,7 +592,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     front = _one_sided(one_sided, len(tri))
     n = len(cells)
     if n == 0:
-        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=np.zeros(0, np.int64))
+        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
     lo, hi = _boxes(cells)
     lo, hi = lo - params.guard_m, hi + params.guard_m
     pos = {int(c.id): i for i, c in enumerate(cells)}
@@ -635,7 +635,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     finally:
         if own:
             ex.close()  # type: ignore[union-attr]
-    dilated = np.zeros(n, dtype=np.int64)
+    dilated = [np.zeros(0, np.int32)] * n
     if params.dilate_budget > 0:
         vinc, areas = vertex_incidence(tri), triangle_areas(tri)
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
@@ -645,7 +645,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
                 corner = np.where(normal > 0, hi[i], lo[i])
                 allowed = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
             grown = dilate(pvs[i], vinc, areas, params.dilate_budget, allowed)
-            dilated[i] = len(grown) - len(pvs[i])
+            dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
             pvs[i] = grown
     return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated)
 
