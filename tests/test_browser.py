@@ -48,6 +48,28 @@ def _node() -> str:
     return node
 
 
+_CORE_COMPILED: list[bool] = []
+
+
+def run_core_tests(test_file: str, min_pass: int) -> None:
+    """Compile the viewer's core (web/tsconfig.core.json, once per session) and run
+    ``web/tests/<test_file>`` under ``node --test``: every test passes, and at least ``min_pass`` ran."""
+    node = _node()
+    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
+    if not _CORE_COMPILED:
+        tsc = subprocess.run(
+            [node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
+            cwd=WEB, capture_output=True, text=True, timeout=120,
+        )
+        assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
+        _CORE_COMPILED.append(True)
+    run = subprocess.run([node, "--test", "--test-reporter=spec", f"tests/{test_file}"],
+                         cwd=WEB, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, f"{test_file} failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
+    m = re.search(r"pass (\d+)", run.stdout)
+    assert m and int(m.group(1)) >= min_pass and re.search(r"fail 0", run.stdout), run.stdout[-2000:]
+
+
 def _navtiles() -> str:
     here = Path(sys.executable).parent / "navtiles"
     if here.exists():
@@ -136,21 +158,7 @@ def demo_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 def test_viewer_core_units() -> None:
     """The viewer's core (API client, token, polling, state, colours, framing) under node --test."""
-    node = _node()
-    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    tsc = subprocess.run(
-        [node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
-        cwd=WEB, capture_output=True, text=True, timeout=120,
-    )
-    assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
-    run = subprocess.run(
-        [node, "--test", "--test-reporter=spec", "tests/core.test.mjs"],
-        cwd=WEB, capture_output=True, text=True, timeout=120,
-    )
-    assert run.returncode == 0, f"viewer core tests failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
-    m = re.search(r"pass (\d+)", run.stdout)
-    assert m and int(m.group(1)) >= 30, f"expected at least 30 passing core tests:\n{run.stdout[-2000:]}"
-    assert re.search(r"fail 0", run.stdout), run.stdout[-2000:]
+    run_core_tests("core.test.mjs", 30)
 
 
 @pytest.mark.browser

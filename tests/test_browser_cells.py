@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import secrets
 import subprocess
 import threading
@@ -38,6 +37,7 @@ from tests.test_browser import (
     _node,
     _pump,
     _require,
+    run_core_tests,
 )
 
 NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
@@ -197,18 +197,7 @@ def _fine_meshes(cs: CellsServer) -> tuple[dict[int, np.ndarray], list[np.ndarra
 
 def test_cells_core_units() -> None:
     """Neighbour pairs, box wireframes, ray picking, locating, LOD counts, the PVS colour map and plan."""
-    node = _node()
-    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    tsc = subprocess.run(
-        [node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
-        cwd=WEB, capture_output=True, text=True, timeout=120,
-    )
-    assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
-    run = subprocess.run([node, "--test", "--test-reporter=spec", "tests/cells.test.mjs"],
-                         cwd=WEB, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, f"cells unit tests failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
-    m = re.search(r"pass (\d+)", run.stdout)
-    assert m and int(m.group(1)) >= 20 and re.search(r"fail 0", run.stdout), run.stdout[-2000:]
+    run_core_tests("cells.test.mjs", 20)
 
 
 @pytest.mark.browser

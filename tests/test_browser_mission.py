@@ -16,15 +16,13 @@ cell's GLB set. Screenshots land in artifacts/browser/ (mission*.png).
 from __future__ import annotations
 
 import json
-import re
 import struct
-import subprocess
 import time
 
 import httpx
 import pytest
 
-from tests.test_browser import ARTIFACTS, WEB, _node, _require
+from tests.test_browser import ARTIFACTS, run_core_tests
 from tests.test_browser_cells import NAV_TIMEOUT_S, CellsServer, _run_cells_e2e, cells_server  # noqa: F401
 
 E2E_TIMEOUT_S = 300
@@ -64,18 +62,7 @@ def _served(cs: CellsServer, path: str, accept_encoding: str) -> tuple[str, int]
 
 def test_mission_core_units() -> None:
     """Path from clicks, positions along it, the download schedule, the held set, GLB extras, the chart."""
-    node = _node()
-    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    tsc = subprocess.run(
-        [node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
-        cwd=WEB, capture_output=True, text=True, timeout=120,
-    )
-    assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
-    run = subprocess.run([node, "--test", "--test-reporter=spec", "tests/mission.test.mjs"],
-                         cwd=WEB, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, f"mission unit tests failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
-    m = re.search(r"pass (\d+)", run.stdout)
-    assert m and int(m.group(1)) >= 20 and re.search(r"fail 0", run.stdout), run.stdout[-2000:]
+    run_core_tests("mission.test.mjs", 20)
 
 
 @pytest.mark.browser

@@ -34,6 +34,7 @@ from tests.test_browser import (
     _node,
     _pump,
     _require,
+    run_core_tests,
 )
 
 DEMO_POINTS = 100_000  # the smallest demo city the server makes
@@ -164,18 +165,7 @@ def _bytes_shown(text: str) -> float:
 
 def test_planes_core_units() -> None:
     """Feature colours, the forced-LOD rule against a model of REPLACE refinement, storage rows, descriptors."""
-    node = _node()
-    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    tsc = subprocess.run(
-        [node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
-        cwd=WEB, capture_output=True, text=True, timeout=120,
-    )
-    assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
-    run = subprocess.run([node, "--test", "--test-reporter=spec", "tests/planes.test.mjs"],
-                         cwd=WEB, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, f"planes unit tests failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
-    m = re.search(r"pass (\d+)", run.stdout)
-    assert m and int(m.group(1)) >= 15 and re.search(r"fail 0", run.stdout), run.stdout[-2000:]
+    run_core_tests("planes.test.mjs", 15)
 
 
 @pytest.mark.browser
