@@ -58,15 +58,17 @@ class JobQueue:
         self.lease_s = lease_s
         self.max_attempts = max_attempts
 
-    def claim(self, owner: str) -> Claimed | None:
-        """Take the oldest runnable job, or None. Jobs claimed too often are failed instead of run again."""
+    def claim(self, owner: str, kinds: tuple[str, ...] | None = None) -> Claimed | None:
+        """Take the oldest runnable job (of ``kinds``, or any), or None. Jobs claimed too often are
+        failed instead of run again."""
         now = time.time()
+        only = f" AND kind IN ({', '.join('?' * len(kinds))})" if kinds else ""
         with self.db.transaction() as conn:
             while True:
                 row = conn.execute(
-                    "SELECT id, kind, map_id, clip_id, attempts FROM jobs WHERE state = 'queued' "
-                    "OR (state = 'running' AND lease_expires < ?) ORDER BY created_at, id LIMIT 1",
-                    (now,),
+                    "SELECT id, kind, map_id, clip_id, attempts FROM jobs WHERE (state = 'queued' "
+                    f"OR (state = 'running' AND lease_expires < ?)){only} ORDER BY created_at, id LIMIT 1",
+                    (now, *(kinds or ())),
                 ).fetchone()
                 if row is None:
                     return None
@@ -115,17 +117,19 @@ class JobQueue:
 
 
 class Runner:
-    """Runs claimed jobs; one instance per worker thread or process."""
+    """Runs claimed jobs (of ``kinds``, or any); one instance per worker thread or process."""
 
-    def __init__(self, settings: Settings, db: Database, queue: JobQueue, name: str):
+    def __init__(self, settings: Settings, db: Database, queue: JobQueue, name: str,
+                 kinds: tuple[str, ...] | None = None):
         self.settings = settings
         self.db = db
         self.queue = queue
+        self.kinds = kinds
         self.owner = f"{socket.gethostname()}:{os.getpid()}:{name}:{uuid.uuid4().hex[:6]}"
 
     def run_once(self) -> bool:
         """Claim and run one job; False when there was nothing to do."""
-        job = self.queue.claim(self.owner)
+        job = self.queue.claim(self.owner, self.kinds)
         if job is None:
             return False
         log.info("job %s (%s) claimed by %s, attempt %d", job.id, job.kind, self.owner, job.attempts)
@@ -260,12 +264,16 @@ class Runner:
 
 
 class WorkerPool:
-    """``n`` threads claiming and running jobs until stopped."""
+    """``n`` threads claiming and running any job, and (when ``n`` ≥ 1) ``settings.audio_workers``
+    more that take only audio jobs, so a clip is not queued behind a map build, until stopped."""
 
     def __init__(self, settings: Settings, db: Database, n: int):
         self.settings = settings
         self.queue = JobQueue(db, lease_s=settings.job_lease_s, max_attempts=settings.job_max_attempts)
         self.runners = [Runner(settings, db, self.queue, f"w{i}") for i in range(n)]
+        if n:
+            self.runners += [Runner(settings, db, self.queue, f"a{i}", kinds=("analyze_audio",))
+                             for i in range(settings.audio_workers)]
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 

@@ -21,6 +21,8 @@ class Settings(BaseSettings):
     max_points: int = Field(50_000_000, description="point clouds above this count are refused with 413")
 
     workers: int = Field(1, ge=0, description="embedded worker threads claiming jobs; 0 leaves jobs to `navtiles worker`")
+    audio_workers: int = Field(1, ge=0, description="worker threads beside those that take only audio jobs, so a clip "
+                               "is analysed while a map builds (a pool with no general worker has none)")
     nav: bool = Field(True, description="builds include navigation cells, their PVS and per-cell LOD")
     nav_params: dict = Field(default_factory=dict, description='JSON overrides of the navigation parameters, e.g. {"cells": {"voxel_m": 2}} (see workers/navmap.py)')
     nav_processes: int = Field(2, ge=1, description="worker processes of the PVS stage (unless NAVTILES_DASK_SCHEDULER is set)")

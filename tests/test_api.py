@@ -214,3 +214,26 @@ def test_real_clouds_upload_and_build(client, admin):
             size = np.array(m["bounds"]["max"]) - np.array(m["bounds"]["min"])
             assert np.allclose(size, extent, atol=0.06), (name, size)
         assert client.get(m["tileset_url"], headers=admin).status_code == 200
+
+
+def test_audio_workers_take_audio_jobs_past_an_older_map_build(tmp_path):
+    """A pool with one general worker also has an audio-only one, which claims a clip's job even
+    when a map build queued before it is waiting (or running)."""
+    from server.db import Database
+    from server.jobs import JobQueue, WorkerPool, enqueue
+
+    settings = Settings(data_dir=tmp_path / "d", bootstrap_key="nt_test_bootstrap_key_0123456789", workers=0)
+    with TestClient(create_app(settings)):
+        pass
+    db = Database(settings.db_path)
+    with db.transaction() as conn:
+        build = enqueue(conn, "build_nav", None)
+        audio = enqueue(conn, "analyze_audio", None)
+    q = JobQueue(db, lease_s=30, max_attempts=3)
+    assert q.claim("audio", ("analyze_audio",)).id == audio
+    assert q.claim("audio", ("analyze_audio",)) is None  # the build is not an audio job
+    assert q.claim("any").id == build
+    kinds = [r.kinds for r in WorkerPool(settings, db, 1).runners]
+    assert kinds == [None, ("analyze_audio",)]
+    assert WorkerPool(settings, db, 0).runners == []
+    assert [r.kinds for r in WorkerPool(settings.model_copy(update={"audio_workers": 0}), db, 2).runners] == [None, None]
