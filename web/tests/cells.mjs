@@ -47,6 +47,16 @@ function cellsNow(page) {
 
 /** Wait until the cells layer draws `boxes` boxes and `segments` graph segments, and the renderer's last frame agrees. */
 async function waitDrawn(page, h, what, want) {
+  try {
+    return await waitDrawnOnce(page, h, what, want);
+  } catch (err) {
+    const seen = await page.evaluate(() => window.__navtilesLastDrawn ?? null).catch(() => null);
+    err.message += ` last seen: ${JSON.stringify(seen)}`;
+    throw err;
+  }
+}
+
+async function waitDrawnOnce(page, h, what, want) {
   return h.waitInPage(
     page,
     `${what}: ${JSON.stringify(want)} (navtiles.cells(), renderInfo().lines)`,
@@ -55,10 +65,11 @@ async function waitDrawn(page, h, what, want) {
       const c = n.cells();
       const info = n.renderInfo();
       const sel = c.selected === null ? 0 : 12;
+      const shown = Number(document.querySelector('#cells-stats [data-key="boxes_drawn"]')?.dataset.value);
+      window.__navtilesLastDrawn = { boxes: c.boxes, byKind: c.boxesByKind, segments: c.segments, lines: info?.lines, shown, selected: c.selected };
       if (c.boxes !== w.boxes || c.segments !== w.segments) return null;
       if (w.kinds && (c.boxesByKind.ground !== w.kinds.ground || c.boxesByKind.aerial !== w.kinds.aerial)) return null;
       if (!info || info.lines !== 12 * w.boxes + w.segments + sel) return null;
-      const shown = Number(document.querySelector('#cells-stats [data-key="boxes_drawn"]')?.dataset.value);
       return shown === w.boxes ? { boxes: c.boxes, byKind: c.boxesByKind, segments: c.segments, lines: info.lines } : null;
     },
     want,

@@ -63,6 +63,7 @@ export class MissionLayer {
     this.streamed.name = 'navtiles-mission-streamed';
     this.line = new Line(new BufferGeometry(), this.lineMaterial);
     this.line.renderOrder = 12;
+    this.line.visible = false; // a strip of fewer than 2 vertices draws nothing (and three.js counts it as -1 line)
     this.points = new Points(new BufferGeometry(), this.pointMaterial);
     this.points.renderOrder = 12;
     this.cells = new LineSegments(new BufferGeometry(), this.cellMaterial);
@@ -104,6 +105,7 @@ export class MissionLayer {
     this.points.geometry.dispose();
     this.points.geometry = pg;
     this.pathPoints = path.length;
+    this.line.visible = path.length >= 2;
   }
 
   /** Outline the cells the planned path crosses (each once), or none. */
