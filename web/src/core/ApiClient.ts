@@ -143,31 +143,11 @@ export class ApiClient {
    */
   async fetchTile(path: string, signal?: AbortSignal, json?: unknown): Promise<Download> {
     const url = this.resolve(path);
-    let res: Response;
-    try {
-      const init: RequestInit =
-        json === undefined
-          ? { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal }
-          : { method: 'POST', headers: { 'Content-Type': 'application/json', ...this.authHeaders() }, body: JSON.stringify(json), cache: 'no-store', signal };
-      res = await this.fetchFn(url, init);
-    } catch (err) {
-      if (signal?.aborted) throw err;
-      throw new ApiError(0, {
-        code: 'network_error',
-        message: `Could not reach the server (${err instanceof Error ? err.message : String(err)}); check that it is running.`,
-        details: null,
-      });
-    }
-    if (!res.ok) {
-      const text = await res.text().catch(() => '');
-      let parsed: unknown = text;
-      try {
-        parsed = JSON.parse(text);
-      } catch {
-        parsed = text;
-      }
-      throw errorFromBody(res.status, res.statusText, parsed);
-    }
+    const init: RequestInit =
+      json === undefined
+        ? { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal }
+        : { method: 'POST', headers: { 'Content-Type': 'application/json', ...this.authHeaders() }, body: JSON.stringify(json), cache: 'no-store', signal };
+    const res = await this.fetchOk(url, init, signal);
     const data = await res.arrayBuffer();
     const size = transferSize(res.headers, data.byteLength, encodedBodySize(url));
     return { data, encoding: size.encoding, transferBytes: size.bytes };
@@ -201,11 +181,18 @@ export class ApiClient {
 
   /** GET a protected binary resource (an audio clip) with the key; throws ApiError on a non-2xx answer. */
   async fetchBlob(url: string, signal?: AbortSignal): Promise<Blob> {
+    // The key goes only to the API's own origin, never to another host a URL may name.
+    const headers = this.isApiOrigin(url) ? this.authHeaders() : {};
+    const res = await this.fetchOk(this.resolve(url), { method: 'GET', headers, signal }, signal);
+    return res.blob();
+  }
+
+  /** fetch `url`; an unreachable server is ApiError 0 `network_error` (unless `signal` aborted it),
+   * a non-2xx answer the ApiError its body names. */
+  private async fetchOk(url: string, init: RequestInit, signal?: AbortSignal): Promise<Response> {
     let res: Response;
     try {
-      // The key goes only to the API's own origin, never to another host a URL may name.
-      const headers = this.isApiOrigin(url) ? this.authHeaders() : {};
-      res = await this.fetchFn(this.resolve(url), { method: 'GET', headers, signal });
+      res = await this.fetchFn(url, init);
     } catch (err) {
       if (signal?.aborted) throw err;
       throw new ApiError(0, {
@@ -224,7 +211,7 @@ export class ApiClient {
       }
       throw errorFromBody(res.status, res.statusText, parsed);
     }
-    return res.blob();
+    return res;
   }
 
   /**
