@@ -5,8 +5,8 @@
    (``navtiles build --out DIR``; one without cell tiles is built there).
 2. The map is registered, as a symbolic link, in a fresh data directory with an operator key.
    ``--sample`` cell URLs and as many delta URLs are drawn (seeded) from the map's index.
-3. The servers run as subprocesses on loopback: nginx (``worker_processes 2``, ``gzip_static on``
-   serving the ``.gz`` files beside the GLBs, ``open_file_cache``, no auth: the practical ceiling)
+3. The servers run as subprocesses on loopback: nginx (``worker_processes 2``, ``gzip_static always``
+   serving the stored ``.glb.gz`` files, ``gunzip on``, ``open_file_cache``, no auth: the practical ceiling)
    and ``navtiles serve --workers 0 --processes P`` for each ``--processes`` value. Every URL is
    fetched once from each (one client, one at a time: ``first_requests_per_s``, the cold cache) and
    the first 50 bodies of each target compared with nginx's.
@@ -271,7 +271,8 @@ http {{
             alias {maps}/$tile_map/navtiles/cells/$tile_rel;
             default_type model/gltf-binary;
             types {{ }}
-            gzip_static on;
+            gzip_static always;
+            gunzip on;
             gzip_vary on;
             etag on;
             add_header Cache-Control "public, max-age=31536000, immutable" always;
@@ -362,7 +363,7 @@ def serving(map_dir: Path, args: argparse.Namespace) -> dict:
                  "sample": args.sample,
                  "generator": (f"wrk ({args.threads} threads, random URL per request)" if wrk else
                                f"python asyncio ({args.threads} processes, cycling through the URLs)"),
-                 "nginx": "gzip_static (the .gz beside each GLB), open_file_cache, no auth" if nginx else None}
+                 "nginx": "gzip_static always (the stored .glb.gz), gunzip, open_file_cache, no auth" if nginx else None}
     with tempfile.TemporaryDirectory() as tmp_s:
         tmp = Path(tmp_s)
         data = tmp / "data"

@@ -201,7 +201,7 @@ class BytesCache:
             return data
         key = (index.key, entry.file, encoding)
         if encoding in ("identity", "gzip"):
-            data = index.path(entry, encoding).read_bytes()
+            data = index.read(entry, encoding)
         else:
             data = ENCODERS[encoding](self.get(index, entry, "identity"))
         with self._lock:

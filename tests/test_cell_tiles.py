@@ -3,6 +3,7 @@ negotiation (server/navcontent.py): on small synthetic inputs, no map build."""
 
 from __future__ import annotations
 
+import gzip
 import json
 
 import numpy as np
@@ -200,27 +201,26 @@ def test_write_cell_content_layout(tmp_path):
     assert set(index.deltas) == {(a, b) for a, nb in enumerate(neighbors) for b in nb}
     names = {e.file for e in index.cells} | {e.file for e in index.deltas.values()}
     for (a, b), e in index.deltas.items():
-        data = index.path(e).read_bytes()
+        data = index.read(e)
         assert data == ENCODER.glb(delta_set(sets[a], sets[b])) and len(data) == e.bytes
-        gz = index.path(e, "gzip").read_bytes()
-        assert gz == gzip_bytes(data) and len(gz) == e.gzip_bytes
-        link = tmp_path / "navtiles" / "cells" / str(a) / "to" / f"{b}.glb"
-        assert link.is_symlink() and link.read_bytes() == data
-        assert (link.parent / f"{b}.glb.gz").read_bytes() == gz
+        gz = index.read(e, "gzip")
+        assert gz == gzip_bytes(data) and len(gz) == e.gzip_bytes and index.read(e, "gzip") == gz
+        assert not index.path(e, "identity").exists()  # only the gzip coding is stored
+        link = tmp_path / "navtiles" / "cells" / str(a) / "to" / f"{b}.glb.gz"
+        assert link.is_symlink() and link.read_bytes() == gz and not link.with_suffix("").exists()
     for c in range(len(index.cells)):
-        assert (tmp_path / "navtiles" / "cells" / f"{c}.glb").read_bytes() == ENCODER.glb(sets[c])
+        assert gzip.decompress((tmp_path / "navtiles" / "cells" / f"{c}.glb.gz").read_bytes()) == ENCODER.glb(sets[c])
     assert index.deltas[(5, 3)].features == len(sets[3][0]) and index.deltas[(3, 5)].features == 0
     assert totals["upgrades"] == 10 and set(index.upgrades) == set(index.deltas)
     for (a, b), e in index.upgrades.items():
-        data = index.path(e).read_bytes()
+        data = index.read(e)
         assert data == ENCODER.glb(upgrade_set(sets[a], sets[b])) and len(data) == e.bytes
-        link = tmp_path / "navtiles" / "cells" / str(a) / "upgrade" / f"{b}.glb"
-        assert link.is_symlink() and link.read_bytes() == data
-        assert (link.parent / f"{b}.glb.gz").read_bytes() == index.path(e, "gzip").read_bytes()
+        link = tmp_path / "navtiles" / "cells" / str(a) / "upgrade" / f"{b}.glb.gz"
+        assert link.is_symlink() and link.read_bytes() == index.read(e, "gzip")
         assert len(gzip_bytes(data)) == e.gzip_bytes and e.features <= index.deltas[(a, b)].features
     assert totals["empty_upgrades"] == sum(e.features == 0 for e in index.upgrades.values())
     names |= {e.file for e in index.upgrades.values()}
-    assert totals["files"] == len(names) == len(list((tmp_path / "navtiles" / "content").glob("*.glb")))
+    assert totals["files"] == len(names) == len(list((tmp_path / "navtiles" / "content").glob("*.glb.gz")))
     # rewriting replaces the directory as a whole
     write_cell_content(tmp_path / "navtiles", ENCODER, sets[:2], [[1], [0]])
     assert len(load_cell_content(tmp_path / "navtiles").cells) == 2

@@ -3,6 +3,7 @@ the streaming report. One cropped demo city is uploaded and built with cheap nav
 
 from __future__ import annotations
 
+import gzip
 import json
 import time
 
@@ -13,7 +14,16 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, make_key, wait_job
-from tiles.cells import LEVELS, SetEncoder, covers, delta_set, load_cell_content, missing_set, upgrade_set
+from tiles.cells import (
+    LEVELS,
+    SetEncoder,
+    content_name,
+    covers,
+    delta_set,
+    load_cell_content,
+    missing_set,
+    upgrade_set,
+)
 from tiles.compress import ENCODERS, gzip_bytes
 from tiles.meshes import decode_meshes
 from tiles.validate import validate_glb
@@ -88,8 +98,10 @@ def test_content_stage_is_reported(city, store):
     nav, index = store["nav"], store["index"]
     assert content["cells"] == m["cells"] == len(nav.cells) == len(index.cells) >= 50
     assert content["deltas"] == sum(len(c.neighbors) for c in nav.cells) == len(index.deltas)
-    assert content["files"] == len(list((map_dir / "navtiles" / "content").glob("*.glb")))
-    assert content["bytes"] == sum(p.stat().st_size for p in (map_dir / "navtiles" / "content").glob("*.glb"))
+    stored = list((map_dir / "navtiles" / "content").iterdir())
+    assert all(p.name.endswith(".glb.gz") for p in stored)  # only the gzip coding is stored
+    assert content["files"] == len(stored)
+    assert content["gzip_bytes"] == sum(p.stat().st_size for p in stored)
     assert content["empty_deltas"] == sum(e.features == 0 for e in index.deltas.values())
     assert "content" in m["report"]["timings_s"]
     assert not (map_dir / "navtiles.partial").exists()
@@ -118,7 +130,7 @@ def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
 
     def items(entry) -> dict:
         if entry.file not in decoded:
-            data = index.path(entry).read_bytes()
+            data = index.read(entry)
             assert len(data) == entry.bytes
             got = _decode(data)
             for (f, lod), (v, faces) in got.items():
@@ -169,7 +181,7 @@ def test_every_upgrade_covers_its_target_and_decodes_to_the_store(store):
     want = [_content_set(nav, meshes, c.id) for c in nav.cells]
     smaller = 0
     for (a, b), entry in index.upgrades.items():
-        data = index.path(entry).read_bytes()
+        data = index.read(entry)
         got = _decode(data)
         assert len(data) == entry.bytes and len(got) == entry.features
         held = _finest(want[a])
@@ -182,15 +194,21 @@ def test_every_upgrade_covers_its_target_and_decodes_to_the_store(store):
     assert smaller > 0  # some pair changes a level to a coarser one: the upgrade skips it
 
 
-def test_every_cell_and_delta_glb_passes_the_khronos_validator(city, store):
+def test_every_cell_and_delta_glb_passes_the_khronos_validator(city, store, tmp_path):
     _c, _m, map_dir = city
-    files = sorted((map_dir / "navtiles" / "content").glob("*.glb"))
-    assert len(files) == store["index"].totals["files"]
+    stored = sorted((map_dir / "navtiles" / "content").glob("*.glb.gz"))
+    assert len(stored) == store["index"].totals["files"]
+    files = []
+    for i, gz in enumerate(stored):
+        raw = gzip.decompress(gz.read_bytes())
+        assert content_name(raw) == gz.name.removesuffix(".glb.gz")  # named by the GLB's hash
+        if i < 50:
+            assert gz.read_bytes() == gzip_bytes(raw)  # the deterministic coding clients get
+        files.append(tmp_path / gz.name.removesuffix(".gz"))
+        files[-1].write_bytes(raw)
     for path, report in validate_glb(files).items():
         assert report["errors"] == 0 and report["warnings"] == 0, (path.name, report["messages"][:5])
         assert report["infos"] == 0 and report["hints"] == 0, (path.name, report["messages"][:5])
-    for path in files[:50]:
-        assert (path.parent / f"{path.name}.gz").read_bytes() == gzip_bytes(path.read_bytes())
 
 
 def _conforms(entity: dict, schema: dict) -> list[str]:
@@ -266,7 +284,7 @@ def test_cell_tile_headers_etag_and_codings(city, store):
     cid = max(range(len(store["index"].cells)), key=lambda i: store["index"].cells[i].bytes)
     entry = store["index"].cells[cid]
     url = f"/tiles/{m['id']}/cells/{cid}.glb"
-    raw = store["index"].path(entry).read_bytes()
+    raw = store["index"].read(entry)
 
     r = c.get(url, headers={**ADMIN, "Accept-Encoding": "identity"})
     assert r.status_code == 200 and r.content == raw
@@ -304,7 +322,7 @@ def test_delta_tile_and_errors(city, store):
     a, b = _pair(store, adjacent=True)
     entry = store["index"].deltas[(a, b)]
     r = c.get(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
-    assert r.status_code == 200 and r.content == store["index"].path(entry).read_bytes()
+    assert r.status_code == 200 and r.content == store["index"].read(entry)
     assert int(r.headers["content-length"]) == entry.gzip_bytes and r.headers["cache-control"] == CACHE_CONTROL
     assert c.get(f"/tiles/{m['id']}/cells/{a}/to/{b}.glb",
                  headers={**ADMIN, "If-None-Match": r.headers["etag"], "Accept-Encoding": "gzip"}).status_code == 304
@@ -312,7 +330,7 @@ def test_delta_tile_and_errors(city, store):
 
     up = store["index"].upgrades[(a, b)]
     r = c.get(f"/tiles/{m['id']}/cells/{a}/upgrade/{b}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
-    assert r.status_code == 200 and r.content == store["index"].path(up).read_bytes()
+    assert r.status_code == 200 and r.content == store["index"].read(up)
     assert int(r.headers["content-length"]) == up.gzip_bytes and r.headers["etag"] == f'"{up.file}.gz"'
     assert r.headers["cache-control"] == CACHE_CONTROL and r.headers["content-type"] == "model/gltf-binary"
     assert c.head(f"/tiles/{m['id']}/cells/{a}/upgrade/{b}.glb", headers=ADMIN).status_code == 200
@@ -504,7 +522,7 @@ def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
     assert c.post(url, json={"features": [], "lods": []}).status_code == 401
     whole = c.post(url, headers={**ADMIN, "Accept-Encoding": "identity"}, json={"features": [], "lods": []})
     assert "content-encoding" not in whole.headers
-    assert whole.content == store["index"].path(store["index"].cells[chain[0]]).read_bytes()  # nothing held: the cell
+    assert whole.content == store["index"].read(store["index"].cells[chain[0]])  # nothing held: the cell
 
 
 def test_stream_plan_outside_and_invalid(city, store):

@@ -142,7 +142,7 @@ def test_the_fast_path_answers_exactly_as_the_routes(served, route_calls):
     assert g.headers["etag"] == f'"{entry.file}.gz"' and int(g.headers["content-length"]) == entry.gzip_bytes
     assert g.headers["cache-control"] == "public, max-age=31536000, immutable"
     assert g.headers["content-type"] == "model/gltf-binary" and g.headers["vary"] == "Accept-Encoding"
-    assert g.content == index.path(entry).read_bytes()
+    assert g.content == index.read(entry)
 
 
 def test_what_the_fast_path_does_not_answer_gets_the_routes_errors(served, route_calls):
@@ -250,7 +250,7 @@ def test_state_changes_and_a_rebuild_take_effect_at_once(served):
     assert index.cells[4].file not in first.headers["etag"]
     again = c.get(url, headers={**ADMIN, "If-None-Match": first.headers["etag"], "Accept-Encoding": "gzip"})
     assert again.status_code == 200 and again.headers["etag"] == f'"{index.cells[4].file}.gz"'
-    assert again.content == index.path(index.cells[4]).read_bytes()
+    assert again.content == index.read(index.cells[4])
     assert c.get(url, headers={**ADMIN, "If-None-Match": again.headers["etag"],
                                "Accept-Encoding": "gzip"}).status_code == 304
 
@@ -261,8 +261,7 @@ def test_a_304_reads_no_file(served, route_calls):
     assert c.get(f"/tiles/{MAP_ID}/cells/0.glb", headers=ADMIN).status_code == 200
     a, b = 3, 2
     entry = index.deltas[(a, b)]
-    for coding in ("identity", "gzip"):  # never fetched: not in memory, and now not on disk either
-        index.path(entry, coding).unlink()
+    index.path(entry, "gzip").unlink()  # never fetched: not in memory, and now not on disk either
     for coding, tag in (("identity", f'"{entry.file}"'), ("gzip", f'"{entry.file}.gz"')):
         r = c.get(f"/tiles/{MAP_ID}/cells/{a}/to/{b}.glb", headers={**ADMIN, "Accept-Encoding": coding,
                                                                      "If-None-Match": tag})

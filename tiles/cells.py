@@ -25,15 +25,20 @@ and identical content (e.g. every empty delta) is one file. Layout written by
 :func:`write_cell_content` (into a ``.partial`` directory renamed when complete)::
 
     index.json                         cell id → file, (from, to) → file (deltas and upgrades), sizes
-    content/<hash>.glb                 the GLB
-    content/<hash>.glb.gz              its gzip coding, byte-identical to tiles.compress.gzip_bytes
-    cells/<id>.glb(.gz)                symbolic links into content/, mirroring the URL paths
-    cells/<from>/to/<to>.glb(.gz)      (so a static file server such as nginx can serve them directly)
-    cells/<from>/upgrade/<to>.glb(.gz)
+    content/<hash>.glb.gz              the GLB in its gzip coding, byte-identical to tiles.compress.gzip_bytes
+                                       (the hash is of the GLB; only the gzip coding is stored, which
+                                       is what clients ask for: :meth:`CellContentIndex.read` decodes)
+    cells/<id>.glb.gz                  symbolic links into content/, mirroring the URL paths
+    cells/<from>/to/<to>.glb.gz        (so a static file server such as nginx, with gzip_static always
+    cells/<from>/upgrade/<to>.glb.gz   and gunzip, can serve them directly)
+
+Content written before only the gzip coding was stored also has ``content/<hash>.glb`` (and links
+to it); it is read the same way.
 """
 
 from __future__ import annotations
 
+import gzip
 import hashlib
 import json
 import os
@@ -221,10 +226,22 @@ class CellContentIndex:
         """The root as a string (a cheap cache key)."""
         return str(self.root)
 
-    def path(self, entry: ContentEntry, encoding: str = "identity") -> Path:
-        """The file holding ``entry`` in ``encoding`` (identity or gzip)."""
+    def path(self, entry: ContentEntry, encoding: str = "gzip") -> Path:
+        """The file of ``entry`` in ``encoding`` (gzip: always there; identity: only in content
+        written before only the gzip coding was stored)."""
         suffix = {"identity": ".glb", "gzip": ".glb.gz"}[encoding]
         return self.root / "content" / f"{entry.file}{suffix}"
+
+    def read(self, entry: ContentEntry, encoding: str = "identity") -> bytes:
+        """The bytes of ``entry`` in ``encoding`` (identity: the GLB; gzip: as stored)."""
+        if encoding == "gzip":
+            return self.path(entry, "gzip").read_bytes()
+        if encoding != "identity":
+            raise ValueError(f"stored codings are identity and gzip, not {encoding!r}")
+        raw = self.path(entry, "identity")
+        if raw.exists():
+            return raw.read_bytes()
+        return gzip.decompress(self.path(entry, "gzip").read_bytes())
 
 
 def _entries(doc: Mapping[str, list]) -> list[ContentEntry]:
@@ -341,7 +358,6 @@ def write_cell_content(
                     entries = []
                     for name, data, gz, count in per_cell:
                         if name not in written:
-                            (partial / "content" / f"{name}.glb").write_bytes(data)
                             (partial / "content" / f"{name}.glb.gz").write_bytes(gz)
                             written[name] = (len(data), len(gz))
                         entries.append(ContentEntry(name, len(data), len(gz), count))
@@ -355,7 +371,6 @@ def write_cell_content(
                     links += [(e.file, partial / "cells" / str(c) / "upgrade" / f"{j}.glb")
                               for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
                     for name, link in links:
-                        _link(partial / "content" / f"{name}.glb", link)
                         _link(partial / "content" / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
             report(0.98 * min(n, (r + per_round) * chunk_cells) / max(n, 1))
         totals = {
