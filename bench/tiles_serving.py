@@ -321,14 +321,14 @@ class Server:
 
     def cpu_s(self) -> float:
         """CPU seconds (user + system) used so far by the server's processes (Linux /proc)."""
-        total, todo = 0, [self.proc.pid]
-        while todo:
-            pid = todo.pop()
+        total, pending = 0, [self.proc.pid]
+        while pending:
+            pid = pending.pop()
             try:
                 fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
                 total += int(fields[11]) + int(fields[12])
                 for task in os.listdir(f"/proc/{pid}/task"):
-                    todo += [int(c) for c in Path(f"/proc/{pid}/task/{task}/children").read_text().split()]
+                    pending += [int(c) for c in Path(f"/proc/{pid}/task/{task}/children").read_text().split()]
             except FileNotFoundError:
                 continue
         return total / os.sysconf("SC_CLK_TCK")

@@ -67,6 +67,18 @@ def wait_job(client: TestClient, job_id: str, headers: dict[str, str], timeout: 
     pytest.fail(f"job {job_id} did not finish in {timeout} s: {job}")
 
 
+def wait_nav(client: TestClient, map_id: str, headers: dict[str, str], timeout: float = 300.0) -> dict:
+    """Poll a map until its build_nav job ends (or the map fails); returns the map (fails the test on timeout)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        m = client.get(f"/api/maps/{map_id}", headers=headers).json()
+        job = m["job"]
+        if m["state"] == "failed" or (job["kind"] == "build_nav" and job["state"] in ("succeeded", "failed")):
+            return m
+        time.sleep(0.1)
+    pytest.fail(f"the navigation job of {map_id} did not finish in {timeout} s: {m}")
+
+
 def leftovers(settings: Settings) -> dict[str, list]:
     """What a rejected upload must not leave: map and job rows, map directories, temporary files."""
     db = Database(settings.db_path)

@@ -161,28 +161,35 @@ def test_viewer_core_units() -> None:
     run_core_tests("core.test.mjs", 30)
 
 
+def run_e2e(server: Server, url: str, args: list[str], label: str,
+            timeout_s: float = E2E_TIMEOUT_S) -> tuple[dict, dict[str, dict], str]:
+    """Run ``web/tests/e2e.mjs --url URL ARGS`` in headless Chromium, screenshots into ARTIFACTS.
+    Returns its summary, its steps by name and a log context for messages; fails unless it passed."""
+    node = _node()
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    try:
+        run = subprocess.run(
+            [node, str(WEB / "tests" / "e2e.mjs"), "--url", url, "--out", str(ARTIFACTS),
+             "--chromium", str(CHROMIUM), *args],
+            cwd=WEB, capture_output=True, text=True, timeout=timeout_s,
+        )
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"e2e.mjs ran longer than {timeout_s} s; its log:\n{exc.stderr}\nserver:\n{server.log_tail()}")
+    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
+    summary = json.loads(lines[-1])
+    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{server.log_tail()}"
+    assert run.returncode == 0 and summary["ok"], f"{label} e2e failed: {summary.get('error')}{context}"
+    return summary, {s["step"]: s for s in summary["steps"]}, context
+
+
 @pytest.mark.browser
 @pytest.mark.slow
 def test_viewer_shows_demo_city(demo_server: Server) -> None:
     """Log in with the printed link, watch the demo map build, and see its point cloud drawn."""
-    node = _node()
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     assert demo_server.login_url is not None
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", demo_server.login_url, "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM)],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{demo_server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{demo_server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"viewer e2e failed: {summary.get('error')}{context}"
+    summary, steps, context = run_e2e(demo_server, demo_server.login_url, [], "viewer")
 
-    steps = {s["step"]: s for s in summary["steps"]}
     expected = ["wrong key refused", "form login", "token login", "demo map ready", "tiles drawn",
                 "tiles settled", "canvas pixels", "orbit", "reload keeps login", "logout"]
     missing = [s for s in expected if s not in steps]
@@ -226,25 +233,11 @@ def _shared_file(rel: str) -> Path:
 @pytest.mark.slow
 def test_viewer_uploads_views_and_deletes_real_cloud(demo_server: Server) -> None:
     """Upload Autzen (feet, RGB) through the form, follow its build, view it, recolour it, delete it."""
-    node = _node()
     cloud = _shared_file(UPLOAD_FILE)
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     assert demo_server.login_url is not None
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", demo_server.login_url, "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM), "--scenario", "upload", "--upload", str(cloud), "--units", "ft"],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{demo_server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{demo_server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"viewer upload e2e failed: {summary.get('error')}{context}"
+    summary, steps, context = run_e2e(demo_server, demo_server.login_url,
+                                      ["--scenario", "upload", "--upload", str(cloud), "--units", "ft"], "viewer upload")
 
-    steps = {s["step"]: s for s in summary["steps"]}
     built = steps["upload built"]
     assert built["points"] == 110_000, built
     assert built["units"] == "ft", built

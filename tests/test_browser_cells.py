@@ -34,10 +34,10 @@ from tests.test_browser import (
     Server,
     _free_port,
     _navtiles,
-    _node,
     _pump,
     _require,
     run_core_tests,
+    run_e2e,
 )
 
 NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
@@ -138,24 +138,11 @@ def cells_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CellsServ
 def _run_cells_e2e(cs: CellsServer, scenario: str = "cells",
                    timeout_s: float = E2E_TIMEOUT_S) -> tuple[dict, dict[str, dict], str]:
     """Run an e2e.mjs scenario against the map; (summary, steps by name, log context) once it passed."""
-    node = _node()
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", f"{cs.base}/?token={cs.key}", "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM), "--scenario", scenario, "--map-id", cs.map_id,
-             "--map-timeout-s", str(NAV_TIMEOUT_S), *VIEW],
-            cwd=WEB, capture_output=True, text=True, timeout=timeout_s,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {timeout_s} s; its log:\n{exc.stderr}\nserver:\n{cs.server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{cs.server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"{scenario} e2e failed: {summary.get('error')}{context}"
+    summary, steps, context = run_e2e(cs.server, f"{cs.base}/?token={cs.key}",
+                                      ["--scenario", scenario, "--map-id", cs.map_id, "--map-timeout-s", str(NAV_TIMEOUT_S),
+                                       *VIEW], scenario, timeout_s)
     assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
-    return summary, {s["step"]: s for s in summary["steps"]}, context
+    return summary, steps, context
 
 
 def _pairs(cells: list[dict], kind: str | None = None) -> int:

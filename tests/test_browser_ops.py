@@ -11,7 +11,6 @@ artifacts/browser/ (ops*.png).
 
 from __future__ import annotations
 
-import json
 import os
 import secrets
 import subprocess
@@ -30,15 +29,15 @@ from tests.test_browser import (
     ARTIFACTS,
     CHROMIUM,
     DEMO_POINTS,
-    E2E_TIMEOUT_S,
     ROOT,
     WEB,
     Server,
     _free_port,
     _navtiles,
-    _node,
     _pump,
     _require,
+    run_core_tests,
+    run_e2e,
 )
 
 ACOUSTIC = "aaus-e2e-01"
@@ -126,15 +125,7 @@ def _register(base: str, key: str, map_id: str) -> dict[str, dict]:
 
 def test_ops_core_units() -> None:
     """The dashboard's core (SSE parser, event stream, event log, filters, heat grid, terrain) under node --test."""
-    node = _node()
-    _require((WEB / "node_modules" / "typescript").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    tsc = subprocess.run([node, str(WEB / "node_modules" / "typescript" / "bin" / "tsc"), "-p", "tsconfig.core.json"],
-                         cwd=WEB, capture_output=True, text=True, timeout=120)
-    assert tsc.returncode == 0, f"tsc -p tsconfig.core.json failed:\n{tsc.stdout}\n{tsc.stderr}"
-    run = subprocess.run([node, "--test", "--test-reporter=spec", "tests/ops.test.mjs"],
-                         cwd=WEB, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, f"ops core tests failed:\n{run.stdout[-4000:]}\n{run.stderr[-2000:]}"
-    assert "fail 0" in run.stdout, run.stdout[-2000:]
+    run_core_tests("ops.test.mjs", 30)
 
 
 @pytest.mark.browser
@@ -145,24 +136,10 @@ def test_ops_dashboard_live(ops_server: tuple[Server, str, str], tmp_path: Path)
     clip = write_siren_clip(tmp_path / "siren-synth.wav")
     base = f"http://127.0.0.1:{server.port}"
     registered = _register(base, key, map_id)
-    node = _node()
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     assert server.login_url is not None and server.login_url.endswith(key), "the demo link should carry the bootstrap key"
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", server.login_url, "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM), "--scenario", "ops", "--acoustic-sensor", ACOUSTIC,
-             "--radiation-sensor", RADIATION, "--audio", str(clip)],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"ops e2e failed: {summary.get('error')}{context}"
-    steps = {s["step"]: s for s in summary["steps"]}
+    summary, steps, context = run_e2e(server, server.login_url,
+                                      ["--scenario", "ops", "--acoustic-sensor", ACOUSTIC, "--radiation-sensor", RADIATION,
+                                       "--audio", str(clip)], "ops")
     expected = ["ops history posted", "ops opened", "ops paged", "ops live", "ops filter confidence",
                 "ops filters", "ops resume", "ops audio", "ops maps tab"]
     missing = [s for s in expected if s not in steps]

@@ -9,7 +9,6 @@ This module checks their summaries against the API. Screenshots land in artifact
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import secrets
@@ -31,10 +30,10 @@ from tests.test_browser import (
     Server,
     _free_port,
     _navtiles,
-    _node,
     _pump,
     _require,
     run_core_tests,
+    run_e2e,
 )
 
 DEMO_POINTS = 100_000  # the smallest demo city the server makes
@@ -138,23 +137,9 @@ def planes_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PlanesSe
 
 def _run_e2e(ps: PlanesServer, scenario: str, map_id: str) -> tuple[dict, dict[str, dict], str]:
     """Run one e2e.mjs scenario; returns its summary, its steps by name and a context for messages."""
-    node = _node()
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    try:
-        run = subprocess.run(
-            [node, str(WEB / "tests" / "e2e.mjs"), "--url", ps.login_url, "--out", str(ARTIFACTS),
-             "--chromium", str(CHROMIUM), "--scenario", scenario, "--map-id", map_id, *VIEW],
-            cwd=WEB, capture_output=True, text=True, timeout=E2E_TIMEOUT_S,
-        )
-    except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"e2e.mjs ran longer than {E2E_TIMEOUT_S} s; its log:\n{exc.stderr}\nserver:\n{ps.server.log_tail()}")
-    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"e2e.mjs printed no JSON summary (exit {run.returncode}):\n{run.stderr[-4000:]}"
-    summary = json.loads(lines[-1])
-    context = f"\n--- e2e log ---\n{run.stderr[-4000:]}\n--- server log ---\n{ps.server.log_tail()}"
-    assert run.returncode == 0 and summary["ok"], f"{scenario} e2e failed: {summary.get('error')}{context}"
+    summary, steps, context = run_e2e(ps.server, ps.login_url, ["--scenario", scenario, "--map-id", map_id, *VIEW], scenario)
     assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
-    return summary, {s["step"]: s for s in summary["steps"]}, context
+    return summary, steps, context
 
 
 def _bytes_shown(text: str) -> float:

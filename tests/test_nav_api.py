@@ -8,7 +8,7 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, wait_job
+from tests.conftest import BOOTSTRAP, wait_job, wait_nav
 from workers.democity import CityParams, generate_city
 from workers.io.writers import write_point_cloud
 
@@ -16,19 +16,6 @@ NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m":
               "pvs": {"uniform_rays": 1024, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 2,
                       "coherence_passes": 1, "sample_edge_m": 8.0}}
 ADMIN = {"Authorization": f"Bearer {BOOTSTRAP}"}
-
-
-def _wait_nav(c: TestClient, map_id: str, timeout: float = 240) -> dict:
-    import time
-
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        m = c.get(f"/api/maps/{map_id}", headers=ADMIN).json()
-        job = m["job"]
-        if m["state"] == "failed" or (job["kind"] == "build_nav" and job["state"] in ("succeeded", "failed")):
-            return m
-        time.sleep(0.1)
-    pytest.fail(f"the navigation job of {map_id} did not finish: {m}")
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +32,7 @@ def nav_map(tmp_path_factory):
         assert r.status_code == 202, r.text
         ids = r.json()
         assert wait_job(c, ids["job_id"], ADMIN, timeout=120)["state"] == "succeeded"
-        m = _wait_nav(c, ids["map_id"])
+        m = wait_nav(c, ids["map_id"], ADMIN)
         yield c, m
 
 

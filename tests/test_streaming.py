@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import time
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, make_key, wait_job
+from tests.conftest import BOOTSTRAP, make_key, wait_job, wait_nav
 from tiles.cells import (
     LEVELS,
     SetEncoder,
@@ -41,17 +40,6 @@ NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m":
 CACHE_CONTROL = "public, max-age=31536000, immutable"
 
 
-def _wait_nav(c: TestClient, map_id: str, timeout: float = 300) -> dict:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        m = c.get(f"/api/maps/{map_id}", headers=ADMIN).json()
-        job = m["job"]
-        if m["state"] == "failed" or (job["kind"] == "build_nav" and job["state"] in ("succeeded", "failed")):
-            return m
-        time.sleep(0.1)
-    pytest.fail(f"the navigation job of {map_id} did not finish: {m}")
-
-
 @pytest.fixture(scope="module")
 def city(tmp_path_factory):
     """(client, map, map_dir): a 50 m x 44 m cut of a seeded demo city around its main street."""
@@ -68,7 +56,7 @@ def city(tmp_path_factory):
             r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "cut", "sigma_m": "0.03"})
         assert r.status_code == 202, r.text
         assert wait_job(c, r.json()["job_id"], ADMIN, timeout=120)["state"] == "succeeded"
-        m = _wait_nav(c, r.json()["map_id"])
+        m = wait_nav(c, r.json()["map_id"], ADMIN)
         assert m["job"]["state"] == "succeeded", m["job"]
         yield c, m, settings.maps_dir / m["id"]
 
