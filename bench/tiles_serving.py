@@ -296,9 +296,9 @@ class Server:
             raise
 
     @classmethod
-    def navtiles(cls, data: Path, processes: int, probe: str, headers: dict[str, str]) -> Server:
+    def navtiles(cls, data: Path, processes: int, probe: str, headers: dict[str, str], http: str = "tiles") -> Server:
         cmd = [str(Path(sys.executable).parent / "navtiles"), "serve", "--host", "127.0.0.1", "--port", "{port}",
-               "--data-dir", str(data), "--workers", "0", "--processes", str(processes)]
+               "--data-dir", str(data), "--workers", "0", "--processes", str(processes), "--http", http]
         return cls(cmd, probe, headers, env={**os.environ, "NAVTILES_NAV": "false"})
 
     @classmethod
@@ -374,6 +374,8 @@ def serving(map_dir: Path, args: argparse.Namespace) -> dict:
         try:
             if nginx:
                 servers["nginx"] = Server.nginx(nginx, tmp, data / "maps", urls["cells"][0])
+            if args.plain:
+                servers["navtiles_1_httptools"] = Server.navtiles(data, 1, urls["cells"][0], headers, "httptools")
             for p in args.processes:
                 servers[f"navtiles_{p}"] = Server.navtiles(data, p, urls["cells"][0], headers)
             bodies: dict[str, dict] = {}
@@ -415,6 +417,10 @@ def serving(map_dir: Path, args: argparse.Namespace) -> dict:
             out["goals"][name] = {
                 **{f"{kind}_throughput_{GOAL_RATIO}x_nginx": out["ratio"][name][kind] >= GOAL_RATIO for kind in urls},
                 **{f"{kind}_p99_le_{GOAL_P99_MS:g}ms": out[name][kind]["p99_ms"] <= GOAL_P99_MS for kind in urls}}
+        if args.plain:  # what answering in the parser callback gains, in the same run
+            out["protocol_speedup"] = {kind: _ratio(out["navtiles_1"][kind]["requests_per_s"],
+                                                    out["navtiles_1_httptools"][kind]["requests_per_s"])
+                                       for kind in urls if 1 in args.processes}
     return out
 
 
@@ -431,6 +437,8 @@ def main() -> int:
     ap.add_argument("--generator", choices=["auto", "wrk", "python"], default="auto")
     ap.add_argument("--processes", type=int, nargs="+", default=[1, 2],
                     help="navtiles serve --processes values to measure")
+    ap.add_argument("--plain", action="store_true",
+                    help="also measure one process with uvicorn's plain httptools protocol (serve --http httptools)")
     ap.add_argument("--sample", type=int, default=2000, help="distinct cells (and deltas) requested")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()

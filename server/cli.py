@@ -100,8 +100,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     from server.app import create_app
     from server.db import Database
+    from server.protocol import PROTOCOL
 
     settings = _settings(args)
+    http = PROTOCOL if args.http == "tiles" else "httptools"
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     db = Database(settings.db_path)
     db.migrate()
@@ -114,7 +116,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"navtiles {VERSION}: serving on {base}/ (create a key with `navtiles keys create --role admin`)", flush=True)
     if args.processes <= 1:
         uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning",
-                    access_log=False, timeout_graceful_shutdown=5)
+                    access_log=False, timeout_graceful_shutdown=5, http=http)
         return 0
     # several HTTP processes (uvicorn workers, each building its app from the environment) on one
     # socket; the embedded job workers run once, here in the supervising process
@@ -126,7 +128,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     pool.start()
     try:
         uvicorn.run("server.app:create_app", factory=True, workers=args.processes, host=settings.host,
-                    port=settings.port, log_level="warning", access_log=False, timeout_graceful_shutdown=5)
+                    port=settings.port, log_level="warning", access_log=False, timeout_graceful_shutdown=5,
+                    http=http)
     finally:
         pool.stop()
     return 0
@@ -271,6 +274,9 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, help="embedded worker threads (0: leave jobs to `navtiles worker`)")
     s.add_argument("--processes", type=int, default=1,
                    help="HTTP server processes sharing the port (the embedded worker threads run once, in the parent)")
+    s.add_argument("--http", choices=["tiles", "httptools"], default="tiles",
+                   help="HTTP/1.1 protocol: uvicorn's httptools answering tile GETs in its parser callback "
+                        "(server/protocol.py; default), or uvicorn's httptools as it is")
     s.add_argument("--demo", action="store_true", help="ingest the demo city on first start and print a login URL")
     s.set_defaults(func=cmd_serve)
 

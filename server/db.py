@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mmap
 import re
 import sqlite3
 from collections.abc import Iterator
@@ -102,3 +103,39 @@ def _split_sql(sql: str) -> list[str]:
     """Statements of a migration file (no semicolons inside literals in our migrations)."""
     body = "\n".join(line for line in sql.splitlines() if not line.strip().startswith("--"))
     return [s.strip() for s in body.split(";") if s.strip()]
+
+
+#: the WAL-index header (https://sqlite.org/walformat.html, "The WAL-Index Header"): 48 bytes at the
+#: start of the -shm file, rewritten by every commit (frame count, checksums) and every WAL reset (salts)
+_WAL_INDEX_HEADER = 48
+
+
+class ChangeWatch:
+    """Whether any connection, in any process, committed to the database since the last look.
+
+    :meth:`token` differs after every commit. In WAL mode it is the WAL-index header that every
+    connection maps from the ``-shm`` file: a commit rewrites it before it becomes visible, so
+    reading it is a memory compare (about 0.2 µs) instead of a ``PRAGMA data_version`` statement
+    (about 4 µs). Without WAL (or without the file) it is ``PRAGMA data_version`` on ``conn``, which
+    must stay open as long as the watch (it also keeps the -shm file in place).
+    """
+
+    def __init__(self, conn: sqlite3.Connection, path: Path):
+        self._conn = conn
+        self._map: mmap.mmap | None = None
+        conn.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()  # a read: the -shm file exists
+        mode = conn.execute("PRAGMA journal_mode").fetchone()[0]
+        shm = Path(f"{path}-shm")
+        if mode.lower() == "wal" and shm.is_file():
+            with open(shm, "rb") as f:
+                if f.seek(0, 2) >= _WAL_INDEX_HEADER:
+                    self._map = mmap.mmap(f.fileno(), _WAL_INDEX_HEADER, access=mmap.ACCESS_READ)
+
+    @property
+    def shared_memory(self) -> bool:
+        return self._map is not None
+
+    def token(self) -> bytes | int:
+        if self._map is not None:
+            return self._map[:_WAL_INDEX_HEADER]
+        return self._conn.execute("PRAGMA data_version").fetchone()[0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlite3
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Header, Request
 
@@ -20,6 +20,8 @@ from server.settings import Settings
 class AppState:
     settings: Settings
     db: Database
+    #: the app's server.middleware.TileFastPath, once Starlette has built its middleware stack
+    tile_fast_path: Any = None
 
 
 def get_state(request: Request) -> AppState:

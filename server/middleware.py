@@ -13,7 +13,8 @@ What it keeps between requests, and when it drops it:
 - **Admission** of an ``(Authorization, map)`` pair: the key is valid with role admin or operator,
   the map exists and is ready, no navigation job of it is queued or running, and its content index
   is loaded (:mod:`server.navcontent` holds it). Kept until the database changes: every request
-  reads ``PRAGMA data_version`` on the process's reader connection (a few microseconds), which moves
+  compares the WAL-index header that all sqlite connections share (:class:`server.db.ChangeWatch`,
+  a 48-byte memory compare; ``PRAGMA data_version`` on a database not in WAL mode), which moves
   whenever any other connection, in this process or another, commits. A deleted map, a revoked key
   or a new navigation job therefore takes effect on the next request.
 - **Headers** of each representation (ETag from the content hash, Content-Length, Content-Encoding)
@@ -33,6 +34,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from schemas.errors import NavtilesError
 from server import auth
+from server.db import ChangeWatch
 from server.dependencies import AppState
 from server.navcontent import (
     BYTES,
@@ -46,6 +48,7 @@ from server.navcontent import (
     negotiate,
     reader,
 )
+from tiles.cells import CellContentIndex, ContentEntry
 
 #: the three routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
 _PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/(to|upgrade)/([0-9]{1,9}))?\.glb")
@@ -84,14 +87,13 @@ class TileFastPath:
         self.state = state
         bootstrap = state.settings.bootstrap_key
         self._bootstrap = bootstrap.get_secret_value() if bootstrap else None
-        self._version: int | None = None
+        self._version: bytes | int | None = None
+        self._watch: ChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}
+        state.tile_fast_path = self  # server/protocol.py answers through it before ASGI
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
-            return await self.app(scope, receive, send)
-        m = _PATH.fullmatch(scope["path"])
-        if m is None:
             return await self.app(scope, receive, send)
         authorization = accept = inm = None
         for name, value in scope["headers"]:
@@ -101,9 +103,25 @@ class TileFastPath:
                 accept = value if accept is None else accept
             elif name == b"if-none-match":
                 inm = value if inm is None else inm
+        found = self.entry(scope["path"], authorization)
+        if found is None:
+            return await self.app(scope, receive, send)
+        index, entry = found
+        status, headers, data = self.response(index, entry, accept, inm)
+        if data is None:
+            data = await run_in_threadpool(BYTES.get, index, entry, _coding(accept))
+            headers = _ok(entry.file, _coding(accept), len(data))
+        await send({"type": "http.response.start", "status": status, "headers": headers})
+        await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
+
+    def entry(self, path: str, authorization: bytes | None) -> tuple[CellContentIndex, ContentEntry] | None:
+        """The index and entry a tile path names, when this key may read it now; None: the routes answer."""
+        m = _PATH.fullmatch(path)
+        if m is None:
+            return None
         content = self.admitted(authorization, m[1])
         if content is None:
-            return await self.app(scope, receive, send)
+            return None
         src, index = int(m[2]), content.index
         if m[3] is None:
             entry = index.cells[src] if src < len(index.cells) else None
@@ -111,27 +129,31 @@ class TileFastPath:
             entry = index.deltas.get((src, int(m[4])))
         else:  # content built before the upgrades has none: the route's 409
             entry = None if index.upgrades is None else index.upgrades.get((src, int(m[4])))
-        if entry is None:
-            return await self.app(scope, receive, send)
+        return None if entry is None else (index, entry)
+
+    @staticmethod
+    def response(index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
+                 inm: bytes | None) -> tuple[int, list[tuple[bytes, bytes]], bytes | None]:
+        """(status, headers, body) of a GET of ``entry``; the body is None when its bytes are not cached
+        (a file read or an encoding to do, off the event loop), and the headers then still to be made."""
         encoding = _coding(accept)
         if inm is not None:
             tag, headers = _not_modified(entry.file, encoding)
             if _matches(inm.decode("latin-1"), tag):
-                await send({"type": "http.response.start", "status": 304, "headers": headers})
-                await send({"type": "http.response.body", "body": b""})
-                return
+                return 304, headers, b""
         data = BYTES.cached(index, entry, encoding)
         if data is None:
-            data = await run_in_threadpool(BYTES.get, index, entry, encoding)
-        await send({"type": "http.response.start", "status": 200, "headers": _ok(entry.file, encoding, len(data))})
-        await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
+            return 200, [], None
+        return 200, _ok(entry.file, encoding, len(data)), data
 
     def admitted(self, authorization: bytes | None, map_id: str) -> MapContent | None:
         """The map's content when this key may read its tiles now, else None (the routes answer)."""
         if authorization is None:
             return None
-        conn = reader(self.state.db)
-        version = conn.execute("PRAGMA data_version").fetchone()[0]
+        watch = self._watch
+        if watch is None:
+            watch = self._watch = ChangeWatch(reader(self.state.db), self.state.db.path)
+        version = watch.token()
         if version != self._version:
             self._admitted.clear()
             self._version = version
@@ -139,7 +161,7 @@ class TileFastPath:
         hit = self._admitted.get(key)
         if hit is not None:
             return hit
-        content = self._admit(conn, authorization.decode("latin-1"), map_id)
+        content = self._admit(reader(self.state.db), authorization.decode("latin-1"), map_id)
         if content is not None:
             if len(self._admitted) >= _ADMITTED_MAX:
                 self._admitted.clear()

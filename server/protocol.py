@@ -1,0 +1,131 @@
+"""uvicorn's httptools HTTP/1.1 protocol, answering the tile fast path's GETs as soon as their headers parse.
+
+:class:`server.middleware.TileFastPath` already skips routing for successful cell, delta and upgrade
+requests, but each still costs uvicorn's per-request machinery: a scope, an ``asyncio.Event``, a
+task, the ASGI messages through every middleware. :class:`TileHttpProtocol` asks the same fast path
+(:meth:`~server.middleware.TileFastPath.entry`, :meth:`~server.middleware.TileFastPath.response`)
+when a request's headers are complete, and when it has the whole answer at hand (admitted key and
+map, bytes cached or a 304) writes it to the socket at once, with the same status line, uvicorn's
+``date`` and ``server`` headers and the route's headers in the same order. Everything else goes to
+uvicorn unchanged and so to the app: a request it does not answer here (any other path or method, a
+query string or escape in the path, an ``Origin`` (CORS) header, HTTP/1.0, ``Connection: close``, a
+request pipelined behind one still running, bytes not cached yet, access logging on) is a plain
+uvicorn request, and its answer comes from the middleware or the routes.
+
+``navtiles serve`` runs uvicorn with it (``http=`` :data:`PROTOCOL`).
+"""
+
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+
+from uvicorn.protocols.http.httptools_impl import STATUS_LINE, HttpToolsProtocol
+
+from server.dependencies import AppState
+from server.middleware import _coding, _not_modified, _ok
+from server.navcontent import BYTES, _matches
+
+#: what ``uvicorn.run(..., http=PROTOCOL)`` takes
+PROTOCOL = "server.protocol:TileHttpProtocol"
+
+
+class _Set:
+    def set(self) -> None:
+        pass
+
+
+class _Answered:
+    """Stands for uvicorn's request cycle of a request answered here: complete, nothing to wait for."""
+
+    response_started = True
+    response_complete = True
+    keep_alive = True
+    disconnected = False
+    message_event = _Set()
+
+
+_ANSWERED = _Answered()
+
+
+@lru_cache(maxsize=65536)
+def _head(status: int, file: str, encoding: str, length: int) -> tuple[bytes, bytes]:
+    """The status line and the route's headers of a 304 or a 200, around where uvicorn's go."""
+    headers = _not_modified(file, encoding)[1] if status == 304 else _ok(file, encoding, length)
+    return STATUS_LINE[status], b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n"
+
+
+def _app_state(app: object) -> AppState | None:
+    """The navtiles state of the app uvicorn runs, through the ASGI wrappers uvicorn puts around it."""
+    for _ in range(16):
+        state = getattr(getattr(app, "state", None), "navtiles", None)
+        if isinstance(state, AppState):
+            return state
+        app = getattr(app, "app", None)
+        if app is None:
+            return None
+    return None
+
+
+class TileHttpProtocol(HttpToolsProtocol):
+    """uvicorn's ``httptools`` protocol with the tile fast path answered in the parser callback."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._defaults: list | None = None
+        self._defaults_block = b""
+        self._state = None if self.access_log or self.limit_concurrency is not None else _app_state(self.app)
+
+    def on_headers_complete(self) -> None:
+        if self._state is not None and self._answer():
+            return
+        super().on_headers_complete()
+
+    def _answer(self) -> bool:
+        fast = self._state.tile_fast_path
+        cycle = self.cycle
+        if fast is None or (cycle is not None and not cycle.response_complete) or self.pipeline:
+            return False
+        parser = self.parser
+        method = parser.get_method()
+        if (method != b"GET" and method != b"HEAD") or parser.get_http_version() != "1.1" \
+                or not parser.should_keep_alive() or time.monotonic() >= self.deadline \
+                or self.flow.write_paused or parser.should_upgrade():
+            return False
+        url = self.url
+        if b"?" in url or b"%" in url:
+            return False
+        authorization = accept = inm = None
+        for name, value in self.headers:
+            if name == b"authorization":
+                authorization = value if authorization is None else authorization
+            elif name == b"accept-encoding":
+                accept = value if accept is None else accept
+            elif name == b"if-none-match":
+                inm = value if inm is None else inm
+            elif name == b"origin":
+                return False
+        found = fast.entry(url.decode("latin-1"), authorization)
+        if found is None:
+            return False
+        index, entry = found
+        encoding = _coding(accept)
+        data = b""
+        if inm is not None and _matches(inm.decode("latin-1"), _not_modified(entry.file, encoding)[0]):
+            head = _head(304, entry.file, encoding, -1)
+        else:
+            data = BYTES.cached(index, entry, encoding)
+            if data is None:
+                return False
+            head = _head(200, entry.file, encoding, len(data))
+        defaults = self.server_state.default_headers
+        if defaults is not self._defaults:  # uvicorn replaces the list when its date changes (each second)
+            self._defaults = defaults
+            self._defaults_block = b"".join(b"%s: %s\r\n" % h for h in defaults)
+        if method == b"GET" and data:
+            self.transport.writelines((self._defaults_block.join(head), data))
+        else:
+            self.transport.write(self._defaults_block.join(head))
+        self.cycle = _ANSWERED
+        self.on_response_complete()
+        return True
