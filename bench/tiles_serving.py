@@ -7,7 +7,9 @@
    ``--sample`` cell URLs and as many delta URLs are drawn (seeded) from the map's index.
 3. The servers run as subprocesses on loopback: nginx (``worker_processes 2``, ``gzip_static always``
    serving the stored ``.glb.gz`` files, ``gunzip on``, ``open_file_cache``, no auth: the practical ceiling)
-   and ``navtiles serve --workers 0 --processes P`` for each ``--processes`` value. Every URL is
+   and ``navtiles serve --workers 0 --processes P`` for each ``--processes`` value (and, unless ``--no-plain``,
+   one process with uvicorn's own protocol, ``serve --http httptools``: the baseline of
+   ``protocol_speedup``, in the same run). Every URL is
    fetched once from each (one client, one at a time: ``first_requests_per_s``, the cold cache) and
    the first 50 bodies of each target compared with nginx's.
 4. The load: ``--clients`` keep-alive HTTP/1.1 connections from one generator, the same for every
@@ -24,7 +26,7 @@ per request (all its processes, from /proc: steadier than requests/s on a shared
 over nginx's; the goals (at least 0.3x nginx's requests/s and p99 at most 20 ms) for each navtiles
 setting; the load average before and after, and this process's nice value.
 
-    python bench/tiles_serving.py [--map-dir DIR] [--seconds 5] [--rounds 3] [--clients 64] [--processes 1 2] [--json]
+    python bench/tiles_serving.py [--map-dir DIR] [--seconds 5] [--rounds 3] [--clients 64] [--processes 1 2] [--no-plain] [--json]
 """
 
 from __future__ import annotations
@@ -437,8 +439,8 @@ def main() -> int:
     ap.add_argument("--generator", choices=["auto", "wrk", "python"], default="auto")
     ap.add_argument("--processes", type=int, nargs="+", default=[1, 2],
                     help="navtiles serve --processes values to measure")
-    ap.add_argument("--plain", action="store_true",
-                    help="also measure one process with uvicorn's plain httptools protocol (serve --http httptools)")
+    ap.add_argument("--no-plain", dest="plain", action="store_false",
+                    help="skip the baseline: one process with uvicorn's own httptools protocol (serve --http httptools)")
     ap.add_argument("--sample", type=int, default=2000, help="distinct cells (and deltas) requested")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
