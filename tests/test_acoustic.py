@@ -421,6 +421,14 @@ def test_train_urbansound8k_layout(tmp_path):
     assert report["n_clips"] == 24 and report["n_missing"] == 1 and report["folds"] == [1, 2, 3]
     assert report["labels"] == ["applause", "birds", "rain", "train"]
     assert list(report["models"]) == ["mlp", "logreg"]
+    comp = report["comparison"]  # the paired comparison with the baseline on the same folds
+    assert comp["baseline"] == "mlp" and list(comp["kinds"]) == ["logreg"]
+    saved = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert saved["comparison"] == comp and len(saved["targets"]) == len(saved["fold_of"]) == 24
+    r, y = comp["kinds"]["logreg"], np.array(report["targets"])
+    base, other = (np.array(report["models"][k]["held_out_predictions"]) for k in ("mlp", "logreg"))
+    assert (r["b"], r["c"]) == (int(np.sum((base == y) & (other != y))), int(np.sum((base != y) & (other == y))))
+    assert set(r["fold_difference"]) == {"1", "2", "3"} and 0.0 <= r["mcnemar_p"] <= 1.0
     for kind, n_features in (("mlp", N_FEATURES), ("logreg", N_EXTENDED)):
         m = report["models"][kind]
         assert set(m["fold_accuracy"]) == {"1", "2", "3"}
@@ -462,12 +470,17 @@ def test_train_esc50_layout_from_the_command_line(tmp_path, capsys):
         for name, label, fold in rows:
             w.writerow([name, fold, 0, label, False, 0, "A"])
     out = tmp_path / "out"
-    assert main(["acoustic", "train", str(root), "--layout", "esc50", "--models", "mlp", "--out", str(out),
+    assert main(["acoustic", "train", str(root), "--layout", "esc50", "--models", "mlp,logreg", "--out", str(out),
                  "--seed", "1", "--jobs", "1", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     report = json.loads((out / "report.json").read_text())
     assert report["n_clips"] == printed["n_clips"] == 24 and report["layout"] == "esc50"
     assert printed["models"]["mlp"]["mean_accuracy"] == report["models"]["mlp"]["mean_accuracy"] >= 0.9
+    # the printed summary carries the paired comparison of report.json
+    got, saved = printed["vs_baseline"], report["comparison"]
+    assert got["baseline"] == saved["baseline"] == "mlp" and got["rule"] == saved["rule"]
+    for key in ("b", "c", "mcnemar_p", "fold_difference", "fold_difference_mean", "fold_difference_ci95", "stronger"):
+        assert got["kinds"]["logreg"][key] == saved["kinds"]["logreg"][key]
     assert (out / "mlp.onnx").is_file() and not (out / "ens.onnx").exists()
     assert main(["acoustic", "train", str(tmp_path / "absent"), "--layout", "esc50"]) == 2
     assert "dataset_not_found" in capsys.readouterr().err

@@ -23,7 +23,14 @@ from workers.acoustic.models import (
     make_estimator,
 )
 from workers.acoustic.synth import GENERATORS
-from workers.acoustic.train import columns
+from workers.acoustic.train import (
+    STRONGER_ALPHA,
+    columns,
+    compare_with_baseline,
+    cross_validate,
+    mcnemar_exact,
+    paired_comparison,
+)
 
 
 def _seeded_features(seed: int, per_class: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -131,6 +138,96 @@ def test_choose_default_needs_cv_at_least_the_baseline():
     assert choose_default(cv, ext) == "mlp"
 
 
+# ---------------------------------------------------------------- the paired comparison with the baseline
+
+
+def test_mcnemar_exact_hand_computed():
+    from scipy.stats import binomtest
+
+    assert mcnemar_exact(0, 0) == 1.0  # no discordant pair: no evidence either way
+    assert mcnemar_exact(10, 0) == 2 / 1024 == mcnemar_exact(0, 10)  # 2 · 0.5^10
+    assert mcnemar_exact(1, 0) == 1.0  # 2 · 0.5, capped
+    assert mcnemar_exact(5, 5) == 1.0
+    assert mcnemar_exact(3, 7) == 2 * (1 + 10 + 45 + 120) / 1024  # 2 · P(B ≤ 3), B ~ Bin(10, 1/2)
+    assert mcnemar_exact(6, 0) == 2 / 64 and mcnemar_exact(6, 0) < STRONGER_ALPHA < mcnemar_exact(5, 0)
+    for b in range(0, 25):
+        for c in range(0, 25):
+            assert mcnemar_exact(b, c) == mcnemar_exact(c, b)
+            if b + c:
+                assert mcnemar_exact(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
+    with pytest.raises(ValueError):
+        mcnemar_exact(-1, 2)
+
+
+def test_paired_comparison_hand_computed():
+    y = np.array([0, 1, 2, 0, 1, 2, 0, 1])
+    folds = np.array([1, 1, 1, 1, 2, 2, 2, 2])
+    base = np.array([0, 1, 0, 0, 1, 0, 1, 1])  # right on 0, 1, 3, 4, 7
+    other = np.array([0, 1, 2, 1, 1, 2, 0, 1])  # right on all but 3
+    r = paired_comparison(y, base, other, folds)
+    assert (r["b"], r["c"], r["both_right"], r["both_wrong"]) == (1, 3, 4, 0)
+    assert r["mcnemar_p"] == 2 * (1 + 4) / 16 == 0.625
+    assert r["fold_difference"] == {"1": 0.0, "2": 0.5} and r["fold_difference_mean"] == 0.25
+    assert r["fold_difference_sd"] == pytest.approx(np.std([0.0, 0.5], ddof=1), abs=1e-4)
+    half = 12.706 * np.std([0.0, 0.5], ddof=1) / np.sqrt(2)  # t(0.975, 1 df) = 12.706
+    assert r["fold_difference_ci95"] == pytest.approx([0.25 - half, 0.25 + half], abs=1e-3)
+    assert r["pooled_difference"] == 0.25 and not r["stronger"]  # ahead, but p ≥ 0.05
+    many = paired_comparison(np.zeros(20, int), np.r_[np.ones(10, int), np.zeros(10, int)], np.zeros(20, int),
+                             np.arange(20) % 2 + 1)
+    assert (many["b"], many["c"], many["mcnemar_p"]) == (0, 10, pytest.approx(2 / 1024, rel=1e-3))
+    assert many["stronger"]
+    worse = paired_comparison(np.zeros(20, int), np.zeros(20, int), np.r_[np.ones(10, int), np.zeros(10, int)],
+                              np.arange(20) % 2 + 1)
+    assert worse["mcnemar_p"] < STRONGER_ALPHA and not worse["stronger"]  # significant, but the wrong way
+
+
+def _check_comparison(comp: dict, models: dict, y: np.ndarray, folds: np.ndarray, baseline: str = "mlp"):
+    """The comparison's figures are those of the pooled held-out predictions it was computed from."""
+    assert comp["baseline"] == baseline and comp["alpha"] == STRONGER_ALPHA
+    assert set(comp["kinds"]) == set(models) - {baseline}
+    base = np.array(models[baseline]["held_out_predictions"])
+    assert base.shape == y.shape
+    for kind, r in comp["kinds"].items():
+        pred = np.array(models[kind]["held_out_predictions"])
+        assert pred.shape == y.shape and pred.min() >= 0
+        b = int(np.sum((base == y) & (pred != y)))
+        c = int(np.sum((base != y) & (pred == y)))
+        assert (r["b"], r["c"], r["n"]) == (b, c, len(y))
+        assert r["both_right"] + r["both_wrong"] + b + c == len(y)
+        assert r["mcnemar_p"] == pytest.approx(mcnemar_exact(b, c), rel=1e-3)
+        assert r["pooled_accuracy"] == models[kind]["pooled_accuracy"]
+        assert r["baseline_pooled_accuracy"] == models[baseline]["pooled_accuracy"]
+        assert r["pooled_difference"] == pytest.approx((c - b) / len(y), abs=1e-4)
+        # the confusion counts agree with the predictions
+        counts = np.zeros_like(np.array(models[kind]["confusion"]["counts"]))
+        np.add.at(counts, (y, pred), 1)
+        assert counts.tolist() == models[kind]["confusion"]["counts"]
+        fold_ids = sorted(models[kind]["fold_accuracy"])
+        assert sorted(r["fold_difference"]) == fold_ids == [str(f) for f in sorted(set(folds.tolist()))]
+        d = np.array([models[kind]["fold_accuracy"][f] - models[baseline]["fold_accuracy"][f] for f in fold_ids])
+        np.testing.assert_allclose([r["fold_difference"][f] for f in fold_ids], d, atol=2e-4)
+        assert r["fold_difference_mean"] == pytest.approx(d.mean(), abs=2e-4)
+        lo, hi = r["fold_difference_ci95"]
+        assert lo <= r["fold_difference_mean"] <= hi
+        assert r["stronger"] == (c > b and r["mcnemar_p"] < STRONGER_ALPHA)
+
+
+def test_cross_validation_reports_the_paired_comparison(seeded):
+    (x, y, labels), _ = seeded
+    folds = np.arange(len(y)) % 3 + 1
+    cv = cross_validate(x, y, folds, labels, ("mlp", "logreg"), seed=0)
+    comp = compare_with_baseline(cv, y, folds)
+    _check_comparison(comp, cv, y, folds)
+    assert compare_with_baseline(cv, y, folds, baseline="svm") is None
+    assert compare_with_baseline({"mlp": cv["mlp"]}, y, folds)["kinds"] == {}  # nothing to compare
+    # the kinds read the same folds: the same example is held out by both
+    for kind in cv:
+        pred = np.array(cv[kind]["held_out_predictions"])
+        for f in (1, 2, 3):
+            assert cv[kind]["fold_accuracy"][str(f)] == pytest.approx(np.mean(pred[folds == f] == y[folds == f]),
+                                                                      abs=1e-4)
+
+
 # ---------------------------------------------------------------- the shipped model
 
 
@@ -184,3 +281,11 @@ def test_shipped_model_is_small_and_fast(shipped):
     p = clf.predict_proba(x)
     assert time.perf_counter() - t0 < 2.0 and p.shape == (60, len(report["labels"]))
     assert clf.feature_set == report["models"][report["default_kind"]]["feature_set"]
+
+
+def test_shipped_report_carries_the_paired_comparison(shipped):
+    report, _ = shipped
+    y, folds = np.array(report["targets"]), np.array(report["fold_of"])
+    assert len(y) == len(folds) == report["n_examples"]
+    _check_comparison(report["comparison"], report["models"], y, folds)
+    assert list(report["comparison"]["kinds"]) == ["mlpx", "logreg"]

@@ -22,6 +22,18 @@ def _summary(report: dict) -> dict:
                    "fold_accuracy": m["fold_accuracy"]} for kind, m in report["models"].items()}
 
 
+def _comparison(report: dict) -> dict | None:
+    """The paired comparison with the baseline, per kind: McNemar b, c, p, the per-fold differences
+    and their mean with its 95 % interval, and the rule's verdict."""
+    comp = report.get("comparison")
+    if comp is None:
+        return None
+    keys = ("b", "c", "mcnemar_p", "pooled_difference", "fold_difference", "fold_difference_mean",
+            "fold_difference_ci95", "stronger")
+    return {"baseline": comp["baseline"], "rule": comp["rule"],
+            "kinds": {k: {key: v[key] for key in keys} for k, v in comp["kinds"].items()}}
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from workers.acoustic.train import train
 
@@ -29,7 +41,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     report = train(Path(args.dataset_dir), Path(out), layout=args.layout, kinds=tuple(args.models.split(",")),
                    seed=args.seed, jobs=args.jobs)
     print(json.dumps({"out": str(out), "n_clips": report["n_clips"], "n_missing": report["n_missing"],
-                      "models": _summary(report)}, indent=None if args.json else 1))
+                      "models": _summary(report), "vs_baseline": _comparison(report)},
+                     indent=None if args.json else 1))
     return 0
 
 
@@ -40,7 +53,8 @@ def cmd_build_default(args: argparse.Namespace) -> int:
                                  jobs=args.jobs)
     ext = {k: v["accuracy"] for k, v in report["evaluation_only_clips"].items()}
     print(json.dumps({"out": str(args.out), "default_kind": report["default_kind"], "models": _summary(report),
-                      "evaluation_only_accuracy": ext}, indent=None if args.json else 1))
+                      "vs_baseline": _comparison(report), "evaluation_only_accuracy": ext},
+                     indent=None if args.json else 1))
     return 0
 
 

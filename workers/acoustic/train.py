@@ -6,7 +6,9 @@ default model from redistributable material only (see docs/acoustic.md).
 Outputs in ``out_dir``: ``report.json`` (per model: accuracy per held-out fold, mean and standard
 deviation, per-class precision/recall/F1 and support, the row-normalised confusion matrix),
 ``confusion_<kind>.json`` and, when matplotlib is installed, ``confusion_<kind>.png``, and one
-``<kind>.onnx`` per model fitted on every fold.
+``<kind>.onnx`` per model fitted on every fold. ``report.json`` also holds each model's pooled
+held-out predictions and the paired comparison of every kind with the baseline on the same folds
+(:func:`compare_with_baseline`: exact McNemar test, per-fold differences).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -107,7 +111,8 @@ def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequ
 
     x (n, N_EXTENDED) extended features (each kind reads its own feature set, :func:`columns`),
     y (n,) integer classes, folds (n,) fold ids. Returns, per kind, the accuracy
-    of each held-out fold, their mean and standard deviation, the pooled accuracy and the pooled
+    of each held-out fold, their mean and standard deviation, the pooled accuracy, the held-out
+    prediction of every example (``held_out_predictions``, in the order of x) and the pooled
     per-class metrics and confusion matrix.
     """
     fold_ids = sorted(int(f) for f in np.unique(folds))
@@ -139,6 +144,7 @@ def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequ
             "mean_accuracy": round(float(accs.mean()), 4),
             "std_accuracy": round(float(accs.std()), 4),
             "pooled_accuracy": round(float(np.mean(pred == y)), 4),
+            "held_out_predictions": pred.tolist(),
             "per_class": {lab: {"precision": round(float(m["precision"][i]), 4), "recall": round(float(m["recall"][i]), 4),
                                 "f1": round(float(m["f1"][i]), 4), "support": int(m["support"][i])}
                           for i, lab in enumerate(labels)},
@@ -146,6 +152,96 @@ def cross_validate(x: np.ndarray, y: np.ndarray, folds: np.ndarray, labels: Sequ
                           "counts": m["counts"].tolist()},
         }
     return out
+
+
+#: A kind is "stronger than the baseline" when its pooled held-out accuracy is higher and the exact
+#: two-sided McNemar test on the pooled held-out predictions gives p below this level.
+STRONGER_ALPHA = 0.05
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of b and c discordant pairs (b: the first model right and the
+    second wrong, c: the reverse): P(min(B, C) ≤ min(b, c)) doubled, capped at 1, for B ~ Binomial(b + c, 1/2).
+    Computed with exact integers, so b = 10, c = 0 gives exactly 2 / 1024; b = c = 0 gives 1."""
+    b, c = int(b), int(c)
+    if b < 0 or c < 0:
+        raise ValueError("discordant counts must be non-negative")
+    n = b + c
+    if n == 0:
+        return 1.0
+    term = tail = 1  # C(n, 0)
+    for i in range(1, min(b, c) + 1):
+        term = term * (n - i + 1) // i  # C(n, i), exactly
+        tail += term
+    return min(1.0, 2 * tail / 2**n)
+
+
+def _t_quantile_975(df: int) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, df))
+
+
+def paired_comparison(y: np.ndarray, pred_base: np.ndarray, pred_other: np.ndarray, folds: np.ndarray,
+                      alpha: float = STRONGER_ALPHA) -> dict:
+    """Paired comparison of two models' held-out predictions (n,) of the same examples y (n,), with
+    folds (n,) the fold each example was held out in.
+
+    ``b`` = examples the baseline gets right and the other model wrong, ``c`` = the reverse;
+    ``mcnemar_p`` = :func:`mcnemar_exact`; ``fold_difference`` = per fold, the other model's accuracy
+    minus the baseline's, with their mean, sample standard deviation and the 95 % Student-t interval
+    of the mean (k − 1 degrees of freedom, k folds); ``stronger`` = pooled accuracy higher and p < alpha.
+    """
+    y, pred_base, pred_other, folds = (np.asarray(a) for a in (y, pred_base, pred_other, folds))
+    base_right, other_right = pred_base == y, pred_other == y
+    b = int(np.sum(base_right & ~other_right))
+    c = int(np.sum(~base_right & other_right))
+    p = mcnemar_exact(b, c)
+    fold_ids = sorted(int(f) for f in np.unique(folds))
+    diffs = np.array([np.mean(other_right[folds == f]) - np.mean(base_right[folds == f]) for f in fold_ids])
+    k = len(diffs)
+    mean = float(diffs.mean())
+    if k >= 2:
+        sd = float(diffs.std(ddof=1))
+        half = _t_quantile_975(k - 1) * sd / math.sqrt(k)
+        ci = [round(mean - half, 4), round(mean + half, 4)]
+        sd_r = round(sd, 4)
+    else:
+        ci, sd_r = None, None
+    base_acc, other_acc = float(np.mean(base_right)), float(np.mean(other_right))
+    return {
+        "n": int(len(y)), "b": b, "c": c, "both_right": int(np.sum(base_right & other_right)),
+        "both_wrong": int(np.sum(~base_right & ~other_right)),
+        "mcnemar_p": float(f"{p:.4g}"),
+        "pooled_accuracy": round(other_acc, 4), "baseline_pooled_accuracy": round(base_acc, 4),
+        "pooled_difference": round(other_acc - base_acc, 4),
+        "fold_difference": {str(f): round(float(d), 4) for f, d in zip(fold_ids, diffs, strict=True)},
+        "fold_difference_mean": round(mean, 4), "fold_difference_sd": sd_r, "fold_difference_ci95": ci,
+        "stronger": bool(other_acc > base_acc and p < alpha),
+    }
+
+
+def compare_with_baseline(cv: dict, y: np.ndarray, folds: np.ndarray, baseline: str = "mlp",
+                          alpha: float = STRONGER_ALPHA) -> dict | None:
+    """:func:`paired_comparison` of every kind of a :func:`cross_validate` result with the baseline,
+    from their ``held_out_predictions``; None when the baseline was not evaluated."""
+    if baseline not in cv:
+        return None
+    base = np.asarray(cv[baseline]["held_out_predictions"])
+    kinds = {k: paired_comparison(y, base, np.asarray(m["held_out_predictions"]), folds, alpha)
+             for k, m in cv.items() if k != baseline}
+    return {
+        "baseline": baseline, "alpha": alpha,
+        "rule": f"stronger than {baseline} = higher pooled held-out accuracy and exact two-sided McNemar p < {alpha}",
+        "kinds": kinds,
+    }
+
+
+def report_json(report: dict) -> str:
+    """report.json's text: indented JSON with every list of numbers on one line."""
+    text = json.dumps(report, indent=1)
+    return re.sub(r"\[\s*(-?[\d.eE+-]+(?:,\s*-?[\d.eE+-]+)*)\s*\]",
+                  lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", text)
 
 
 def plot_confusion(matrix: np.ndarray, labels: Sequence[str], title: str, path: Path) -> bool:
@@ -229,10 +325,11 @@ def train(dataset_dir: Path, out_dir: Path, layout: str = "urbansound8k", *, kin
     report = {
         "layout": layout, "dataset": str(dataset_dir), "labels": labels, "n_clips": len(clips),
         "n_missing": len(listing.missing), "n_unreadable": len(errors), "folds": sorted(set(folds.tolist())),
-        "feature_version": FEATURE_VERSION, "seed": seed, "models": cv,
+        "feature_version": FEATURE_VERSION, "seed": seed, "targets": y.tolist(), "fold_of": folds.tolist(),
+        "models": cv, "comparison": compare_with_baseline(cv, y, folds),
         "files": files + [f"{k}.onnx" for k in kinds], "onnx_bytes": sizes,
     }
-    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    (out_dir / "report.json").write_text(report_json(report))
     return report
 
 
@@ -432,10 +529,12 @@ def build_default_model(shared_audio_dir: Path, out_dir: Path, seed: int = 0, *,
     report = {
         "labels": labels, "n_examples": len(y), "per_fold": per_fold, "folds": folds, "seed": seed,
         "feature_version": FEATURE_VERSION, "augment_version": AUGMENT_VERSION, "default_kind": best,
-        "sources": sources, "models": cv, "evaluation_only_clips": external, "onnx_bytes": sizes,
+        "sources": sources, "targets": y.tolist(), "fold_of": fold_of.tolist(), "models": cv,
+        "comparison": compare_with_baseline(cv, y, fold_of, kinds[0]),
+        "evaluation_only_clips": external, "onnx_bytes": sizes,
         "onnx_files": exported, "files": files + list(exported.values()),
     }
-    (out_dir / "report.json").write_text(json.dumps(report, indent=1))
+    (out_dir / "report.json").write_text(report_json(report))
     return report
 
 
