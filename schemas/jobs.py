@@ -24,3 +24,7 @@ class JobPublic(WireModel):
     created_at: str
     started_at: str | None = None
     finished_at: str | None = None
+    nav_job_id: str | None = Field(
+        None, description="of a build_map job on a server that builds navigation cells: the build_nav job "
+                          "it queued for its map, whose state, stage, progress and error this job's include "
+                          "(it succeeds once the map's cells, PVS, LOD and cell tiles are built too)")

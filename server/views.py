@@ -19,6 +19,33 @@ def job_public(row: sqlite3.Row) -> JobPublic:
     )
 
 
+#: the share of an upload's progress taken by its map stages when the navigation stages follow
+MAP_SHARE = 0.2
+
+
+def upload_job_public(conn: sqlite3.Connection, row: sqlite3.Row, nav: bool) -> JobPublic:
+    """A job as the client that started it follows it. A ``build_map`` job on a server that builds
+    navigation cells (``nav``) covers the ``build_nav`` job it queues too: while that one is queued or
+    running the map job is ``running`` at its stage, its progress is ``MAP_SHARE`` for the map stages
+    plus the rest for the navigation stages, and it ends as that one ends (with its error if it
+    fails). The map itself is ``ready``, and viewable, as soon as its own stages are done."""
+    job = job_public(row)
+    if row["kind"] != "build_map" or not nav or row["state"] == "failed":
+        return job
+    if row["state"] != "succeeded":
+        return job.model_copy(update={"progress": round(MAP_SHARE * job.progress, 6)})
+    follow = conn.execute("SELECT * FROM jobs WHERE map_id = ? AND kind = 'build_nav' AND created_at >= ? "
+                          "ORDER BY created_at, id LIMIT 1", (row["map_id"], row["created_at"])).fetchone()
+    if follow is None:  # built where navigation was off: the map job is the whole build
+        return job
+    nav_job = job_public(follow)
+    done = nav_job.state in ("succeeded", "failed")
+    return job.model_copy(update={
+        "state": nav_job.state if done else "running", "stage": nav_job.stage,
+        "progress": 1.0 if nav_job.state == "succeeded" else round(MAP_SHARE + (1 - MAP_SHARE) * nav_job.progress, 6),
+        "error": nav_job.error, "finished_at": nav_job.finished_at if done else None, "nav_job_id": nav_job.id})
+
+
 def latest_job(conn: sqlite3.Connection, map_id: str) -> JobPublic | None:
     row = conn.execute(
         "SELECT * FROM jobs WHERE map_id = ? ORDER BY created_at DESC, id DESC LIMIT 1", (map_id,)

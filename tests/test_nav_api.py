@@ -31,8 +31,10 @@ def nav_map(tmp_path_factory):
             r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "city", "sigma_m": "0.03"})
         assert r.status_code == 202, r.text
         ids = r.json()
-        assert wait_job(c, ids["job_id"], ADMIN, timeout=120)["state"] == "succeeded"
+        upload = wait_job(c, ids["job_id"], ADMIN, timeout=400)  # includes the navigation job
         m = wait_nav(c, ids["map_id"], ADMIN)
+        assert upload["state"] == "succeeded" and upload["nav_job_id"] == m["job"]["id"], (upload, m["job"])
+        assert upload["stage"] == m["job"]["stage"] and upload["progress"] == 1.0
         yield c, m
 
 

@@ -55,8 +55,9 @@ def city(tmp_path_factory):
         with open(path, "rb") as f:
             r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "cut", "sigma_m": "0.03"})
         assert r.status_code == 202, r.text
-        assert wait_job(c, r.json()["job_id"], ADMIN, timeout=120)["state"] == "succeeded"
+        upload = wait_job(c, r.json()["job_id"], ADMIN, timeout=400)  # includes the navigation job
         m = wait_nav(c, r.json()["map_id"], ADMIN)
+        assert upload["state"] == "succeeded" and upload["nav_job_id"] == m["job"]["id"], (upload, m["job"])
         assert m["job"]["state"] == "succeeded", m["job"]
         yield c, m, settings.maps_dir / m["id"]
 

@@ -258,6 +258,8 @@ export interface JobPublic {
   created_at: string;
   started_at: string | null;
   finished_at: string | null;
+  /** of a build_map job on a server that builds navigation cells: the build_nav job it queued for its map, whose state, stage, progress and error this job's include (it succeeds once the map's cells, PVS, LOD and cell tiles are built too) */
+  nav_job_id: string | null;
 }
 
 /** A point in the map-local frame (metres, z up) of the sensor's map. */
