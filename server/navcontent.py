@@ -72,7 +72,8 @@ class MapContent:
             if hit is None:
                 from workers.pipeline import load_meshes
 
-                encoder = SetEncoder(load_meshes(self.map_dir), center=np.asarray(self.index.center))
+                encoder = SetEncoder(load_meshes(self.map_dir), center=np.asarray(self.index.center),
+                                     quantize=self.index.quantized)
                 sets = force_level(load_cell_sets(self.map_dir), lod)
                 hit = EncodedSizes(encoder, sets, [sorted(n) for n in self.neighbors])
                 self._forced[lod] = hit

@@ -367,3 +367,86 @@ def test_reference_paths_follow_the_street_and_clear_the_roofs():
     split = split_path(lo, hi, roof)
     assert split.outside_m == pytest.approx(0.0, abs=1e-9) and all(kinds[v.cell] == "aerial" for v in split.visits)
     assert np.linalg.norm(roof[1] - roof[0]) == pytest.approx(0.9 * np.hypot(40, 20))
+
+
+QUANTIZED = SetEncoder(STORE, quantize=True)
+
+
+def _check_quantized(decoded: dict, store: dict) -> None:
+    """Every vertex within half a grid step (plus float32 rounding) of the store's, faces unchanged and
+    facing the same way."""
+    for (f, lod), (v, faces) in decoded.items():
+        want_v, want_f = np.asarray(store[lod][f][0], np.float64), np.asarray(store[lod][f][1])
+        assert np.array_equal(faces, want_f)
+        step = (want_v.max(axis=0) - want_v.min(axis=0)).max() / 65535
+        assert np.abs(v - want_v).max() <= 0.5 * step + 1e-3 * step + 2e-4, (f, lod, np.abs(v - want_v).max(), step)
+        a, b, c = (v[faces[:, i]] for i in range(3))
+        a0, b0, c0 = (want_v[want_f[:, i]] for i in range(3))
+        assert np.all(np.einsum("ij,ij->i", np.cross(b - a, c - a), np.cross(b0 - a0, c0 - a0)) > 0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a=cell_sets, b=cell_sets)
+def test_quantized_deltas_complete_their_targets_with_the_same_meshes(a, b):
+    """With KHR_mesh_quantization: the same items as float32, each mesh identical in every file it is
+    in (so a client can merge them), and within half a grid step of the store."""
+    cell_a, delta = _decoded(QUANTIZED.glb(a)), _decoded(QUANTIZED.glb(delta_set(a, b)))
+    cell_b = _decoded(QUANTIZED.glb(b))
+    assert set(cell_a) == _keys(a) and set(delta) == _keys(b) - _keys(a)
+    for key, (v, faces) in cell_b.items():
+        held = cell_a.get(key) or delta[key]
+        assert np.array_equal(held[0], v) and np.array_equal(held[1], faces)
+    _check_quantized(cell_b, STORE)
+    assert _keys(delta_set(a, b)) == set(_decoded(ENCODER.glb(delta_set(a, b))))
+
+
+def test_quantized_glbs_are_valid_smaller_and_fall_back_to_float_for_tiny_faces(tmp_path):
+    full = _set(FEATURES, [i % 3 for i in range(len(FEATURES))])
+    data = QUANTIZED.glb(full)
+    assert data == SetEncoder(STORE, quantize=True).glb(full)
+    assert len(gzip_bytes(data)) < 0.9 * len(gzip_bytes(ENCODER.glb(full)))
+    gltf = json.loads(data[20:20 + int.from_bytes(data[12:16], "little")])
+    assert gltf["extensionsUsed"] == gltf["extensionsRequired"] == ["KHR_mesh_quantization"]
+    nodes = [n for n in gltf["nodes"] if "mesh" in n]
+    assert all(len(n["scale"]) == 3 and len(set(n["scale"])) == 1 and len(n["translation"]) == 3 for n in nodes)
+    for n in nodes:
+        prim = gltf["meshes"][n["mesh"]]["primitives"][0]
+        pos = gltf["accessors"][prim["attributes"]["POSITION"]]
+        assert pos["componentType"] == 5123 and 0 <= min(pos["min"]) and max(pos["max"]) <= 65535
+        if "NORMAL" in prim:
+            nrm = gltf["accessors"][prim["attributes"]["NORMAL"]]
+            assert nrm["componentType"] == 5120 and nrm["normalized"] is True
+    _check_quantized(_decoded(data), STORE)
+    # a sliver far smaller than the grid step of its 500 m mesh: quantizing would collapse it
+    store = {lod: dict(STORE[lod]) for lod in LEVELS}
+    sliver = np.array([[0, 0, 0], [500, 0, 0], [0, 500, 0], [250, 250, 1e-5], [250, 250.00001, 0]], np.float32)
+    faces = np.array([[0, 1, 2], [3, 1, 4]], np.int32)
+    for lod in LEVELS:
+        store[lod][7] = (sliver + 2000, faces)
+    mixed = SetEncoder(store, quantize=True).glb(_set([0, 7], [0, 0]))
+    gltf = json.loads(mixed[20:20 + int.from_bytes(mixed[12:16], "little")])
+    kinds = {n["extras"]["feature"]: gltf["accessors"][gltf["meshes"][n["mesh"]]["primitives"][0]["attributes"]
+                                                     ["POSITION"]]["componentType"] for n in gltf["nodes"] if "mesh" in n}
+    assert kinds == {0: 5123, 7: 5126}
+    decoded = _decoded(mixed)
+    assert np.allclose(decoded[(7, "fine")][0], store["fine"][7][0], rtol=0, atol=5e-4)
+    paths = []
+    for name, blob in (("full", data), ("mixed", mixed), ("empty", QUANTIZED.glb(_set([], [])))):
+        (tmp_path / f"{name}.glb").write_bytes(blob)
+        paths.append(tmp_path / f"{name}.glb")
+    for path, report in validate_glb(paths).items():
+        assert (report["errors"], report["warnings"], report["infos"], report["hints"]) == (0, 0, 0, 0), \
+            (path, report["messages"])
+
+
+def test_quantized_content_is_recorded_in_the_index(tmp_path):
+    sets = [_set(FEATURES[:4], [0, 1, 2, 0]), _set(FEATURES[2:6], [1, 1, 0, 2])]
+    write_cell_content(tmp_path / "q", QUANTIZED, sets, [[1], [0]])
+    write_cell_content(tmp_path / "f", ENCODER, sets, [[1], [0]])
+    q, f = load_cell_content(tmp_path / "q"), load_cell_content(tmp_path / "f")
+    assert q.quantized and not f.quantized
+    assert q.read(q.cells[0]) == QUANTIZED.glb(sets[0]) and f.read(f.cells[0]) == ENCODER.glb(sets[0])
+    doc = json.loads((tmp_path / "f" / "index.json").read_text())
+    del doc["quantized"]  # content written before the option: float32
+    (tmp_path / "f" / "index.json").write_text(json.dumps(doc))
+    assert load_cell_content(tmp_path / "f").quantized is False

@@ -96,6 +96,14 @@ def test_content_stage_is_reported(city, store):
     assert not (map_dir / "navtiles.partial").exists()
 
 
+def _assert_decodes_to(v: np.ndarray, want: np.ndarray, quantized: bool, what) -> None:
+    """Decoded vertices equal the store's: to float32 rounding, or, quantized (the default), within half
+    a step of the mesh's own 16-bit grid."""
+    w = np.asarray(want, np.float64)
+    tol = 2e-5 + (0.5 * (w.max(axis=0) - w.min(axis=0)).max() / 65535 if quantized else 0.0)
+    assert np.abs(v - w).max() <= tol, (what, np.abs(v - w).max(), tol)
+
+
 def _content_set(nav, meshes, cell: int) -> set[tuple[int, str]]:
     """The cell's NavMap.lod set with each level replaced by the finest level of the feature whose mesh
     in the store is identical (what the cell GLB sends)."""
@@ -115,6 +123,7 @@ def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
     taken as the finest with an identical mesh), and every mesh decoded from the GLBs equals the mesh
     store's."""
     nav, meshes, index = store["nav"], store["meshes"], store["index"]
+    assert index.quantized  # NavParams.content.quantize defaults to True
     decoded: dict[str, dict] = {}
 
     def items(entry) -> dict:
@@ -125,7 +134,7 @@ def test_every_delta_completes_its_target_and_decodes_to_the_store(store):
             for (f, lod), (v, faces) in got.items():
                 want_v, want_f = meshes[lod][f]
                 assert np.array_equal(faces, want_f), (f, lod)
-                assert np.allclose(v, want_v, rtol=0, atol=2e-5), (f, lod, np.abs(v - want_v).max())
+                _assert_decodes_to(v, want_v, index.quantized, (f, lod))
             assert len(got) == entry.features
             decoded[entry.file] = got
         return decoded[entry.file]
@@ -178,7 +187,7 @@ def test_every_upgrade_covers_its_target_and_decodes_to_the_store(store):
         assert set(got) <= want[b] - want[a] and _covers(want[a] | set(got), want[b])
         for (f, lod), (v, faces) in got.items():
             assert np.array_equal(faces, meshes[lod][f][1])
-            assert np.allclose(v, meshes[lod][f][0], rtol=0, atol=2e-5)
+            _assert_decodes_to(v, meshes[lod][f][0], index.quantized, (f, lod))
         smaller += entry.features < index.deltas[(a, b)].features
     assert smaller > 0  # some pair changes a level to a coarser one: the upgrade skips it
 
@@ -441,7 +450,7 @@ def test_stream_plan_follows_the_cells_and_counts_served_bytes(city, store):
     assert plan["mean_bandwidth_bps"] == pytest.approx(plan["total_bytes"] / plan["duration_s"], rel=1e-6)
 
     # a forced LOD: the same cells, the sizes of the GLBs with every feature at that level
-    encoder = SetEncoder(store["meshes"], center=np.asarray(store["index"].center))
+    encoder = SetEncoder(store["meshes"], center=np.asarray(store["index"].center), quantize=store["index"].quantized)
     coarse = force_level(store["sets"], "coarse")
     plan_c = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
                     json={"path": path.tolist(), "speed_mps": 10, "lod": "coarse"}).json()
@@ -488,7 +497,7 @@ def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
         assert set(got) == {item for item in want if not _covers(held, {item})}
         for (fid, lod), (v, faces) in got.items():
             assert np.array_equal(faces, meshes[lod][fid][1])
-            assert np.allclose(v, meshes[lod][fid][0], rtol=0, atol=2e-5)
+            _assert_decodes_to(v, meshes[lod][fid][0], store["index"].quantized, (fid, lod))
         held |= set(got)
         assert _covers(held, want)
     back = plan["transitions"][len(chain) - 1:]

@@ -127,11 +127,14 @@ class SetEncoder:
 
     meshes: ``{lod: {feature: (vertices (V,3) map-local metres, faces (F,3))}}``
     (``workers.pipeline.load_meshes``); center: (3,) map-local point every file stores positions
-    relative to (default: the centre of the bounding box of all vertices).
+    relative to (default: the centre of the bounding box of all vertices); quantize: meshes as
+    KHR_mesh_quantization (:func:`tiles.meshes.encode_mesh`).
     """
 
-    def __init__(self, meshes: MeshStore, *, center: np.ndarray | None = None, double_sided: bool = True):
+    def __init__(self, meshes: MeshStore, *, center: np.ndarray | None = None, double_sided: bool = True,
+                 quantize: bool = False):
         self.meshes = meshes
+        self.quantize = bool(quantize)
         if center is None:
             verts = [np.asarray(v) for lod in LEVELS for v, _f in meshes.get(lod, {}).values() if len(v)]
             if verts:
@@ -187,7 +190,7 @@ class SetEncoder:
             except KeyError:
                 raise InputError(f"feature {key[0]} has no {lod} mesh in the map's mesh store",
                                  code="invalid_meshes", details={"feature": key[0], "lod": lod}) from None
-            hit = encode_mesh(_Item(key[0], lod, v, f), self.center_gltf)
+            hit = encode_mesh(_Item(key[0], lod, v, f), self.center_gltf, quantize=self.quantize)
             self._encoded[key] = hit
         return hit
 
@@ -220,6 +223,8 @@ class CellContentIndex:
     totals: dict[str, Any] = field(default_factory=dict)
     #: the upgrade deltas (:func:`upgrade_set`); None for content written before they existed
     upgrades: dict[tuple[int, int], ContentEntry] | None = None
+    #: the meshes are KHR_mesh_quantization (False for content written before it was an option)
+    quantized: bool = False
 
     @property
     def key(self) -> str:
@@ -263,7 +268,8 @@ def load_cell_content(root: Path) -> CellContentIndex:
 
     return CellContentIndex(root=root, cells=cells, deltas=pairs(doc["deltas"]), center=doc.get("center", []),
                             totals=doc.get("totals", {}),
-                            upgrades=pairs(doc["upgrades"]) if "upgrades" in doc else None)
+                            upgrades=pairs(doc["upgrades"]) if "upgrades" in doc else None,
+                            quantized=bool(doc.get("quantized", False)))
 
 
 def _link(target: Path, link: Path) -> None:
@@ -277,12 +283,12 @@ def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, bytes, bytes, int
 
 
 def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
-    """Encode a chunk of cells: ``job = (meshes, center, double_sided, [(set, [neighbour sets])])``.
+    """Encode a chunk of cells: ``job = (meshes, center, double_sided, quantize, [(set, [neighbour sets])])``.
     Per cell: (name, GLB, its gzip, meshes) of the cell GLB, then of the delta to each neighbour,
     then of the upgrade to each neighbour. A module-level function of plain data, so an executor can
     run it in another process."""
-    meshes, center, double_sided, work = job
-    encoder = SetEncoder(meshes, center=center, double_sided=double_sided)
+    meshes, center, double_sided, quantize, work = job
+    encoder = SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize)
     out = []
     for own, others in work:
         deltas = [delta_set(own, other) for other in others]
@@ -341,7 +347,7 @@ def write_cell_content(
             progress(min(1.0, max(0.0, value)))
 
     def job(ids: range) -> tuple:
-        return (encoder.meshes, encoder.center, encoder.double_sided,
+        return (encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize,
                 [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids])
 
     chunks = [range(a, min(a + chunk_cells, n)) for a in range(0, n, chunk_cells)]
@@ -394,6 +400,7 @@ def write_cell_content(
         doc = {
             "version": INDEX_VERSION, "generator": encoder.generator, "levels": list(LEVELS),
             "center": [float(v) for v in encoder.center], "gzip_level": GZIP_LEVEL, "totals": totals,
+            "quantized": encoder.quantize,
             "cells": columns(cells),
             "deltas": {"from": [a for a, _, _ in deltas], "to": [b for _, b, _ in deltas],
                        **columns([e for _, _, e in deltas])},

@@ -16,6 +16,15 @@ Per primitive (``mode`` 4, triangles):
 - material 0 (planes) or 1 (non-planar): metallic-roughness PBR, a neutral base colour,
   ``doubleSided`` false unless asked otherwise: triangles are counter-clockwise seen from the
   normal's side, so back faces are culled.
+
+Quantized (``quantize=True``, glTF's ``KHR_mesh_quantization``, then listed in ``extensionsUsed``
+and ``extensionsRequired``): each mesh's positions are unsigned 16-bit integers on a uniform grid over
+its own bounding box (stride 8), which its node's ``translation`` (the box's lowest corner, float32)
+and uniform ``scale`` (the grid step, float32, at most 1/65535 of the box's longest side) turn back
+into metres; normals are normalized signed bytes (stride 4). A vertex moves by at most half a grid
+step along each axis (0.8 mm for a 100 m feature), and every face keeps its orientation (a mesh
+whose quantized faces would degenerate or flip is stored as float32). POSITION (bufferView 0),
+NORMAL (bufferView 1) and indices (bufferView 2) then have a view each.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ import numpy as np
 from schemas.errors import InputError
 from tiles.glb import (
     ARRAY_BUFFER,
+    BYTE,
     FLOAT,
     UNSIGNED_SHORT,
     _accessor_array,
@@ -45,6 +55,8 @@ from tiles.glb import (
 ELEMENT_ARRAY_BUFFER = 34963
 UNSIGNED_INT = 5125
 MODE_TRIANGLES = 4
+QUANTIZATION = "KHR_mesh_quantization"
+_GRID = 65535  # the largest unsigned 16-bit position
 PLANAR_COS = 1.0 - 1e-9  # face normals at least this aligned with the mean normal: a planar mesh
 
 PLANE_COLOUR = [0.72, 0.72, 0.70, 1.0]
@@ -108,6 +120,13 @@ class EncodedMesh:
     vertex_count: int
     pos_min: list[float]
     pos_max: list[float]
+    #: quantized (KHR_mesh_quantization): the node's translation (3,) and uniform scale; None: float32
+    translation: list[float] | None = None
+    scale: float | None = None
+
+    @property
+    def quantized(self) -> bool:
+        return self.scale is not None
 
     @property
     def material(self) -> int:
@@ -115,24 +134,60 @@ class EncodedMesh:
         return 0 if self.normals is not None and self.feature >= 0 else 1
 
 
-def encode_mesh(m: MeshLike, center_gltf: np.ndarray) -> EncodedMesh:
-    """The GLB pieces of one mesh, positions stored relative to ``center_gltf`` (3,) (glTF frame)."""
+def _quantize(rel: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, list[float], float] | None:
+    """(uint16 (V,3) grid positions, translation (3,), step) of positions ``rel`` (V,3) float64, or None
+    when quantizing would flip or collapse a face (tiny faces on a large feature)."""
+    low = rel.min(axis=0)
+    lo32 = low.astype(np.float32)  # the corner as a float32 translation, at or below the lowest vertex
+    lo = np.where(lo32.astype(np.float64) > low, np.nextafter(lo32, np.float32(-np.inf)), lo32).astype(np.float64)
+    extent = float((rel.max(axis=0) - lo).max())
+    step = float(np.float32(max(extent, 1e-9) / _GRID))
+    while np.rint((rel - lo) / step).max() > _GRID:
+        step = float(np.nextafter(np.float32(step), np.float32(np.inf)))
+    q = np.rint((rel - lo) / step)
+    back = q * step + lo
+    a, b, c = back[faces[:, 0]], back[faces[:, 1]], back[faces[:, 2]]
+    a0, b0, c0 = rel[faces[:, 0]], rel[faces[:, 1]], rel[faces[:, 2]]
+    before, after = np.cross(b0 - a0, c0 - a0), np.cross(b - a, c - a)
+    if np.any(np.einsum("ij,ij->i", before, after) <= 0.0):
+        return None
+    return q.astype(np.uint16), [float(x) for x in lo.astype(np.float32)], step
+
+
+def encode_mesh(m: MeshLike, center_gltf: np.ndarray, *, quantize: bool = False) -> EncodedMesh:
+    """The GLB pieces of one mesh, positions stored relative to ``center_gltf`` (3,) (glTF frame);
+    ``quantize``: as KHR_mesh_quantization (see the module doc)."""
     verts = np.asarray(m.vertices, dtype=np.float64)
     faces = np.asarray(m.faces, dtype=np.int64)
-    rel = np.ascontiguousarray(local_to_gltf(verts) - center_gltf, dtype="<f4")
-    lo32, hi32 = column_bounds(rel)
+    rel64 = local_to_gltf(verts) - center_gltf
     normal = planar_normal(verts, faces)
+    small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
+    data = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4").tobytes()
+    indices = dict(indices=data + b"\x00" * (-len(data) % 4), index_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
+                   index_count=int(faces.size), vertex_count=len(verts))
+    grid = _quantize(rel64, faces) if quantize else None
+    if grid is not None:
+        q, translation, step = grid
+        pos = np.zeros((len(verts), 4), "<u2")
+        pos[:, :3] = q
+        normals = None
+        if normal is not None:
+            n64 = local_to_gltf(normal[None, :])[0]
+            n8 = np.zeros((len(verts), 4), "<i1")
+            n8[:, :3] = np.clip(np.rint(n64 / np.linalg.norm(n64) * 127.0), -127, 127).astype("<i1")
+            normals = n8.tobytes()
+        return EncodedMesh(feature=int(m.feature), lod=str(m.lod), positions=pos.tobytes(), normals=normals,
+                           pos_min=[float(x) for x in q.min(axis=0)], pos_max=[float(x) for x in q.max(axis=0)],
+                           translation=translation, scale=step, **indices)
+    rel = np.ascontiguousarray(rel64, dtype="<f4")
+    lo32, hi32 = column_bounds(rel)
     normals = None
     if normal is not None:
         n64 = local_to_gltf(normal[None, :])[0]
         n32 = (n64 / np.linalg.norm(n64)).astype("<f4")
         normals = np.ascontiguousarray(np.broadcast_to(n32, rel.shape)).tobytes()
-    small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
-    data = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4").tobytes()
-    return EncodedMesh(
-        feature=int(m.feature), lod=str(m.lod), positions=rel.tobytes(), normals=normals,
-        indices=data + b"\x00" * (-len(data) % 4), index_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
-        index_count=int(faces.size), vertex_count=len(verts), pos_min=_f32_list(lo32), pos_max=_f32_list(hi32))
+    return EncodedMesh(feature=int(m.feature), lod=str(m.lod), positions=rel.tobytes(), normals=normals,
+                       pos_min=_f32_list(lo32), pos_max=_f32_list(hi32), **indices)
 
 
 def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *, double_sided: bool = False,
@@ -144,38 +199,63 @@ def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *
     gen = generator or generator_name()
     if not encoded:
         return assemble_glb({"asset": {"version": "2.0", "generator": gen}, "scene": 0, "scenes": [{}]}, b"")
-    vertex_blobs: list[bytes] = []  # bufferView 0: every POSITION and NORMAL (float32 VEC3, stride 12)
-    index_blobs: list[bytes] = []  # bufferView 1: every index array, each 4-byte aligned
-    vertex_len = index_len = 0
+    # one bufferView per kind of data used: float32 positions and normals (stride 12), quantized
+    # positions (uint16, stride 8) and normals (int8, stride 4), and indices
+    blobs: dict[str, list[bytes]] = {k: [] for k in ("f32", "u16", "i8", "index")}
+    lengths = dict.fromkeys(blobs, 0)
     accessors: list[dict[str, Any]] = []
     gl_meshes: list[dict[str, Any]] = []
     nodes: list[dict[str, Any]] = []
     used_materials: set[int] = set()
+    view_of: dict[str, int] = {}
+    pending: list[tuple[dict[str, Any], str]] = []  # (accessor, kind): bufferView numbers come last
+
+    def add(kind: str, data: bytes, fields: dict[str, Any]) -> int:
+        acc = {"bufferView": -1, "byteOffset": lengths[kind], **fields}
+        blobs[kind].append(data)
+        lengths[kind] += len(data)
+        accessors.append(acc)
+        pending.append((acc, kind))
+        return len(accessors) - 1
+
     for e in encoded:
-        accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
-                          "count": e.vertex_count, "type": "VEC3", "min": e.pos_min, "max": e.pos_max})
-        vertex_blobs.append(e.positions)
-        vertex_len += len(e.positions)
-        attributes = {"POSITION": len(accessors) - 1}
+        pos_kind = "u16" if e.quantized else "f32"
+        attributes = {"POSITION": add(pos_kind, e.positions, {
+            "componentType": UNSIGNED_SHORT if e.quantized else FLOAT, "count": e.vertex_count, "type": "VEC3",
+            "min": e.pos_min, "max": e.pos_max})}
         if e.normals is not None:
-            accessors.append({"bufferView": 0, "byteOffset": vertex_len, "componentType": FLOAT,
-                              "count": e.vertex_count, "type": "VEC3"})
-            vertex_blobs.append(e.normals)
-            vertex_len += len(e.normals)
-            attributes["NORMAL"] = len(accessors) - 1
-        accessors.append({"bufferView": 1, "byteOffset": index_len, "componentType": e.index_type,
-                          "count": e.index_count, "type": "SCALAR"})
-        index_blobs.append(e.indices)
-        index_len += len(e.indices)
+            nrm: dict[str, Any] = {"componentType": BYTE if e.quantized else FLOAT, "count": e.vertex_count,
+                                   "type": "VEC3"}
+            if e.quantized:
+                nrm["normalized"] = True
+            attributes["NORMAL"] = add("i8" if e.quantized else "f32", e.normals, nrm)
+        index = add("index", e.indices, {"componentType": e.index_type, "count": e.index_count, "type": "SCALAR"})
         material = e.material
         used_materials.add(material)
-        gl_meshes.append({"primitives": [{"attributes": attributes, "indices": len(accessors) - 1,
+        gl_meshes.append({"primitives": [{"attributes": attributes, "indices": index,
                                           "material": material, "mode": MODE_TRIANGLES}]})
-        nodes.append({"mesh": len(gl_meshes) - 1, "extras": {"feature": e.feature, "lod": e.lod}})
-    views = [
-        {"buffer": 0, "byteOffset": 0, "byteLength": vertex_len, "byteStride": 12, "target": ARRAY_BUFFER},
-        {"buffer": 0, "byteOffset": vertex_len, "byteLength": index_len, "target": ELEMENT_ARRAY_BUFFER},
-    ]
+        node: dict[str, Any] = {"mesh": len(gl_meshes) - 1}
+        if e.quantized:
+            node["translation"] = e.translation
+            node["scale"] = [e.scale] * 3
+        node["extras"] = {"feature": e.feature, "lod": e.lod}
+        nodes.append(node)
+    views: list[dict[str, Any]] = []
+    offset = 0
+    for kind, stride in (("f32", 12), ("u16", 8), ("i8", 4), ("index", None)):
+        if not lengths[kind]:
+            continue
+        view: dict[str, Any] = {"buffer": 0, "byteOffset": offset, "byteLength": lengths[kind]}
+        if stride is None:
+            view["target"] = ELEMENT_ARRAY_BUFFER
+        else:
+            view.update(byteStride=stride, target=ARRAY_BUFFER)
+        view_of[kind] = len(views)
+        views.append(view)
+        offset += lengths[kind]
+    for acc, kind in pending:
+        acc["bufferView"] = view_of[kind]
+    quantized = any(e.quantized for e in encoded)
     materials = []
     for name, colour in (("plane", PLANE_COLOUR), ("non-planar", RESIDUAL_COLOUR)):
         materials.append({"name": name, "doubleSided": bool(double_sided),
@@ -187,7 +267,7 @@ def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *
         materials = materials[1:]
         for gm in gl_meshes:
             gm["primitives"][0]["material"] = 0
-    binary = b"".join(vertex_blobs + index_blobs)
+    binary = b"".join(b"".join(blobs[k]) for k in ("f32", "u16", "i8", "index"))
     top: dict[str, Any] = {"children": list(range(1, len(nodes) + 1))}
     c_gltf = np.asarray(center_gltf, dtype=np.float64).reshape(3)
     if np.any(c_gltf != 0.0):
@@ -203,6 +283,8 @@ def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *
         "bufferViews": views,
         "buffers": [{"byteLength": len(binary)}],
     }
+    if quantized:
+        gltf["extensionsUsed"] = gltf["extensionsRequired"] = [QUANTIZATION]
     return assemble_glb(gltf, binary)
 
 

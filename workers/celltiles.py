@@ -66,13 +66,15 @@ def has_cell_tiles(map_dir: Path) -> bool:
 
 
 def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
-                     progress: Callable[[float], None] | None = None, executor: Executor | None = None) -> dict:
+                     progress: Callable[[float], None] | None = None, executor: Executor | None = None,
+                     quantize: bool = False) -> dict:
     """Write every cell GLB and every neighbour delta of ``nav`` into ``map_dir/navtiles``.
 
     meshes: the map's mesh store (``workers.pipeline.load_meshes``). progress(fraction) in [0, 1].
     executor: encodes chunks of cells (e.g. the PVS stage's process pool); default: two threads.
+    quantize: the meshes as KHR_mesh_quantization (``NavParams.content.quantize``).
     """
-    encoder = SetEncoder(meshes)
+    encoder = SetEncoder(meshes, quantize=quantize)
     totals = write_cell_content(content_dir(map_dir), encoder, content_sets(cell_sets(nav), encoder),
                                 [c.neighbors for c in nav.cells],
                                 progress=progress, mapper=None if executor is None else executor.map)

@@ -44,26 +44,40 @@ LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
 
 
 @dataclass(frozen=True)
+class ContentParams:
+    """How the cell, delta and upgrade GLBs are encoded (workers/celltiles.py).
+
+    quantize: meshes as glTF's KHR_mesh_quantization (16-bit positions on each mesh's own grid,
+    8-bit normals; docs/streaming.md), about a quarter fewer gzip bytes; False: float32 throughout.
+    """
+
+    quantize: bool = True
+
+
+@dataclass(frozen=True)
 class NavParams:
     """Parameters of the navigation stages (each documented where it is used)."""
 
     cells: CellParams = field(default_factory=CellParams)
     pvs: PvsParams = field(default_factory=PvsParams)
     lod: LodParams = field(default_factory=LodParams)
+    content: ContentParams = field(default_factory=ContentParams)
 
     def to_json(self) -> dict:
-        return {"cells": asdict(self.cells), "pvs": asdict(self.pvs), "lod": asdict(self.lod)}
+        return {"cells": asdict(self.cells), "pvs": asdict(self.pvs), "lod": asdict(self.lod),
+                "content": asdict(self.content)}
 
     @classmethod
     def from_json(cls, doc: dict | None) -> NavParams:
-        """Defaults overridden by ``{"cells": {...}, "pvs": {...}, "lod": {...}}`` (unknown names refused)."""
+        """Defaults overridden by ``{"cells": {...}, "pvs": {...}, "lod": {...}, "content": {...}}`` (unknown
+        names refused)."""
         doc = doc or {}
-        unknown = set(doc) - {"cells", "pvs", "lod"}
+        unknown = set(doc) - {"cells", "pvs", "lod", "content"}
         if unknown:
-            raise InputError(f"unknown navigation parameter groups {sorted(unknown)}: use cells, pvs, lod",
+            raise InputError(f"unknown navigation parameter groups {sorted(unknown)}: use cells, pvs, lod, content",
                              code="invalid_nav_params")
         parts = {}
-        for name, klass in (("cells", CellParams), ("pvs", PvsParams), ("lod", LodParams)):
+        for name, klass in (("cells", CellParams), ("pvs", PvsParams), ("lod", LodParams), ("content", ContentParams)):
             given = dict(doc.get(name) or {})
             fields = set(klass.__dataclass_fields__)
             bad = set(given) - fields

@@ -229,12 +229,14 @@ def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: Bui
     xyz, _rgb, _meta = load_cloud(map_dir)
     meshes = load_meshes(map_dir)
     tri, feature = triangles_of(meshes["fine"])
+    nav_params = params.nav_params or NavParams()
     with default_executor(params.processes) as ex:
-        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params or NavParams(), ex, progress)
+        nav = build_nav(tri, feature, np.asarray(xyz), nav_params, ex, progress)
         save_nav(nav, map_dir)
         t0 = time.perf_counter()
         progress("content", 0.0)
-        content = build_cell_tiles(map_dir, nav, meshes, progress=lambda f: progress("content", f), executor=ex)
+        content = build_cell_tiles(map_dir, nav, meshes, progress=lambda f: progress("content", f), executor=ex,
+                                   quantize=nav_params.content.quantize)
         progress("content", 1.0)
         content_s = time.perf_counter() - t0
     return {"cells": len(nav.cells), "triangles": int(len(tri)), "rays": nav.stats["rays"],

@@ -83,7 +83,7 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     neighbors = [c["neighbors"] for c in cells]
     index = load_cell_content(content_dir(map_dir))
     meshes = load_meshes(map_dir)
-    encoder = SetEncoder(meshes, center=np.asarray(index.center))
+    encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
     sets = load_cell_sets(map_dir)
     fine = LEVELS.index("fine")
     everything = np.array(sorted(meshes["fine"]), np.int32)

@@ -62,7 +62,8 @@ def auto_sizes(content: MapContent) -> EncodedSizes:
             return hit[1]
     from workers.pipeline import load_meshes
 
-    encoder = SetEncoder(load_meshes(content.map_dir), center=np.asarray(content.index.center))
+    encoder = SetEncoder(load_meshes(content.map_dir), center=np.asarray(content.index.center),
+                         quantize=content.index.quantized)
     sizes = EncodedSizes(encoder, content_sets(load_cell_sets(content.map_dir), encoder),
                          [sorted(n) for n in content.neighbors])
     with _AUTO_LOCK:
