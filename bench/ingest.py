@@ -39,8 +39,9 @@ def via_http(las: Path, work: Path) -> dict:
     from server.app import create_app
 
     key = "nt_bench_bootstrap_key_000000000000"
+    # the map stages only (upload to a viewable map): without navigation cells the upload's job ends with them
     settings = Settings(data_dir=work / "server", bootstrap_key=key, workers=1, job_poll_s=0.05,
-                        max_upload_bytes=8 * 1024**3)
+                        max_upload_bytes=8 * 1024**3, nav=False)
     headers = {"Authorization": f"Bearer {key}"}
     with TestClient(create_app(settings)) as c:
         t0 = time.perf_counter()
