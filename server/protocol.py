@@ -79,6 +79,9 @@ class TileHttpProtocol(HttpToolsProtocol):
     def on_headers_complete(self) -> None:
         if self._state is not None and self._answer():
             return
+        # an answer written above, earlier in the same bytes, armed the keep-alive timer (uvicorn
+        # cancels it only when bytes arrive): a request starting now must not be cut off by it
+        self._unset_keepalive_if_required()
         super().on_headers_complete()
 
     def _answer(self) -> bool:

@@ -6,6 +6,7 @@ GETs without entering the ASGI app at all."""
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 import socket
@@ -29,11 +30,14 @@ from tests.test_tile_serving import MAP_ID, NEIGHBORS, _register, _write_map
 from tiles.cells import load_cell_content
 
 AUTH = f"Bearer {BOOTSTRAP}"
+KEEP_ALIVE_S = 1.0  # uvicorn's keep-alive timeout in these servers
+SLOW_S = 1.6
 _LENGTH = re.compile(rb"\r\ncontent-length: (\d+)\r\n")
 
 
 class _Counting:
-    """The ASGI app with a count of the HTTP requests that reached it."""
+    """The ASGI app with a count of the HTTP requests that reached it, and ``GET /slow``, which answers
+    after ``SLOW_S``."""
 
     def __init__(self, app):
         self.app = app
@@ -42,6 +46,11 @@ class _Counting:
     async def __call__(self, scope, receive, send):
         if scope["type"] == "http":
             self.http += 1
+            if scope["path"] == "/slow":
+                await asyncio.sleep(SLOW_S)
+                await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", b"4")]})
+                await send({"type": "http.response.body", "body": b"slow"})
+                return
         await self.app(scope, receive, send)
 
 
@@ -53,7 +62,8 @@ class _Server:
         self.port = sock.getsockname()[1]
         sock.close()
         self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port, http=http,
-                                                    log_level="warning", access_log=False, lifespan="on"))
+                                                    log_level="warning", access_log=False, lifespan="on",
+                                                    timeout_keep_alive=KEEP_ALIVE_S))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
         t0 = time.monotonic()
@@ -195,6 +205,21 @@ def test_what_the_protocol_does_not_answer_goes_to_the_app_unchanged(servers):
     got = _exchange(fast, mixed)
     assert [int(r[9:12]) for r in got] == [404, 200, 200, 200, 200]
     assert got == _exchange(plain, mixed)
+
+
+def test_a_request_pipelined_behind_a_tile_answer_outlives_the_keep_alive_timeout(servers):
+    """The answer written in the parser callback arms uvicorn's keep-alive timer; a request parsed
+    after it from the same bytes must not be cut off by that timer while the app works on it."""
+    fast, plain, settings, _db = servers
+    url = _urls(settings)[0]
+    h = {"Authorization": AUTH, "Accept-Encoding": "gzip"}
+    assert _exchange(fast, [("GET", _request("GET", url, h))])[0].startswith(b"HTTP/1.1 200")  # cached now
+    pipelined = [("GET", _request("GET", url, h)), ("GET", _request("GET", "/slow"))]
+    t0 = time.monotonic()
+    got = _exchange(fast, pipelined)
+    assert time.monotonic() - t0 >= SLOW_S > KEEP_ALIVE_S
+    assert [r[9:12] for r in got] == [b"200", b"200"] and got[1].endswith(b"\r\n\r\nslow"), got[1][:200]
+    assert got == _exchange(plain, pipelined)
 
 
 def test_with_an_access_log_every_request_goes_through_uvicorn_and_is_logged(servers, monkeypatch, caplog):
