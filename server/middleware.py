@@ -64,19 +64,44 @@ def _coding(accept_encoding: bytes | None) -> str:
     return negotiate(None if accept_encoding is None else accept_encoding.decode("latin-1"))
 
 
+Headers = tuple[tuple[bytes, bytes], ...]
+
+
 @lru_cache(maxsize=65536)
-def _not_modified(file: str, encoding: str) -> tuple[str, list[tuple[bytes, bytes]]]:
+def _not_modified(file: str, encoding: str) -> tuple[str, Headers]:
     """(ETag, headers of a 304) of one representation, in the order the routes send them."""
     tag = etag_of(file, encoding)
-    return tag, [(b"etag", tag.encode()), (b"cache-control", _CACHE_CONTROL), (b"vary", _VARY)]
+    return tag, ((b"etag", tag.encode()), (b"cache-control", _CACHE_CONTROL), (b"vary", _VARY))
 
 
 @lru_cache(maxsize=65536)
-def _ok(file: str, encoding: str, length: int) -> list[tuple[bytes, bytes]]:
+def _ok(file: str, encoding: str, length: int) -> Headers:
     """Headers of a 200 (or of its HEAD) of one representation, in the order the routes send them."""
-    coded = [] if encoding == "identity" else [(b"content-encoding", encoding.encode())]
-    return [*_not_modified(file, encoding)[1], *coded, (b"content-length", str(length).encode()),
-            (b"content-type", _MEDIA)]
+    coded = () if encoding == "identity" else ((b"content-encoding", encoding.encode()),)
+    return (*_not_modified(file, encoding)[1], *coded, (b"content-length", str(length).encode()),
+            (b"content-type", _MEDIA))
+
+
+@lru_cache(maxsize=65536)
+def wire_headers(headers: Headers) -> bytes:
+    """The HTTP/1.1 header lines of ``headers`` and the blank line that ends them."""
+    return b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n"
+
+
+def tile_headers(headers) -> tuple[bytes | None, bytes | None, bytes | None, bytes | None]:
+    """(Authorization, Accept-Encoding, If-None-Match, Origin) of lower-cased request headers, the
+    first of each when one is sent twice (as the routes read them)."""
+    authorization = accept = inm = origin = None
+    for name, value in headers:
+        if name == b"authorization":
+            authorization = value if authorization is None else authorization
+        elif name == b"accept-encoding":
+            accept = value if accept is None else accept
+        elif name == b"if-none-match":
+            inm = value if inm is None else inm
+        elif name == b"origin":
+            origin = value if origin is None else origin
+    return authorization, accept, inm, origin
 
 
 class TileFastPath:
@@ -95,14 +120,7 @@ class TileFastPath:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
             return await self.app(scope, receive, send)
-        authorization = accept = inm = None
-        for name, value in scope["headers"]:
-            if name == b"authorization":
-                authorization = value if authorization is None else authorization
-            elif name == b"accept-encoding":
-                accept = value if accept is None else accept
-            elif name == b"if-none-match":
-                inm = value if inm is None else inm
+        authorization, accept, inm, _origin = tile_headers(scope["headers"])
         found = self.entry(scope["path"], authorization)
         if found is None:
             return await self.app(scope, receive, send)
@@ -133,7 +151,7 @@ class TileFastPath:
 
     @staticmethod
     def response(index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
-                 inm: bytes | None) -> tuple[int, list[tuple[bytes, bytes]], bytes | None]:
+                 inm: bytes | None) -> tuple[int, Headers, bytes | None]:
         """(status, headers, body) of a GET of ``entry``; the body is None when its bytes are not cached
         (a file read or an encoding to do, off the event loop), and the headers then still to be made."""
         encoding = _coding(accept)
@@ -143,7 +161,7 @@ class TileFastPath:
                 return 304, headers, b""
         data = BYTES.cached(index, entry, encoding)
         if data is None:
-            return 200, [], None
+            return 200, (), None
         return 200, _ok(entry.file, encoding, len(data)), data
 
     def admitted(self, authorization: bytes | None, map_id: str) -> MapContent | None:

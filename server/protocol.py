@@ -18,13 +18,11 @@ uvicorn request, and its answer comes from the middleware or the routes.
 from __future__ import annotations
 
 import time
-from functools import lru_cache
 
 from uvicorn.protocols.http.httptools_impl import STATUS_LINE, HttpToolsProtocol
 
 from server.dependencies import AppState
-from server.middleware import _coding, _not_modified, _ok
-from server.navcontent import BYTES, _matches
+from server.middleware import tile_headers, wire_headers
 
 #: what ``uvicorn.run(..., http=PROTOCOL)`` takes
 PROTOCOL = "server.protocol:TileHttpProtocol"
@@ -46,13 +44,6 @@ class _Answered:
 
 
 _ANSWERED = _Answered()
-
-
-@lru_cache(maxsize=65536)
-def _head(status: int, file: str, encoding: str, length: int) -> tuple[bytes, bytes]:
-    """The status line and the route's headers of a 304 or a 200, around where uvicorn's go."""
-    headers = _not_modified(file, encoding)[1] if status == 304 else _ok(file, encoding, length)
-    return STATUS_LINE[status], b"".join(b"%s: %s\r\n" % h for h in headers) + b"\r\n"
 
 
 def _app_state(app: object) -> AppState | None:
@@ -98,29 +89,16 @@ class TileHttpProtocol(HttpToolsProtocol):
         url = self.url
         if b"?" in url or b"%" in url:
             return False
-        authorization = accept = inm = None
-        for name, value in self.headers:
-            if name == b"authorization":
-                authorization = value if authorization is None else authorization
-            elif name == b"accept-encoding":
-                accept = value if accept is None else accept
-            elif name == b"if-none-match":
-                inm = value if inm is None else inm
-            elif name == b"origin":
-                return False
+        authorization, accept, inm, origin = tile_headers(self.headers)
+        if origin is not None:  # CORS is the app's
+            return False
         found = fast.entry(url.decode("latin-1"), authorization)
         if found is None:
             return False
-        index, entry = found
-        encoding = _coding(accept)
-        data = b""
-        if inm is not None and _matches(inm.decode("latin-1"), _not_modified(entry.file, encoding)[0]):
-            head = _head(304, entry.file, encoding, -1)
-        else:
-            data = BYTES.cached(index, entry, encoding)
-            if data is None:
-                return False
-            head = _head(200, entry.file, encoding, len(data))
+        status, headers, data = fast.response(found[0], found[1], accept, inm)
+        if data is None:  # bytes to read or encode: off the event loop, by the middleware
+            return False
+        head = (STATUS_LINE[status], wire_headers(headers))
         defaults = self.server_state.default_headers
         if defaults is not self._defaults:  # uvicorn replaces the list when its date changes (each second)
             self._defaults = defaults
