@@ -24,6 +24,7 @@ from tiles.cells import (
     write_cell_content,
 )
 from tiles.compress import ENCODERS, decode, gzip_bytes
+from tiles.glb import local_to_gltf
 from tiles.meshes import decode_meshes
 from tiles.validate import validate_glb
 from workers.stream import EncodedSizes, IndexSizes, plan_stream, split_path
@@ -413,6 +414,14 @@ def test_quantized_glbs_are_valid_smaller_and_fall_back_to_float_for_tiny_faces(
         prim = gltf["meshes"][n["mesh"]]["primitives"][0]
         pos = gltf["accessors"][prim["attributes"]["POSITION"]]
         assert pos["componentType"] == 5123 and 0 <= min(pos["min"]) and max(pos["max"]) <= 65535
+        # short node numbers: whole millimetres, and a step of three significant digits at most 1 % over
+        # the box's longest side / 65535 (the box measured from the floored corner)
+        assert all(round(t, 3) == t for t in n["translation"]), n["translation"]
+        assert float(f"{n['scale'][0]:.3g}") == n["scale"][0], n["scale"]
+        v = local_to_gltf(np.asarray(STORE[n["extras"]["lod"]][n["extras"]["feature"]][0], np.float64))
+        v = v - QUANTIZED.center_gltf
+        nominal = (v.max(axis=0) - np.asarray(n["translation"])).max() / 65535
+        assert nominal <= n["scale"][0] <= 1.01 * nominal
         if "NORMAL" in prim:
             nrm = gltf["accessors"][prim["attributes"]["NORMAL"]]
             assert nrm["componentType"] == 5120 and nrm["normalized"] is True

@@ -98,9 +98,10 @@ def test_content_stage_is_reported(city, store):
 
 def _assert_decodes_to(v: np.ndarray, want: np.ndarray, quantized: bool, what) -> None:
     """Decoded vertices equal the store's: to float32 rounding, or, quantized (the default), within half
-    a step of the mesh's own 16-bit grid."""
+    a step of the mesh's own 16-bit grid (its box from the corner floored to 1 mm, over 65535, at most
+    1 % more)."""
     w = np.asarray(want, np.float64)
-    tol = 2e-5 + (0.5 * (w.max(axis=0) - w.min(axis=0)).max() / 65535 if quantized else 0.0)
+    tol = 2e-5 + (0.5 * 1.01 * ((w.max(axis=0) - w.min(axis=0)).max() + 1e-3) / 65535 if quantized else 0.0)
     assert np.abs(v - w).max() <= tol, (what, np.abs(v - w).max(), tol)
 
 

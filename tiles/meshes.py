@@ -19,16 +19,18 @@ Per primitive (``mode`` 4, triangles):
 
 Quantized (``quantize=True``, glTF's ``KHR_mesh_quantization``, then listed in ``extensionsUsed``
 and ``extensionsRequired``): each mesh's positions are unsigned 16-bit integers on a uniform grid over
-its own bounding box (stride 8), which its node's ``translation`` (the box's lowest corner, float32)
-and uniform ``scale`` (the grid step, float32, at most 1/65535 of the box's longest side) turn back
-into metres; normals are normalized signed bytes (stride 4). A vertex moves by at most half a grid
-step along each axis (0.8 mm for a 100 m feature), and every face keeps its orientation (a mesh
+its own bounding box (stride 8), which its node's ``translation`` (the box's lowest corner, floored
+to whole millimetres) and uniform ``scale`` (the grid step: 1/65535 of the box's longest side,
+rounded up to three significant digits, so at most 1 % more) turn back into metres; normals are
+normalized signed bytes (stride 4). A vertex moves by at most half a grid step along each axis
+(0.8 mm for a 100 m feature), and every face keeps its orientation (a mesh
 whose quantized faces would degenerate or flip is stored as float32). POSITION (bufferView 0),
 NORMAL (bufferView 1) and indices (bufferView 2) then have a view each.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -57,6 +59,7 @@ UNSIGNED_INT = 5125
 MODE_TRIANGLES = 4
 QUANTIZATION = "KHR_mesh_quantization"
 _GRID = 65535  # the largest unsigned 16-bit position
+_SCALE_DIGITS = 3  # significant digits of a quantized node's scale
 PLANAR_COS = 1.0 - 1e-9  # face normals at least this aligned with the mean normal: a planar mesh
 
 PLANE_COLOUR = [0.72, 0.72, 0.70, 1.0]
@@ -134,16 +137,30 @@ class EncodedMesh:
         return 0 if self.normals is not None and self.feature >= 0 else 1
 
 
+def _short_step(step: float) -> float:
+    """The smallest decimal with ``_SCALE_DIGITS`` significant digits at or above ``step`` (> 0)."""
+    exponent = math.floor(math.log10(step)) - (_SCALE_DIGITS - 1)
+    mantissa = max(1, math.ceil(step / 10.0 ** exponent) - 1)
+    while float(f"{mantissa}e{exponent}") < step:
+        mantissa += 1
+    return float(f"{mantissa}e{exponent}")
+
+
 def _quantize(rel: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, list[float], float] | None:
     """(uint16 (V,3) grid positions, translation (3,), step) of positions ``rel`` (V,3) float64, or None
-    when quantizing would flip or collapse a face (tiny faces on a large feature)."""
+    when quantizing would flip or collapse a face (tiny faces on a large feature).
+
+    The translation is the lowest corner floored to whole millimetres and the step the smallest
+    three-significant-digit decimal that fits the box in the grid, so both are short JSON numbers
+    (the node fields are most of a small mesh's bytes)."""
     low = rel.min(axis=0)
-    lo32 = low.astype(np.float32)  # the corner as a float32 translation, at or below the lowest vertex
-    lo = np.where(lo32.astype(np.float64) > low, np.nextafter(lo32, np.float32(-np.inf)), lo32).astype(np.float64)
+    k = np.floor(low * 1000.0)
+    lo = k / 1000.0  # the double nearest k mm: its JSON form is k mm written out
+    lo = np.where(lo > low, (k - 1.0) / 1000.0, lo)
     extent = float((rel.max(axis=0) - lo).max())
-    step = float(np.float32(max(extent, 1e-9) / _GRID))
+    step = _short_step(max(extent, 1e-9) / _GRID)
     while np.rint((rel - lo) / step).max() > _GRID:
-        step = float(np.nextafter(np.float32(step), np.float32(np.inf)))
+        step = _short_step(step * (1.0 + 10.0 ** -_SCALE_DIGITS))
     q = np.rint((rel - lo) / step)
     back = q * step + lo
     a, b, c = back[faces[:, 0]], back[faces[:, 1]], back[faces[:, 2]]
@@ -151,7 +168,7 @@ def _quantize(rel: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, list[floa
     before, after = np.cross(b0 - a0, c0 - a0), np.cross(b - a, c - a)
     if np.any(np.einsum("ij,ij->i", before, after) <= 0.0):
         return None
-    return q.astype(np.uint16), [float(x) for x in lo.astype(np.float32)], step
+    return q.astype(np.uint16), [float(x) for x in lo], step
 
 
 def encode_mesh(m: MeshLike, center_gltf: np.ndarray, *, quantize: bool = False) -> EncodedMesh:
@@ -177,7 +194,7 @@ def encode_mesh(m: MeshLike, center_gltf: np.ndarray, *, quantize: bool = False)
             n8[:, :3] = np.clip(np.rint(n64 / np.linalg.norm(n64) * 127.0), -127, 127).astype("<i1")
             normals = n8.tobytes()
         return EncodedMesh(feature=int(m.feature), lod=str(m.lod), positions=pos.tobytes(), normals=normals,
-                           pos_min=[float(x) for x in q.min(axis=0)], pos_max=[float(x) for x in q.max(axis=0)],
+                           pos_min=[int(x) for x in q.min(axis=0)], pos_max=[int(x) for x in q.max(axis=0)],
                            translation=translation, scale=step, **indices)
     rel = np.ascontiguousarray(rel64, dtype="<f4")
     lo32, hi32 = column_bounds(rel)
