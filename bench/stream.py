@@ -5,8 +5,8 @@
    names a built map (``navtiles build --out DIR``); a ``--map-dir`` without cell tiles is built there.
 2. ``workers.stream_report.stream_report`` prices the roof-top and ground paths at 20 m/s (gzip
    bytes as served): whole map up front, full PVS per cell, deltas at fine, coarse and automatic
-   LOD, upgrade deltas at automatic LOD, and a client cache at fine and automatic LOD. Reported per
-   way of sending deltas at automatic LOD (exact, upgrade, cached): the reductions against full PVS
+   LOD, upgrade deltas at automatic LOD, and a client cache at fine and automatic LOD, also with a 2 s
+   lookahead. Reported per way of sending deltas at automatic LOD (exact, upgrade, cached, lookahead): the reductions against full PVS
    per cell (goal 5x) and against deltas at fine LOD (goal 3x), and the mean bandwidths next to the
    dissertation's 51 kB/s and 24 kB/s.
 
@@ -64,7 +64,8 @@ def _ratio(a: float, b: float) -> float | None:
     return round(a / b, 2) if b else None
 
 
-AUTO_STRATEGIES = {"exact": "delta_auto", "upgrade": "upgrade_auto", "cached": "cached_auto"}
+AUTO_STRATEGIES = {"exact": "delta_auto", "upgrade": "upgrade_auto", "cached": "cached_auto",
+                   "lookahead": "lookahead_auto"}
 
 
 def summary(doc: dict) -> dict:

@@ -47,6 +47,11 @@ class StreamPlanRequest(WireModel):
                                                       "`from` does not cover: a finer level held is kept); cached: "
                                                       "the client keeps everything it received and downloads only "
                                                       "the items it does not cover yet (the missing route)")
+    lookahead_s: float = Field(0.0, ge=0, le=3600,
+                               description="with deltas: cached, each download also covers the cells the path "
+                                           "enters within this many seconds after it (the missing route's "
+                                           "ahead), each feature at the finest level any of them wants; 0: "
+                                           "only the cell entered")
 
 
 class StreamTransition(WireModel):
@@ -60,6 +65,9 @@ class StreamTransition(WireModel):
                                              "missing: the items of ``to`` the client does not cover yet; cell: the "
                                              "whole cell GLB of ``to`` (the two cells are not neighbours, so no "
                                              "delta exists)")
+    ahead: list[int] = Field(default_factory=list,
+                             description="with lookahead_s: the cells entered within lookahead_s after ``to``, "
+                                         "which this download covers too (the missing route's ahead)")
 
     model_config = ConfigDict(populate_by_name=True)
 
@@ -71,6 +79,10 @@ class MissingRequest(WireModel):
                                                                   "piece i), as in the GLBs' node extras")
     lods: list[Literal["fine", "medium", "coarse"]] = Field(max_length=1_000_000,
                                                             description="the level held of each feature")
+    ahead: list[int] = Field(default_factory=list, max_length=100_000,
+                             description="cells the client will enter next: the answer then covers them "
+                                         "too, each feature at the finest level the cell or any of them "
+                                         "wants")
 
 
 class StreamPlan(WireModel):
@@ -89,3 +101,7 @@ class StreamPlan(WireModel):
     outside_m: float = Field(description="length of the path inside no cell (skipped)")
     skipped_points: int = Field(description="path points inside no cell")
     encoding: Literal["gzip"] = "gzip"
+    lookahead_s: float = Field(0.0, description="as requested")
+    initial_ahead: list[int] = Field(default_factory=list,
+                                     description="with lookahead_s: the cells entered within lookahead_s of "
+                                                 "take-off, which the first download covers too")

@@ -241,7 +241,7 @@ def cmd_report_stream(args: argparse.Namespace) -> int:
 
     bar = Bar("stream report", enabled=not args.json)
     summary = write_stream_report(Path(args.map_dir), Path(args.out), speed_mps=args.speed,
-                                  progress=bar.fraction("stream report"))
+                                  progress=bar.fraction("stream report"), lookahead_s=args.lookahead)
     bar.close()
     if args.json:
         print(json.dumps(summary))
@@ -331,6 +331,8 @@ def parser() -> argparse.ArgumentParser:
     rs.add_argument("map_dir", help="a map directory built with its navigation stages (navtiles build --out)")
     rs.add_argument("--out", required=True, help="folder for the PNG figures and the JSON/Markdown tables")
     rs.add_argument("--speed", type=float, default=20.0, help="flight speed, m/s")
+    rs.add_argument("--lookahead", type=float, default=2.0,
+                    help="seconds ahead the 'client cache with lookahead' strategy covers (default 2)")
     rs.add_argument("--json", action="store_true")
     rs.set_defaults(func=cmd_report_stream)
 

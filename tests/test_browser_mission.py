@@ -74,7 +74,7 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     assert summary["httpErrors"] == [], f"{summary['httpErrors']}{context}"
     expected = ["mission panel", "mission path", "mission plan", "mission flight browser", "mission flight gzip",
                 "mission plan upgrade", "mission flight upgrade", "mission plan cached", "mission flight cached",
-                "mission ended"]
+                "mission plan lookahead", "mission flight lookahead", "mission ended"]
     missing = [s for s in expected if s not in steps]
     assert not missing, f"e2e steps missing: {missing}{context}"
 
@@ -164,25 +164,39 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     # and at the end the last cell's features, none coarser than the cell wants.
     fineness = {"coarse": 0, "medium": 1, "fine": 2}
     want_level = dict(last_set)
-    for deltas in ("upgrade", "cached"):
-        ps = steps[f"mission plan {deltas}"]
+    # With a 1 s lookahead (cached): the first download is the missing route too, each POST names the cells
+    # ahead that it covers, and the bytes are still the plan's, download by download.
+    for name, deltas, lookahead in (("upgrade", "upgrade", 0), ("cached", "cached", 0), ("lookahead", "cached", 1)):
+        ps = steps[f"mission plan {name}"]
         assert ps["planPath"] == path
         r = httpx.post(f"{cs.base}/api/maps/{cs.map_id}/stream-plan", headers={"Authorization": f"Bearer {cs.key}"},
-                       json={"path": path, "speed_mps": SPEED_MPS, "lod": "auto", "deltas": deltas}, timeout=120)
+                       json={"path": path, "speed_mps": SPEED_MPS, "lod": "auto", "deltas": deltas,
+                             "lookahead_s": lookahead}, timeout=120)
         assert r.status_code == 200, r.text
         p2 = r.json()
-        assert ps["plan"] == p2 and p2["cells"] == plan["cells"], f"the viewer's {deltas} plan differs from the API's"
+        assert ps["plan"] == p2 and p2["cells"] == plan["cells"], f"the viewer's {name} plan differs from the API's"
         assert int(ps["totals"]["total_bytes"]["value"]) == p2["total_bytes"] and ps["totals"]["deltas"]["value"] == deltas
+        assert float(ps["totals"]["lookahead_s"]["value"]) == lookahead
         kinds = {"upgrade": {"upgrade", "cell"}, "cached": {"missing"}}[deltas]
         assert {t["kind"] for t in p2["transitions"]} <= kinds, {t["kind"] for t in p2["transitions"]}
-        want = [("GET", f"{base}/{p2['cells'][0]}.glb")] + [
+        if lookahead:
+            assert p2["initial_ahead"] and any(t["ahead"] for t in p2["transitions"]), "the lookahead covered no cell"
+            first = ("POST", f"/api/maps/{cs.map_id}/cells/{p2['cells'][0]}/missing")
+        else:
+            first = ("GET", f"{base}/{p2['cells'][0]}.glb")
+        want = [first] + [
             ("GET", f"{base}/{t['from']}/upgrade/{t['to']}.glb") if t["kind"] == "upgrade"
             else ("POST", f"/api/maps/{cs.map_id}/cells/{t['to']}/missing") if t["kind"] == "missing"
             else ("GET", f"{base}/{t['to']}.glb") for t in p2["transitions"]]
-        fl = steps[f"mission flight {deltas}"]
+        fl = steps[f"mission flight {name}"]
         f, reqs = fl["flight"], fl["requests"]
         assert f["state"] == "done" and f["error"] is None, f
         assert [(q["method"], q["url"]) for q in reqs] == want, f"the {deltas} fly-through did not fetch the plan's routes"
+        posts = [q["ahead"] for q in reqs if q["method"] == "POST"]
+        if lookahead:
+            assert posts == [p2["initial_ahead"]] + [t["ahead"] for t in p2["transitions"]], "cells ahead not sent"
+        else:
+            assert all(a == [] for a in posts), posts
         assert all(q["status"] == 200 and q["encoding"] == "gzip" for q in reqs), deltas
         assert [q["bodyBytes"] for q in reqs] == [p2["initial_bytes"]] + [t["bytes"] for t in p2["transitions"]], deltas
         assert f["bytesReceived"] == f["bytesPlanned"] == p2["total_bytes"], deltas

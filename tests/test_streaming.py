@@ -524,6 +524,73 @@ def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
     assert whole.content == store["index"].read(store["index"].cells[chain[0]])  # nothing held: the cell
 
 
+def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells_ahead(city, store):
+    """With ``lookahead_s``: each download covers the cell entered and every cell entered within
+    lookahead_s after it (``ahead``, ``initial_ahead``: exactly those), each feature once at the finest
+    level any of them wants; its bytes are the missing route's answer with that ``ahead``; and it sends a
+    subset of the items the cached flight without lookahead sends."""
+    c, m, _ = city
+    nav, meshes = store["nav"], store["meshes"]
+    chain = _chain(store)
+    path = _through(store, chain + chain[-2::-1])
+    url = f"/api/maps/{m['id']}/stream-plan"
+    cached = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "cached"}).json()
+    horizon = cached["transitions"][2]["t_s"] + 1e-3  # the first download covers the first four cells
+    plan = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "cached",
+                                            "lookahead_s": horizon}).json()
+    assert plan["cells"] == cached["cells"] and plan["lookahead_s"] == horizon
+    times = [0.0] + [t["t_s"] for t in plan["transitions"]]
+    visits = plan["cells"]
+    assert plan["initial_ahead"] == visits[1:4]
+    for k, t in enumerate(plan["transitions"], start=1):
+        assert t["ahead"] == [visits[j] for j in range(k + 1, len(visits)) if times[j] <= times[k] + horizon]
+    assert all(t["ahead"] == [] for t in cached["transitions"]) and cached["initial_ahead"] == []
+
+    def missing(cell: int, held: set, ahead: list[int]):
+        body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)], "ahead": ahead}
+        r = c.post(f"/api/maps/{m['id']}/cells/{cell}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"},
+                   json=body)
+        assert r.status_code == 200 and r.headers["content-encoding"] == "gzip"
+        return r
+
+    first = missing(visits[0], set(), plan["initial_ahead"])
+    assert plan["initial_bytes"] == int(first.headers["content-length"])
+    held = set(_decode(first.content))
+    sent = set(held)
+    for t in plan["transitions"]:
+        r = missing(t["to"], held, t["ahead"])
+        assert t["kind"] == "missing" and t["bytes"] == int(r.headers["content-length"])
+        got = _decode(r.content)
+        wants = [_content_set(nav, meshes, x) for x in [t["to"], *t["ahead"]]]
+        finest = _finest(set().union(*wants))
+        assert set(got) == {(f, LEVELS[lv]) for f, lv in finest.items() if not _covers(held, {(f, LEVELS[lv])})}
+        for (fid, lod), (v, faces) in got.items():
+            assert np.array_equal(faces, meshes[lod][fid][1])
+            _assert_decodes_to(v, meshes[lod][fid][0], store["index"].quantized, (fid, lod))
+        assert not (set(got) & sent)
+        held |= set(got)
+        sent |= set(got)
+        assert all(_covers(held, w) for w in wants)
+    # every item it sends, the flight without lookahead sends too
+    sent_cached = set(_decode(c.get(f"/tiles/{m['id']}/cells/{visits[0]}.glb", headers=ADMIN).content))
+    h = set(sent_cached)
+    for t in cached["transitions"]:
+        got = set(_decode(missing(t["to"], h, []).content))
+        h |= got
+        sent_cached |= got
+    assert sent <= sent_cached
+    # checked input
+    for body, code in (({"lookahead_s": -1, "deltas": "cached"}, "validation_error"),
+                       ({"lookahead_s": 1}, "invalid_lookahead"),
+                       ({"lookahead_s": 1, "deltas": "upgrade"}, "invalid_lookahead")):
+        r = c.post(url, headers=ADMIN, json={"path": path.tolist(), **body})
+        assert r.status_code == 422 and r.json()["error"]["code"] == code, body
+    r = c.post(f"/api/maps/{m['id']}/cells/{visits[0]}/missing", headers=ADMIN,
+               json={"features": [], "lods": [], "ahead": [visits[1], len(nav.cells) + 5]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_ahead"
+    assert r.json()["error"]["details"]["cells"] == [len(nav.cells) + 5]
+
+
 def test_stream_plan_outside_and_invalid(city, store):
     c, m, _ = city
     url = f"/api/maps/{m['id']}/stream-plan"
@@ -561,10 +628,10 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
     table = json.loads((out / "table_5_2.json").read_text())
     rows = {(r["path"], r["strategy"]): r for r in table["rows"]}
     strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto",
-                  "upgrade_auto", "cached_fine", "cached_auto"}
+                  "upgrade_auto", "cached_fine", "cached_auto", "lookahead_auto"}
     assert set(rows) == {(p, s) for p in ("roof", "ground") for s in strategies}
     md = (out / "table_5_2.md").read_text()
-    assert md.count("\n| roof |") == 9 and md.count("\n| ground |") == 9
+    assert md.count("\n| roof |") == 10 and md.count("\n| ground |") == 10
     nav = store["nav"]
     paths = json.loads((out / "paths.json").read_text())
     for name, kind in (("roof", "aerial"), ("ground", "ground")):
@@ -587,3 +654,7 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
         assert (rows[(name, "cached_auto")]["total_bytes"] <= rows[(name, "upgrade_auto")]["total_bytes"]
                 <= auto["total_bytes"])
         assert rows[(name, "cached_fine")]["total_bytes"] <= rows[(name, "delta_fine")]["total_bytes"]
+        ahead = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                       json={"path": p["points"], "deltas": "cached", "lookahead_s": 2.0}).json()
+        assert rows[(name, "lookahead_auto")]["total_bytes"] == ahead["total_bytes"]
+        assert table["lookahead_s"] == 2.0

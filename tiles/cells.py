@@ -92,16 +92,23 @@ def upgrade_set(src: CellSet, dst: CellSet) -> CellSet:
     return f[~covered], lev[~covered]
 
 
+def finest_set(sets: Sequence[CellSet]) -> CellSet:
+    """The union of ``sets`` with each feature once, at the finest level (smallest index) any of them
+    has it, in ascending features: what covers every one of the sets with the fewest items."""
+    f = np.concatenate([np.asarray(s[0], np.int64) for s in sets]) if sets else np.zeros(0, np.int64)
+    lev = np.concatenate([np.asarray(s[1], np.int64) for s in sets]) if sets else np.zeros(0, np.int64)
+    if len(f):
+        order = np.lexsort((lev, f))
+        f, lev = f[order], lev[order]
+        first = np.r_[True, f[1:] != f[:-1]]
+        f, lev = f[first], lev[first]
+    return f.astype(np.int32), lev.astype(np.uint8)
+
+
 def missing_set(held: CellSet, dst: CellSet) -> CellSet:
     """The items of ``dst`` a client holding the items ``held`` (any features, possibly several
     levels of one) does not cover: no held item of the feature is at ``dst``'s level or finer."""
-    hf, hl = np.asarray(held[0], np.int64), np.asarray(held[1], np.int64)
-    if len(hf):  # the finest level held per feature
-        order = np.lexsort((hl, hf))
-        hf, hl = hf[order], hl[order]
-        first = np.r_[True, hf[1:] != hf[:-1]]
-        hf, hl = hf[first], hl[first]
-    return upgrade_set((hf, hl), dst)
+    return upgrade_set(finest_set([held]), dst)
 
 
 def covers(held: CellSet, dst: CellSet) -> bool:

@@ -15,7 +15,10 @@ change what the client downloads, by ``deltas``:
   holds a finer level keeps it), with the same whole-cell fallback;
 - ``cached``: the client keeps everything it received during the flight and downloads, on entering
   any cell, only the items it does not cover yet (``tiles.cells.missing_set``, the GLB the missing
-  route encodes for it).
+  route encodes for it). With ``lookahead_s`` > 0 each of those downloads (and the first one) also
+  covers the cells the path enters within that many seconds, each feature at the finest level any
+  of them wants (``tiles.cells.finest_set``; the missing route's ``ahead``): the content arrives
+  before the drone needs it, and a feature it will soon want finer is not sent coarse first.
 
 Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served files' gzip sizes from
 the content index (LOD ``auto``), :class:`EncodedSizes` encodes the GLBs of any sets (a forced LOD,
@@ -33,7 +36,16 @@ from typing import Protocol
 import numpy as np
 
 from schemas.errors import ConflictError, UnprocessableError
-from tiles.cells import LEVELS, CellContentIndex, CellSet, SetEncoder, delta_set, missing_set, upgrade_set
+from tiles.cells import (
+    LEVELS,
+    CellContentIndex,
+    CellSet,
+    SetEncoder,
+    delta_set,
+    finest_set,
+    missing_set,
+    upgrade_set,
+)
 from tiles.compress import gzip_bytes
 
 _EPS = 1e-9
@@ -206,32 +218,60 @@ def _union(a: CellSet, b: CellSet) -> CellSet:
 
 
 def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
-                full_cells: bool = False, deltas: str = "exact") -> dict:
+                full_cells: bool = False, deltas: str = "exact", lookahead_s: float = 0.0) -> dict:
     """The stream plan of a split path (the wire form of ``schemas.stream.StreamPlan``).
 
     full_cells: every transition downloads the whole cell GLB of ``to`` (no deltas), the baseline.
     deltas: ``exact``, ``upgrade`` or ``cached`` (module doc); ``cached`` needs an
     :class:`EncodedSizes` (it encodes the missing items of the set held so far).
+    lookahead_s: with ``cached``, each download also covers the cells entered within that many
+    seconds after it (listed in the transition's ``ahead``, and for the first one in ``initial_ahead``).
     """
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise UnprocessableError("speed_mps must be a positive number", code="invalid_speed")
     if deltas not in DELTA_MODES:
         raise UnprocessableError(f"deltas must be one of {DELTA_MODES}", code="invalid_deltas")
+    if not (np.isfinite(lookahead_s) and lookahead_s >= 0):
+        raise UnprocessableError("lookahead_s must be a number of seconds, 0 or more", code="invalid_lookahead")
+    if lookahead_s > 0 and (deltas != "cached" or full_cells):
+        raise UnprocessableError("lookahead_s needs deltas: cached (a client that keeps what it received)",
+                                 code="invalid_lookahead", details={"deltas": deltas})
     visits = split.visits
-    initial = sizes.cell(visits[0].cell)
+    t_in = [v.s_in / speed_mps for v in visits]
+
+    def ahead(k: int) -> list[int]:
+        """The visits after ``k`` entered within ``lookahead_s`` of visit ``k`` (their cells, in order)."""
+        out = []
+        for j in range(k + 1, len(visits)):
+            if t_in[j] > t_in[k] + lookahead_s:
+                break
+            out.append(visits[j].cell)
+        return out
+
     transitions = []
     held: CellSet | None = None
+    initial_ahead: list[int] = []
     if deltas == "cached" and not full_cells:
         if not isinstance(sizes, EncodedSizes):
             raise TypeError("deltas='cached' prices encoded sets: pass an EncodedSizes")
-        held = sizes.sets[visits[0].cell]
-    for a, b in zip(visits, visits[1:], strict=False):
+        if lookahead_s > 0:
+            initial_ahead = ahead(0)
+            held = finest_set([sizes.sets[c] for c in [visits[0].cell, *initial_ahead]])
+            initial = sizes.items(held)
+        else:
+            held = sizes.sets[visits[0].cell]
+            initial = sizes.cell(visits[0].cell)
+    else:
+        initial = sizes.cell(visits[0].cell)
+    for k, (a, b) in enumerate(zip(visits, visits[1:], strict=False), start=1):
         if held is not None:
             assert isinstance(sizes, EncodedSizes)
-            need = missing_set(held, sizes.sets[b.cell])
+            later = ahead(k) if lookahead_s > 0 else []
+            want = finest_set([sizes.sets[c] for c in [b.cell, *later]]) if later else sizes.sets[b.cell]
+            need = missing_set(held, want)
             held = _union(held, need)
-            transitions.append({"t_s": round(b.s_in / speed_mps, 6), "from": a.cell, "to": b.cell,
-                                "bytes": int(sizes.items(need)), "kind": "missing"})
+            transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
+                                "bytes": int(sizes.items(need)), "kind": "missing", "ahead": later})
             continue
         if full_cells:
             size = None
@@ -242,16 +282,18 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
         kind = "upgrade" if deltas == "upgrade" else "delta"
         if size is None:
             size, kind = sizes.cell(b.cell), "cell"
-        transitions.append({"t_s": round(b.s_in / speed_mps, 6), "from": a.cell, "to": b.cell,
-                            "bytes": int(size), "kind": kind})
+        transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
+                            "bytes": int(size), "kind": kind, "ahead": []})
     total = initial + sum(t["bytes"] for t in transitions)
     duration = round(split.length_m / speed_mps, 6)
-    return {"cells": [v.cell for v in visits], "initial_bytes": int(initial), "transitions": transitions,
+    plan = {"cells": [v.cell for v in visits], "initial_bytes": int(initial), "transitions": transitions,
             "total_bytes": int(total), "duration_s": duration,
             "mean_bandwidth_bps": round(total / duration, 3), "lod": lod,
             "deltas": deltas, "speed_mps": float(speed_mps),
             "length_m": round(split.length_m, 6), "outside_m": round(split.outside_m, 6),
-            "skipped_points": split.skipped_points, "encoding": "gzip"}
+            "skipped_points": split.skipped_points, "encoding": "gzip",
+            "lookahead_s": float(lookahead_s), "initial_ahead": initial_ahead}
+    return plan
 
 
 # --------------------------------------------------------------------------- reference paths

@@ -14,7 +14,10 @@ flown at ``speed_mps``, six strategies are priced, all in gzip bytes as served:
   finer level it holds, so only what ``from``'s set does not cover is sent);
 - ``cached_fine`` / ``cached_auto``: the client keeps everything it received during the flight and,
   on entering a cell, downloads only the items it does not cover yet (the missing route), with every
-  feature at fine / at the cells' own levels.
+  feature at fine / at the cells' own levels;
+- ``lookahead_auto``: the same client, each download also covering the cells the path enters within
+  ``lookahead_s`` (2 s) after it, each feature at the finest level any of them wants (the missing
+  route's ``ahead``).
 
 :func:`stream_report` computes the numbers; :func:`write_stream_report` writes
 ``figure_5_9_<path>.png``, ``table_5_2.json``, ``table_5_2.md``, ``paths.json`` and ``plans.json`` into a folder.
@@ -44,7 +47,9 @@ STRATEGIES: dict[str, str] = {
     "upgrade_auto": "upgrade deltas (finer kept), automatic LOD",
     "cached_fine": "client cache, fine LOD",
     "cached_auto": "client cache, automatic LOD",
+    "lookahead_auto": "client cache with lookahead, automatic LOD",
 }
+LOOKAHEAD_S = 2.0
 PATH_LABELS = {"roof": "roof-top path (aerial cells just above the roofs)",
                "ground": "ground path (the lowest cells along the main street)"}
 
@@ -67,7 +72,8 @@ def _peak_bandwidth(plan: dict, window_s: float = 1.0) -> float:
     return float((cum[end] - cum[np.arange(len(t))]).max() / window_s)
 
 
-def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[float], None] | None = None) -> dict:
+def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[float], None] | None = None,
+                  lookahead_s: float = LOOKAHEAD_S) -> dict:
     """Table 5.2 as data, with every plan (``plans[path][strategy]``) and the paths used."""
     from workers.pipeline import load_meshes
 
@@ -109,6 +115,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             "upgrade_auto": plan_stream(split, sizes["auto"], speed_mps, deltas="upgrade"),
             "cached_fine": plan_stream(split, sizes["fine"], speed_mps, lod="fine", deltas="cached"),
             "cached_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached"),
+            "lookahead_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached",
+                                          lookahead_s=lookahead_s),
         }
         plans[name] = p
         for strategy, plan in p.items():
@@ -122,7 +130,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             })
         report((k + 1) / len(paths))
     return {
-        "speed_mps": speed_mps, "encoding": "gzip", "cells": len(cells), "strategies": list(STRATEGIES),
+        "speed_mps": speed_mps, "lookahead_s": lookahead_s, "encoding": "gzip", "cells": len(cells),
+        "strategies": list(STRATEGIES),
         "paths": {name: {"label": PATH_LABELS[name], "points": np.round(path, 4).tolist(),
                          "length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
                          "outside_m": plans[name]["delta_auto"]["outside_m"],
@@ -134,7 +143,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
 
 def markdown_table(doc: dict) -> str:
     """Table 5.2 as Markdown: one row per path and strategy."""
-    lines = [f"Streaming along the reference paths at {doc['speed_mps']:g} m/s (bytes as sent with gzip).", "",
+    lines = [f"Streaming along the reference paths at {doc['speed_mps']:g} m/s (bytes as sent with gzip; "
+             f"lookahead {doc['lookahead_s']:g} s).", "",
              "| path | strategy | cells | initial kB | in flight kB | total kB | mean kB/s | peak kB/s (1 s) |",
              "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in doc["rows"]:
@@ -180,11 +190,12 @@ def _figure(doc: dict, name: str, out: Path) -> None:
 
 
 def write_stream_report(map_dir: Path, out_dir: Path, speed_mps: float = 20.0,
-                        progress: Callable[[float], None] | None = None) -> dict:
+                        progress: Callable[[float], None] | None = None, lookahead_s: float = LOOKAHEAD_S) -> dict:
     """Compute :func:`stream_report` and write its figures and tables into ``out_dir``; returns a summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    doc = stream_report(map_dir, speed_mps, progress=None if progress is None else (lambda f: progress(0.8 * f)))
+    doc = stream_report(map_dir, speed_mps, progress=None if progress is None else (lambda f: progress(0.8 * f)),
+                        lookahead_s=lookahead_s)
     table = {k: v for k, v in doc.items() if k != "plans"}
     (out_dir / "table_5_2.json").write_text(json.dumps(table, indent=1))
     (out_dir / "table_5_2.md").write_text(markdown_table(doc))

@@ -14,7 +14,7 @@ from schemas.errors import ErrorBody, UnprocessableError
 from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
 from server.dependencies import MapRow, StateDep
 from server.navcontent import MEDIA_TYPE, MapContent, map_content, negotiate
-from tiles.cells import LEVELS, SetEncoder, missing_set
+from tiles.cells import LEVELS, SetEncoder, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
 from workers.celltiles import content_sets, load_cell_sets
 from workers.stream import EncodedSizes, IndexSizes, plan_stream, split_path
@@ -34,7 +34,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     ``coarse``, of the same files with every feature forced to that level (encoded once, cached).
     ``deltas: upgrade`` prices the upgrade GLBs instead (only what the cell before does not cover: a finer
     level held is kept); ``deltas: cached`` a client that keeps everything it received, each transition
-    being the missing route's answer for what it holds then. Stretches of the path in no cell are skipped
+    being the missing route's answer for what it holds then; with ``lookahead_s`` that answer also covers
+    the cells entered within that many seconds (``ahead``, ``initial_ahead``). Stretches of the path in no cell are skipped
     and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
     """
     content = map_content(row, state)
@@ -45,7 +46,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
         sizes = auto_sizes(content)
     else:
         sizes = IndexSizes(content.index)
-    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas))
+    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas,
+                                                 lookahead_s=body.lookahead_s))
 
 
 _AUTO: OrderedDict[int, tuple[object, EncodedSizes]] = OrderedDict()
@@ -82,18 +84,25 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
     """The items of cell ``cell_id``'s set that a client holding ``body`` does not cover (no held level of the
     feature at the cell's level or finer), as a GLB like the cell and delta GLBs (one node per item with
     ``extras: {"feature", "lod"}``). So held ∪ answer covers the cell: a client that keeps everything it
-    received downloads each (feature, level) at most once per flight. Encoded on demand, not cached
+    received downloads each (feature, level) at most once per flight. ``ahead``: cells the client enters
+    next, covered by the answer too, each feature at the finest level any of the cells wants (what
+    stream plans with ``lookahead_s`` count). Encoded on demand, not cached
     (``Cache-Control: no-store``); gzip is byte for byte what stream plans with ``deltas: cached`` count."""
     if len(body.features) != len(body.lods):
         raise UnprocessableError("features and lods need one entry per held item", code="invalid_held_set",
                                  details={"features": len(body.features), "lods": len(body.lods)})
     content = await run_in_threadpool(map_content, row, state)
     content.cell(cell_id)
+    unknown = sorted({c for c in body.ahead if not 0 <= c < len(content.index.cells)})
+    if unknown:
+        raise UnprocessableError(f"ahead names cells the map does not have (it has 0..{len(content.index.cells) - 1})",
+                                 code="invalid_ahead", details={"cells": unknown[:20]})
     held = (np.asarray(body.features, np.int64), np.asarray([LEVELS.index(x) for x in body.lods], np.uint8))
 
     def encode() -> tuple[bytes, str]:
         sizes = auto_sizes(content)
-        data = sizes.encoder.glb(missing_set(held, sizes.sets[cell_id]))
+        want = finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]]) if body.ahead else sizes.sets[cell_id]
+        data = sizes.encoder.glb(missing_set(held, want))
         coding = negotiate(request.headers.get("accept-encoding"))
         if coding == "gzip":
             return gzip_bytes(data), coding

@@ -79,9 +79,11 @@ interface Flight {
 }
 
 /** The body of the missing route: every (feature, lod) the client keeps. */
-function heldBody(held: HeldSet<Mesh>): { features: number[]; lods: FeatureLevel['lod'][] } {
+function heldBody(held: HeldSet<Mesh>, ahead: readonly number[]): { features: number[]; lods: FeatureLevel['lod'][]; ahead?: number[] } {
   const kept = held.kept();
-  return { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod) };
+  const body: { features: number[]; lods: FeatureLevel['lod'][]; ahead?: number[] } = { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod) };
+  if (ahead.length) body.ahead = [...ahead];
+  return body;
 }
 
 /** What the mission looks like now, for `window.navtiles.mission()`. */
@@ -187,7 +189,7 @@ export class MissionController {
           this.clicks = [];
           this.pathChanged();
         },
-        onPlan: (speed, lod, deltas) => void this.runPlan(speed, lod, deltas),
+        onPlan: (speed, lod, deltas, lookahead) => void this.runPlan(speed, lod, deltas, lookahead),
         onFly: (scale) => this.startFlight(scale),
         onStop: () => (this.flight?.state === 'flying' ? this.stopFlight() : this.endFlight()),
         onFollow: (on) => {
@@ -366,7 +368,7 @@ export class MissionController {
     return p;
   }
 
-  private async runPlan(speedMps: number, lod: StreamLod, deltas: StreamDeltas): Promise<void> {
+  private async runPlan(speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS = 0): Promise<void> {
     const map = this.map;
     const path = this.path();
     if (!map || path.length < 2) return;
@@ -377,7 +379,7 @@ export class MissionController {
     this.plan = null;
     this.render();
     try {
-      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }) }), this.cellsOf(map.id)]);
+      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }), ...(deltas === 'cached' && lookaheadS > 0 ? { lookahead_s: lookaheadS } : {}) }), this.cellsOf(map.id)]);
       if (seq !== this.planSeq || this.map?.id !== map.id) return;
       this.plan = { plan, path };
     } catch (err) {
@@ -525,7 +527,7 @@ export class MissionController {
         const whole = d.kind === 'cell';
         const target = whole ? null : this.lodOf(f.mapId, d.cell);
         target?.catch(() => {});
-        const dl = await this.api.fetchTile(d.path, f.abort.signal, d.method === 'POST' ? heldBody(f.held) : undefined);
+        const dl = await this.api.fetchTile(d.path, f.abort.signal, d.method === 'POST' ? heldBody(f.held, d.ahead) : undefined);
         if (this.flight !== f || !this.layer) return;
         f.glbRequests += 1;
         if (dl.transferBytes === null) f.unknownSizes += 1;

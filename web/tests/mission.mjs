@@ -125,6 +125,8 @@ export async function runMission(browser, h) {
           contentLength: headers['content-length'] !== undefined ? Number(headers['content-length']) : null,
           bodyBytes: sizes ? sizes.responseBodySize : null,
           requestAcceptEncoding: (await res.request().allHeaders())['accept-encoding'] ?? null,
+          // the missing route's cells ahead, as the request body named them
+          ahead: res.request().method() === 'POST' ? (JSON.parse(res.request().postData() || '{}').ahead ?? []) : null,
         });
       })(),
     );
@@ -143,20 +145,24 @@ export async function runMission(browser, h) {
     check(ended.flight === null && ended.tilesetVisible, `after ending: flight ${JSON.stringify(ended.flight?.state)}, tileset visible ${ended.tilesetVisible}`);
   }
   // 5. The other delta strategies on the same path, still asking for gzip.
-  for (const deltas of ['upgrade', 'cached']) {
+  //    Last, cached deltas with a 1 s lookahead: every download covers the cells entered within 1 s.
+  for (const [name, deltas, lookahead] of [['upgrade', 'upgrade', 0], ['cached', 'cached', 0], ['lookahead', 'cached', 1]]) {
     await page.selectOption('#mission-deltas', deltas);
+    const disabled = await page.locator('#mission-lookahead').isDisabled();
+    check(disabled === (deltas !== 'cached'), `the lookahead input is ${disabled ? 'disabled' : 'enabled'} with ${deltas} deltas`);
+    if (deltas === 'cached') await page.fill('#mission-lookahead', String(lookahead));
     await page.click('#mission-plan');
-    const p = await h.waitInPage(page, `the ${deltas} stream plan`, (d) => {
+    const p = await h.waitInPage(page, `the ${name} stream plan`, ([d, a]) => {
       const s = window.navtiles.mission();
       if (s.error) return { error: s.error };
-      return s.plan && s.plan.deltas === d && !s.planning ? s : null;
-    }, deltas, 60000);
-    check(!p.error, `planning with ${deltas} deltas failed: ${p.error}`);
+      return s.plan && s.plan.deltas === d && (s.plan.lookahead_s ?? 0) === a && !s.planning ? s : null;
+    }, [deltas, lookahead], 60000);
+    check(!p.error, `planning with ${name} deltas failed: ${p.error}`);
     const t = await rows(page, '#mission-totals');
-    step(`mission plan ${deltas}`, { plan: p.plan, planPath: p.planPath, totals: t });
+    step(`mission plan ${name}`, { plan: p.plan, planPath: p.planPath, totals: t });
     requests = [];
     pending = [];
-    await flyOnce(page, h, deltas, () => ({ requests, pending }));
+    await flyOnce(page, h, name, () => ({ requests, pending }));
     await page.click('#mission-stop');
   }
   step('mission ended', { tilesetVisible: true });

@@ -136,6 +136,19 @@ describe('flightSchedule', () => {
     const miss = flightSchedule('m', kinds('missing'));
     assert.deepEqual(miss.map((d) => [d.method, d.path]), [['GET', '/tiles/m/cells/4.glb'], ['POST', '/api/maps/m/cells/5/missing'], ['GET', '/tiles/m/cells/9.glb'], ['POST', '/api/maps/m/cells/5/missing']]);
   });
+  it('with a lookahead: the first download is the missing route too, and every POST carries its cells ahead', () => {
+    const plan = {
+      ...PLAN, lookahead_s: 2, initial_ahead: [5, 9],
+      transitions: PLAN.transitions.map((t, i) => ({ ...t, kind: 'missing', ahead: i === 0 ? [9] : [] })),
+    };
+    const s = flightSchedule('m', plan);
+    assert.deepEqual(s.map((d) => [d.method, d.path]), [['POST', '/api/maps/m/cells/4/missing'], ['POST', '/api/maps/m/cells/5/missing'], ['POST', '/api/maps/m/cells/9/missing'], ['POST', '/api/maps/m/cells/5/missing']]);
+    assert.deepEqual(s.map((d) => d.ahead), [[5, 9], [9], [], []]);
+    assert.deepEqual(s.map((d) => d.plannedBytes), [1000, 200, 800, 300]);
+    // no lookahead (or an older server without the fields): the first cell GLB, no cells ahead
+    assert.deepEqual(flightSchedule('m', { ...plan, lookahead_s: 0 }).map((d) => [d.kind, d.ahead]).slice(0, 1), [['cell', []]]);
+    assert.ok(flightSchedule('m', PLAN).every((d) => d.ahead.length === 0));
+  });
   it('refuses an unknown transition kind and an empty plan; forced-LOD plans cannot be flown', () => {
     assert.throws(() => flightSchedule('m', { ...PLAN, transitions: [{ ...PLAN.transitions[0], kind: 'teleport' }] }), RangeError);
     assert.throws(() => flightSchedule('m', { ...PLAN, cells: [] }), RangeError);

@@ -136,6 +136,8 @@ export interface FlightDownload {
   plannedBytes: number;
   /** the route, relative to the server */
   path: string;
+  /** for the missing route with a lookahead: the cells ahead it covers too (sent as `ahead`) */
+  ahead: number[];
 }
 
 /** The tile route of a cell GLB. */
@@ -169,15 +171,21 @@ export function unflyableReason(plan: Pick<StreamPlan, 'lod'>): string | null {
 }
 
 /** The downloads a plan implies, in order: 1 + the number of transitions. */
-export function flightSchedule(mapId: string, plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'>): FlightDownload[] {
+export function flightSchedule(
+  mapId: string,
+  plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'> & Partial<Pick<StreamPlan, 'lookahead_s' | 'initial_ahead'>>,
+): FlightDownload[] {
   if (plan.cells.length === 0) throw new RangeError('the plan crosses no cell');
   const first = plan.cells[0];
+  // with a lookahead the first download is the missing route too: nothing held, the cells ahead covered
   const out: FlightDownload[] = [
-    { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', method: 'GET', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first) },
+    (plan.lookahead_s ?? 0) > 0
+      ? { index: 0, t_s: 0, cell: first, from: null, kind: 'missing', method: 'POST', plannedBytes: plan.initial_bytes, path: missingPath(mapId, first), ahead: [...(plan.initial_ahead ?? [])] }
+      : { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', method: 'GET', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first), ahead: [] },
   ];
   plan.transitions.forEach((t, i) => {
     const kind: string = t.kind;
-    const base = { index: i + 1, t_s: t.t_s, cell: t.to, from: t.from, plannedBytes: t.bytes };
+    const base = { index: i + 1, t_s: t.t_s, cell: t.to, from: t.from, plannedBytes: t.bytes, ahead: kind === 'missing' ? [...(t.ahead ?? [])] : [] };
     if (kind === 'delta') out.push({ ...base, kind, method: 'GET', path: deltaGlbPath(mapId, t.from, t.to) });
     else if (kind === 'upgrade') out.push({ ...base, kind, method: 'GET', path: upgradeGlbPath(mapId, t.from, t.to) });
     else if (kind === 'cell') out.push({ ...base, kind, method: 'GET', path: cellGlbPath(mapId, t.to) });

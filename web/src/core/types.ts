@@ -353,6 +353,8 @@ export interface MissingRequest {
   features: number[];
   /** the level held of each feature */
   lods: LodLevel[];
+  /** cells the client will enter next: the answer then covers them too, each feature at the finest level the cell or any of them wants */
+  ahead?: number[];
 }
 
 /** What the navigation stages built. */
@@ -516,6 +518,10 @@ export interface StreamPlan {
   /** path points inside no cell */
   skipped_points: number;
   encoding: "gzip";
+  /** as requested */
+  lookahead_s: number;
+  /** with lookahead_s: the cells entered within lookahead_s of take-off, which the first download covers too */
+  initial_ahead: number[];
 }
 
 /** A flight path to price: which cells it crosses and what streaming their content costs. */
@@ -528,6 +534,8 @@ export interface StreamPlanRequest {
   lod?: StreamLod;
   /** exact: the delta GLB of each transition (what `to` needs that `from` does not hold); upgrade: the upgrade GLB (what `from` does not cover: a finer level held is kept); cached: the client keeps everything it received and downloads only the items it does not cover yet (the missing route) */
   deltas?: StreamDeltas;
+  /** with deltas: cached, each download also covers the cells the path enters within this many seconds after it (the missing route's ahead), each feature at the finest level any of them wants; 0: only the cell entered */
+  lookahead_s?: number;
 }
 
 /** Entering cell ``to`` from cell ``from``: what must be downloaded then. */
@@ -542,4 +550,6 @@ export interface StreamTransition {
   bytes: number;
   /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
   kind: TransitionKind;
+  /** with lookahead_s: the cells entered within lookahead_s after ``to``, which this download covers too (the missing route's ahead) */
+  ahead: number[];
 }

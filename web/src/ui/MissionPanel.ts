@@ -24,7 +24,8 @@ export interface MissionPanelHandlers {
   onPreset: (preset: PathPreset) => void;
   onUndo: () => void;
   onClear: () => void;
-  onPlan: (speedMps: number, lod: StreamLod, deltas: StreamDeltas) => void;
+  /** lookaheadS: seconds of the path ahead each cached download also covers (0: none) */
+  onPlan: (speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS: number) => void;
   onFly: (timeScale: number) => void;
   onStop: () => void;
   onFollow: (on: boolean) => void;
@@ -98,6 +99,7 @@ export class MissionPanel {
   private readonly speed: HTMLInputElement;
   private readonly lod: HTMLSelectElement;
   private readonly deltas: HTMLSelectElement;
+  private readonly lookahead: HTMLInputElement;
   private readonly flyNote: HTMLElement;
   private readonly scale: HTMLSelectElement;
   private shownPlan: StreamPlan | null = null;
@@ -148,6 +150,10 @@ export class MissionPanel {
     };
     for (const d of STREAM_DELTAS) this.deltas.append(el('option', { value: d, text: deltaText[d] }));
     this.deltas.value = 'exact';
+    this.lookahead = el('input', { id: 'mission-lookahead', type: 'number', min: 0, max: 3600, step: 0.5, value: 0, size: 4, disabled: true, title: 'with cached deltas: each download also covers the cells entered within this many seconds' });
+    this.deltas.addEventListener('change', () => {
+      this.lookahead.disabled = this.deltas.value !== 'cached';
+    });
     this.flyNote = el('p', { id: 'mission-fly-note', class: 'muted small', hidden: true });
     this.planButton = el('button', { id: 'mission-plan', type: 'button', text: 'Plan stream' });
     this.planButton.addEventListener('click', () => {
@@ -156,7 +162,12 @@ export class MissionPanel {
         this.setError('The speed must be a positive number of m/s.');
         return;
       }
-      if (isStreamLod(this.lod.value) && isStreamDeltas(this.deltas.value)) handlers.onPlan(v, this.lod.value, this.deltas.value);
+      const ahead = this.deltas.value === 'cached' ? Number(this.lookahead.value) : 0;
+      if (!(ahead >= 0 && ahead <= 3600)) {
+        this.setError('The lookahead must be 0 to 3600 s.');
+        return;
+      }
+      if (isStreamLod(this.lod.value) && isStreamDeltas(this.deltas.value)) handlers.onPlan(v, this.lod.value, this.deltas.value, ahead);
     });
     this.error = el('p', { id: 'mission-error', class: 'error small', hidden: true });
     this.totals = el('dl', { id: 'mission-totals', class: 'info', hidden: true });
@@ -199,6 +210,7 @@ export class MissionPanel {
         el('div', { class: 'control-line' }, el('label', { text: 'speed ' }), this.speed, ' m/s'),
         this.lod,
         this.deltas,
+        el('div', { class: 'control-line' }, el('label', { text: 'lookahead ' }), this.lookahead, ' s'),
         this.planButton,
       ),
       this.error,
@@ -268,6 +280,7 @@ export class MissionPanel {
       row('outside_m', 'Outside every cell', formatMetres(t.outsideM), t.outsideM),
       row('lod', 'LOD strategy', plan.lod, plan.lod),
       row('deltas', 'Deltas', plan.deltas ?? 'exact', plan.deltas ?? 'exact'),
+      row('lookahead_s', 'Lookahead', `${plan.lookahead_s ?? 0} s`, plan.lookahead_s ?? 0),
     );
   }
 
