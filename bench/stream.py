@@ -12,7 +12,7 @@
 
 Tile serving speed (navtiles against nginx on the same files) is bench/tiles_serving.py.
 
-    python bench/stream.py [--map-dir DIR] [--points 1000000] [--json]
+    python bench/stream.py [--map-dir DIR] [--points 1000000] [--size 170 120] [--json]
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from workers.stream_report import stream_report  # noqa: E402
 DISSERTATION_KBPS = (51.0, 24.0)
 
 
-def build_demo(map_dir: Path, points: int) -> dict:
-    """Generate the demo city and run every stage into ``map_dir``; returns timings."""
+def build_demo(map_dir: Path, points: int, size_m: tuple[float, float] | None = None) -> dict:
+    """Generate the demo city (default size, or ``size_m``) and run every stage into ``map_dir``; returns timings."""
     from workers.democity import CityParams, generate_city
     from workers.ingest import prepare_cloud
     from workers.io import read_point_cloud
@@ -43,7 +43,7 @@ def build_demo(map_dir: Path, points: int) -> dict:
     from workers.pipeline import BuildParams, build_map, build_nav_stage, save_cloud
 
     t0 = time.perf_counter()
-    city = generate_city(CityParams(points=points))
+    city = generate_city(CityParams(points=points) if size_m is None else CityParams(points=points, size_m=size_m))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "demo.npy"
         write_point_cloud(path, city.xyz, city.rgb)
@@ -107,6 +107,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--map-dir", type=Path, help="a built map (reused), or where to build the demo city")
     ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--size", type=float, nargs=2, metavar=("X_M", "Y_M"),
+                    help="site size of the generated city (default 170 120); scale --points with the area")
     ap.add_argument("--speed", type=float, default=20.0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -119,7 +121,7 @@ def main() -> int:
         map_dir = args.map_dir
     try:
         if not has_cell_tiles(map_dir):
-            result["build"] = build_demo(map_dir, args.points)
+            result["build"] = build_demo(map_dir, args.points, None if args.size is None else tuple(args.size))
         else:
             result["build"] = {"reused": str(map_dir)}
         t0 = time.perf_counter()
