@@ -66,8 +66,9 @@ class StreamTransition(WireModel):
                                              "whole cell GLB of ``to`` (the two cells are not neighbours, so no "
                                              "delta exists)")
     ahead: list[int] = Field(default_factory=list,
-                             description="with lookahead_s: the cells entered within lookahead_s after ``to``, "
-                                         "which this download covers too (the missing route's ahead)")
+                             description="with lookahead_s: the cells entered within lookahead_s after ``to`` "
+                                         "that no earlier download covered, which this one covers too (the "
+                                         "missing route's ahead; the others are held already)")
 
     model_config = ConfigDict(populate_by_name=True)
 

@@ -526,9 +526,10 @@ def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
 
 def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells_ahead(city, store):
     """With ``lookahead_s``: each download covers the cell entered and every cell entered within
-    lookahead_s after it (``ahead``, ``initial_ahead``: exactly those), each feature once at the finest
-    level any of them wants; its bytes are the missing route's answer with that ``ahead``; and it sends a
-    subset of the items the cached flight without lookahead sends."""
+    lookahead_s after it, each feature once at the finest level any of them wants; ``ahead`` (and
+    ``initial_ahead``) name exactly the window's cells no earlier download covered; its bytes are the
+    missing route's answer with that ``ahead``; and it sends a subset of the items the cached flight
+    without lookahead sends."""
     c, m, _ = city
     nav, meshes = store["nav"], store["meshes"]
     chain = _chain(store)
@@ -542,8 +543,16 @@ def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells
     times = [0.0] + [t["t_s"] for t in plan["transitions"]]
     visits = plan["cells"]
     assert plan["initial_ahead"] == visits[1:4]
+
+    def window(k: int) -> list[int]:  # visits k+1.. entered within the horizon of visit k
+        return [j for j in range(k + 1, len(visits)) if times[j] <= times[k] + horizon]
+
+    done = 3  # each transition names the window's cells no earlier download covered
     for k, t in enumerate(plan["transitions"], start=1):
-        assert t["ahead"] == [visits[j] for j in range(k + 1, len(visits)) if times[j] <= times[k] + horizon]
+        new = [j for j in window(k) if j > done]
+        assert t["ahead"] == [visits[j] for j in new], k
+        done = max([done, k, *new])
+    assert len(plan["initial_ahead"]) + sum(len(t["ahead"]) for t in plan["transitions"]) <= len(visits)
     assert all(t["ahead"] == [] for t in cached["transitions"]) and cached["initial_ahead"] == []
 
     def missing(cell: int, held: set, ahead: list[int]):
@@ -557,11 +566,11 @@ def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells
     assert plan["initial_bytes"] == int(first.headers["content-length"])
     held = set(_decode(first.content))
     sent = set(held)
-    for t in plan["transitions"]:
+    for k, t in enumerate(plan["transitions"], start=1):
         r = missing(t["to"], held, t["ahead"])
         assert t["kind"] == "missing" and t["bytes"] == int(r.headers["content-length"])
         got = _decode(r.content)
-        wants = [_content_set(nav, meshes, x) for x in [t["to"], *t["ahead"]]]
+        wants = [_content_set(nav, meshes, visits[j]) for j in [k, *window(k)]]  # the whole window
         finest = _finest(set().union(*wants))
         assert set(got) == {(f, LEVELS[lv]) for f, lv in finest.items() if not _covers(held, {(f, LEVELS[lv])})}
         for (fid, lod), (v, faces) in got.items():

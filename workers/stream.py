@@ -225,7 +225,10 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     deltas: ``exact``, ``upgrade`` or ``cached`` (module doc); ``cached`` needs an
     :class:`EncodedSizes` (it encodes the missing items of the set held so far).
     lookahead_s: with ``cached``, each download also covers the cells entered within that many
-    seconds after it (listed in the transition's ``ahead``, and for the first one in ``initial_ahead``).
+    seconds after it. The transition's ``ahead`` (for the first download ``initial_ahead``) lists
+    those that no earlier download covered: the rest are held already, so the missing route with
+    that ``ahead`` answers exactly what the whole window lacks, and the lists add up to one entry per
+    visit.
     """
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise UnprocessableError("speed_mps must be a positive number", code="invalid_speed")
@@ -239,14 +242,18 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     visits = split.visits
     t_in = [v.s_in / speed_mps for v in visits]
 
+    covered = 0  # the last visit a download covered (the lookahead's window end so far)
+
     def ahead(k: int) -> list[int]:
-        """The visits after ``k`` entered within ``lookahead_s`` of visit ``k`` (their cells, in order)."""
-        out = []
-        for j in range(k + 1, len(visits)):
-            if t_in[j] > t_in[k] + lookahead_s:
-                break
-            out.append(visits[j].cell)
-        return out
+        """The cells of the visits after ``k`` entered within ``lookahead_s`` of visit ``k`` that no
+        earlier download covered, in order (the window's new end); moves ``covered`` past them."""
+        nonlocal covered
+        start = max(covered, k) + 1
+        end = start
+        while end < len(visits) and t_in[end] <= t_in[k] + lookahead_s:
+            end += 1
+        covered = max(covered, k, end - 1)
+        return [visits[j].cell for j in range(start, end)]
 
     transitions = []
     held: CellSet | None = None
@@ -266,6 +273,8 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     for k, (a, b) in enumerate(zip(visits, visits[1:], strict=False), start=1):
         if held is not None:
             assert isinstance(sizes, EncodedSizes)
+            # the cells still in the window are covered already (held covers every earlier window),
+            # so the cell entered and the window's new cells give exactly what the whole window lacks
             later = ahead(k) if lookahead_s > 0 else []
             want = finest_set([sizes.sets[c] for c in [b.cell, *later]]) if later else sizes.sets[b.cell]
             need = missing_set(held, want)

@@ -550,6 +550,6 @@ export interface StreamTransition {
   bytes: number;
   /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
   kind: TransitionKind;
-  /** with lookahead_s: the cells entered within lookahead_s after ``to``, which this download covers too (the missing route's ahead) */
+  /** with lookahead_s: the cells entered within lookahead_s after ``to`` that no earlier download covered, which this one covers too (the missing route's ahead; the others are held already) */
   ahead: number[];
 }
