@@ -110,7 +110,7 @@ class EncodedMesh:
 
     positions: float32 VEC3 little-endian, glTF frame, relative to the centre it was encoded for;
     normals: the same for NORMAL, or None (non-planar); indices: unsigned short or int, zero-padded
-    to 4 bytes; pos_min, pos_max: the accessor bounds (exact float32 values).
+    to 4 bytes; pos_min, pos_max: the accessor bounds (exact float32 values; grid integers when quantized).
     """
 
     feature: int
@@ -121,8 +121,8 @@ class EncodedMesh:
     index_type: int
     index_count: int
     vertex_count: int
-    pos_min: list[float]
-    pos_max: list[float]
+    pos_min: list[float] | list[int]
+    pos_max: list[float] | list[int]
     #: quantized (KHR_mesh_quantization): the node's translation (3,) and uniform scale; None: float32
     translation: list[float] | None = None
     scale: float | None = None
