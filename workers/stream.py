@@ -276,8 +276,7 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
             # the cells still in the window are covered already (held covers every earlier window),
             # so the cell entered and the window's new cells give exactly what the whole window lacks
             later = ahead(k) if lookahead_s > 0 else []
-            want = finest_set([sizes.sets[c] for c in [b.cell, *later]]) if later else sizes.sets[b.cell]
-            need = missing_set(held, want)
+            need = missing_set(held, finest_set([sizes.sets[c] for c in [b.cell, *later]]))
             held = _union(held, need)
             transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
                                 "bytes": int(sizes.items(need)), "kind": "missing", "ahead": later})

@@ -101,8 +101,7 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
 
     def encode() -> tuple[bytes, str]:
         sizes = auto_sizes(content)
-        want = finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]]) if body.ahead else sizes.sets[cell_id]
-        data = sizes.encoder.glb(missing_set(held, want))
+        data = sizes.encoder.glb(missing_set(held, finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]])))
         coding = negotiate(request.headers.get("accept-encoding"))
         if coding == "gzip":
             return gzip_bytes(data), coding

@@ -14,7 +14,7 @@ import {
   type PathPreset,
 } from './core/mission.js';
 import type { SeriesPoint } from './core/streamChart.js';
-import type { CellLod, CellPublic, MapPublic, StreamDeltas, StreamLod, StreamPlan, Vec3 } from './core/types.js';
+import type { CellLod, CellPublic, MapPublic, MissingRequest, StreamDeltas, StreamLod, StreamPlan, Vec3 } from './core/types.js';
 import type { MapTiles, MissionLayer, Viewer } from './three/index.js';
 import { MissionPanel, type FlightView, type MissionView } from './ui/MissionPanel.js';
 import type { Mesh } from 'three';
@@ -79,11 +79,9 @@ interface Flight {
 }
 
 /** The body of the missing route: every (feature, lod) the client keeps. */
-function heldBody(held: HeldSet<Mesh>, ahead: readonly number[]): { features: number[]; lods: FeatureLevel['lod'][]; ahead?: number[] } {
+function heldBody(held: HeldSet<Mesh>, ahead: readonly number[]): MissingRequest {
   const kept = held.kept();
-  const body: { features: number[]; lods: FeatureLevel['lod'][]; ahead?: number[] } = { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod) };
-  if (ahead.length) body.ahead = [...ahead];
-  return body;
+  return { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod), ...(ahead.length ? { ahead: [...ahead] } : {}) };
 }
 
 /** What the mission looks like now, for `window.navtiles.mission()`. */
