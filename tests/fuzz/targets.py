@@ -264,7 +264,9 @@ def _read_back(client, db, which: str, sent, answer: dict, admin: dict) -> None:
     """What was stored can be read again: a registered sensor from GET /api/sensors/{id}; each report
     of an accepted batch as /api/events, its GeoJSON and the live stream show it (the routes' own
     conversions of the stored rows), and its sensor's status."""
-    from server.events import _COLUMNS, event_from_row, sse_frame
+    from server.events.rows import COLUMNS as _COLUMNS
+    from server.events.rows import event_from_row
+    from server.events.sse import sse_frame
     from server.routers.events import feature
 
     if which in ("sensor", "tour"):
