@@ -20,7 +20,7 @@ import viser
 
 from schemas.errors import InputError
 from server.cli import main
-from server.inspector import (
+from server.cli.inspector import (
     DIM_COLOR,
     KIND_COLORS,
     L_BINS,

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from schemas.errors import NavtilesError
+from workers.cli import run
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -129,12 +129,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="navtiles")
     add_parser(p.add_subparsers(dest="command", required=True))
-    args = p.parse_args(argv)
-    try:
-        return args.func(args)
-    except NavtilesError as exc:
-        print(f"navtiles: {exc.code}: {exc.message}", file=sys.stderr)
-        return 2
+    return run(p, argv)
 
 
 if __name__ == "__main__":
