@@ -32,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from workers.evaluate import recall, reference_many  # noqa: E402
 from workers.executor import LocalExecutor  # noqa: E402
 from workers.lod import LodParams, l_max  # noqa: E402
 from workers.navcells import CellParams, decompose  # noqa: E402
@@ -40,8 +41,6 @@ from workers.pvs import (  # noqa: E402
     as_triangles,
     compute_pvs_result,
     first_hits,
-    recall,
-    reference_many,
     scene_for,
     triangle_areas,
 )

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from schemas.errors import InputError
+from workers.evaluate import recall, reference_hits
 from workers.executor import DaskExecutor, LocalExecutor, default_executor
 from workers.navcells import Cell, CellParams, decompose
 from workers.pvs import (
@@ -14,8 +15,6 @@ from workers.pvs import (
     compute_pvs,
     compute_pvs_result,
     dilate,
-    recall,
-    reference_hits,
     triangle_areas,
     vertex_incidence,
 )

@@ -1,6 +1,7 @@
-"""Detected planes scored against the demo city's ground truth (docs/planes.md, "Evaluation").
+"""Results scored against a reference: detected planes against the demo city's ground truth, and
+potentially visible sets against a dense ray-cast reference.
 
-A detection matches a truth plane when
+**Planes** (docs/planes.md, "Evaluation"). A detection matches a truth plane when
 - their normals agree within ``max_angle_deg`` (as lines: the sign of a normal is not compared),
 - the detected plane passes within ``max_offset_m`` of the truth polygon's centroid (the offset
   difference measured where the truth plane is, so it does not depend on the frame's origin), and
@@ -10,19 +11,26 @@ Pairs are matched one-to-one, greedily by decreasing IoU. Only truth planes of a
 ``min_area_m2`` are scored; recall = matched truth planes / scored truth planes, precision =
 matched detections / detections of at least ``min_area_m2`` (a matched detection counts even when
 smaller). Area-weighted recall and recall per kind are reported too.
+
+**PVS** (docs/navcells.md). :func:`reference_hits` casts many rays from uniform points inside a
+cell in uniform directions and counts each triangle's first hits; :func:`recall` compares a PVS
+(workers/pvs.py) with those counts.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from shapely import Polygon
 from shapely.validation import make_valid
 
+from workers.executor import Executor
 from workers.outline import plane_basis, to_plane
 from workers.planes import Plane
+from workers.pvs import as_triangles, first_hits, scene_for
 
 
 def _poly(outer: np.ndarray, holes: Sequence[np.ndarray]):
@@ -108,4 +116,74 @@ def match_planes(detected: Sequence[Plane], truth: dict, frame_origin: Sequence[
         "per_kind": per_kind,
         "missed": [int(scored[i]["id"]) for i in range(len(scored)) if i not in used_t],
         "false": [int(detected[i].id) for i in sorted(counted - used_d)],
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# potentially visible sets against a dense reference
+
+
+def reference_hits(lo: np.ndarray, hi: np.ndarray, triangles: np.ndarray, n_rays: int, seed: int = 0,
+                   batch: int = 2_000_000, threads: int = 0) -> np.ndarray:
+    """(T,) int64 number of first hits per triangle of ``n_rays`` rays from uniform points inside the
+    box [lo, hi] in uniform directions (a dense estimate of what the box sees)."""
+    sc = scene_for(triangles)
+    rng = np.random.default_rng([seed, 7919])
+    counts = np.zeros(len(sc.tri), dtype=np.int64)
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    left = n_rays
+    while left > 0:
+        m = min(batch, left)
+        o = lo + rng.random((m, 3)) * (hi - lo)
+        d = rng.normal(size=(m, 3))
+        h = first_hits(sc.rays, o, d, threads)
+        counts += np.bincount(h[h >= 0], minlength=len(sc.tri))
+        left -= m
+    return counts
+
+
+@dataclass(frozen=True)
+class _RefTask:
+    tri: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    n_rays: int
+    seed: int
+    threads: int
+
+
+def _run_ref(task: _RefTask) -> np.ndarray:
+    return reference_hits(task.lo, task.hi, task.tri, task.n_rays, task.seed, threads=task.threads)
+
+
+def reference_many(boxes: Sequence[tuple[np.ndarray, np.ndarray]], triangles: np.ndarray, n_rays: Sequence[int],
+                   executor: Executor, seed: int = 0, threads: int = 1) -> list[np.ndarray]:
+    """:func:`reference_hits` for several boxes through ``executor`` (one item per box)."""
+    tri = as_triangles(triangles)
+    return executor.map(_run_ref, [_RefTask(tri, np.asarray(lo), np.asarray(hi), int(k), seed + i, threads)
+                                   for i, ((lo, hi), k) in enumerate(zip(boxes, n_rays, strict=True))])
+
+
+def recall(pvs: np.ndarray, hits: np.ndarray, areas: np.ndarray) -> dict[str, float]:
+    """How a PVS compares with reference hit counts.
+
+    pvs: triangle ids; hits: (T,) reference hits; areas: (T,) triangle areas. ray_recall = share of
+    reference hits on PVS triangles; triangle_recall = share of hit triangles in the PVS;
+    overestimate = PVS area / area of the hit triangles; missed = hit triangles not in the PVS.
+    """
+    inp = np.zeros(len(hits), dtype=bool)
+    inp[np.asarray(pvs, dtype=np.int64)] = True
+    vis = hits > 0
+    total = int(hits.sum())
+    vis_area = float(areas[vis].sum())
+    return {
+        "ray_recall": float(hits[inp].sum() / total) if total else 1.0,
+        "triangle_recall": float((vis & inp).sum() / vis.sum()) if vis.any() else 1.0,
+        "overestimate": float(areas[inp].sum() / vis_area) if vis_area > 0 else (1.0 if not inp.any() else math.inf),
+        "visible": int(vis.sum()),
+        "pvs": int(inp.sum()),
+        "missed": int((vis & ~inp).sum()),
+        "missed_hits": int(hits[vis & ~inp].sum()),
+        "reference_hits": total,
     }

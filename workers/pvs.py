@@ -41,6 +41,7 @@ import numpy as np
 from scipy import sparse
 
 from schemas.errors import InputError
+from tiles.tolerance import tol
 from workers.executor import Executor, default_executor
 
 _INVALID = np.uint32(0xFFFFFFFF)
@@ -129,14 +130,20 @@ def triangle_areas(triangles: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
 
 
+def _vertex_ids(t: np.ndarray) -> np.ndarray:
+    """(3T,) int64 vertex id of every corner of (T, 3, 3) float64 triangles: corners on the same
+    ``tol.merge`` grid point (0.1 mm) are one vertex."""
+    q = np.round(t.reshape(-1, 3) / tol.merge).astype(np.int64)
+    _, vid = np.unique(q, axis=0, return_inverse=True)
+    return vid.reshape(-1)
+
+
 def adjacency(triangles: np.ndarray, bucket_m: float) -> sparse.csr_matrix:
     """(T, K) 0/1 incidence of triangles on shared keys: their vertices (to 0.1 mm) and the
     ``bucket_m`` bucket of their centroid. Two triangles are adjacent when they share a key."""
     t = np.asarray(triangles, dtype=np.float64)
     T = len(t)
-    q = np.round(t.reshape(-1, 3) / 1e-4).astype(np.int64)
-    _, vid = np.unique(q, axis=0, return_inverse=True)
-    vid = vid.reshape(-1)
+    vid = _vertex_ids(t)
     nv = int(vid.max()) + 1 if T else 0
     b = np.floor(t.mean(axis=1) / bucket_m).astype(np.int64)
     _, bid = np.unique(b, axis=0, return_inverse=True)
@@ -152,8 +159,7 @@ def vertex_incidence(triangles: np.ndarray) -> sparse.csr_matrix:
     T = len(t)
     if not T:
         return sparse.csr_matrix((0, 0), dtype=np.float32)
-    _, vid = np.unique(np.round(t.reshape(-1, 3) / 1e-4).astype(np.int64), axis=0, return_inverse=True)
-    vid = vid.reshape(-1)
+    vid = _vertex_ids(t)
     return sparse.csr_matrix((np.ones(3 * T, np.float32), (np.repeat(np.arange(T), 3), vid)),
                              shape=(T, int(vid.max()) + 1))
 
@@ -660,77 +666,7 @@ def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams =
     runs the chunks (default: :func:`workers.executor.default_executor`). ``one_sided`` (T,) marks
     triangles seen only from their normal's side (see :func:`scene_for`). Every listed triangle is
     seen by some ray from the cell enlarged by ``guard_m``, or shares a vertex with one (the
-    ``dilate_budget``); how many visible triangles are missed is measured by :func:`reference_hits`
-    and :func:`recall` (bench/navcells.py).
+    ``dilate_budget``); how many visible triangles are missed is measured by
+    :func:`workers.evaluate.reference_hits` and :func:`workers.evaluate.recall` (bench/navcells.py).
     """
     return compute_pvs_result(cells, triangles, params, executor, one_sided=one_sided).pvs
-
-
-# ----------------------------------------------------------------------------------------------
-# the reference
-
-
-def reference_hits(lo: np.ndarray, hi: np.ndarray, triangles: np.ndarray, n_rays: int, seed: int = 0,
-                   batch: int = 2_000_000, threads: int = 0) -> np.ndarray:
-    """(T,) int64 number of first hits per triangle of ``n_rays`` rays from uniform points inside the
-    box [lo, hi] in uniform directions (a dense estimate of what the box sees)."""
-    sc = scene_for(triangles)
-    rng = np.random.default_rng([seed, 7919])
-    counts = np.zeros(len(sc.tri), dtype=np.int64)
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    left = n_rays
-    while left > 0:
-        m = min(batch, left)
-        o = lo + rng.random((m, 3)) * (hi - lo)
-        d = rng.normal(size=(m, 3))
-        h = first_hits(sc.rays, o, d, threads)
-        counts += np.bincount(h[h >= 0], minlength=len(sc.tri))
-        left -= m
-    return counts
-
-
-@dataclass(frozen=True)
-class _RefTask:
-    tri: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    n_rays: int
-    seed: int
-    threads: int
-
-
-def _run_ref(task: _RefTask) -> np.ndarray:
-    return reference_hits(task.lo, task.hi, task.tri, task.n_rays, task.seed, threads=task.threads)
-
-
-def reference_many(boxes: Sequence[tuple[np.ndarray, np.ndarray]], triangles: np.ndarray, n_rays: Sequence[int],
-                   executor: Executor, seed: int = 0, threads: int = 1) -> list[np.ndarray]:
-    """:func:`reference_hits` for several boxes through ``executor`` (one item per box)."""
-    tri = as_triangles(triangles)
-    return executor.map(_run_ref, [_RefTask(tri, np.asarray(lo), np.asarray(hi), int(k), seed + i, threads)
-                                   for i, ((lo, hi), k) in enumerate(zip(boxes, n_rays, strict=True))])
-
-
-def recall(pvs: np.ndarray, hits: np.ndarray, areas: np.ndarray) -> dict[str, float]:
-    """How a PVS compares with reference hit counts.
-
-    pvs: triangle ids; hits: (T,) reference hits; areas: (T,) triangle areas. ray_recall = share of
-    reference hits on PVS triangles; triangle_recall = share of hit triangles in the PVS;
-    overestimate = PVS area / area of the hit triangles; missed = hit triangles not in the PVS.
-    """
-    inp = np.zeros(len(hits), dtype=bool)
-    inp[np.asarray(pvs, dtype=np.int64)] = True
-    vis = hits > 0
-    total = int(hits.sum())
-    vis_area = float(areas[vis].sum())
-    return {
-        "ray_recall": float(hits[inp].sum() / total) if total else 1.0,
-        "triangle_recall": float((vis & inp).sum() / vis.sum()) if vis.any() else 1.0,
-        "overestimate": float(areas[inp].sum() / vis_area) if vis_area > 0 else (1.0 if not inp.any() else math.inf),
-        "visible": int(vis.sum()),
-        "pvs": int(inp.sum()),
-        "missed": int((vis & ~inp).sum()),
-        "missed_hits": int(hits[vis & ~inp].sum()),
-        "reference_hits": total,
-    }
