@@ -11,7 +11,7 @@ Per scan (``scan_hz`` along the path at ``speed_mps``), with the same scan, odom
 - ``gps``: the receiver's fixes (:mod:`workers.localize.gps`), nothing when there is no fix;
 - ``dead_reckoning``: the odometry alone, for reference.
 
-The map is what the pipeline's plane stage makes of the survey cloud (workers/planes.py). The truth
+The map is what the pipeline's plane stage makes of the survey cloud (workers/planes/). The truth
 weaves gently across the street and in height, with small roll and pitch, so no method can ride a
 straight line.
 """

@@ -15,7 +15,7 @@ rebuilds that range image from the points' angles and segments it:
    within ``merge_offset_m``) are merged: a facade cut by a parked car is one plane.
 
 Points that do not fit a ring pattern (a scan from another kind of sensor) go through the map
-pipeline's plane extraction instead (workers/planes.py), which needs no structure but is slower.
+pipeline's plane extraction instead (workers/planes/), which needs no structure but is slower.
 Each plane is oriented so the sensor lies on its positive side (d > 0).
 """
 
@@ -258,7 +258,7 @@ def _planes_from_groups(pts: np.ndarray, grp: np.ndarray, mom: np.ndarray, param
 
 
 def _voxel_planes(xyz: np.ndarray, params: ScanPlaneParams) -> ScanPlanes:
-    """Scans without a ring pattern: the map pipeline's extraction (workers/planes.py)."""
+    """Scans without a ring pattern: the map pipeline's extraction (workers/planes/)."""
     from workers.planes import PlaneParams, extract_planes
 
     ps = extract_planes(xyz, PlaneParams(threshold_m=params.threshold_m, min_points=params.min_points,

@@ -3,7 +3,7 @@ map is built from, the flight path and the free space around it.
 
 Two scenes:
 
-- :func:`city_world`: the demo city (workers/democity.py). Rays hit its true planes (meshed from the
+- :func:`city_world`: the demo city (workers/democity/). Rays hit its true planes (meshed from the
   truth polygons, holes included), its vehicles (boxes) and tree crowns (low-poly ellipsoids); the
   survey cloud is the city's generated cloud; the path runs down the main street and back.
 - :func:`canyon_world`: a long straight street canyon (about a mile by default) between two rows of
