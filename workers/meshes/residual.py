@@ -7,12 +7,11 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from schemas.errors import InputError
 from tiles.tolerance import tol
+from workers import voxels
 from workers.meshes.metrics import nested_hausdorff
 from workers.meshes.model import LODS, RESIDUAL_FEATURE, FeatureMesh, MeshParams, Residual, check_params
 
@@ -25,11 +24,6 @@ _DOP26 = np.concatenate([_DOP_DIRECTIONS, -_DOP_DIRECTIONS])
 _DOP6 = np.concatenate([_DOP_DIRECTIONS[:3], -_DOP_DIRECTIONS[:3]])
 
 
-def _pack(ijk: np.ndarray) -> np.ndarray:
-    """(N,3) non-negative int64 cell indices (< 2**21) -> (N,) int64 keys."""
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
-
-
 def _clusters(xyz: np.ndarray, params: MeshParams) -> tuple[np.ndarray, int]:
     """Per point (N,) int64 the id of its piece (-1: dropped), and the number of pieces."""
     n = len(xyz)
@@ -40,7 +34,7 @@ def _clusters(xyz: np.ndarray, params: MeshParams) -> tuple[np.ndarray, int]:
         if ijk.max() >= (1 << 21) - 2:
             raise InputError("the non-planar points span more than 2**21 voxels; raise residual_voxel_m",
                              code="residual_too_large", details={"voxel_m": v})
-        keys, inverse, counts = np.unique(_pack(ijk), return_inverse=True, return_counts=True)
+        keys, inverse, counts = np.unique(voxels.pack(ijk), return_inverse=True, return_counts=True)
         inverse = inverse.reshape(-1)
         typical = float(np.median(counts[inverse]))  # point-weighted: sparse outlier voxels do not count
         if typical >= 2 * params.residual_min_voxel_points or 2 * v > params.residual_max_voxel_m:
@@ -49,20 +43,7 @@ def _clusters(xyz: np.ndarray, params: MeshParams) -> tuple[np.ndarray, int]:
     vox = np.flatnonzero(counts >= params.residual_min_voxel_points)
     if len(vox) == 0:
         return np.full(n, -1, dtype=np.int64), 0
-    vkeys = keys[vox]
-    cells = np.column_stack([vkeys >> 42, (vkeys >> 21) & ((1 << 21) - 1), vkeys & ((1 << 21) - 1)])
-    rows, cols = [], []
-    for off in ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1),
-                (0, 1, -1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)):
-        nk = _pack(cells + np.array(off))
-        pos = np.searchsorted(vkeys, nk)
-        pos_c = np.minimum(pos, len(vkeys) - 1)
-        hit = vkeys[pos_c] == nk
-        rows.append(np.flatnonzero(hit))
-        cols.append(pos_c[hit])
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(vox), len(vox)))
-    _, comp = connected_components(graph, directed=False)
+    _, comp = voxels.components(keys[vox])
     comp_points = np.bincount(comp, weights=counts[vox]).astype(np.int64)
     voxel_comp = np.full(len(keys), -1, dtype=np.int64)
     voxel_comp[vox] = np.where(comp_points[comp] >= params.residual_min_cluster_points, comp, -1)

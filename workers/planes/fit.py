@@ -1,5 +1,5 @@
-"""Vectorised building blocks of plane extraction: ranges and sorted uniques of int arrays, packed
-voxel keys, point moments and the least-squares planes fitted from them."""
+"""Vectorised building blocks of plane extraction: ranges and sorted uniques of int arrays, point
+moments and the least-squares planes fitted from them."""
 
 from __future__ import annotations
 
@@ -142,11 +142,3 @@ def orient_planes(normal: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, n
                    np.where(np.abs(n[:, 0]) >= np.abs(n[:, 1]), n[:, 0], n[:, 1]))
     sign = np.where(key < 0, -1.0, 1.0)
     return n * sign[:, None], np.asarray(offset) * sign
-
-
-def voxel_keys(ijk: np.ndarray) -> np.ndarray:
-    """(M, 3) non-negative int64 cell indices -> (M,) int64 keys, 21 bits per axis."""
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
-
-
-HALF_NEIGHBOURS = [(di, dj, dk) for di in (-1, 0, 1) for dj in (-1, 0, 1) for dk in (-1, 0, 1) if (di, dj, dk) > (0, 0, 0)]

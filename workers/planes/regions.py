@@ -14,8 +14,8 @@ from scipy.sparse.csgraph import connected_components
 
 from schemas.errors import InputError
 from workers import outline as ol
+from workers import voxels
 from workers.planes.fit import (
-    HALF_NEIGHBOURS,
     concat_ranges,
     fit_moments,
     orient_planes,
@@ -24,7 +24,6 @@ from workers.planes.fit import (
     sorted_unique,
     sum_moments,
     unique_inverse,
-    voxel_keys,
 )
 from workers.planes.model import Piece, PlaneParams
 
@@ -74,7 +73,7 @@ def _occupied_cells(xyz: np.ndarray, cell: float) -> int:
         counts = np.bincount(flat)
         typical = float(np.median(counts[flat[:: max(1, flat.size // 200_000)]]))
     else:
-        _, inverse, counts = unique_inverse(voxel_keys(ijk))
+        _, inverse, counts = unique_inverse(voxels.pack(ijk))
         typical = float(np.median(counts[inverse[:: max(1, inverse.size // 200_000)]]))
     return int(np.count_nonzero(counts >= max(1.0, 0.1 * typical)))
 
@@ -107,7 +106,7 @@ def voxelise(xyz: np.ndarray, size: float, params: PlaneParams) -> Voxels:
     moments = point_moments(xyz, of_point, n_vox)
     # 26-neighbourhood as CSR (both directions)
     a_list, b_list = [], []
-    for di, dj, dk in HALF_NEIGHBOURS:
+    for di, dj, dk in voxels.HALF_NEIGHBOURS:
         nk = vkeys + (di * stride[0] + dj * stride[1] + dk)
         pos = np.searchsorted(vkeys, nk)
         pos = np.minimum(pos, n_vox - 1)

@@ -11,10 +11,9 @@ import math
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
-from workers.planes.fit import HALF_NEIGHBOURS, sorted_unique, unique_inverse, voxel_keys
+from workers import voxels
+from workers.planes.fit import sorted_unique, unique_inverse
 from workers.planes.model import Piece, PlaneParams
 
 
@@ -69,24 +68,14 @@ def _structures(xyz: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, i
     grid columns) and L. Voxels holding fewer than a tenth of the points of the voxel a typical point
     is in (isolated outliers, in a dense cloud) are ignored."""
     ijk = ((xyz - np.array([xyz[:, k].min() for k in range(3)])) / cell).astype(np.int64) + 1
-    vkeys, inverse, counts = unique_inverse(voxel_keys(ijk))
+    vkeys, inverse, counts = unique_inverse(voxels.pack(ijk))
     typical = float(np.median(counts[inverse]))  # the occupancy of the voxel a typical point is in
     dense = counts >= max(1, round(0.1 * typical))
     kept = np.flatnonzero(dense)
     vkeys = vkeys[kept]
     remap = np.full(dense.size, -1, dtype=np.int64)
     remap[kept] = np.arange(kept.size)
-    vijk = np.stack([vkeys >> 42, (vkeys >> 21) & ((1 << 21) - 1), vkeys & ((1 << 21) - 1)], axis=1)
-    a_list, b_list = [], []
-    for off in HALF_NEIGHBOURS:
-        nk = voxel_keys(vijk + np.array(off))
-        pos = np.minimum(np.searchsorted(vkeys, nk), vkeys.size - 1)
-        hit = vkeys[pos] == nk
-        a_list.append(np.flatnonzero(hit))
-        b_list.append(pos[hit])
-    a, b = np.concatenate(a_list), np.concatenate(b_list)
-    graph = coo_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(vkeys.size, vkeys.size))
-    count, vlab = connected_components(graph, directed=False)
+    count, vlab = voxels.components(vkeys)
     columns = sorted_unique(vlab.astype(np.int64) << 42 | (vkeys >> 21))
     footprint = np.bincount(columns >> 42, minlength=count) * cell * cell
     point_voxel = remap[inverse]
