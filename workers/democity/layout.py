@@ -29,7 +29,6 @@ _FLAT_COLOURS = ((72, 72, 78), (92, 90, 88), (60, 62, 66))
 GRASS = (96, 128, 72)
 
 
-
 @dataclass(frozen=True)
 class Rect:
     """A rectangle in the site plane: centre, half extents along its own axes, yaw (rad, about z)."""

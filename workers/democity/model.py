@@ -52,7 +52,6 @@ class DemoCity:
     truth: dict
 
 
-
 def check_params(params: CityParams) -> None:
     p = params.points
     if isinstance(p, bool) or not isinstance(p, numbers.Integral) or not MIN_POINTS <= p <= MAX_POINTS:

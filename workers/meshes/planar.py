@@ -58,7 +58,6 @@ def _to_xyz(uv: np.ndarray, origin: np.ndarray, u: np.ndarray, v: np.ndarray) ->
     return origin + uv[:, :1] * u + uv[:, 1:2] * v
 
 
-
 # ----------------------------------------------------------------------------------------------
 # plane meshes
 

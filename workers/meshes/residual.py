@@ -97,7 +97,6 @@ def _dop_mesh(points: np.ndarray, directions: np.ndarray, inside: np.ndarray
     return None if made is None else (made[0], made[1])
 
 
-
 def residual_meshes(xyz_unlabelled: np.ndarray, params: MeshParams = MeshParams()) -> Residual:
     """Convex pieces of the points on no plane (vegetation, vehicles), three LODs each; piece i has
     feature ``-1 - i`` (negative ids are non-planar, as in the tiles and the navigation content).
