@@ -53,6 +53,7 @@ from tiles.glb import (
     node_matrix,
     read_glb,
 )
+from tiles.tolerance import tol
 
 ELEMENT_ARRAY_BUFFER = 34963
 UNSIGNED_INT = 5125
@@ -60,7 +61,6 @@ MODE_TRIANGLES = 4
 QUANTIZATION = "KHR_mesh_quantization"
 _GRID = 65535  # the largest unsigned 16-bit position
 _SCALE_DIGITS = 3  # significant digits of a quantized node's scale
-PLANAR_COS = 1.0 - 1e-9  # face normals at least this aligned with the mean normal: a planar mesh
 
 PLANE_COLOUR = [0.72, 0.72, 0.70, 1.0]
 RESIDUAL_COLOUR = [0.42, 0.50, 0.38, 1.0]
@@ -85,7 +85,7 @@ def planar_normal(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
     if norm == 0.0 or np.any(lengths == 0.0):
         return None
     n = total / norm
-    if np.all(cross @ n >= PLANAR_COS * lengths):
+    if np.all(cross @ n >= tol.planar_cos * lengths):
         return n
     return None
 
@@ -158,7 +158,7 @@ def _quantize(rel: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, list[floa
     lo = k / 1000.0  # the double nearest k mm: its JSON form is k mm written out
     lo = np.where(lo > low, (k - 1.0) / 1000.0, lo)
     extent = float((rel.max(axis=0) - lo).max())
-    step = _short_step(max(extent, 1e-9) / _GRID)
+    step = _short_step(max(extent, tol.length) / _GRID)
     while np.rint((rel - lo) / step).max() > _GRID:
         step = _short_step(step * (1.0 + 10.0 ** -_SCALE_DIGITS))
     q = np.rint((rel - lo) / step)

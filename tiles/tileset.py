@@ -27,8 +27,9 @@ import numpy as np
 from schemas.errors import ConflictError, InputError
 from tiles.glb import column_bounds, generator_name, local_to_gltf, points_glb
 from tiles.octree import TilePlan, plan_tiles
+from tiles.tolerance import tol
 
-BOX_PAD_M = 1e-3  # every box grows by this much beyond what it must hold: no zero half-axes,
+BOX_PAD_M = tol.box_pad  # every box grows by this much beyond what it must hold: no zero half-axes,
 # room for float32 decoding of the content, strict parent ⊃ child nesting
 
 
@@ -169,7 +170,7 @@ def write_point_tileset(
     plan = plan_tiles(xyz, max_points_per_tile, progress=lambda f: report(0.4 * f))
     n_tiles = plan.tiles
     lo_all, hi_all = column_bounds(xyz)
-    pad = BOX_PAD_M + 1e-12 * float(max(np.abs(lo_all).max(), np.abs(hi_all).max()))
+    pad = BOX_PAD_M + tol.zero * float(max(np.abs(lo_all).max(), np.abs(hi_all).max()))
     for d in np.unique(plan.depth):
         (out_dir / "content" / str(int(d))).mkdir(parents=True, exist_ok=True)
 

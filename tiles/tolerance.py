@@ -50,6 +50,9 @@ class Tolerance:
     """Voxel-lattice slack (lattice units, i.e. voxels): closed ranges are widened by this before they
     are turned into voxel indices, so a box or triangle that ends exactly on a voxel face reaches it."""
 
+    angle: float = 1e-9
+    """Zero angle (radians): a turn this much beyond an allowed one is round-off and still allowed."""
+
     contain: float = 1e-6
     """Containment slack (metres): a point this far outside a box, interval or disk still lies in it
     (the absolute part of a containment test)."""

@@ -23,13 +23,11 @@ import numpy as np
 
 from schemas.errors import NavtilesError
 from tiles.glb import GLB_MAGIC, GLB_VERSION
+from tiles.tolerance import tol
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 VALIDATE_GLTF_SCRIPT = REPO_ROOT / "web" / "scripts" / "validate-gltf.mjs"
 
-ABS_TOL_M = 1e-6  # containment tolerance: absolute (metres) ...
-REL_TOL = 1e-9  # ... plus relative to the size of the coordinates involved
-DEGENERATE_M = 1e-9  # a box half-axis shorter than this has no extent
 KNOWN_VERSIONS = ("1.0", "1.1")
 
 
@@ -98,17 +96,17 @@ def _box_corners(centre: np.ndarray, axes: np.ndarray) -> np.ndarray:
 
 def _tolerance(*arrays: np.ndarray) -> float:
     scale = max(float(np.abs(a).max()) for a in arrays)
-    return ABS_TOL_M + REL_TOL * scale
+    return tol.contain + tol.rel * scale  # absolute plus relative to the coordinates' size
 
 
 def _points_in_box(points: np.ndarray, centre: np.ndarray, axes: np.ndarray) -> bool:
     """Whether all (K,3) points lie in the box (non-degenerate), with tolerance."""
-    tol = _tolerance(points, centre, axes)
+    slack = _tolerance(points, centre, axes)
     # coordinates along each half-axis, in units of that half-axis; the tolerance in metres
-    # becomes tol / |axis| in those units
+    # becomes slack / |axis| in those units
     u = np.linalg.solve(axes.T, (points - centre).T).T
     lengths = np.linalg.norm(axes, axis=1)
-    return bool(np.all(np.abs(u) <= 1.0 + tol / lengths))
+    return bool(np.all(np.abs(u) <= 1.0 + slack / lengths))
 
 
 def _sphere(numbers: list[float], m: np.ndarray) -> tuple[np.ndarray, float]:
@@ -132,8 +130,8 @@ def _volume_inside(inner: dict, m_inner: np.ndarray, outer: dict, m_outer: np.nd
         normals = np.linalg.inv(oa.T)  # row i: gradient of coordinate u_i
         u = normals @ (sc - oc)
         reach = r * np.linalg.norm(normals, axis=1)
-        tol = _tolerance(oc, oa, sc) / np.linalg.norm(oa, axis=1)
-        return bool(np.all(np.abs(u) + reach <= 1.0 + tol))
+        slack = _tolerance(oc, oa, sc) / np.linalg.norm(oa, axis=1)
+        return bool(np.all(np.abs(u) + reach <= 1.0 + slack))
     if "sphere" in outer and "sphere" in inner:
         oc, orad = _sphere(outer["sphere"], m_outer)
         ic, irad = _sphere(inner["sphere"], m_inner)
@@ -146,19 +144,18 @@ def _volume_inside(inner: dict, m_inner: np.ndarray, outer: dict, m_outer: np.nd
     if "region" in outer and "region" in inner:
         o = np.asarray(outer["region"], dtype=np.float64)
         inner_r = np.asarray(inner["region"], dtype=np.float64)
-        tol = 1e-12
-        lon_ok = _lon_range_inside(inner_r[0], inner_r[2], o[0], o[2], tol)
+        lon_ok = _lon_range_inside(inner_r[0], inner_r[2], o[0], o[2], tol.zero)
         return bool(
             lon_ok
-            and inner_r[1] >= o[1] - tol
-            and inner_r[3] <= o[3] + tol
-            and inner_r[4] >= o[4] - ABS_TOL_M
-            and inner_r[5] <= o[5] + ABS_TOL_M
+            and inner_r[1] >= o[1] - tol.zero
+            and inner_r[3] <= o[3] + tol.zero
+            and inner_r[4] >= o[4] - tol.contain
+            and inner_r[5] <= o[5] + tol.contain
         )
     return None
 
 
-def _lon_range_inside(w_in: float, e_in: float, w_out: float, e_out: float, tol: float) -> bool:
+def _lon_range_inside(w_in: float, e_in: float, w_out: float, e_out: float, slack: float) -> bool:
     """Longitude interval [w_in, e_in] within [w_out, e_out]; west > east crosses the antimeridian."""
     two_pi = 2.0 * math.pi
 
@@ -168,7 +165,7 @@ def _lon_range_inside(w_in: float, e_in: float, w_out: float, e_out: float, tol:
     a0, a1 = span(w_in, e_in)
     b0, b1 = span(w_out, e_out)
     for shift in (-two_pi, 0.0, two_pi):
-        if a0 + shift >= b0 - tol and a1 + shift <= b1 + tol:
+        if a0 + shift >= b0 - slack and a1 + shift <= b1 + slack:
             return True
     return False
 
@@ -179,11 +176,11 @@ def _volume_problems(bv: dict, where: str) -> list[str]:
     if "box" in bv and len(bv["box"]) == 12:
         axes = np.asarray(bv["box"][3:], dtype=np.float64).reshape(3, 3)
         lengths = np.linalg.norm(axes, axis=1)
-        if np.any(lengths < DEGENERATE_M):
+        if np.any(lengths < tol.length):
             problems.append(f"{where}: box has a zero-length half-axis {axes.tolist()}")
         else:
             unit = axes / lengths[:, None]
-            if abs(float(np.linalg.det(unit))) < 1e-9:
+            if abs(float(np.linalg.det(unit))) < tol.rel:
                 problems.append(f"{where}: box half-axes are linearly dependent {axes.tolist()}")
     if "region" in bv and len(bv["region"]) == 6:
         west, south, east, north, hmin, hmax = bv["region"]
@@ -201,9 +198,9 @@ def _volume_problems(bv: dict, where: str) -> list[str]:
 def _transform_problems(transform: list[float], where: str) -> list[str]:
     m = _matrix(transform)
     problems = []
-    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=1e-12):
+    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=tol.zero):
         problems.append(f"{where}: transform is not affine (last row {m[3].tolist()} must be [0, 0, 0, 1])")
-    if abs(float(np.linalg.det(m[:3, :3]))) < 1e-12:
+    if abs(float(np.linalg.det(m[:3, :3]))) < tol.zero:
         problems.append(f"{where}: transform is singular")
     return problems
 

@@ -37,12 +37,12 @@ import numpy as np
 from scipy import ndimage
 
 from schemas.errors import InputError
+from tiles.tolerance import tol
 
 CellKind = Literal["ground", "aerial"]
 KINDS: tuple[str, str] = ("ground", "aerial")
 _GROUND, _AERIAL = 1, 2
 _MAX_VOXELS = 60_000_000
-_EPS = 1e-7  # lattice units: ranges are widened by this so closed voxel boxes count
 
 
 @dataclass(frozen=True)
@@ -182,7 +182,7 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
     n = np.cross(e1, e2)
     nlen = np.linalg.norm(n, axis=1)
     scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
-    keep = nlen > 1e-12 * np.maximum(scale, 1.0) ** 2
+    keep = nlen > tol.zero * np.maximum(scale, 1.0) ** 2
     tri, n = tri[keep], n[keep]
     dom = np.argmax(np.abs(n), axis=1)
     out: list[np.ndarray] = []
@@ -196,8 +196,8 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
         # local lattice coordinates (voxel units, grid origin at 0)
         P = (t - org) / v  # (m, 3, 3)
         pb, pc, pa = P[:, :, b], P[:, :, c], P[:, :, a]
-        rows_lo = np.floor(pc.min(axis=1) - _EPS).astype(np.int64)
-        rows_hi = np.floor(pc.max(axis=1) + _EPS).astype(np.int64)
+        rows_lo = np.floor(pc.min(axis=1) - tol.voxel).astype(np.int64)
+        rows_hi = np.floor(pc.max(axis=1) + tol.voxel).astype(np.int64)
         rows_lo = np.maximum(rows_lo, 0)
         rows_hi = np.minimum(rows_hi, shape[c] - 1)
         nrows = np.maximum(rows_hi - rows_lo + 1, 0)
@@ -209,7 +209,7 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
         w1 = w0 + 1.0
         qb, qc = pb[tid], pc[tid]  # (R, 3)
         cand = np.full((len(tid), 9), np.nan)
-        inside = (qc >= w0[:, None] - _EPS) & (qc <= w1[:, None] + _EPS)
+        inside = (qc >= w0[:, None] - tol.voxel) & (qc <= w1[:, None] + tol.voxel)
         cand[:, :3] = np.where(inside, qb, np.nan)
         k = 3
         for i in range(3):
@@ -219,7 +219,7 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
             with np.errstate(divide="ignore", invalid="ignore"):
                 for wl in (w0, w1):
                     s = (wl - qc[:, i]) / dc
-                    ok = (dc != 0) & (s >= -_EPS) & (s <= 1 + _EPS)
+                    ok = (dc != 0) & (s >= -tol.voxel) & (s <= 1 + tol.voxel)
                     cand[:, k] = np.where(ok, qb[:, i] + s * db, np.nan)
                     k += 1
         # edges are 3 × 2 = 6 candidates: k ran 3..8
@@ -227,8 +227,8 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
         bmin = np.nanmin(np.where(valid[:, None], cand, 0.0), axis=1)
         bmax = np.nanmax(np.where(valid[:, None], cand, 0.0), axis=1)
         tid, row, bmin, bmax = tid[valid], row[valid], bmin[valid], bmax[valid]
-        cols_lo = np.maximum(np.floor(bmin - _EPS).astype(np.int64), 0)
-        cols_hi = np.minimum(np.floor(bmax + _EPS).astype(np.int64), shape[b] - 1)
+        cols_lo = np.maximum(np.floor(bmin - tol.voxel).astype(np.int64), 0)
+        cols_hi = np.minimum(np.floor(bmax + tol.voxel).astype(np.int64), shape[b] - 1)
         ncols = np.maximum(cols_hi - cols_lo + 1, 0)
         tid2 = np.repeat(tid, ncols)
         if not len(tid2):
@@ -245,8 +245,8 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
         amin_t, amax_t = pa.min(axis=1)[tid2], pa.max(axis=1)[tid2]
         alo = np.maximum(a_mid - half, amin_t)
         ahi = np.minimum(a_mid + half, amax_t)
-        lay_lo = np.maximum(np.floor(alo - _EPS).astype(np.int64), 0)
-        lay_hi = np.minimum(np.floor(ahi + _EPS).astype(np.int64), shape[a] - 1)
+        lay_lo = np.maximum(np.floor(alo - tol.voxel).astype(np.int64), 0)
+        lay_hi = np.minimum(np.floor(ahi + tol.voxel).astype(np.int64), shape[a] - 1)
         nlay = np.maximum(lay_hi - lay_lo + 1, 0)
         m = np.repeat(np.arange(len(tid2)), nlay)
         lay = np.repeat(lay_lo, nlay) + (np.arange(len(m)) - np.repeat(np.cumsum(nlay) - nlay, nlay))
@@ -465,13 +465,13 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     v = params.voxel_m
     allp = np.concatenate([tri.reshape(-1, 3), pts])
     gmin, gmax = allp.min(axis=0), allp.max(axis=0)
-    k_dil = math.ceil(params.clearance_m / v - 1e-9)
+    k_dil = math.ceil(params.clearance_m / v - tol.snap)
     origin = np.floor(gmin / v) * v
     origin[2] -= v
     top = gmax[2] + params.clearance_m + v
-    nx = max(int(math.ceil((gmax[0] - origin[0]) / v - 1e-9)), 1)
-    ny = max(int(math.ceil((gmax[1] - origin[1]) / v - 1e-9)), 1)
-    nz = max(int(math.ceil((top - origin[2]) / v - 1e-9)), 1)
+    nx = max(int(math.ceil((gmax[0] - origin[0]) / v - tol.snap)), 1)
+    ny = max(int(math.ceil((gmax[1] - origin[1]) / v - tol.snap)), 1)
+    nz = max(int(math.ceil((top - origin[2]) / v - tol.snap)), 1)
     if nx * ny * nz > _MAX_VOXELS:
         raise InputError(
             f"the map needs {nx}×{ny}×{nz} voxels of {v} m, more than {_MAX_VOXELS}: use a larger voxel_m",
@@ -519,7 +519,7 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     ids = paint(lo, hi, grid.shape)
     pairs = [grid_neighbor_pairs(ids)]
     # the sky above the grid, tiled; its tiles form a lattice, painted one voxel per tile
-    kz_ceiling = int(math.floor((ceiling_z - origin[2]) / v + 1e-9))
+    kz_ceiling = int(math.floor((ceiling_z - origin[2]) / v + tol.snap))
     if kz_ceiling > nz:
         step = np.array(vox(params.sky_cell_m))
         axes = [np.arange(0, nx, step[0]), np.arange(0, ny, step[1]), np.arange(nz, kz_ceiling, step[2])]

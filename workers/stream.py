@@ -47,8 +47,7 @@ from tiles.cells import (
     upgrade_set,
 )
 from tiles.compress import gzip_bytes
-
-_EPS = 1e-9
+from tiles.tolerance import tol
 
 
 @dataclass
@@ -87,7 +86,7 @@ def _segment_intervals(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.nd
         t_in = np.maximum(t_in, np.minimum(ta, tb))
         t_out = np.minimum(t_out, np.maximum(ta, tb))
     length = float(np.linalg.norm(d))
-    hit = np.flatnonzero((t_out - t_in) * length > _EPS)
+    hit = np.flatnonzero((t_out - t_in) * length > tol.length)
     order = np.argsort(t_in[hit], kind="stable")
     hit = hit[order]
     return hit, t_in[hit], t_out[hit]
@@ -133,8 +132,8 @@ def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray, ids: Sequence[i
                                  code="path_outside_cells")
     s_in = np.array([a for a, _ in covered_s])
     s_out = np.array([b for _, b in covered_s])
-    j = np.searchsorted(s_in, vertex_s + 1e-6, side="right") - 1
-    covered = (j >= 0) & (vertex_s <= s_out[np.clip(j, 0, None)] + 1e-6)
+    j = np.searchsorted(s_in, vertex_s + tol.contain, side="right") - 1
+    covered = (j >= 0) & (vertex_s <= s_out[np.clip(j, 0, None)] + tol.contain)
     return PathSplit(visits=visits, length_m=length, outside_m=max(0.0, length - inside),
                      skipped_points=int((~covered).sum()), vertex_s=vertex_s)
 
@@ -358,8 +357,8 @@ def ground_path(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str], *, pixel_m
     zlow = np.full(shape, np.inf)
     ztop = np.full(shape, np.inf)
     for c in np.argsort(-lo[:, 2], kind="stable"):  # lowest cells last: they win
-        i0, j0 = np.floor((lo[c, :2] - origin) / pixel_m + 1e-9).astype(int)
-        i1, j1 = np.ceil((hi[c, :2] - origin) / pixel_m - 1e-9).astype(int)
+        i0, j0 = np.floor((lo[c, :2] - origin) / pixel_m + tol.snap).astype(int)
+        i1, j1 = np.ceil((hi[c, :2] - origin) / pixel_m - tol.snap).astype(int)
         zlow[i0:i1, j0:j1] = lo[c, 2]
         ztop[i0:i1, j0:j1] = hi[c, 2]
     free = np.isfinite(zlow)
@@ -415,9 +414,9 @@ def roof_path(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str], *, step_m: f
         except UnprocessableError:
             continue
         frac = split.outside_m / split.length_m
-        if best is None or frac < best[0] - 1e-12:
+        if best is None or frac < best[0] - tol.zero:
             best = (frac, float(z))
-        if frac <= 1e-9:
+        if frac <= tol.rel:
             break
     if best is None:
         raise UnprocessableError("no straight path across the map lies in aerial cells", code="no_roof_path")

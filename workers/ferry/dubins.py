@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiles.tolerance import tol
+
 WORDS: tuple[str, ...] = ("LSL", "RSR", "LSR", "RSL", "RLR", "LRL")
 TWO_PI = 2.0 * math.pi
 
@@ -90,7 +92,7 @@ def sample_segments(pose: tuple[float, float, float], segments: list[Segment], s
     at most ``step / radius`` of the tightest segment they touch. Hovers add no samples.
     """
     total = sum(s.length for s in segments)
-    n = max(1, math.ceil(total / step - 1e-9))
+    n = max(1, math.ceil(total / step - tol.snap))
     s_all = np.linspace(0.0, total, n + 1)
     out = []
     start = 0.0

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from tiles.tolerance import tol
 from workers.ferry import xbee
 from workers.ferry.arq import ArqConfig, Receiver, Sender
 from workers.ferry.frames import Message, SendData, StartTransfer, decode_frame, encode_frame
@@ -139,7 +140,7 @@ def simulate_collection(track_t, track_xy, sensor_xy, data_bytes: int | bytes, l
     ranges = np.linalg.norm(pos - s, axis=1)
     # segments along which no frame can arrive (p < 1e-9 even at their closest point): skipped over
     a, ab = pos[:-1] - s, np.diff(pos, axis=0)
-    u = np.clip(-np.einsum("ij,ij->i", a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0.0, 1.0)
+    u = np.clip(-np.einsum("ij,ij->i", a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), tol.tiny), 0.0, 1.0)
     out_of_reach = np.asarray(link.packet_success(np.linalg.norm(a + u[:, None] * ab, axis=1))) < UNREACHABLE_P
     idx = np.arange(len(out_of_reach))
     reachable_from = np.minimum.accumulate(np.where(out_of_reach, len(t), idx)[::-1])[::-1]

@@ -32,6 +32,8 @@ from typing import Protocol
 import numpy as np
 from scipy.special import ndtr
 
+from tiles.tolerance import tol
+
 ALTITUDE_M = 110.0
 """Flight altitude of the field test above the sensor."""
 SPEED_MPS = 15.0
@@ -83,7 +85,7 @@ class EmpiricalLink:
     latency_s: float = 0.01
 
     def packet_success(self, d_m):
-        d = np.maximum(np.asarray(d_m, dtype=np.float64), 1e-9)
+        d = np.maximum(np.asarray(d_m, dtype=np.float64), tol.length)
         return self.p_max / (1.0 + (d / self.d50_m) ** self.slope)
 
     def frame_time(self, n_bytes: int) -> float:
@@ -157,7 +159,7 @@ def expected_contact_range(link: Link, *, altitude_m: float = ALTITUDE_M, speed_
         q = p * (1.0 - (1.0 - p) ** 2)
         miss = np.concatenate(([1.0], np.cumprod(1.0 - q)[:-1]))
         first = q * miss
-        total += float(np.sum(first * d) / max(np.sum(first), 1e-300))
+        total += float(np.sum(first * d) / max(np.sum(first), tol.tiny))
     return total / phases
 
 

@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from tiles.tolerance import tol
 from workers.ferry.dubins import (
     TWO_PI,
     Segment,
@@ -127,18 +128,18 @@ def _arc_lengths(R: float, phi_from, direction, phi_to, at_least):
     """Length of the shortest loiter arc from ``phi_from`` to ``phi_to`` (in ``direction``) not below ``at_least``."""
     arc = np.mod(direction * (np.asarray(phi_to) - np.asarray(phi_from)), TWO_PI) * R
     short = np.maximum(0.0, np.asarray(at_least) - arc)
-    return arc + np.ceil(short / (TWO_PI * R) - 1e-12) * TWO_PI * R
+    return arc + np.ceil(short / (TWO_PI * R) - tol.zero) * TWO_PI * R
 
 
 def _arc(R: float, direction: float, length: float) -> list[Segment]:
-    return [Segment("L" if direction > 0 else "R", float(length), R)] if length > 1e-9 else []
+    return [Segment("L" if direction > 0 else "R", float(length), R)] if length > tol.length else []
 
 
 def _cut(pose, segments: list[Segment], s: float) -> tuple[list[Segment], tuple[float, float, float]]:
     """The first ``s`` metres of a chain and the pose there."""
     out: list[Segment] = []
     for seg in segments:
-        if s <= 1e-12:
+        if s <= tol.zero:
             break
         take = min(seg.length, s)
         part = replace(seg, length=take)
@@ -515,7 +516,7 @@ def _replay(start, disks: list[_Disk], order: list[int], stages: list[_Stage], v
         need = max(0.0, d.need_m(v) - got)
         last = pos == len(order) - 1
         if st.kind == "pass":
-            seg = [Segment("S", need)] if need > 1e-9 else []
+            seg = [Segment("S", need)] if need > tol.length else []
             out += seg
             pose = chain_end(pose, seg)
             since_pose, pending = pose, []
@@ -563,7 +564,7 @@ def _optimized_fixed_wing(start, disks, vehicle) -> tuple[list[Segment], list[in
 def _straight(p, q) -> list[Segment]:
     dx, dy = q[0] - p[0], q[1] - p[1]
     dist = math.hypot(dx, dy)
-    return [Segment("S", dist, heading=math.atan2(dy, dx))] if dist > 1e-9 else []
+    return [Segment("S", dist, heading=math.atan2(dy, dx))] if dist > tol.length else []
 
 
 def _nearest_in_disk(p: np.ndarray, d: _Disk) -> np.ndarray:
@@ -596,13 +597,13 @@ def _hover_chain(start, disks: list[_Disk], vehicle: Vehicle, next_rule: NextRul
             th = np.linspace(0, TWO_PI, 64, endpoint=False)
             ring = np.stack([np.cos(th), np.sin(th)], 1)
             cand = np.concatenate([[a], d.c + d.R * ring, a + reach * ring,
-                                   [a + (disks[nxt].c - a) * min(1.0, reach / max(1e-9, float(np.hypot(*(disks[nxt].c - a)))))]])
-            ok = (np.hypot(*(cand - d.c).T) <= d.R + 1e-9) & (np.hypot(*(cand - a).T) <= reach + 1e-9)
+                                   [a + (disks[nxt].c - a) * min(1.0, reach / max(tol.length, float(np.hypot(*(disks[nxt].c - a)))))]])
+            ok = (np.hypot(*(cand - d.c).T) <= d.R + tol.length) & (np.hypot(*(cand - a).T) <= reach + tol.length)
             cand = cand[ok]
             gap = np.maximum(0.0, np.hypot(*(cand - disks[nxt].c).T) - disks[nxt].R)
             score = gap + 1e-3 * np.hypot(*(cand - a).T)
             b = cand[int(np.argmin(score))]
-            if not (np.hypot(*(b - d.c)) <= d.R + 1e-6):
+            if not (np.hypot(*(b - d.c)) <= d.R + tol.contain):
                 b = a
         moved = _straight(a, b)
         out += moved

@@ -22,6 +22,7 @@ from typing import Literal
 
 import numpy as np
 
+from tiles.tolerance import tol
 from workers.ferry.dubins import Segment, _poses_along, sample_segments
 
 VehicleKind = Literal["fixed_wing", "quadrotor"]
@@ -167,7 +168,7 @@ def timed_samples(start: tuple[float, float, float], segments: list[Segment], ve
     """Times (n,) and positions (n, 2) of the vehicle every ``dt`` seconds along the segments, end included."""
     total = sum(segment_duration(s, vehicle) for s in segments)
     dt = max(dt, total / MAX_SIM_SAMPLES)
-    n = max(1, math.ceil(total / dt - 1e-9))
+    n = max(1, math.ceil(total / dt - tol.snap))
     times = np.linspace(0.0, total, n + 1)
     pos = np.zeros((n + 1, 2))
     pose = start
@@ -281,23 +282,23 @@ def lower_bound_s(start: tuple[float, float], sensors: list[Sensor], vehicle: Ve
     return float(sum(s.receive_s for s in sensors)) + gap_tree_m(start, sensors) / vehicle.speed_mps
 
 
-def flyable(tour: Tour, step_m: float = 1.0, tol: float = 1e-6) -> bool:
+def flyable(tour: Tour, step_m: float = 1.0, slack: float = 1e-6) -> bool:
     """Whether a fixed-wing tour's polyline turns by at most ``step / turn_radius`` between chords
     (curvature within the turn radius) and every segment respects it; quadrotor tours are straight lines
     and hovers."""
     if tour.vehicle.kind == "quadrotor":
         return all(s.kind in ("S", "H") for s in tour.segments)
     r = tour.vehicle.turn_radius_m
-    if any(s.kind == "H" or (s.kind in "LR" and s.radius < r * (1 - tol)) for s in tour.segments):
+    if any(s.kind == "H" or (s.kind in "LR" and s.radius < r * (1 - slack)) for s in tour.segments):
         return False
     pts = tour.polyline(step_m)
     if len(pts) < 3:
         return True
     v = np.diff(pts, axis=0)
     seg = np.hypot(v[:, 0], v[:, 1])
-    keep = seg > 1e-9
+    keep = seg > tol.length
     v, seg = v[keep], seg[keep]
     ang = np.abs(np.arctan2(v[:-1, 0] * v[1:, 1] - v[:-1, 1] * v[1:, 0], (v[:-1] * v[1:]).sum(axis=1)))
     # a chord of length c on a circle of radius r turns by 2 asin(c / 2r) against its neighbour's mean
     allowed = 2 * np.arcsin(np.minimum(1.0, (seg[:-1] + seg[1:]) / (4 * r)))
-    return bool(np.all(ang <= allowed * (1 + 1e-6) + 1e-9))
+    return bool(np.all(ang <= allowed * (1 + slack) + tol.angle))

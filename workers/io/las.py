@@ -10,6 +10,7 @@ from pathlib import Path
 import laspy
 import numpy as np
 
+from tiles.tolerance import tol
 from workers.io.colour import wide_to_uint8
 from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
 
@@ -331,6 +332,6 @@ def units_from_wkt(text: str) -> str | None:
         return None
     for factor in _units_of_node(projected):
         for reference, unit in _UNIT_FACTORS:
-            if abs(factor - reference) <= 1e-9 * reference:
+            if abs(factor - reference) <= tol.rel * reference:
                 return unit
     return None

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from tiles.tolerance import tol
 from workers.localize.fusion import FilterParams, PlaneEkf
 from workers.localize.gps import GpsParams, GpsReceiver, Odometry, OdometryParams
 from workers.localize.lidar import LidarParams, beam_directions, simulate_scan
@@ -76,13 +77,13 @@ def trajectory(world: World, params: FlightParams) -> tuple[np.ndarray, np.ndarr
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     cum = np.r_[0.0, np.cumsum(seg)]
     step = params.speed_mps / params.scan_hz
-    s = np.arange(0.0, cum[-1] + 1e-9, step)
+    s = np.arange(0.0, cum[-1] + tol.length, step)
     k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
     f = (s - cum[k]) / seg[k]
     base = path[k] + f[:, None] * (path[k + 1] - path[k])
     d = (path[k + 1] - path[k]) / seg[k][:, None]
     perp = np.stack([-d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)
-    perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-12)
+    perp /= np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), tol.zero)
     rng = np.random.default_rng(params.seed + 7919)
     phase = rng.uniform(0, 2 * math.pi, 2)
     w = 2 * math.pi * s / params.weave_period_m

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.errors import UnprocessableError
+from tiles.tolerance import tol
 from workers.localize.match import MapPlanes, MatchParams, Prior, consistent_match
 from workers.localize.scanplanes import ScanPlanes
 
@@ -88,7 +89,7 @@ def localize(mp: MapPlanes, scan: ScanPlanes, prior_position: np.ndarray | None 
                                  "send a prior to fill them", code="underdetermined",
                                  details={"unobservable_axes": axes.round(6).tolist(), "matched": len(m)})
     info = m.pose.info + (np.linalg.inv(prior.position_cov) if has_prior else 0.0)
-    cov = np.linalg.inv(info + np.eye(3) * 1e-12)
+    cov = np.linalg.inv(info + np.eye(3) * tol.zero)
     err = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
     idx = m.scan if has_prior else np.argsort(-scan.inliers, kind="stable")[:NO_PRIOR_PLANES][m.scan]
     return Located(position=m.pose.position, rotation=m.pose.rotation,

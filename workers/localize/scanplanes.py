@@ -29,6 +29,7 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from schemas.errors import InputError
+from tiles.tolerance import tol
 from workers.localize.lidar import LidarParams
 
 
@@ -79,7 +80,7 @@ def planes_from_descriptors(normals: np.ndarray, offsets: np.ndarray, inliers: n
 def _ring_grid(xyz: np.ndarray, lidar: LidarParams) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(ring (N,), column (N,), columns) of each point, or None when the angles fit no ring pattern."""
     r = np.linalg.norm(xyz, axis=1)
-    el = np.degrees(np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1, 1)))
+    el = np.degrees(np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, tol.length), -1, 1)))
     if lidar.beams < 2:
         return None
     step = lidar.fov_deg / (lidar.beams - 1)
@@ -167,8 +168,8 @@ def extract_scan_planes(points: np.ndarray, params: ScanPlaneParams = ScanPlaneP
     tv, ok_v = tangent(1, 0)
     n = np.cross(th, tv)
     norm = np.sqrt(_dot3(n, n))
-    has_n = ok_h & ok_v & (norm > 1e-9)
-    n = n / np.maximum(norm, 1e-12)[..., None]
+    has_n = ok_h & ok_v & (norm > tol.length)
+    n = n / np.maximum(norm, tol.zero)[..., None]
     rng_m = np.sqrt(_dot3(p, p))
     cos_a = math.cos(math.radians(params.angle_deg))
     edges = []
@@ -176,10 +177,10 @@ def extract_scan_planes(points: np.ndarray, params: ScanPlaneParams = ScanPlaneP
     for db, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
         q, nq, hq = shifted(p, db, dc, 0.0), shifted(n, db, dc, 0.0), shifted(has_n, db, dc, False)
         fq = shifted(flat, db, dc, -1)
-        tol = params.threshold_m + 0.01 * rng_m
+        slack_m = params.threshold_m + 0.01 * rng_m
         d = q - p
         e = (has_n & hq & (np.abs(_dot3(n, nq)) >= cos_a)
-             & (np.abs(_dot3(n, d)) <= tol) & (np.abs(_dot3(nq, d)) <= tol))
+             & (np.abs(_dot3(n, d)) <= slack_m) & (np.abs(_dot3(nq, d)) <= slack_m))
         edges.append(np.stack([flat[e], fq[e]], axis=1))
     ed = np.concatenate(edges)
     g = sparse.coo_matrix((np.ones(len(ed)), (ed[:, 0], ed[:, 1])), shape=(beams * cols, beams * cols))
