@@ -50,7 +50,18 @@ from workers.ferry.dubins import (
     shortest_path,
     shortest_points,
 )
-from workers.ferry.tours import Loiter, Sensor, Tour, Vehicle, lower_bound_s, simulate, timed_samples
+from workers.ferry.tours import (
+    Loiter,
+    Sensor,
+    Tour,
+    Vehicle,
+    lower_bound_s,
+    pose_at,
+    received_by,
+    segment_duration,
+    simulate,
+    timed_samples,
+)
 
 PLANNERS: tuple[str, ...] = ("random", "greedy", "data_driven", "optimized")
 
@@ -672,7 +683,7 @@ def plan_tour(start: tuple[float, float, float], sensors: list[Sensor], vehicle:
 
 
 def _chain_duration(segs: list[Segment], vehicle: Vehicle) -> float:
-    return sum(s.duration_s if s.kind == "H" else s.length / vehicle.speed_mps for s in segs)
+    return sum(segment_duration(s, vehicle) for s in segs)
 
 
 def _quad_order(start, disks: list[_Disk]) -> list[int]:
@@ -684,46 +695,6 @@ def _quad_order(start, disks: list[_Disk]) -> list[int]:
     if len(c) < 4:
         return list(range(1, len(c)))
     return _lkh(_scaled(cost, 100_000), runs=1)[1:-1]
-
-
-def pose_at(tour: Tour, t: float) -> tuple[float, float, float]:
-    """The vehicle's pose at mission time ``t`` along the tour (its end after the path)."""
-    local = max(0.0, t - tour.start_s)
-    pose = tour.start
-    for seg in tour.segments:
-        d = seg.duration_s if seg.kind == "H" else seg.length / tour.vehicle.speed_mps
-        if local <= d:
-            if seg.kind == "H":
-                return pose
-            part = replace(seg, length=local * tour.vehicle.speed_mps)
-            return part.end_pose(pose)
-        local -= d
-        pose = seg.end_pose(pose)
-    return pose
-
-
-def _prefix(tour: Tour, t: float) -> list[Segment]:
-    local = max(0.0, t - tour.start_s)
-    out = []
-    for seg in tour.segments:
-        d = seg.duration_s if seg.kind == "H" else seg.length / tour.vehicle.speed_mps
-        if local <= d:
-            if local > 1e-12:
-                out.append(replace(seg, duration_s=local) if seg.kind == "H"
-                           else replace(seg, length=local * tour.vehicle.speed_mps))
-            break
-        out.append(seg)
-        local -= d
-    return out
-
-
-def received_by(tour: Tour, t: float, sensors: list[Sensor]) -> dict[str, float]:
-    """Bytes each sensor (with its possibly updated data and rate) has sent by mission time ``t`` along
-    the tour's path flown in its order."""
-    by_id = {s.id: s for s in sensors}
-    ordered = [by_id[i] for i in tour.order if i in by_id]
-    visits = simulate(tour.start, _prefix(tour, t), tour.vehicle, ordered, t_offset=tour.start_s)
-    return {v.sensor: v.bytes for v in visits}
 
 
 def replan(tour: Tour, at_s: float, sensors: list[Sensor], planner: str | None = None,

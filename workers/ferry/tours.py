@@ -17,7 +17,7 @@ tour of every planner from below.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -246,6 +246,46 @@ def simulate(start: tuple[float, float, float], segments: list[Segment], vehicle
                             s.data_bytes))
         t_from = t_end
     return visits
+
+
+def pose_at(tour: Tour, t: float) -> tuple[float, float, float]:
+    """The vehicle's pose at mission time ``t`` along the tour (its end after the path)."""
+    local = max(0.0, t - tour.start_s)
+    pose = tour.start
+    for seg in tour.segments:
+        d = segment_duration(seg, tour.vehicle)
+        if local <= d:
+            if seg.kind == "H":
+                return pose
+            part = replace(seg, length=local * tour.vehicle.speed_mps)
+            return part.end_pose(pose)
+        local -= d
+        pose = seg.end_pose(pose)
+    return pose
+
+
+def _prefix(tour: Tour, t: float) -> list[Segment]:
+    local = max(0.0, t - tour.start_s)
+    out = []
+    for seg in tour.segments:
+        d = segment_duration(seg, tour.vehicle)
+        if local <= d:
+            if local > 1e-12:
+                out.append(replace(seg, duration_s=local) if seg.kind == "H"
+                           else replace(seg, length=local * tour.vehicle.speed_mps))
+            break
+        out.append(seg)
+        local -= d
+    return out
+
+
+def received_by(tour: Tour, t: float, sensors: list[Sensor]) -> dict[str, float]:
+    """Bytes each sensor (with its possibly updated data and rate) has sent by mission time ``t`` along
+    the tour's path flown in its order."""
+    by_id = {s.id: s for s in sensors}
+    ordered = [by_id[i] for i in tour.order if i in by_id]
+    visits = simulate(tour.start, _prefix(tour, t), tour.vehicle, ordered, t_offset=tour.start_s)
+    return {v.sensor: v.bytes for v in visits}
 
 
 def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
