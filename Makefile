@@ -80,7 +80,7 @@ lint: venv web/node_modules/.package-lock.json ## ruff on the Python packages, t
 	cd web && npx tsc --noEmit
 
 schemas: venv ## regenerate schemas/openapi.json and web/src/core/types.ts from the pydantic models
-	$(PY) -m schemas.generate
+	$(PY) -m server.schemagen
 
 clean: ## remove build outputs (keeps ./var, the data directory)
 	rm -rf $(STAMPS) web/dist artifacts .pytest_cache

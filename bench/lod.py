@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from workers.lod import LodParams, l_max, l_max_cells, prepare, quantize  # noqa: E402
+from workers.lod import LEVELS, LodParams, l_max, l_max_cells, prepare, quantize  # noqa: E402
 
 
 def _refine(tri: np.ndarray, n_tri: int) -> np.ndarray:
@@ -119,7 +119,7 @@ def run(name: str, tri: np.ndarray, boxes: list, info: dict, repeats: int, sampl
         lambda: [l_max(prepared, lo, hi, two_sided=False) for lo, hi in boxes], repeats))
     ex = np.concatenate([l_max(prepared, lo, hi) for lo, hi in boxes])
     levels = quantize(ex)
-    out["levels_share"] = {lv: round(float((levels == i).mean()), 4) for i, lv in enumerate(("fine", "medium", "coarse"))}
+    out["levels_share"] = {lv: round(float((levels == i).mean()), 4) for i, lv in enumerate(LEVELS)}
     out["capped_share"] = round(float((ex >= 1.0 / LodParams().d_min_m).mean()), 4)
     # the sampling estimate on the first cells, against the exact values of the same cells
     sub = boxes[:sample_cells]

@@ -1,13 +1,16 @@
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field
 
-from schemas.common import Vec3, WireModel
+from schemas.common import Integer, Vec3, WireModel
 
 CellKind = Literal["ground", "aerial"]
 LodLevel = Literal["fine", "medium", "coarse"]
+#: the levels of detail, finest first: the one statement of their order (indices into it are level codes:
+#: 0 fine, 1 medium, 2 coarse); a coarse-first order is this reversed
+LOD_LEVELS: tuple[LodLevel, ...] = get_args(LodLevel)
 
 
 class CellPublic(WireModel):
@@ -30,10 +33,18 @@ class CellLocated(WireModel):
 
 
 class FeatureLod(WireModel):
-    """A feature visible from the cell: a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece."""
+    """A (feature, level of detail) item: a plane id (or ``-1 - i``: residual piece i) at one level.
 
-    feature: int
+    The feature is a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece, as in the GLBs'
+    node extras."""
+
+    feature: Integer
     lod: LodLevel
+
+
+class VisibleFeature(FeatureLod):
+    """A feature visible from the cell, at the level the cell wants it."""
+
     l_max: float = Field(description="largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m")
 
 
@@ -41,7 +52,7 @@ class CellLod(WireModel):
     cell_id: int
     levels: list[LodLevel] = Field(description="the levels of detail, finest first")
     thresholds: list[float] = Field(description="l_max at or above thresholds[0] is fine, at or above thresholds[1] medium, else coarse (1/m)")
-    features: list[FeatureLod]
+    features: list[VisibleFeature]
 
 
 class CellPvs(WireModel):

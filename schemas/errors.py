@@ -28,6 +28,15 @@ class NavtilesError(Exception):
     status: int = 500
     code: str = "internal_error"
 
+    def __init_subclass__(cls, *, status: int | None = None, code: str | None = None, **kwargs: Any) -> None:
+        """``class NotFoundError(NavtilesError, status=404, code="not_found")``: a subclass names its status
+        and default code in its header (or inherits them)."""
+        super().__init_subclass__(**kwargs)
+        if status is not None:
+            cls.status = status
+        if code is not None:
+            cls.code = code
+
     def __init__(self, message: str, *, code: str | None = None, details: Any = None):
         super().__init__(message)
         self.message = message
@@ -39,42 +48,29 @@ class NavtilesError(Exception):
         return ErrorBody(error=ErrorInfo(code=self.code, message=self.message, details=self.details))
 
 
-class InputError(NavtilesError):
+class InputError(NavtilesError, status=400, code="invalid_input"):
     """The client sent something unusable (a bad file, a bad parameter): 400."""
 
-    status = 400
-    code = "invalid_input"
 
-
-class UnprocessableError(NavtilesError):
+class UnprocessableError(NavtilesError, status=422, code="validation_error"):
     """Well-formed JSON with invalid entries or fields: 422, ``details`` lists each problem."""
 
-    status = 422
-    code = "validation_error"
 
-
-class TooLargeError(InputError):
+class TooLargeError(InputError, status=413, code="too_large"):
     """An upload beyond a configured size or point limit: 413."""
 
-    status = 413
-    code = "too_large"
+
+class NotFoundError(NavtilesError, status=404, code="not_found"):
+    """What the request names does not exist: 404."""
 
 
-class NotFoundError(NavtilesError):
-    status = 404
-    code = "not_found"
+class ConflictError(NavtilesError, status=409, code="conflict"):
+    """The request does not fit the current state of what it names (e.g. a map still being built): 409."""
 
 
-class ConflictError(NavtilesError):
-    status = 409
-    code = "conflict"
+class AuthError(NavtilesError, status=401, code="unauthorized"):
+    """No key, or a key the server does not know: 401."""
 
 
-class AuthError(NavtilesError):
-    status = 401
-    code = "unauthorized"
-
-
-class ForbiddenError(NavtilesError):
-    status = 403
-    code = "forbidden"
+class ForbiddenError(NavtilesError, status=403, code="forbidden"):
+    """A valid key whose role may not do this: 403."""

@@ -17,8 +17,8 @@ DEFAULT_PAGE = 100
 MAX_PAGE = 1000
 
 
-class EventPublic(WireModel):
-    """One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``."""
+class EventFields(WireModel):
+    """The fields of an event that its JSON and its GeoJSON properties share (all but where it is)."""
 
     id: str
     seq: int = Field(ge=1, description="insertion order on this server: the stream's event id (Last-Event-ID)")
@@ -29,14 +29,19 @@ class EventPublic(WireModel):
     confidence: float | None
     cpm: float | None = Field(description="radiation counts per minute")
     usv_h: float | None = Field(description="dose rate in µSv/h: cpm / the sensor's cpm_per_usv_h")
-    position: Position | None = Field(description="where: the report's position, else the sensor's")
-    map_id: str | None = Field(description="the map whose local frame an {x, y, z} position is in")
     source: EventSource
     onset_s: float | None = Field(None, description="start within the audio clip (source audio)")
     offset_s: float | None = Field(None, description="end within the audio clip (source audio)")
     report_id: str | None = Field(None, description="the report it came from (source report)")
     clip_id: str | None = Field(None, description="the audio clip it was detected in (source audio)")
     received_at: str = Field(description="when the server stored it")
+
+
+class EventPublic(EventFields):
+    """One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``."""
+
+    position: Position | None = Field(description="where: the report's position, else the sensor's")
+    map_id: str | None = Field(description="the map whose local frame an {x, y, z} position is in")
 
 
 class EventsPage(WireModel):
@@ -52,24 +57,9 @@ class PointGeometry(WireModel):
     )
 
 
-class EventProperties(WireModel):
+class EventProperties(EventFields):
     """An event's fields except its position, plus the frame the geometry is in."""
 
-    id: str
-    seq: int
-    sensor_id: str
-    time: str
-    type: ReportType
-    label: str | None
-    confidence: float | None
-    cpm: float | None
-    usv_h: float | None
-    source: EventSource
-    onset_s: float | None
-    offset_s: float | None
-    report_id: str | None
-    clip_id: str | None
-    received_at: str
     frame: PositionFrame | None = Field(description="wgs84 (RFC 7946 coordinates) or map_local (map_id's frame)")
     map_id: str | None
 

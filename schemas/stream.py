@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
-from pydantic import ConfigDict, Field
+from pydantic import ConfigDict, Field, model_validator
 
+from schemas.cells import FeatureLod, LodLevel
 from schemas.common import Integer, LocalPoint, Number, WireModel
 
-StreamLod = Literal["auto", "fine", "medium", "coarse"]
+#: auto, or one of the levels of detail (forced)
+StreamLod = Literal["auto", LodLevel]
+STREAM_LODS: tuple[StreamLod, ...] = get_args(StreamLod)
 TransitionKind = Literal["delta", "upgrade", "missing", "cell"]
 StreamDeltas = Literal["exact", "upgrade", "cached"]
 
@@ -76,16 +79,31 @@ class StreamTransition(WireModel):
 
 
 class MissingRequest(WireModel):
-    """What a client holds: (feature, level) items, any features, possibly several levels of one."""
+    """What a client holds: (feature, level) items, as ``items`` or as parallel ``features`` and ``lods``.
 
-    features: list[Integer] = Field(max_length=MAX_HELD_ITEMS, description="feature ids (planes, and -1 - i for residual "
-                                                                  "piece i), as in the GLBs' node extras")
-    lods: list[Literal["fine", "medium", "coarse"]] = Field(max_length=MAX_HELD_ITEMS,
-                                                            description="the level held of each feature")
+    Any features, possibly several levels of one. The parallel arrays carry one entry each per item; a
+    request sends one form or the other, not both."""
+
+    items: list[FeatureLod] | None = Field(None, max_length=MAX_HELD_ITEMS,
+                                           description="the held items; or send features and lods instead")
+    features: list[Integer] | None = Field(None, max_length=MAX_HELD_ITEMS,
+                                           description="feature ids (planes, and -1 - i for residual piece i), "
+                                                       "as in the GLBs' node extras; with lods, instead of items")
+    lods: list[LodLevel] | None = Field(None, max_length=MAX_HELD_ITEMS,
+                                        description="the level held of each feature; with features, instead of items")
     ahead: list[Integer] = Field(default_factory=list, max_length=100_000,
                              description="cells the client will enter next: the answer then covers them "
                                          "too, each feature at the finest level the cell or any of them "
                                          "wants")
+
+    @model_validator(mode="after")
+    def _one_form(self) -> MissingRequest:
+        arrays = (self.features is not None, self.lods is not None)
+        if self.items is not None and any(arrays):
+            raise ValueError("send the held items as items or as features and lods, not both")
+        if self.items is None and not all(arrays):
+            raise ValueError("send the held items as items, or as features and lods (both)")
+        return self
 
 
 class StreamPlan(WireModel):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from schemas.cells import LOD_LEVELS
 from schemas.errors import NavtilesError
 from server.settings import Settings
 from server.version import VERSION
@@ -204,7 +205,7 @@ def storage_table(storage: dict) -> str:
     """The storage report as a table: the cloud against each LOD's meshes (the dissertation's Table 5.1)."""
     rows = [("", "points/vertices", "faces", "bytes", "gzip bytes", "reduction", "max Hausdorff m"),
             ("cloud", storage["cloud"]["points"], "", storage["cloud"]["bytes"], "", "", "")]
-    for lod in ("fine", "medium", "coarse"):
+    for lod in LOD_LEVELS:
         x = storage["lods"][lod]
         rows.append((lod, x["vertices"], x["faces"], x["bytes"], x["gzip_bytes"], f"{x['reduction']}x",
                      x["max_hausdorff_m"]))

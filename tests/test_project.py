@@ -40,7 +40,7 @@ def test_newer_database_is_refused(tmp_path):
 
 
 def test_generated_files_are_in_sync():
-    r = subprocess.run([sys.executable, "-m", "schemas.generate", "--check"], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "server.schemagen", "--check"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
 
 

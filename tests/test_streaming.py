@@ -524,6 +524,38 @@ def test_a_cached_flight_downloads_what_the_missing_route_sends(city, store):
     assert whole.content == store["index"].read(store["index"].cells[chain[0]])  # nothing held: the cell
 
 
+def test_the_missing_route_takes_the_held_items_as_objects_or_as_parallel_arrays(city, store):
+    """``items: [{feature, lod}]`` and the parallel ``features`` and ``lods`` name the same held set: the
+    answers are byte for byte the same and hold exactly the items the held set does not cover. A request
+    sends one form, and the schema checks each item (no other keys, a known level, an integer feature)."""
+    c, m, _ = city
+    nav, meshes = store["nav"], store["meshes"]
+    cell = _chain(store)[0]
+    url = f"/api/maps/{m['id']}/cells/{cell}/missing"
+    identity = {**ADMIN, "Accept-Encoding": "identity"}
+    whole = sorted(_decode(c.get(f"/tiles/{m['id']}/cells/{cell}.glb", headers=ADMIN).content))
+    assert len(whole) >= 2
+    held = whole[::2]  # every other item of the cell: the answer is the rest
+    pairs = {"features": [f for f, _ in held], "lods": [lod for _, lod in held]}
+    items = {"items": [{"feature": f, "lod": lod} for f, lod in held]}
+    a = c.post(url, headers=identity, json=pairs)
+    b = c.post(url, headers=identity, json=items)
+    assert a.status_code == b.status_code == 200 and a.content == b.content
+    got = set(_decode(b.content))
+    assert got and got == {item for item in _content_set(nav, meshes, cell) if not _covers(set(held), {item})}
+    nothing = c.post(url, headers=identity, json={"items": []})
+    assert nothing.status_code == 200 and nothing.content == store["index"].read(store["index"].cells[cell])
+    for body in ({}, {"features": [1]}, {"lods": ["fine"]}, {**pairs, **items}, {"items": [], "features": [], "lods": []},
+                 {"items": [], "lods": []}, {"items": [{"feature": 1}]}, {"items": [{"lod": "fine"}]},
+                 {"items": [{"feature": 1, "lod": "ultra"}]}, {"items": [{"feature": 1.5, "lod": "fine"}]},
+                 {"items": [{"feature": True, "lod": "fine"}]}, {"items": [{"feature": 1, "lod": "fine", "l_max": 2.0}]},
+                 {"items": [[1, "fine"]]}, {"items": {"feature": 1, "lod": "fine"}}):
+        r = c.post(url, headers=ADMIN, json=body)
+        assert r.status_code == 422 and r.json()["error"]["code"] == "validation_error", body
+    r = c.post(url, headers=ADMIN, json={"features": [1, 2], "lods": ["fine"]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_held_set"
+
+
 def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells_ahead(city, store):
     """With ``lookahead_s``: each download covers the cell entered and every cell entered within
     lookahead_s after it, each feature once at the finest level any of them wants; ``ahead`` (and

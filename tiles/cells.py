@@ -51,12 +51,13 @@ from typing import Any
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import InputError
 from tiles.compress import GZIP_LEVEL, gzip_bytes
 from tiles.glb import generator_name, local_to_gltf
 from tiles.meshes import EncodedMesh, assemble_mesh_glb, encode_mesh
 
-LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
+LEVELS: tuple[LodLevel, ...] = LOD_LEVELS  # finest first; index = level code
 INDEX_VERSION = 1
 
 #: a cell's set: (features (K,) int ascending, level indices (K,) into LEVELS)

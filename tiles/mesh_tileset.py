@@ -35,12 +35,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import ConflictError, InputError
 from tiles.glb import generator_name
 from tiles.meshes import mesh_glb
-from tiles.tileset import BOX_PAD_M, aabb_box
+from tiles.tileset import aabb_box
+from tiles.tolerance import tol
 
-LEVELS: tuple[str, str, str] = ("coarse", "medium", "fine")
+#: the order of refinement: coarse tiles refine to medium, medium to fine
+LEVELS_COARSE_FIRST: tuple[LodLevel, ...] = LOD_LEVELS[::-1]
 _MAX_DEPTH = 24
 
 
@@ -127,14 +130,14 @@ def _split(items: np.ndarray, square: tuple[float, float, float], anchors: np.nd
 def _plan(anchors: np.ndarray, faces: np.ndarray, params: MeshTilingParams) -> list[_Tile]:
     """Coarse tiles with their medium children with their fine children. faces: (items, 3) per level."""
     lo = anchors[:, :2].min(axis=0)
-    side = max(float((anchors[:, :2].max(axis=0) - lo).max()) * (1 + 1e-9), 1.0)
+    side = max(float((anchors[:, :2].max(axis=0) - lo).max()) * (1 + tol.rel), 1.0)
     root = (float(lo[0]), float(lo[1]), side)
 
     def level(items: np.ndarray, square: tuple[float, float, float], k: int) -> list[_Tile]:
         tiles = []
         for sq, idx in _split(items, square, anchors, faces[:, k], params.max_side_m[k], params.max_faces[k]):
             tile = _Tile(level=k, square=sq, items=idx)
-            if k + 1 < len(LEVELS):
+            if k + 1 < len(LEVELS_COARSE_FIRST):
                 tile.children = level(idx, sq, k + 1)
             tiles.append(tile)
         return tiles
@@ -156,7 +159,7 @@ def _check(items: Sequence[Mapping[str, LodMesh]], params: MeshTilingParams) -> 
         raise InputError("max_side_m and max_faces need three positive values (coarse, medium, fine)",
                          code="invalid_parameter")
     for m in items:
-        missing = [lod for lod in LEVELS if lod not in m]
+        missing = [lod for lod in LEVELS_COARSE_FIRST if lod not in m]
         if missing:
             raise InputError(f"a feature lacks the LODs {missing}; every feature needs fine, medium and coarse",
                              code="invalid_meshes")
@@ -228,36 +231,36 @@ def write_map_tileset(
     tiles: list[_Tile] = []
     if items:
         anchors = np.array([_anchor(m["fine"]) for m in items])
-        faces = np.array([[len(m[lod].faces) for lod in LEVELS] for m in items])
+        faces = np.array([[len(m[lod].faces) for lod in LEVELS_COARSE_FIRST] for m in items])
         tiles = _walk(_plan(anchors, faces, params))
-    counters = dict.fromkeys(LEVELS, 0)
+    counters = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
     for t in tiles:
-        lod = LEVELS[t.level]
+        lod = LEVELS_COARSE_FIRST[t.level]
         t.uri = f"mesh/{lod}/{counters[lod]}.glb"
         counters[lod] += 1
-    for lod in LEVELS:
+    for lod in LEVELS_COARSE_FIRST:
         if counters[lod]:
             (out_dir / "mesh" / lod).mkdir(parents=True, exist_ok=True)
-    pad = BOX_PAD_M
+    pad = tol.box_pad
 
     def write(t: _Tile) -> tuple[int, int]:
-        lod = LEVELS[t.level]
+        lod = LEVELS_COARSE_FIRST[t.level]
         meshes = [items[i][lod] for i in t.items]
         verts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
         t.lo, t.hi = verts.min(axis=0), verts.max(axis=0)
-        pad_here = pad + 1e-12 * float(np.abs(verts).max())
+        pad_here = pad + tol.zero * float(np.abs(verts).max())
         t.lo, t.hi = t.lo - pad_here, t.hi + pad_here
         t.error = 0.0 if lod == "fine" else max(float(m.hausdorff_m) for m in meshes)
         data = mesh_glb(meshes, center=(t.lo + t.hi) * 0.5, double_sided=params.double_sided)
         (out_dir / t.uri).write_bytes(data)
         return len(data), sum(len(m.faces) for m in meshes)
 
-    lod_bytes = dict.fromkeys(LEVELS, 0)
-    lod_faces = dict.fromkeys(LEVELS, 0)
+    lod_bytes = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
+    lod_faces = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
     with ThreadPoolExecutor(max_workers=2) as pool:
         for done, (t, (size, nf)) in enumerate(zip(tiles, pool.map(write, tiles), strict=True), start=1):
-            lod_bytes[LEVELS[t.level]] += size
-            lod_faces[LEVELS[t.level]] += nf
+            lod_bytes[LEVELS_COARSE_FIRST[t.level]] += size
+            lod_faces[LEVELS_COARSE_FIRST[t.level]] += nf
             report(0.95 * done / len(tiles))
 
     def tile_json(t: _Tile) -> tuple[dict[str, Any], np.ndarray, np.ndarray, float]:
@@ -313,5 +316,5 @@ def write_map_tileset(
     report(1.0)
     return MapTilesetInfo(
         tileset_path=out_dir / "tileset.json", features=len(items), tiles=len(tiles),
-        bytes=len(text) + sum(lod_bytes.values()), lod_tiles={k: counters[k] for k in LEVELS},
+        bytes=len(text) + sum(lod_bytes.values()), lod_tiles={k: counters[k] for k in LEVELS_COARSE_FIRST},
         lod_bytes=lod_bytes, lod_faces=lod_faces, points_uri=uri)

@@ -28,14 +28,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import InputError
+from tiles.tolerance import tol
 
-LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
+LEVELS: tuple[LodLevel, ...] = LOD_LEVELS  # finest first; index = level code
 
-#: Geometric tolerance (metres): a box closer than this to a triangle point counts as touching it,
-#: and points this close to an edge count as on it. Every use errs on the large side of L.
-TOL_M = 1e-9
-_TINY = 1e-300
+# Geometric tolerance (``tol.length``, metres): a box closer than this to a triangle point counts as
+# touching it, and points this close to an edge count as on it. Every use errs on the large side of L.
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ class Triangles:
     @classmethod
     def from_array(cls, triangles: np.ndarray) -> Triangles:
         """From (N, 3, 3) vertex coordinates (map-local metres). A triangle whose area is below
-        1e-12 of its longest edge squared is degenerate (its L is 0)."""
+        ``tol.zero`` of its longest edge squared is degenerate (its L is 0)."""
         tri = np.asarray(triangles, dtype=np.float64)
         if tri.ndim != 3 or tri.shape[1:] != (3, 3):
             raise InputError(f"triangles must have shape (N, 3, 3), got {tri.shape}", code="invalid_triangles")
@@ -117,7 +117,7 @@ class Triangles:
         np.subtract(b[0] * a[1], b[1] * a[0], out=n[2])
         area2 = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         longest = np.maximum(np.maximum(ln[0], ln[1]), ln[2])
-        ok = area2 > 1e-12 * longest * longest
+        ok = area2 > tol.zero * longest * longest
         d[_OK] = ok
         n *= np.divide(ok, area2, out=np.zeros_like(area2), where=ok)
         d[_NV] = n[0] * v[0][0] + n[1] * v[0][1] + n[2] * v[0][2]
@@ -232,11 +232,11 @@ def _l_max(d: np.ndarray, lo: np.ndarray, hi: np.ndarray, two_sided: bool) -> np
     hc = n[0] * c[0] + n[1] * c[1] + n[2] * c[2] - d[_NV]
     he = np.abs(n[0]) * e[0] + np.abs(n[1]) * e[1] + np.abs(n[2]) * e[2]
     ok = d[_OK] > 0
-    front = ok & (hc + he > -TOL_M)
+    front = ok & (hc + he > -tol.length)
     # problems ("slots"): every triangle seen from the side of its plane the box reaches (the front
     # when it reaches both), then the back of those whose plane the box crosses
     if two_sided:
-        back = ok & (hc - he < TOL_M)
+        back = ok & (hc - he < tol.length)
         sg: np.ndarray | float = np.where(front, 1.0, -1.0)
         valid = front | back
         both = np.flatnonzero(front & back)
@@ -267,7 +267,7 @@ def _l_max(d: np.ndarray, lo: np.ndarray, hi: np.ndarray, two_sided: bool) -> np
         sgs = sign[slot]
         n_s = np.take(d[_N:_N + 3], cs, axis=1) * sgs
         big_r, pos, length = _edge(n_s, vtx, blk, sgs, _cols(lo, cs), _cols(hi, cs))
-        acc = (pos >= -TOL_M) & (pos <= length + TOL_M)
+        acc = (pos >= -tol.length) & (pos <= length + tol.length)
         np.minimum.at(r, slot[acc], big_r[acc])
         rej = ~acc
         before = rej & (pos < 0)
@@ -313,7 +313,7 @@ def _stage(d: np.ndarray, sg: np.ndarray | float, hc: np.ndarray, he: np.ndarray
     outside = []
     for k in range(3):
         blk = d[_EB[k]:_EB[k] + 12]
-        outside.append(blk[_M] * x0[0] + blk[_M + 1] * x0[1] + blk[_M + 2] * x0[2] - blk[_MV] > TOL_M)
+        outside.append(blk[_M] * x0[0] + blk[_M + 1] * x0[1] + blk[_M + 2] * x0[2] - blk[_MV] > tol.length)
     inside = ~(outside[0] | outside[1] | outside[2])
     r = np.full(len(h_lo), np.inf)
     r[inside] = 0.5 * np.maximum(h_lo[inside], 0.0)
@@ -325,8 +325,8 @@ def _stage(d: np.ndarray, sg: np.ndarray | float, hc: np.ndarray, he: np.ndarray
         blk = d[_EB[k]:_EB[k] + 12]
         ug = blk[_U] * c[0] + blk[_U + 1] * c[1] + blk[_U + 2] * c[2] - blk[_UV]
         ue = blk[_AU] * e[0] + blk[_AU + 1] * e[1] + blk[_AU + 2] * e[2]
-        before = outside[k] & (ug + ue < -TOL_M)
-        past = outside[k] & (ug - ue > blk[_LEN] + TOL_M)
+        before = outside[k] & (ug + ue < -tol.length)
+        past = outside[k] & (ug - ue > blk[_LEN] + tol.length)
         need[k] |= before
         need[(k + 1) % 3] |= past
         edges.append(np.flatnonzero(outside[k] & ~before & ~past))
@@ -363,13 +363,13 @@ def _edge(n: np.ndarray, v: np.ndarray, blk: np.ndarray, sg: np.ndarray | float,
             (j1, s1, c1), (j2, s2, c2) = _OTHERS[i]
             lo_s = cen[i] - ext[i]
             hi_s = cen[i] + ext[i]
-            crosses &= (lo_s <= TOL_M) & (hi_s >= -TOL_M)
+            crosses &= (lo_s <= tol.length) & (hi_s >= -tol.length)
             sigma = 1.0 - 2.0 * (lo_s > 0)  # the side of the hexagon facing the edge's line
-            inv = 1.0 / np.sqrt(np.maximum(uu[j1] + uu[j2], _TINY))  # 1 / |c_i|
+            inv = 1.0 / np.sqrt(np.maximum(uu[j1] + uu[j2], tol.tiny))  # 1 / |c_i|
             mu = m[i] * inv
             nu = n[i] * inv
             s_n = (sigma * cen[i] + ext[i]) * inv  # signed offset of that side (<= 0 when it faces the line)
-            r_t = s_n / np.minimum(sigma * mu - 1.0, -1e-12)  # circle tangent to the side's line
+            r_t = s_n / np.minimum(sigma * mu - 1.0, -tol.zero)  # circle tangent to the side's line
             w_c = r_t * sigma * nu
             # the box edge along axis i on that side: other coordinates at the corner maximising sigma c_i
             ss = sigma * sg
@@ -395,13 +395,13 @@ def _edge(n: np.ndarray, v: np.ndarray, blk: np.ndarray, sg: np.ndarray | float,
 
 
 def _slab(v: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The parameter interval [a, z] of the line v + t u inside the box (grown by TOL_M)."""
+    """The parameter interval [a, z] of the line v + t u inside the box (grown by tol.length)."""
     a = np.full(v.shape[1], -np.inf)
     z = np.full(v.shape[1], np.inf)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for i in range(3):
-            t1 = (lo[i] - TOL_M - v[i]) / u[i]
-            t2 = (hi[i] + TOL_M - v[i]) / u[i]
+            t1 = (lo[i] - tol.length - v[i]) / u[i]
+            t2 = (hi[i] + tol.length - v[i]) / u[i]
             flat = u[i] == 0
             a = np.maximum(a, np.where(flat, -np.inf, np.minimum(t1, t2)))
             z = np.minimum(z, np.where(flat, np.inf, np.maximum(t1, t2)))
@@ -418,8 +418,8 @@ def _vertex(n: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.
     nd0 = [n[i] * delta[i] for i in range(3)]
     d2 = [delta[i] * delta[i] for i in range(3)]
     with np.errstate(over="ignore"):  # a ball that never reaches a face: inf
-        radius = [d2[i] / np.maximum(np.abs(delta[i]) + nd0[i], _TINY) for i in range(3)]
-    inbox = (d2[0] + d2[1] + d2[2]) <= TOL_M * TOL_M
+        radius = [d2[i] / np.maximum(np.abs(delta[i]) + nd0[i], tol.tiny) for i in range(3)]
+    inbox = (d2[0] + d2[1] + d2[2]) <= tol.length * tol.length
     nk2 = [n[i] * n[i] for i in range(3)]
     r = np.full(len(v[0]), np.inf)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

@@ -37,9 +37,9 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 from shapely import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from schemas.cells import LOD_LEVELS as LODS
 from schemas.errors import InputError
 
-LODS: tuple[str, str, str] = ("fine", "medium", "coarse")
 RESIDUAL_FEATURE = -1
 _COLLINEAR_EPS = 1e-12  # |cross| / (|e1| |e2|) below this: the middle vertex is on a straight line
 

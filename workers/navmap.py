@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import ConflictError, InputError
 from workers.base import Progress, no_progress
 from workers.executor import Executor, default_executor
@@ -40,7 +41,7 @@ from workers.lod import LodParams, l_max, l_max_cells, quantize
 from workers.navcells import Cell, CellParams, decompose
 from workers.pvs import PvsParams, compute_pvs_result
 
-LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
+LEVELS: tuple[LodLevel, ...] = LOD_LEVELS  # finest first; index = level code
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS
 from schemas.planes import PlanePublic, PlanesPublic
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
@@ -206,7 +207,7 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
         tiles=points_info.tiles + map_info.tiles, tileset_bytes=points_info.bytes + map_info.bytes,
         points=points_info.points, planes=len(planes.planes),
         points_on_planes=int((planes.labels >= 0).sum()),
-        faces={lod: storage["lods"][lod]["faces"] for lod in ("fine", "medium", "coarse")},
+        faces={lod: storage["lods"][lod]["faces"] for lod in LOD_LEVELS},
         storage=storage, timings={k: round(v, 3) for k, v in timings.items()},
     )
 
@@ -263,7 +264,7 @@ def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
     ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local)."""
     arrays: dict[str, np.ndarray] = {}
     items = [(fid, meshes[fid]) for fid in sorted(meshes)] + [(-1 - i, p) for i, p in enumerate(residual_pieces)]
-    for lod in ("fine", "medium", "coarse"):
+    for lod in LOD_LEVELS:
         ms = [(fid, lods[lod]) for fid, lods in items if lod in lods]
         arrays[f"{lod}_feature"] = np.array([fid for fid, _ in ms], dtype=np.int32)
         arrays[f"{lod}_voff"] = np.concatenate([[0], np.cumsum([len(m.vertices) for _, m in ms])]).astype(np.int64)
@@ -283,7 +284,7 @@ def load_meshes(map_dir: Path) -> dict[str, dict[int, tuple[np.ndarray, np.ndarr
     """``{lod: {feature: (vertices (V, 3) float32, faces (F, 3) int32)}}`` from :func:`save_meshes`."""
     out: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
     with np.load(map_dir / "meshes" / "meshes.npz") as z:
-        for lod in ("fine", "medium", "coarse"):
+        for lod in LOD_LEVELS:
             feat, voff, foff = z[f"{lod}_feature"], z[f"{lod}_voff"], z[f"{lod}_foff"]
             v, f = z[f"{lod}_vertices"], z[f"{lod}_faces"]
             out[lod] = {int(fid): (v[voff[i]:voff[i + 1]], f[foff[i]:foff[i + 1]]) for i, fid in enumerate(feat)}

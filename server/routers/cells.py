@@ -11,7 +11,7 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, Query
 
-from schemas.cells import CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, FeatureLod
+from schemas.cells import CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, VisibleFeature
 from schemas.errors import ConflictError, ErrorBody, InputError, NotFoundError
 from server.dependencies import MapRow, StateDep
 from workers.navmap import LEVELS, NavMap, has_nav, load_nav
@@ -120,7 +120,7 @@ def cell_lod(row: MapRow, state: StateDep, cell_id: int) -> CellLod:
     feats, lm, lev = nav.lod(cell_id)
     params = LodParams(**nav.params.get("lod", {}))
     return CellLod(cell_id=cell_id, levels=list(LEVELS), thresholds=[params.fine_l, params.medium_l],
-                   features=[FeatureLod(feature=int(f), lod=LEVELS[int(v)], l_max=float(x))
+                   features=[VisibleFeature(feature=int(f), lod=LEVELS[int(v)], l_max=float(x))
                              for f, x, v in zip(feats, lm, lev, strict=True)])
 
 

@@ -132,16 +132,20 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
     stream plans with ``lookahead_s`` count). Encoded on demand (the server keeps recent answers by their
     item set; HTTP caches may not: ``Cache-Control: no-store``); gzip is byte for byte what stream plans
     with ``deltas: cached`` count."""
-    if len(body.features) != len(body.lods):
-        raise UnprocessableError("features and lods need one entry per held item", code="invalid_held_set",
-                                 details={"features": len(body.features), "lods": len(body.lods)})
+    if body.items is not None:
+        features, lods = [i.feature for i in body.items], [i.lod for i in body.items]
+    else:  # the parallel arrays (the schema's validator saw both)
+        features, lods = body.features or [], body.lods or []
+        if len(features) != len(lods):
+            raise UnprocessableError("features and lods need one entry per held item", code="invalid_held_set",
+                                     details={"features": len(features), "lods": len(lods)})
     content = await run_in_threadpool(map_content, row, state)
     content.cell(cell_id)
     unknown = sorted({c for c in body.ahead if not 0 <= c < len(content.index.cells)})
     if unknown:
         raise UnprocessableError(f"ahead names cells the map does not have (it has 0..{len(content.index.cells) - 1})",
                                  code="invalid_ahead", details={"cells": unknown[:20]})
-    held = (np.asarray(body.features, np.int64), np.asarray([LEVELS.index(x) for x in body.lods], np.uint8))
+    held = (np.asarray(features, np.int64), np.asarray([LEVELS.index(x) for x in lods], np.uint8))
     coding = negotiate(request.headers.get("accept-encoding"))
 
     def encode() -> bytes:

@@ -1,18 +1,19 @@
 import { ApiClient } from './core/ApiClient.js';
 import { ApiError } from './core/ApiError.js';
-import { CellsController, type CellsSnapshot, type SelectedCellSnapshot } from './CellsController.js';
-import { LocalizeController, type LocalizeSnapshot } from './LocalizeController.js';
-import { MissionController, type MissionSnapshot } from './MissionController.js';
-import { ToursController, type ToursSnapshot } from './ToursController.js';
-import { emptyLodFaces, type LodMode } from './core/lod.js';
+import { CellsController } from './CellsController.js';
+import { debugView, type DebugView } from './DebugView.js';
+import { LocalizeController } from './LocalizeController.js';
+import { MissionController } from './MissionController.js';
+import { ToursController } from './ToursController.js';
+import { emptyLodFaces } from './core/lod.js';
 import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
-import { canUseOps, chooseMap, initialState, isViewable, tabFromHash, viewFor, type AppState, type Tab, type ViewState } from './core/state.js';
+import { canUseOps, chooseMap, initialState, isViewable, tabFromHash, viewFor, type AppState, type Tab } from './core/state.js';
 import { Store } from './core/Store.js';
 import { takeTokenFromUrl, TokenStore } from './core/TokenStore.js';
-import type { MapPublic, PlanePublic } from './core/types.js';
-import { OpsDashboard, type OpsSnapshot } from './OpsDashboard.js';
-import type { ColorMode, FeatureOutline, FeaturePick, MapTiles, MeshColorMode, MeshStats, OpsLayer, RenderInfo, Viewer } from './three/index.js';
+import type { MapPublic, PlanePublic, StreamLod } from './core/types.js';
+import { OpsDashboard } from './OpsDashboard.js';
+import type { ColorMode, FeatureOutline, FeaturePick, MapTiles, MeshColorMode, OpsLayer, Viewer } from './three/index.js';
 import { el } from './ui/dom.js';
 import { FeaturePanel, type FeatureSelection } from './ui/FeaturePanel.js';
 import { HeaderBar } from './ui/HeaderBar.js';
@@ -33,61 +34,6 @@ const CLICK_SLOP_PX = 5;
 const MARKER_PX = 14;
 /** The heat layer is re-draped on the terrain at most this often while tiles arrive, ms. */
 const GROUND_MIN_INTERVAL_MS = 1000;
-
-/** The read-only debug view tests and curious users read from `window.navtiles`. */
-export interface DebugView {
-  readonly state: ViewState;
-  readonly selectedMapId: string | null;
-  readonly tilesLoaded: number;
-  readonly pointsDrawn: number;
-  readonly tilesetLoaded: boolean;
-  /** Fraction of requested tiles loaded (1 when idle). */
-  readonly loadProgress: number;
-  readonly loadErrors: readonly string[];
-  renderInfo(): RenderInfo | null;
-  /** The side panel's tab. */
-  readonly tab: Tab;
-  /** Ops overlay: sensor pins, event markers and heat texels drawn now (0 outside the Ops tab). */
-  readonly sensorMarkers: number;
-  readonly eventMarkers: number;
-  readonly heatTexels: number;
-  /** The ops dashboard's state: stream, rows, sensors, filters, clip player. */
-  ops(): OpsSnapshot;
-  /** The ops overlay: marker size (metres), whether the terrain of the tiles is known, shown or not; null without one. */
-  overlay(): { markerSize: number; terrain: boolean; visible: boolean } | null;
-  /** Where an event's marker is on the page (client pixels), or null when it is not drawn or off screen. */
-  eventMarkerScreen(eventId: string): [number, number] | null;
-  /** How the meshes are coloured, the LOD switch and the point toggle. */
-  readonly meshColorMode: MeshColorMode;
-  readonly lodMode: LodMode;
-  readonly pointsVisible: boolean;
-  /** What the visible mesh tiles draw: faces (per LOD), features, colours; null without a map. */
-  meshes(): MeshStats | null;
-  /** The clicked feature: id (-1 for a non-planar piece), LOD, whether its descriptor is shown, highlight and outline. */
-  selectedFeature(): { feature: number; lod: string | null; descriptor: boolean; highlighted: number; outlineVertices: number } | null;
-  /** Where a map-local point is on the page (client pixels), or null when it is behind the camera or off the canvas. */
-  project(p: [number, number, number]): [number, number] | null;
-  /** The camera's position and orbit target (map-local metres), or null before the 3D view exists. */
-  camera(): { position: [number, number, number]; target: [number, number, number] } | null;
-  /** The LOD the meshes are drawn at now (fine while a cell is selected, else the switch's choice). */
-  readonly effectiveLodMode: LodMode | null;
-  /** The navigation cells of the map shown: counts, filter, toggles, boxes and graph segments drawn, selection. */
-  cells(): CellsSnapshot;
-  /** The selected cell: its facts, PVS as fetched and as painted, LOD counts, thresholds, colour range; or null. */
-  selectedCell(): SelectedCellSnapshot | null;
-  /** The colours PVS faces ([feature, face] pairs) are drawn with now (sRGB 0xRRGGBB; null where not in view). */
-  pvsFaceColors(samples: [number, number][]): Array<{ feature: number; face: number; color: number | null; inPvs: boolean | null }>;
-  /** The map-local centre of a cell of the map shown, or null. */
-  cellCenter(cellId: number): [number, number, number] | null;
-  /** The mission: clicked points, path, stream plan, fly-through counters and what it holds. */
-  mission(): MissionSnapshot;
-  /** The localisation replay: request, answer, scan shown, what is drawn. */
-  localize(): LocalizeSnapshot;
-  /** The Tours panel: the map's sensors, the tour shown, the slider's time, the aircraft, bytes per sensor, the comparison. */
-  tours(): ToursSnapshot;
-  /** Move the Tours panel's time slider (s). */
-  setTourTime(t: number): void;
-}
 
 /** A map's details and planes, fetched once per map. */
 interface MapExtras {
@@ -133,7 +79,7 @@ export class App {
   private pointSize = DEFAULT_POINT_SIZE;
   private colorMode: ColorMode = 'source';
   private meshColorMode: MeshColorMode = 'feature';
-  private lodMode: LodMode = 'auto';
+  private lodMode: StreamLod = 'auto';
   private pointsVisible = true;
   private readonly extras = new Map<string, MapExtras>();
   private outline: FeatureOutline | null = null;
@@ -260,113 +206,29 @@ export class App {
     else this.login.show(null);
   }
 
+  /** The read-only view of `window.navtiles` (see DebugView.ts). */
   debugView(): DebugView {
-    const app = this;
-    return Object.freeze({
-      get state() {
-        return app.store.get().view;
-      },
-      get selectedMapId() {
-        return app.store.get().selectedMapId;
-      },
-      get tilesLoaded() {
-        return app.tiles?.modelsLoaded ?? 0;
-      },
-      get pointsDrawn() {
-        return app.tiles?.pointsDrawn() ?? 0;
-      },
-      get tilesetLoaded() {
-        return app.tiles?.isTilesetLoaded ?? false;
-      },
-      get loadProgress() {
-        return app.tiles?.loadProgress ?? 0;
-      },
-      get loadErrors() {
-        return Object.freeze([...app.loadErrors]);
-      },
-      renderInfo() {
-        return app.viewer?.renderInfo() ?? null;
-      },
-      get tab() {
-        return app.currentTab();
-      },
-      get sensorMarkers() {
-        return app.overlayVisible() ? (app.opsLayer?.sensorMarkers ?? 0) : 0;
-      },
-      get eventMarkers() {
-        return app.overlayVisible() ? (app.opsLayer?.eventMarkers ?? 0) : 0;
-      },
-      get heatTexels() {
-        return app.overlayVisible() ? (app.opsLayer?.heatTexels ?? 0) : 0;
-      },
-      ops() {
-        return app.ops.snapshot();
-      },
-      eventMarkerScreen(eventId: string) {
-        return app.markerOnScreen(eventId);
-      },
-      overlay() {
-        const l = app.opsLayer;
-        return l ? { markerSize: l.markerSize, terrain: l.hasTerrain, visible: app.overlayVisible() } : null;
-      },
-      get meshColorMode() {
-        return app.meshColorMode;
-      },
-      get lodMode() {
-        return app.lodMode;
-      },
-      get pointsVisible() {
-        return app.pointsVisible;
-      },
-      meshes() {
-        return app.tiles?.meshStats() ?? null;
-      },
-      selectedFeature() {
-        const s = app.selection?.sel;
-        if (!s) return null;
-        const feature = s.kind === 'plane' ? s.feature : -1;
-        return {
-          feature,
-          lod: s.lod,
-          descriptor: s.kind === 'residual' || s.plane !== null,
-          highlighted: app.tiles?.meshStats().highlighted ?? 0,
-          outlineVertices: app.outline?.vertices ?? 0,
-        };
-      },
-      project(p: [number, number, number]) {
-        return app.toScreen(p);
-      },
-      camera() {
-        const v = app.viewer;
-        return v ? { position: v.camera.position.toArray(), target: v.controls.target.toArray() } : null;
-      },
-      get effectiveLodMode() {
-        return app.tiles?.effectiveLodMode ?? null;
-      },
-      cells() {
-        return app.cells.snapshot();
-      },
-      selectedCell() {
-        return app.cells.selectedSnapshot();
-      },
-      pvsFaceColors(samples: [number, number][]) {
-        return app.cells.faceColors(samples);
-      },
-      cellCenter(cellId: number) {
-        return app.cells.cellCenter(cellId);
-      },
-      mission() {
-        return app.mission.snapshot();
-      },
-      localize() {
-        return app.localize.snapshot();
-      },
-      tours() {
-        return app.tours.snapshot();
-      },
-      setTourTime(t: number) {
-        app.tours.setTime(t);
-      },
+    return debugView({
+      view: () => this.store.get().view,
+      selectedMapId: () => this.store.get().selectedMapId,
+      tab: () => this.currentTab(),
+      tiles: () => this.tiles,
+      viewer: () => this.viewer,
+      loadErrors: () => this.loadErrors,
+      opsLayer: () => this.opsLayer,
+      overlayVisible: () => this.overlayVisible(),
+      markerOnScreen: (eventId) => this.markerOnScreen(eventId),
+      toScreen: (p) => this.toScreen(p),
+      meshColorMode: () => this.meshColorMode,
+      lodMode: () => this.lodMode,
+      pointsVisible: () => this.pointsVisible,
+      selection: () => this.selection?.sel ?? null,
+      outline: () => this.outline,
+      ops: this.ops,
+      cells: this.cells,
+      mission: this.mission,
+      localize: this.localize,
+      tours: this.tours,
     });
   }
 

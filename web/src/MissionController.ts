@@ -1,6 +1,6 @@
 import type { ApiClient } from './core/ApiClient.js';
 import { indexCells } from './core/cells.js';
-import { HeldSet, type FeatureLevel } from './core/heldSet.js';
+import { HeldSet } from './core/heldSet.js';
 import {
   DEFAULT_HEIGHT_M,
   arcLengths,
@@ -14,7 +14,7 @@ import {
   type PathPreset,
 } from './core/mission.js';
 import type { SeriesPoint } from './core/streamChart.js';
-import type { CellLod, CellPublic, MapPublic, MissingRequest, StreamDeltas, StreamLod, StreamPlan, Vec3 } from './core/types.js';
+import type { CellLod, CellPublic, FeatureLod, MapPublic, MissingRequest, StreamDeltas, StreamLod, StreamPlan, Vec3 } from './core/types.js';
 import type { MapTiles, MissionLayer, Viewer } from './three/index.js';
 import { MissionPanel, type FlightView, type MissionView } from './ui/MissionPanel.js';
 import type { Mesh } from 'three';
@@ -80,8 +80,7 @@ interface Flight {
 
 /** The body of the missing route: every (feature, lod) the client keeps. */
 function heldBody(held: HeldSet<Mesh>, ahead: readonly number[]): MissingRequest {
-  const kept = held.kept();
-  return { features: kept.map((k) => k.feature), lods: kept.map((k) => k.lod), ...(ahead.length ? { ahead: [...ahead] } : {}) };
+  return { items: held.kept(), ...(ahead.length ? { ahead: [...ahead] } : {}) };
 }
 
 /** What the mission looks like now, for `window.navtiles.mission()`. */
@@ -113,7 +112,7 @@ export interface MissionSnapshot {
     bytesPlanned: number;
     unknownSizes: number;
     encodings: string[];
-    held: FeatureLevel[];
+    held: FeatureLod[];
     retired: number;
     streamedMeshes: number;
     error: string | null;

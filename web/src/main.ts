@@ -1,5 +1,6 @@
 import './style.css';
-import { App, type DebugView } from './App.js';
+import { App } from './App.js';
+import type { DebugView } from './DebugView.js';
 
 declare global {
   interface Window {

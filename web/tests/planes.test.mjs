@@ -6,7 +6,10 @@ import { describe, it } from 'node:test';
 
 const core = '../node_modules/.navtiles-test/core';
 const { FEATURE_PALETTE, RESIDUAL_COLOR, RESIDUAL_FEATURE, featureColor, isResidualFeature } = await import(`${core}/featureColors.js`);
-const { LOD_LEVELS, LOD_MODES, emptyLodFaces, forcedViewError, isLodLevel, isLodMode, lodOfUri } = await import(`${core}/lod.js`);
+// the levels in refinement order (coarse first) and the modes (auto or a forced level: the wire's StreamLod)
+const { LOD_LEVELS_COARSE_FIRST: LOD_LEVELS, emptyLodFaces, forcedViewError, isLodLevel, lodOfUri } = await import(`${core}/lod.js`);
+const { STREAM_LODS: LOD_MODES } = await import(`${core}/types.js`);
+const { isStreamLod: isLodMode } = await import(`${core}/mission.js`);
 const { formatReduction, storageRows } = await import(`${core}/storage.js`);
 const { formatArea, indexPlanes, planeDescriptor, planeRings } = await import(`${core}/planes.js`);
 const { ApiClient } = await import(`${core}/ApiClient.js`);

@@ -16,14 +16,9 @@
  *
  * Payloads (T) are opaque here: the renderer's meshes, or anything a test likes.
  */
-import type { LodLevel } from './types.js';
+import type { FeatureLod } from './types.js';
 
-export interface FeatureLevel {
-  feature: number;
-  lod: LodLevel;
-}
-
-export interface StreamItem<T> extends FeatureLevel {
+export interface StreamItem<T> extends FeatureLod {
   payload: T;
 }
 
@@ -73,7 +68,7 @@ export class HeldSet<T> {
   }
 
   /** The held (feature, lod) pairs, by ascending feature id. */
-  levels(): FeatureLevel[] {
+  levels(): FeatureLod[] {
     return [...this.items.values()].map((i) => ({ feature: i.feature, lod: i.lod })).sort((a, b) => a.feature - b.feature);
   }
 
@@ -87,8 +82,8 @@ export class HeldSet<T> {
    * what it received (unbounded `retiredLimit`) and only ever receives what it does not cover yet
    * holds there the finest level it received of each feature.
    */
-  kept(): FeatureLevel[] {
-    const out = new Map<number, FeatureLevel>();
+  kept(): FeatureLod[] {
+    const out = new Map<number, FeatureLod>();
     for (const i of this.retired.values()) out.set(i.feature, { feature: i.feature, lod: i.lod });
     for (const i of this.items.values()) out.set(i.feature, { feature: i.feature, lod: i.lod });
     return [...out.values()].sort((a, b) => a.feature - b.feature);
@@ -230,14 +225,14 @@ export class HeldSet<T> {
  * 12-byte header, then a JSON chunk). Nodes without numeric `extras.feature` are skipped.
  * @throws Error when the bytes are not a GLB.
  */
-export function glbFeatureLevels(glb: ArrayBuffer | Uint8Array): FeatureLevel[] {
+export function glbFeatureLevels(glb: ArrayBuffer | Uint8Array): FeatureLod[] {
   const bytes = glb instanceof Uint8Array ? glb : new Uint8Array(glb);
   const view = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
   if (bytes.byteLength < 20 || view.getUint32(0, true) !== 0x46546c67) throw new Error('not a GLB (no glTF magic)');
   const jsonLength = view.getUint32(12, true);
   if (view.getUint32(16, true) !== 0x4e4f534a || 20 + jsonLength > bytes.byteLength) throw new Error('the GLB has no JSON chunk first');
   const json = JSON.parse(new TextDecoder().decode(bytes.subarray(20, 20 + jsonLength))) as { nodes?: Array<{ extras?: { feature?: unknown; lod?: unknown } }> };
-  const out: FeatureLevel[] = [];
+  const out: FeatureLod[] = [];
   for (const n of json.nodes ?? []) {
     const f = n.extras?.feature;
     const lod = n.extras?.lod;

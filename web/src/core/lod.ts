@@ -9,21 +9,15 @@
  * are never reached). Then every mesh drawn is of the forced level, whatever the camera distance.
  */
 
-export type LodLevel = 'coarse' | 'medium' | 'fine';
-export type LodMode = 'auto' | LodLevel;
+import { LOD_LEVELS, type LodLevel, type StreamLod } from './types.js';
 
-/** Coarse to fine, the order of the tileset's refinement. */
-export const LOD_LEVELS: readonly LodLevel[] = Object.freeze(['coarse', 'medium', 'fine'] as LodLevel[]);
-export const LOD_MODES: readonly LodMode[] = Object.freeze(['auto', 'fine', 'medium', 'coarse'] as LodMode[]);
+/** Coarse to fine, the order of the tileset's refinement: the wire's LOD_LEVELS (finest first) reversed. */
+export const LOD_LEVELS_COARSE_FIRST: readonly LodLevel[] = Object.freeze([...LOD_LEVELS].reverse());
 
-const LEVEL_URI = /(?:^|\/)mesh\/(coarse|medium|fine)\/[^/]+$/;
+const LEVEL_URI = new RegExp(`(?:^|/)mesh/(${LOD_LEVELS.join('|')})/[^/]+$`);
 
 export function isLodLevel(v: unknown): v is LodLevel {
-  return v === 'coarse' || v === 'medium' || v === 'fine';
-}
-
-export function isLodMode(v: unknown): v is LodMode {
-  return v === 'auto' || isLodLevel(v);
+  return typeof v === 'string' && (LOD_LEVELS as readonly string[]).includes(v);
 }
 
 /** The level of a tile from its content URI (`mesh/medium/3.glb` → "medium"), or null for other tiles. */
@@ -34,11 +28,12 @@ export function lodOfUri(uri: string | null | undefined): LodLevel | null {
   return m ? (m[1] as LodLevel) : null;
 }
 
-/** The screen-space error a mesh tile of `level` gets under `mode`, given the error the camera gives it. */
-export function forcedViewError(level: LodLevel, mode: LodMode, error: number): number {
+/** The screen-space error a mesh tile of `level` gets under `mode` (auto, or a forced level), given the
+ * error the camera gives it. */
+export function forcedViewError(level: LodLevel, mode: StreamLod, error: number): number {
   if (mode === 'auto') return error;
-  const tile = LOD_LEVELS.indexOf(level);
-  const forced = LOD_LEVELS.indexOf(mode);
+  const tile = LOD_LEVELS_COARSE_FIRST.indexOf(level);
+  const forced = LOD_LEVELS_COARSE_FIRST.indexOf(mode);
   if (tile < forced) return Infinity;
   if (tile === forced) return 0;
   return error;

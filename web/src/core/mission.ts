@@ -7,7 +7,7 @@
  *
  * Points are map-local metres, z up.
  */
-import type { StreamDeltas, StreamLod, StreamPlan, Vec3 } from './types.js';
+import { STREAM_LODS, type StreamDeltas, type StreamLod, type StreamPlan, type Vec3 } from './types.js';
 
 /**
  * How the path's altitude follows the clicked points. `ground`: each point flies `height_m` above
@@ -23,8 +23,8 @@ export const DEFAULT_HEIGHT_M: Readonly<Record<AltitudeMode, number>> = Object.f
 export type PathPreset = 'clicked' | 'loop' | 'out-and-back';
 export const PATH_PRESETS: readonly PathPreset[] = Object.freeze(['clicked', 'loop', 'out-and-back'] as PathPreset[]);
 
-/** The LOD strategies the stream-plan route takes (schemas/stream.py `StreamLod`). */
-export const STREAM_LODS: readonly StreamLod[] = Object.freeze(['auto', 'fine', 'medium', 'coarse'] as StreamLod[]);
+/** The LOD strategies the stream-plan route takes (schemas/stream.py `StreamLod`; generated). */
+export { STREAM_LODS };
 /**
  * The delta strategies (schemas/stream.py `StreamDeltas`): `exact` deltas (what the entered cell
  * needs that the cell left does not hold), `upgrade` deltas (a finer level held is kept), or

@@ -6,10 +6,8 @@ import { classColor } from './classColors.js';
 import { coveredTexels, heatGrid, heatTexels, logRange } from './heat.js';
 import type { OpsEvent } from './opsEvents.js';
 import { geoPosition, localPosition, sensorHealth, sensorLocalPosition, wgs84ToEcef, type SensorHealth } from './sensorStatus.js';
-import type { Bounds, SensorKind, SensorPublic, Vec3 } from './types.js';
+import { BGEIGIE_CPM_PER_USV_H, type Bounds, type SensorKind, type SensorPublic, type Vec3 } from './types.js';
 
-/** The bGeigie's LND 7317 tube: 334 CPM per µSv/h (the server's default `cpm_per_usv_h`). */
-export const BGEIGIE_CPM_PER_USV_H = 334;
 /** Cells along the longer side of the heat grid. */
 export const HEAT_CELLS = 160;
 

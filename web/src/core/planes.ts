@@ -1,6 +1,5 @@
 import { formatCount } from './format.js';
-import type { LodLevel } from './lod.js';
-import type { PlanePublic, Vec3 } from './types.js';
+import type { LodLevel, PlanePublic, Vec3 } from './types.js';
 
 /** Planes by id, for looking up the descriptor of a clicked mesh. */
 export function indexPlanes(planes: readonly PlanePublic[]): Map<number, PlanePublic> {

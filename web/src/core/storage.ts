@@ -1,5 +1,4 @@
-import type { LodLevel } from './lod.js';
-import type { StorageReport } from './types.js';
+import type { LodLevel, StorageReport } from './types.js';
 
 /** One row of the storage table: the cloud, or the meshes of one LOD (the dissertation's Table 5.1). */
 export interface StorageRow {

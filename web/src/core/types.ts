@@ -1,4 +1,4 @@
-// Wire types of the navtiles HTTP API, written by `python -m schemas.generate` from schemas/.
+// Wire types of the navtiles HTTP API, written by `python -m server.schemagen` from schemas/.
 // Do not edit: change the pydantic models and run `make schemas`.
 // Lengths are metres, times seconds, sizes bytes.
 
@@ -23,6 +23,10 @@ export type TourPlanner = "random" | "greedy" | "data_driven" | "optimized";
 export type TransitionKind = "delta" | "upgrade" | "missing" | "cell";
 export type Units = "m" | "ft" | "us-ft";
 export type VehicleKind = "fixed_wing" | "quadrotor";
+
+export const LOD_LEVELS: readonly LodLevel[] = Object.freeze(["fine", "medium", "coarse"]);
+export const STREAM_LODS: readonly StreamLod[] = Object.freeze(["auto", "fine", "medium", "coarse"]);
+export const BGEIGIE_CPM_PER_USV_H = 334.0;
 
 /** Answer of ``POST /api/sensors/{sensor_id}/audio``: the clip is stored and queued for analysis. */
 export interface AudioAccepted {
@@ -72,7 +76,7 @@ export interface CellLod {
   levels: LodLevel[];
   /** l_max at or above thresholds[0] is fine, at or above thresholds[1] medium, else coarse (1/m) */
   thresholds: number[];
-  features: FeatureLod[];
+  features: VisibleFeature[];
 }
 
 /** A navigation cell: an axis-aligned box of free space in the map-local frame. */
@@ -151,30 +155,8 @@ export interface EventFeatureCollection {
   next_cursor: string | null;
 }
 
-/** An event's fields except its position, plus the frame the geometry is in. */
-export interface EventProperties {
-  id: string;
-  seq: number;
-  sensor_id: string;
-  time: string;
-  type: ReportType;
-  label: string | null;
-  confidence: number | null;
-  cpm: number | null;
-  usv_h: number | null;
-  source: EventSource;
-  onset_s: number | null;
-  offset_s: number | null;
-  report_id: string | null;
-  clip_id: string | null;
-  received_at: string;
-  /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame) */
-  frame: PositionFrame | null;
-  map_id: string | null;
-}
-
-/** One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``. */
-export interface EventPublic {
+/** The fields of an event that its JSON and its GeoJSON properties share (all but where it is). */
+export interface EventFields {
   id: string;
   /** insertion order on this server: the stream's event id (Last-Event-ID) */
   seq: number;
@@ -188,10 +170,6 @@ export interface EventPublic {
   cpm: number | null;
   /** dose rate in µSv/h: cpm / the sensor's cpm_per_usv_h */
   usv_h: number | null;
-  /** where: the report's position, else the sensor's */
-  position: LocalPosition | GeoPosition | null;
-  /** the map whose local frame an {x, y, z} position is in */
-  map_id: string | null;
   source: EventSource;
   /** start within the audio clip (source audio) */
   onset_s: number | null;
@@ -203,6 +181,21 @@ export interface EventPublic {
   clip_id: string | null;
   /** when the server stored it */
   received_at: string;
+}
+
+/** An event's fields except its position, plus the frame the geometry is in. */
+export interface EventProperties extends EventFields {
+  /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame) */
+  frame: PositionFrame | null;
+  map_id: string | null;
+}
+
+/** One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``. */
+export interface EventPublic extends EventFields {
+  /** where: the report's position, else the sensor's */
+  position: LocalPosition | GeoPosition | null;
+  /** the map whose local frame an {x, y, z} position is in */
+  map_id: string | null;
 }
 
 export interface EventsPage {
@@ -217,12 +210,10 @@ export interface FaceCounts {
   coarse: number | null;
 }
 
-/** A feature visible from the cell: a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece. */
+/** A (feature, level of detail) item: a plane id (or ``-1 - i``: residual piece i) at one level. */
 export interface FeatureLod {
   feature: number;
   lod: LodLevel;
-  /** largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m */
-  l_max: number;
 }
 
 /** A WGS 84 position: degrees, and metres above the ellipsoid. */
@@ -410,12 +401,14 @@ export interface MapsPublic {
   maps: MapPublic[];
 }
 
-/** What a client holds: (feature, level) items, any features, possibly several levels of one. */
+/** What a client holds: (feature, level) items, as ``items`` or as parallel ``features`` and ``lods``. */
 export interface MissingRequest {
-  /** feature ids (planes, and -1 - i for residual piece i), as in the GLBs' node extras */
-  features: number[];
-  /** the level held of each feature */
-  lods: LodLevel[];
+  /** the held items; or send features and lods instead */
+  items?: FeatureLod[] | null;
+  /** feature ids (planes, and -1 - i for residual piece i), as in the GLBs' node extras; with lods, instead of items */
+  features?: number[] | null;
+  /** the level held of each feature; with features, instead of items */
+  lods?: LodLevel[] | null;
   /** cells the client will enter next: the answer then covers them too, each feature at the finest level the cell or any of them wants */
   ahead?: number[];
 }
@@ -837,4 +830,10 @@ export interface TourVisit {
 
 export interface ToursPublic {
   tours: TourSummary[];
+}
+
+/** A feature visible from the cell, at the level the cell wants it. */
+export interface VisibleFeature extends FeatureLod {
+  /** largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m */
+  l_max: number;
 }

@@ -1,6 +1,7 @@
 import { Color, DoubleSide, FrontSide, MeshStandardMaterial, type Material, type Mesh } from 'three';
 import { featureColor, isResidualFeature } from '../core/featureColors.js';
-import { isLodLevel, lodOfUri, type LodLevel } from '../core/lod.js';
+import { isLodLevel, lodOfUri } from '../core/lod.js';
+import type { LodLevel } from '../core/types.js';
 
 export type MeshColorMode = 'feature' | 'natural';
 

@@ -1,5 +1,6 @@
 import type { TilesRenderer } from '3d-tiles-renderer';
-import { forcedViewError, lodOfUri, type LodLevel, type LodMode } from '../core/lod.js';
+import { forcedViewError, lodOfUri } from '../core/lod.js';
+import type { LodLevel, StreamLod } from '../core/types.js';
 
 /** What the plugin reads of a tile. */
 interface TileLike {
@@ -27,7 +28,7 @@ export class ForcedLodPlugin {
   private tiles: TilesRenderer | null = null;
   private base: ViewError | null = null;
   private readonly levels = new WeakMap<TileLike, LodLevel | null>();
-  private modeValue: LodMode = 'auto';
+  private modeValue: StreamLod = 'auto';
 
   init(tiles: TilesRenderer): void {
     this.tiles = tiles;
@@ -42,11 +43,11 @@ export class ForcedLodPlugin {
     };
   }
 
-  get mode(): LodMode {
+  get mode(): StreamLod {
     return this.modeValue;
   }
 
-  setMode(mode: LodMode): void {
+  setMode(mode: StreamLod): void {
     if (mode === this.modeValue) return;
     this.modeValue = mode;
     // Re-run the traversal with the new errors.

@@ -16,9 +16,9 @@ import { GLTFExtensionsPlugin } from '3d-tiles-renderer/plugins';
 import { MeshoptDecoder } from 'three/examples/jsm/libs/meshopt_decoder.module.js';
 import { heightColors, srgbToLinear } from '../core/colorRamp.js';
 import { GroundGrid, type HeightField } from '../core/ground.js';
-import { emptyLodFaces, type LodFaces, type LodLevel, type LodMode } from '../core/lod.js';
+import { emptyLodFaces, type LodFaces } from '../core/lod.js';
 import type { PvsPlan } from '../core/pvs.js';
-import type { Bounds } from '../core/types.js';
+import type { Bounds, LodLevel, StreamLod } from '../core/types.js';
 import { FeatureMaterials, meshFeature, type MeshColorMode } from './FeatureMaterials.js';
 import { ForcedLodPlugin } from './ForcedLodPlugin.js';
 import { PvsPaint, type PvsPaintStats } from './PvsPaint.js';
@@ -66,7 +66,7 @@ export interface MapTilesOptions {
   pointSize: number;
   colorMode: ColorMode;
   meshColorMode: MeshColorMode;
-  lodMode: LodMode;
+  lodMode: StreamLod;
   pointsVisible: boolean;
   /** Called whenever something changed that needs a new frame. */
   onChange: () => void;
@@ -111,7 +111,7 @@ export class MapTiles {
   private readonly lod = new ForcedLodPlugin();
   private readonly pvs = new PvsPaint();
   /** The LOD switch's choice, and the level a selected cell forces over it (null: none). */
-  private userLod: LodMode;
+  private userLod: StreamLod;
   private lodOverride: LodLevel | null = null;
 
   constructor(opts: MapTilesOptions) {
@@ -234,17 +234,17 @@ export class MapTiles {
   }
 
   /** The LOD switch's choice. */
-  get lodMode(): LodMode {
+  get lodMode(): StreamLod {
     return this.userLod;
   }
 
   /** The LOD the meshes are drawn at now: the override while one is set, else the switch's choice. */
-  get effectiveLodMode(): LodMode {
+  get effectiveLodMode(): StreamLod {
     return this.lod.mode;
   }
 
   /** "auto": the renderer refines by distance; a level: every mesh of the map is drawn at that LOD. */
-  setLodMode(mode: LodMode): void {
+  setLodMode(mode: StreamLod): void {
     this.userLod = mode;
     this.lod.setMode(this.lodOverride ?? mode);
     this.opts.onChange();

@@ -1,6 +1,6 @@
 import { formatCellBox } from '../core/cells.js';
 import { formatCount } from '../core/format.js';
-import type { CellPublic, LodLevel } from '../core/types.js';
+import { LOD_LEVELS, type CellPublic, type LodLevel } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
 
 /** The selected cell and what is known of it so far. */
@@ -18,7 +18,6 @@ export interface CellSelectionView {
   error: string | null;
 }
 
-const LEVELS: readonly LodLevel[] = ['fine', 'medium', 'coarse'];
 
 /** The selected cell's card over the 3D view's upper left corner. */
 export class CellPanel {
@@ -64,7 +63,7 @@ export class CellPanel {
     if (sel.lod) {
       const l = sel.lod;
       rows.push(this.row('lod_features', 'Features seen', formatCount(l.features), l.features));
-      for (const level of LEVELS) {
+      for (const level of LOD_LEVELS) {
         const pieces = l.levels[level] - l.planes[level];
         rows.push(
           this.row(

@@ -1,7 +1,7 @@
-import { CELL_GRAPH_COLOR, CELL_KIND_COLORS, isCellKindFilter, type CellKindFilter } from '../core/cells.js';
+import { CELL_GRAPH_COLOR, CELL_KIND_COLORS, type CellKindFilter } from '../core/cells.js';
 import { formatCount } from '../core/format.js';
 import type { CellKind } from '../core/types.js';
-import { el, replaceChildren } from './dom.js';
+import { choice, el, replaceChildren } from './dom.js';
 
 /** What a click on the 3D view does while the map has cells. */
 export type CellPickMode = 'box' | 'surface' | 'feature';
@@ -56,36 +56,30 @@ export class CellsPanel {
     this.status = el('p', { id: 'cells-status', class: 'muted small' });
     const boxes = el('input', { id: 'cells-boxes', type: 'checkbox', checked: initial.boxes });
     boxes.addEventListener('change', () => handlers.onBoxes(boxes.checked));
-    const kind = el(
-      'select',
+    const kind = choice<CellKindFilter>(
       { id: 'cells-kind', title: 'Which cells are drawn' },
-      el('option', { value: 'both', text: 'ground and aerial' }),
-      el('option', { value: 'ground', text: 'ground only' }),
-      el('option', { value: 'aerial', text: 'aerial only' }),
+      [['both', 'ground and aerial'], ['ground', 'ground only'], ['aerial', 'aerial only']],
+      initial.kind,
+      (v) => handlers.onKind(v),
     );
-    kind.value = initial.kind;
-    kind.addEventListener('change', () => {
-      if (isCellKindFilter(kind.value)) handlers.onKind(kind.value);
-    });
     const graph = el('input', { id: 'cells-graph', type: 'checkbox', checked: initial.graph });
     graph.addEventListener('change', () => handlers.onGraph(graph.checked));
-    const pick = el(
-      'select',
+    const pick = choice<CellPickMode>(
       { id: 'cell-pick', title: 'What a click on the view selects' },
-      el('option', { value: 'box', text: 'click: a cell box (while boxes are drawn)' }),
-      el('option', { value: 'surface', text: 'click: the cell in front of a surface' }),
-      el('option', { value: 'feature', text: 'click: a plane' }),
+      [
+        ['box', 'click: a cell box (while boxes are drawn)'],
+        ['surface', 'click: the cell in front of a surface'],
+        ['feature', 'click: a plane'],
+      ],
+      initial.pickMode,
+      (v) => handlers.onPickMode(v),
     );
-    pick.value = initial.pickMode;
-    pick.addEventListener('change', () => handlers.onPickMode(pick.value as CellPickMode));
-    const rest = el(
-      'select',
+    const rest = choice<PvsRestMode>(
       { id: 'pvs-rest', title: 'How the faces outside the selected cell’s PVS are drawn' },
-      el('option', { value: 'dim', text: 'outside the PVS: dimmed' }),
-      el('option', { value: 'hide', text: 'outside the PVS: hidden' }),
+      [['dim', 'outside the PVS: dimmed'], ['hide', 'outside the PVS: hidden']],
+      initial.restMode,
+      (v) => handlers.onRestMode(v),
     );
-    rest.value = initial.restMode;
-    rest.addEventListener('change', () => handlers.onRestMode(rest.value as PvsRestMode));
     this.idInput = el('input', { id: 'cell-id', type: 'text', inputmode: 'numeric', placeholder: 'cell id', size: 8 });
     const go = el('button', { id: 'cell-go', type: 'button', text: 'Show cell' });
     const submit = (): void => handlers.onCellId(this.idInput.value);

@@ -1,6 +1,5 @@
 import { planeDescriptor } from '../core/planes.js';
-import type { LodLevel } from '../core/lod.js';
-import type { PlanePublic } from '../core/types.js';
+import type { LodLevel, PlanePublic } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
 
 /** What was clicked: a plane (with its descriptor once the planes are fetched) or a non-planar piece. */

@@ -1,6 +1,6 @@
 import { boundsSize, formatBytes, formatCount, formatMetres, formatPercent, formatVec3 } from '../core/format.js';
-import { LOD_LEVELS, type LodFaces, type LodMode } from '../core/lod.js';
-import type { MapPublic } from '../core/types.js';
+import { LOD_LEVELS_COARSE_FIRST, type LodFaces } from '../core/lod.js';
+import { LOD_LEVELS, type MapPublic, type StreamLod } from '../core/types.js';
 import { el, replaceChildren } from './dom.js';
 
 export type ColorChoice = 'source' | 'height';
@@ -11,7 +11,7 @@ export interface ViewControlsHandlers {
   onColorMode: (mode: ColorChoice) => void;
   onShowPoints: (visible: boolean) => void;
   onMeshColorMode: (mode: MeshColorChoice) => void;
-  onLodMode: (mode: LodMode) => void;
+  onLodMode: (mode: StreamLod) => void;
   onResetView: () => void;
 }
 
@@ -20,7 +20,7 @@ export interface ViewInitial {
   colorMode: ColorChoice;
   pointsVisible: boolean;
   meshColorMode: MeshColorChoice;
-  lodMode: LodMode;
+  lodMode: StreamLod;
 }
 
 export interface ViewStats {
@@ -93,10 +93,10 @@ export class MapInfo {
       'select',
       { id: 'lod-mode', title: 'Level of detail of the meshes' },
       el('option', { value: 'auto', text: 'LOD: auto (by distance)' }),
-      ...[...LOD_LEVELS].reverse().map((l) => el('option', { value: l, text: `LOD: ${l} everywhere` })),
+      ...LOD_LEVELS.map((l) => el('option', { value: l, text: `LOD: ${l} everywhere` })),
     );
     lod.value = initial.lodMode;
-    lod.addEventListener('change', () => handlers.onLodMode(lod.value as LodMode));
+    lod.addEventListener('change', () => handlers.onLodMode(lod.value as StreamLod));
     this.lodSelect = lod;
     const reset = el('button', { id: 'reset-view', type: 'button', text: 'Reset view' });
     reset.addEventListener('click', handlers.onResetView);
@@ -155,7 +155,7 @@ export class MapInfo {
       row('Faces drawn', formatCount(s.facesDrawn), 'faces_drawn', s.facesDrawn),
       row(
         'per LOD',
-        LOD_LEVELS.filter((l) => s.facesByLod[l] > 0)
+        LOD_LEVELS_COARSE_FIRST.filter((l) => s.facesByLod[l] > 0)
           .reverse()
           .map((l) => `${l} ${formatCount(s.facesByLod[l])}`)
           .join(' · ') || '–',

@@ -1,4 +1,4 @@
-import { BGEIGIE_CPM_PER_USV_H } from '../core/opsView.js';
+import { BGEIGIE_CPM_PER_USV_H } from '../core/types.js';
 import { classColor, SENSOR_KIND_COLORS, STALE_SENSOR_COLOR } from '../core/classColors.js';
 import { formatCount, formatSig } from '../core/format.js';
 import { decadeTicks, heatRamp } from '../core/heat.js';

@@ -25,3 +25,22 @@ export function el<K extends keyof HTMLElementTagNameMap>(
 export function replaceChildren(parent: Element, ...children: Child[]): void {
   parent.replaceChildren(...children.filter((c): c is Node | string => c !== null && c !== undefined && c !== false));
 }
+
+/**
+ * A `<select>` of `[value, text]` options showing `initial`; on change, `onChange` gets the chosen
+ * value (always one of the options' values, so no cast is needed).
+ */
+export function choice<T extends string>(
+  attrs: Record<string, string | number | boolean | undefined>,
+  options: readonly (readonly [T, string])[],
+  initial: T,
+  onChange: (value: T) => void,
+): HTMLSelectElement {
+  const select = el('select', attrs, ...options.map(([value, text]) => el('option', { value, text })));
+  select.value = initial;
+  select.addEventListener('change', () => {
+    const chosen = options.find(([value]) => value === select.value);
+    if (chosen) onChange(chosen[0]);
+  });
+  return select;
+}
