@@ -7,9 +7,10 @@ from typing import Protocol
 
 import numpy as np
 
+from schemas.cells import LOD_LEVELS
 from schemas.errors import InputError
 
-LODS: tuple[str, str, str] = ("fine", "medium", "coarse")
+LODS = LOD_LEVELS  # the mesh LODs, finest first (one definition: schemas.cells)
 RESIDUAL_FEATURE = -1
 
 
