@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from tiles.tolerance import tol
 from workers.ferry.dubins import (
     TWO_PI,
     Segment,
@@ -49,7 +50,18 @@ from workers.ferry.dubins import (
     shortest_path,
     shortest_points,
 )
-from workers.ferry.tours import Loiter, Sensor, Tour, Vehicle, lower_bound_s, simulate, timed_samples
+from workers.ferry.tours import (
+    Loiter,
+    Sensor,
+    Tour,
+    Vehicle,
+    lower_bound_s,
+    pose_at,
+    received_by,
+    segment_duration,
+    simulate,
+    timed_samples,
+)
 
 PLANNERS: tuple[str, ...] = ("random", "greedy", "data_driven", "optimized")
 
@@ -127,18 +139,18 @@ def _arc_lengths(R: float, phi_from, direction, phi_to, at_least):
     """Length of the shortest loiter arc from ``phi_from`` to ``phi_to`` (in ``direction``) not below ``at_least``."""
     arc = np.mod(direction * (np.asarray(phi_to) - np.asarray(phi_from)), TWO_PI) * R
     short = np.maximum(0.0, np.asarray(at_least) - arc)
-    return arc + np.ceil(short / (TWO_PI * R) - 1e-12) * TWO_PI * R
+    return arc + np.ceil(short / (TWO_PI * R) - tol.zero) * TWO_PI * R
 
 
 def _arc(R: float, direction: float, length: float) -> list[Segment]:
-    return [Segment("L" if direction > 0 else "R", float(length), R)] if length > 1e-9 else []
+    return [Segment("L" if direction > 0 else "R", float(length), R)] if length > tol.length else []
 
 
 def _cut(pose, segments: list[Segment], s: float) -> tuple[list[Segment], tuple[float, float, float]]:
     """The first ``s`` metres of a chain and the pose there."""
     out: list[Segment] = []
     for seg in segments:
-        if s <= 1e-12:
+        if s <= tol.zero:
             break
         take = min(seg.length, s)
         part = replace(seg, length=take)
@@ -515,7 +527,7 @@ def _replay(start, disks: list[_Disk], order: list[int], stages: list[_Stage], v
         need = max(0.0, d.need_m(v) - got)
         last = pos == len(order) - 1
         if st.kind == "pass":
-            seg = [Segment("S", need)] if need > 1e-9 else []
+            seg = [Segment("S", need)] if need > tol.length else []
             out += seg
             pose = chain_end(pose, seg)
             since_pose, pending = pose, []
@@ -563,7 +575,7 @@ def _optimized_fixed_wing(start, disks, vehicle) -> tuple[list[Segment], list[in
 def _straight(p, q) -> list[Segment]:
     dx, dy = q[0] - p[0], q[1] - p[1]
     dist = math.hypot(dx, dy)
-    return [Segment("S", dist, heading=math.atan2(dy, dx))] if dist > 1e-9 else []
+    return [Segment("S", dist, heading=math.atan2(dy, dx))] if dist > tol.length else []
 
 
 def _nearest_in_disk(p: np.ndarray, d: _Disk) -> np.ndarray:
@@ -596,13 +608,13 @@ def _hover_chain(start, disks: list[_Disk], vehicle: Vehicle, next_rule: NextRul
             th = np.linspace(0, TWO_PI, 64, endpoint=False)
             ring = np.stack([np.cos(th), np.sin(th)], 1)
             cand = np.concatenate([[a], d.c + d.R * ring, a + reach * ring,
-                                   [a + (disks[nxt].c - a) * min(1.0, reach / max(1e-9, float(np.hypot(*(disks[nxt].c - a)))))]])
-            ok = (np.hypot(*(cand - d.c).T) <= d.R + 1e-9) & (np.hypot(*(cand - a).T) <= reach + 1e-9)
+                                   [a + (disks[nxt].c - a) * min(1.0, reach / max(tol.length, float(np.hypot(*(disks[nxt].c - a)))))]])
+            ok = (np.hypot(*(cand - d.c).T) <= d.R + tol.length) & (np.hypot(*(cand - a).T) <= reach + tol.length)
             cand = cand[ok]
             gap = np.maximum(0.0, np.hypot(*(cand - disks[nxt].c).T) - disks[nxt].R)
             score = gap + 1e-3 * np.hypot(*(cand - a).T)
             b = cand[int(np.argmin(score))]
-            if not (np.hypot(*(b - d.c)) <= d.R + 1e-6):
+            if not (np.hypot(*(b - d.c)) <= d.R + tol.contain):
                 b = a
         moved = _straight(a, b)
         out += moved
@@ -671,7 +683,7 @@ def plan_tour(start: tuple[float, float, float], sensors: list[Sensor], vehicle:
 
 
 def _chain_duration(segs: list[Segment], vehicle: Vehicle) -> float:
-    return sum(s.duration_s if s.kind == "H" else s.length / vehicle.speed_mps for s in segs)
+    return sum(segment_duration(s, vehicle) for s in segs)
 
 
 def _quad_order(start, disks: list[_Disk]) -> list[int]:
@@ -683,46 +695,6 @@ def _quad_order(start, disks: list[_Disk]) -> list[int]:
     if len(c) < 4:
         return list(range(1, len(c)))
     return _lkh(_scaled(cost, 100_000), runs=1)[1:-1]
-
-
-def pose_at(tour: Tour, t: float) -> tuple[float, float, float]:
-    """The vehicle's pose at mission time ``t`` along the tour (its end after the path)."""
-    local = max(0.0, t - tour.start_s)
-    pose = tour.start
-    for seg in tour.segments:
-        d = seg.duration_s if seg.kind == "H" else seg.length / tour.vehicle.speed_mps
-        if local <= d:
-            if seg.kind == "H":
-                return pose
-            part = replace(seg, length=local * tour.vehicle.speed_mps)
-            return part.end_pose(pose)
-        local -= d
-        pose = seg.end_pose(pose)
-    return pose
-
-
-def _prefix(tour: Tour, t: float) -> list[Segment]:
-    local = max(0.0, t - tour.start_s)
-    out = []
-    for seg in tour.segments:
-        d = seg.duration_s if seg.kind == "H" else seg.length / tour.vehicle.speed_mps
-        if local <= d:
-            if local > 1e-12:
-                out.append(replace(seg, duration_s=local) if seg.kind == "H"
-                           else replace(seg, length=local * tour.vehicle.speed_mps))
-            break
-        out.append(seg)
-        local -= d
-    return out
-
-
-def received_by(tour: Tour, t: float, sensors: list[Sensor]) -> dict[str, float]:
-    """Bytes each sensor (with its possibly updated data and rate) has sent by mission time ``t`` along
-    the tour's path flown in its order."""
-    by_id = {s.id: s for s in sensors}
-    ordered = [by_id[i] for i in tour.order if i in by_id]
-    visits = simulate(tour.start, _prefix(tour, t), tour.vehicle, ordered, t_offset=tour.start_s)
-    return {v.sensor: v.bytes for v in visits}
 
 
 def replan(tour: Tour, at_s: float, sensors: list[Sensor], planner: str | None = None,

@@ -17,11 +17,12 @@ tour of every planner from below.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
+from tiles.tolerance import tol
 from workers.ferry.dubins import Segment, _poses_along, sample_segments
 
 VehicleKind = Literal["fixed_wing", "quadrotor"]
@@ -167,7 +168,7 @@ def timed_samples(start: tuple[float, float, float], segments: list[Segment], ve
     """Times (n,) and positions (n, 2) of the vehicle every ``dt`` seconds along the segments, end included."""
     total = sum(segment_duration(s, vehicle) for s in segments)
     dt = max(dt, total / MAX_SIM_SAMPLES)
-    n = max(1, math.ceil(total / dt - 1e-9))
+    n = max(1, math.ceil(total / dt - tol.snap))
     times = np.linspace(0.0, total, n + 1)
     pos = np.zeros((n + 1, 2))
     pose = start
@@ -247,6 +248,46 @@ def simulate(start: tuple[float, float, float], segments: list[Segment], vehicle
     return visits
 
 
+def pose_at(tour: Tour, t: float) -> tuple[float, float, float]:
+    """The vehicle's pose at mission time ``t`` along the tour (its end after the path)."""
+    local = max(0.0, t - tour.start_s)
+    pose = tour.start
+    for seg in tour.segments:
+        d = segment_duration(seg, tour.vehicle)
+        if local <= d:
+            if seg.kind == "H":
+                return pose
+            part = replace(seg, length=local * tour.vehicle.speed_mps)
+            return part.end_pose(pose)
+        local -= d
+        pose = seg.end_pose(pose)
+    return pose
+
+
+def _prefix(tour: Tour, t: float) -> list[Segment]:
+    local = max(0.0, t - tour.start_s)
+    out = []
+    for seg in tour.segments:
+        d = segment_duration(seg, tour.vehicle)
+        if local <= d:
+            if local > 1e-12:
+                out.append(replace(seg, duration_s=local) if seg.kind == "H"
+                           else replace(seg, length=local * tour.vehicle.speed_mps))
+            break
+        out.append(seg)
+        local -= d
+    return out
+
+
+def received_by(tour: Tour, t: float, sensors: list[Sensor]) -> dict[str, float]:
+    """Bytes each sensor (with its possibly updated data and rate) has sent by mission time ``t`` along
+    the tour's path flown in its order."""
+    by_id = {s.id: s for s in sensors}
+    ordered = [by_id[i] for i in tour.order if i in by_id]
+    visits = simulate(tour.start, _prefix(tour, t), tour.vehicle, ordered, t_offset=tour.start_s)
+    return {v.sensor: v.bytes for v in visits}
+
+
 def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
     """Length of the minimum spanning tree of the start and the sensors' range disks, where two disks
     are ``max(0, centre distance − radii)`` apart (Prim's algorithm on the dense graph)."""
@@ -281,23 +322,23 @@ def lower_bound_s(start: tuple[float, float], sensors: list[Sensor], vehicle: Ve
     return float(sum(s.receive_s for s in sensors)) + gap_tree_m(start, sensors) / vehicle.speed_mps
 
 
-def flyable(tour: Tour, step_m: float = 1.0, tol: float = 1e-6) -> bool:
+def flyable(tour: Tour, step_m: float = 1.0, slack: float = 1e-6) -> bool:
     """Whether a fixed-wing tour's polyline turns by at most ``step / turn_radius`` between chords
     (curvature within the turn radius) and every segment respects it; quadrotor tours are straight lines
     and hovers."""
     if tour.vehicle.kind == "quadrotor":
         return all(s.kind in ("S", "H") for s in tour.segments)
     r = tour.vehicle.turn_radius_m
-    if any(s.kind == "H" or (s.kind in "LR" and s.radius < r * (1 - tol)) for s in tour.segments):
+    if any(s.kind == "H" or (s.kind in "LR" and s.radius < r * (1 - slack)) for s in tour.segments):
         return False
     pts = tour.polyline(step_m)
     if len(pts) < 3:
         return True
     v = np.diff(pts, axis=0)
     seg = np.hypot(v[:, 0], v[:, 1])
-    keep = seg > 1e-9
+    keep = seg > tol.length
     v, seg = v[keep], seg[keep]
     ang = np.abs(np.arctan2(v[:-1, 0] * v[1:, 1] - v[:-1, 1] * v[1:, 0], (v[:-1] * v[1:]).sum(axis=1)))
     # a chord of length c on a circle of radius r turns by 2 asin(c / 2r) against its neighbour's mean
     allowed = 2 * np.arcsin(np.minimum(1.0, (seg[:-1] + seg[1:]) / (4 * r)))
-    return bool(np.all(ang <= allowed * (1 + 1e-6) + 1e-9))
+    return bool(np.all(ang <= allowed * (1 + slack) + tol.angle))
