@@ -1,18 +1,24 @@
-"""FastAPI dependencies: the app's state, the caller's identity, role checks, resource loaders."""
+"""FastAPI dependencies: the app's state, the caller's identity, role checks, resource loaders.
+
+The map loaders ask the map store (server/mapstore.py) for the row (404 ``map_not_found``); a route
+asks it for the part it serves (the 409s) in its body, so that FastAPI's 422s for the route's own
+parameters still come before them, as FastAPI runs every dependency before it validates those.
+"""
 
 from __future__ import annotations
 
 import sqlite3
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any
 
 from fastapi import Depends, Header, Request
 
 from schemas.auth import Identity, Role
-from schemas.errors import AuthError, ForbiddenError, NotFoundError
+from schemas.errors import AuthError, ForbiddenError
 from server import auth
 from server.db import Database
+from server.mapstore import MapStore
 from server.settings import Settings
 
 
@@ -24,6 +30,11 @@ class AppState:
     tile_fast_path: Any = None
     #: the per-key token buckets of server.ratelimit, made on the first rate-limited request
     rate_limits: Any = None
+    #: the maps as the server reads them (made from settings.maps_dir and db)
+    store: MapStore = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.store = MapStore(self.settings.maps_dir, self.db)
 
 
 def get_state(request: Request) -> AppState:
@@ -100,11 +111,23 @@ Admin = Annotated[Identity, Depends(require("admin"))]
 Reader = Annotated[Identity, Depends(require("admin", "operator"))]
 
 
-def get_map_row(map_id: str, db: DbDep, _who: Reader) -> sqlite3.Row:
-    row = db.execute("SELECT * FROM maps WHERE id = ?", (map_id,)).fetchone()
-    if row is None:
-        raise NotFoundError(f"there is no map {map_id!r}; GET /api/maps lists the maps", code="map_not_found")
-    return row
+def get_map_row(map_id: str, state: StateDep, db: DbDep, _who: Reader) -> sqlite3.Row:
+    return state.store.row(db, map_id)
 
 
 MapRow = Annotated[sqlite3.Row, Depends(get_map_row)]
+
+
+async def get_tile_map_row(map_id: str, request: Request,
+                           authorization: Annotated[str | None, Header()] = None) -> sqlite3.Row:
+    """The map of a tile request for an admin or operator key, as :data:`MapRow`, in two short reads on
+    the event loop instead of a chain of thread-pool dependencies (the tile routes are hot)."""
+    state: AppState = request.app.state.navtiles
+    conn = state.store.reader()
+    bootstrap = state.settings.bootstrap_key.get_secret_value() if state.settings.bootstrap_key else None
+    auth.require_role(auth.identify(conn, authorization, bootstrap), ("admin", "operator"))
+    return state.store.row(conn, map_id)
+
+
+TileMapRow = Annotated[sqlite3.Row, Depends(get_tile_map_row)]
+

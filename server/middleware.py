@@ -12,21 +12,21 @@ What it keeps between requests, and when it drops it:
 
 - **Admission** of an ``(Authorization, map)`` pair: the key is valid with role admin or operator,
   the map exists and is ready, no navigation job of it is queued or running, and its content index
-  is loaded (:mod:`server.navcontent` holds it). Kept until the database changes: every request
+  is loaded (the map store, :meth:`server.mapstore.MapStore.admitted_content`, says so by the rules
+  the routes raise their 409s by). Kept until the database changes: every request
   compares the WAL-index header that all sqlite connections share (:class:`server.db.ChangeWatch`,
   a 48-byte memory compare; ``PRAGMA data_version`` on a database not in WAL mode), which moves
   whenever any other connection, in this process or another, commits. A deleted map, a revoked key
   or a new navigation job therefore takes effect on the next request.
 - **Headers** of each representation (ETag from the content hash, Content-Length, Content-Encoding)
   and the negotiated coding of each ``Accept-Encoding`` value, in bounded LRU caches.
-- **Bytes** in :data:`server.navcontent.BYTES` (bounded LRU, shared with the routes). A 304 needs
+- **Bytes** in the map store's ``bytes`` (bounded LRU, shared with the routes). A 304 needs
   none: the ETag comes from the index. A miss (a file read, a zstd encoding) runs in a thread.
 """
 
 from __future__ import annotations
 
 import re
-import sqlite3
 from functools import lru_cache
 
 from starlette.concurrency import run_in_threadpool
@@ -34,20 +34,11 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from schemas.errors import NavtilesError
 from server import auth
+from server.conditional import CACHE_CONTROL, etag_matches, negotiate
 from server.db import ChangeWatch
 from server.dependencies import AppState
-from server.navcontent import (
-    BYTES,
-    CACHE_CONTROL,
-    MEDIA_TYPE,
-    MapContent,
-    _matches,
-    cached_map_content,
-    etag_of,
-    nav_job_state,
-    negotiate,
-    reader,
-)
+from server.mapstore import MapContent
+from server.navcontent import MEDIA_TYPE, etag_of
 from tiles.cells import CellContentIndex, ContentEntry
 
 #: the three routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
@@ -110,6 +101,7 @@ class TileFastPath:
     def __init__(self, app: ASGIApp, state: AppState):
         self.app = app
         self.state = state
+        self.store = state.store
         bootstrap = state.settings.bootstrap_key
         self._bootstrap = bootstrap.get_secret_value() if bootstrap else None
         self._version: bytes | int | None = None
@@ -127,7 +119,7 @@ class TileFastPath:
         index, entry = found
         status, headers, data = self.response(index, entry, accept, inm)
         if data is None:
-            data = await run_in_threadpool(BYTES.get, index, entry, _coding(accept))
+            data = await run_in_threadpool(self.store.content_bytes, index, entry, _coding(accept))
             headers = _ok(entry.file, _coding(accept), len(data))
         await send({"type": "http.response.start", "status": status, "headers": headers})
         await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
@@ -140,26 +132,20 @@ class TileFastPath:
         content = self.admitted(authorization, m[1])
         if content is None:
             return None
-        src, index = int(m[2]), content.index
-        if m[3] is None:
-            entry = index.cells[src] if src < len(index.cells) else None
-        elif m[3] == "to":
-            entry = index.deltas.get((src, int(m[4])))
-        else:  # content built before the upgrades has none: the route's 409
-            entry = None if index.upgrades is None else index.upgrades.get((src, int(m[4])))
-        return None if entry is None else (index, entry)
+        # content built before the upgrades has none: the route's 409
+        entry = content.entry(m[3], int(m[2]), None if m[4] is None else int(m[4]))
+        return None if entry is None else (content.index, entry)
 
-    @staticmethod
-    def response(index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
+    def response(self, index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
                  inm: bytes | None) -> tuple[int, Headers, bytes | None]:
         """(status, headers, body) of a GET of ``entry``; the body is None when its bytes are not cached
         (a file read or an encoding to do, off the event loop), and the headers then still to be made."""
         encoding = _coding(accept)
         if inm is not None:
             tag, headers = _not_modified(entry.file, encoding)
-            if _matches(inm.decode("latin-1"), tag):
+            if etag_matches(inm.decode("latin-1"), tag):
                 return 304, headers, b""
-        data = BYTES.cached(index, entry, encoding)
+        data = self.store.cached_bytes(index, entry, encoding)
         if data is None:
             return 200, (), None
         return 200, _ok(entry.file, encoding, len(data)), data
@@ -170,7 +156,7 @@ class TileFastPath:
             return None
         watch = self._watch
         if watch is None:
-            watch = self._watch = ChangeWatch(reader(self.state.db), self.state.db.path)
+            watch = self._watch = ChangeWatch(self.store.reader(), self.state.db.path)
         version = watch.token()
         if version != self._version:
             self._admitted.clear()
@@ -179,19 +165,17 @@ class TileFastPath:
         hit = self._admitted.get(key)
         if hit is not None:
             return hit
-        content = self._admit(reader(self.state.db), authorization.decode("latin-1"), map_id)
+        content = self._admit(authorization.decode("latin-1"), map_id)
         if content is not None:
             if len(self._admitted) >= _ADMITTED_MAX:
                 self._admitted.clear()
             self._admitted[key] = content
         return content
 
-    def _admit(self, conn: sqlite3.Connection, authorization: str, map_id: str) -> MapContent | None:
+    def _admit(self, authorization: str, map_id: str) -> MapContent | None:
+        conn = self.store.reader()
         try:
             auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
         except NavtilesError:
             return None
-        row = conn.execute("SELECT id, state FROM maps WHERE id = ?", (map_id,)).fetchone()
-        if row is None or row["state"] != "ready" or nav_job_state(conn, map_id) in ("queued", "running"):
-            return None
-        return cached_map_content(self.state.settings.maps_dir, map_id)
+        return self.store.admitted_content(conn, map_id)

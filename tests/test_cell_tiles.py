@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from schemas.errors import InputError, UnprocessableError
-from server.navcontent import _matches, negotiate
+from server.conditional import etag_matches as _matches
+from server.conditional import negotiate
 from tiles.cells import (
     LEVELS,
     SetEncoder,

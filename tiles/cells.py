@@ -54,6 +54,8 @@ import numpy as np
 from schemas.errors import InputError
 from tiles.compress import GZIP_LEVEL, gzip_bytes
 from tiles.glb import generator_name, local_to_gltf
+from tiles.layout import CONTENT_FILES, CONTENT_INDEX, CONTENT_TO, CONTENT_UPGRADE, cell_link, pair_link
+from tiles.layout import partial as partial_of
 from tiles.meshes import EncodedMesh, assemble_mesh_glb, encode_mesh
 
 LEVELS: tuple[str, str, str] = ("fine", "medium", "coarse")
@@ -242,7 +244,7 @@ class CellContentIndex:
         """The file of ``entry`` in ``encoding`` (gzip: always there; identity: only in content
         written before only the gzip coding was stored)."""
         suffix = {"identity": ".glb", "gzip": ".glb.gz"}[encoding]
-        return self.root / "content" / f"{entry.file}{suffix}"
+        return self.root / CONTENT_FILES / f"{entry.file}{suffix}"
 
     def read(self, entry: ContentEntry, encoding: str = "identity") -> bytes:
         """The bytes of ``entry`` in ``encoding`` (identity: the GLB; gzip: as stored)."""
@@ -264,7 +266,7 @@ def _entries(doc: Mapping[str, list]) -> list[ContentEntry]:
 def load_cell_content(root: Path) -> CellContentIndex:
     """Read ``root/index.json`` (see the module doc). Raises FileNotFoundError when absent."""
     root = Path(root)
-    doc = json.loads((root / "index.json").read_text(encoding="utf-8"))
+    doc = json.loads((root / CONTENT_INDEX).read_text(encoding="utf-8"))
     if doc.get("version") != INDEX_VERSION:
         raise InputError(f"{root}/index.json has version {doc.get('version')}, expected {INDEX_VERSION}",
                          code="invalid_cell_content")
@@ -344,9 +346,9 @@ def write_cell_content(
         mapper = lambda fn, items: list(pool.map(fn, items))  # noqa: E731
     else:
         pool = None
-    partial = out_dir.with_name(out_dir.name + ".partial")
+    partial = partial_of(out_dir)
     shutil.rmtree(partial, ignore_errors=True)
-    (partial / "content").mkdir(parents=True)
+    (partial / CONTENT_FILES).mkdir(parents=True)
     written: dict[str, tuple[int, int]] = {}
 
     def report(value: float) -> None:
@@ -371,20 +373,20 @@ def write_cell_content(
                     entries = []
                     for name, data, gz, count in per_cell:
                         if name not in written:
-                            (partial / "content" / f"{name}.glb.gz").write_bytes(gz)
+                            (partial / CONTENT_FILES / f"{name}.glb.gz").write_bytes(gz)
                             written[name] = (len(data), len(gz))
                         entries.append(ContentEntry(name, len(data), len(gz), count))
                     k = len(neighbors[c])
                     cells.append(entries[0])
                     deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
                     upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
-                    links = [(entries[0].file, partial / "cells" / f"{c}.glb")]
-                    links += [(e.file, partial / "cells" / str(c) / "to" / f"{j}.glb")
+                    links = [(entries[0].file, cell_link(partial, c))]
+                    links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
                               for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
-                    links += [(e.file, partial / "cells" / str(c) / "upgrade" / f"{j}.glb")
+                    links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
                               for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
                     for name, link in links:
-                        _link(partial / "content" / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
+                        _link(partial / CONTENT_FILES / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
             report(0.98 * min(n, (r + per_round) * chunk_cells) / max(n, 1))
         totals = {
             "cells": n, "deltas": len(deltas), "files": len(written),
@@ -414,7 +416,7 @@ def write_cell_content(
             "upgrades": {"from": [a for a, _, _ in upgrades], "to": [b for _, b, _ in upgrades],
                          **columns([e for _, _, e in upgrades])},
         }
-        (partial / "index.json").write_text(json.dumps(doc, separators=(",", ":")), encoding="utf-8")
+        (partial / CONTENT_INDEX).write_text(json.dumps(doc, separators=(",", ":")), encoding="utf-8")
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

@@ -17,10 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from tiles.cells import LEVELS, CellSet, SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
+from tiles.layout import CONTENT_DIR, MapLayout
 from workers.executor import Executor
 from workers.navmap import NavMap
-
-CONTENT_DIR = "navtiles"
 
 
 def cell_sets(nav: NavMap) -> list[CellSet]:
@@ -45,7 +44,7 @@ def forced_sets(nav: NavMap, lod: str) -> list[CellSet]:
 
 def load_cell_sets(map_dir: Path) -> list[CellSet]:
     """:func:`cell_sets` of a saved map, read from ``nav/lod.npz`` alone (no triangles, no PVS)."""
-    with np.load(Path(map_dir) / "nav" / "lod.npz") as z:
+    with np.load(MapLayout(map_dir).nav_lod) as z:
         off, feature, level = z["offsets"], z["feature"], z["lod"]
     return [(feature[off[c]:off[c + 1]].astype(np.int32), level[off[c]:off[c + 1]].astype(np.uint8))
             for c in range(len(off) - 1)]
@@ -58,11 +57,11 @@ def force_level(sets: list[CellSet], lod: str) -> list[CellSet]:
 
 
 def content_dir(map_dir: Path) -> Path:
-    return Path(map_dir) / CONTENT_DIR
+    return MapLayout(map_dir).content
 
 
 def has_cell_tiles(map_dir: Path) -> bool:
-    return (content_dir(map_dir) / "index.json").is_file()
+    return MapLayout(map_dir).content_index.is_file()
 
 
 def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
@@ -78,7 +77,7 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
     totals = write_cell_content(content_dir(map_dir), encoder, content_sets(cell_sets(nav), encoder),
                                 [c.neighbors for c in nav.cells],
                                 progress=progress, mapper=None if executor is None else executor.map)
-    tileset = Path(map_dir) / "tiles" / "tileset.json"
+    tileset = MapLayout(map_dir).tileset
     if tileset.is_file():
         add_cell_metadata(tileset, [c.to_json() for c in nav.cells], load_cell_content(content_dir(map_dir)).cells)
     return totals

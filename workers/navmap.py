@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from schemas.errors import ConflictError, InputError
+from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PVS, NAV_TRIANGLES, MapLayout
+from tiles.layout import partial as partial_of
 from workers.base import Progress, no_progress
 from workers.executor import Executor, default_executor
 from workers.lod import LodParams, l_max, l_max_cells, quantize
@@ -176,8 +178,8 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
 
 def save_nav(nav: NavMap, map_dir: Path) -> None:
     """Write ``nav`` under ``map_dir/nav`` (aside, then renamed)."""
-    final = map_dir / "nav"
-    partial = map_dir / "nav.partial"
+    final = MapLayout(map_dir).nav
+    partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     try:
@@ -186,10 +188,10 @@ def save_nav(nav: NavMap, map_dir: Path) -> None:
             d = c.to_json()
             d["pvs_faces"] = int(nav.pvs_offsets[c.id + 1] - nav.pvs_offsets[c.id])
             cells.append(d)
-        (partial / "cells.json").write_text(json.dumps({"params": nav.params, "stats": nav.stats, "cells": cells}))
-        np.savez(partial / "triangles.npz", tri=nav.tri, feature=nav.feature)
-        np.savez(partial / "pvs.npz", offsets=nav.pvs_offsets, triangles=nav.pvs_triangles)
-        np.savez(partial / "lod.npz", offsets=nav.lod_offsets, feature=nav.lod_feature, l_max=nav.lod_l_max,
+        (partial / NAV_CELLS).write_text(json.dumps({"params": nav.params, "stats": nav.stats, "cells": cells}))
+        np.savez(partial / NAV_TRIANGLES, tri=nav.tri, feature=nav.feature)
+        np.savez(partial / NAV_PVS, offsets=nav.pvs_offsets, triangles=nav.pvs_triangles)
+        np.savez(partial / NAV_LOD, offsets=nav.lod_offsets, feature=nav.lod_feature, l_max=nav.lod_l_max,
                  lod=nav.lod_level)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
@@ -199,12 +201,12 @@ def save_nav(nav: NavMap, map_dir: Path) -> None:
 
 
 def has_nav(map_dir: Path) -> bool:
-    return (map_dir / "nav" / "lod.npz").is_file()
+    return MapLayout(map_dir).nav_lod.is_file()
 
 
 def load_cells_json(map_dir: Path) -> dict:
     """The parsed ``nav/cells.json``; ConflictError ``cells_not_ready`` when the map has none yet."""
-    path = map_dir / "nav" / "cells.json"
+    path = MapLayout(map_dir).nav_cells
     if not path.is_file():
         raise ConflictError("the map's navigation cells are not built yet: wait for its job to finish",
                             code="cells_not_ready")
@@ -214,10 +216,10 @@ def load_cells_json(map_dir: Path) -> dict:
 def load_nav(map_dir: Path) -> NavMap:
     """Read what :func:`save_nav` wrote."""
     doc = load_cells_json(map_dir)
-    d = map_dir / "nav"
+    layout = MapLayout(map_dir)
     cells = [Cell(id=c["id"], kind=c["kind"], min=np.asarray(c["min"]), max=np.asarray(c["max"]),
                   neighbors=list(c["neighbors"])) for c in doc["cells"]]
-    with np.load(d / "triangles.npz") as t, np.load(d / "pvs.npz") as p, np.load(d / "lod.npz") as lz:
+    with np.load(layout.nav_triangles) as t, np.load(layout.nav_pvs) as p, np.load(layout.nav_lod) as lz:
         return NavMap(cells=cells, tri=t["tri"], feature=t["feature"], pvs_offsets=p["offsets"],
                       pvs_triangles=p["triangles"], lod_offsets=lz["offsets"], lod_feature=lz["feature"],
                       lod_l_max=lz["l_max"], lod_level=lz["lod"], params=doc.get("params", {}),

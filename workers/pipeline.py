@@ -3,7 +3,7 @@
 Stages: ``planes`` (planar features) → ``meshes`` (three LODs per feature, and the residual
 non-planar points as convex pieces) → ``tiles`` (the OGC 3D Tiles 1.1 tileset: planar meshes
 refining coarse → medium → fine, and the point cloud as an external tileset beside them).
-Layout of a map directory::
+Layout of a map directory (its names: tiles/layout.py)::
 
     cloud/xyz.npy         (N, 3) float32 map-local metres
     cloud/rgb.npy         (N, 3) uint8, when the upload had colour
@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 
 from schemas.planes import PlanePublic, PlanesPublic
+from tiles.layout import CLOUD_META, MESHES_FILE, PLANES_FILE, MapLayout
+from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress, scaled
@@ -101,8 +103,8 @@ class BuildResult:
 
 def save_cloud(cloud: LocalCloud, map_dir: Path) -> CloudMeta:
     """Write a prepared cloud into ``map_dir/cloud`` (atomically: written aside, then renamed)."""
-    final = map_dir / "cloud"
-    partial = map_dir / "cloud.partial"
+    final = MapLayout(map_dir).cloud
+    partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     np.save(partial / "xyz.npy", np.ascontiguousarray(cloud.xyz, dtype=np.float32))
@@ -119,7 +121,7 @@ def save_cloud(cloud: LocalCloud, map_dir: Path) -> CloudMeta:
         source_format=cloud.source_format,
         has_rgb=cloud.rgb is not None,
     )
-    (partial / "meta.json").write_text(json.dumps(asdict(meta), indent=1))
+    (partial / CLOUD_META).write_text(json.dumps(asdict(meta), indent=1))
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
     return meta
@@ -127,8 +129,9 @@ def save_cloud(cloud: LocalCloud, map_dir: Path) -> CloudMeta:
 
 def load_cloud(map_dir: Path) -> tuple[np.ndarray, np.ndarray | None, CloudMeta]:
     """(xyz (N,3) float32, rgb (N,3) uint8 or None, meta) of a saved cloud."""
-    d = map_dir / "cloud"
-    meta_raw = json.loads((d / "meta.json").read_text())
+    layout = MapLayout(map_dir)
+    d = layout.cloud
+    meta_raw = json.loads(layout.cloud_meta.read_text())
     meta = CloudMeta(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta_raw.items()})
     xyz = np.load(d / "xyz.npy", mmap_mode="r")
     rgb = np.load(d / "rgb.npy", mmap_mode="r") if meta.has_rgb else None
@@ -145,19 +148,19 @@ def plane_public(plane) -> PlanePublic:
 
 
 def save_planes(planes: PlaneSet, map_dir: Path) -> None:
-    final = map_dir / "planes"
-    partial = map_dir / "planes.partial"
+    final = MapLayout(map_dir).planes
+    partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     doc = PlanesPublic(planes=[plane_public(p) for p in planes.planes])
-    (partial / "planes.json").write_text(doc.model_dump_json())
+    (partial / PLANES_FILE).write_text(doc.model_dump_json())
     np.save(partial / "labels.npy", planes.labels.astype(np.int32))
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
 
 
 def load_planes(map_dir: Path) -> PlanesPublic:
-    return PlanesPublic.model_validate_json((map_dir / "planes" / "planes.json").read_text())
+    return PlanesPublic.model_validate_json(MapLayout(map_dir).planes_file.read_text())
 
 
 def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> BuildResult:
@@ -182,8 +185,8 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
 
     t0 = time.perf_counter()
     progress("tiles", 0.0)
-    final = map_dir / "tiles"
-    partial = map_dir / "tiles.partial"
+    final = MapLayout(map_dir).tiles
+    partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
     try:
         points_info = write_point_tileset(
@@ -270,11 +273,11 @@ def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
         arrays[f"{lod}_foff"] = np.concatenate([[0], np.cumsum([len(m.faces) for _, m in ms])]).astype(np.int64)
         arrays[f"{lod}_vertices"] = (np.concatenate([m.vertices for _, m in ms]) if ms else np.zeros((0, 3))).astype(np.float32)
         arrays[f"{lod}_faces"] = (np.concatenate([m.faces for _, m in ms]) if ms else np.zeros((0, 3))).astype(np.int32)
-    final = map_dir / "meshes"
-    partial = map_dir / "meshes.partial"
+    final = MapLayout(map_dir).meshes
+    partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
-    np.savez(partial / "meshes.npz", **arrays)
+    np.savez(partial / MESHES_FILE, **arrays)
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
 
@@ -282,7 +285,7 @@ def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
 def load_meshes(map_dir: Path) -> dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]:
     """``{lod: {feature: (vertices (V, 3) float32, faces (F, 3) int32)}}`` from :func:`save_meshes`."""
     out: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
-    with np.load(map_dir / "meshes" / "meshes.npz") as z:
+    with np.load(MapLayout(map_dir).meshes_file) as z:
         for lod in ("fine", "medium", "coarse"):
             feat, voff, foff = z[f"{lod}_feature"], z[f"{lod}_voff"], z[f"{lod}_foff"]
             v, f = z[f"{lod}_vertices"], z[f"{lod}_faces"]

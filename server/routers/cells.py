@@ -3,54 +3,18 @@
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
-from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, Query
 
 from schemas.cells import CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, FeatureLod
-from schemas.errors import ConflictError, ErrorBody, InputError, NotFoundError
+from schemas.errors import ErrorBody, InputError, NotFoundError
 from server.dependencies import MapRow, StateDep
-from workers.navmap import LEVELS, NavMap, has_nav, load_nav
+from workers.navmap import LEVELS, NavMap
 
 router = APIRouter(prefix="/api/maps/{map_id}/cells", tags=["cells"])
 _ERRORS = {400: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody}}
-
-_CACHE: OrderedDict[tuple[str, int], NavMap] = OrderedDict()
-_LOCK = threading.Lock()
-_CACHE_SIZE = 4
-
-
-def _nav(row, state, db=None) -> NavMap:
-    if row["state"] != "ready":
-        raise ConflictError(f"map {row['id']!r} is {row['state']}; its cells exist once its job has succeeded",
-                            code="map_not_ready", details={"state": row["state"]})
-    map_dir: Path = state.settings.maps_dir / row["id"]
-    if not has_nav(map_dir):
-        with state.db.connect() as conn:
-            job = conn.execute("SELECT state FROM jobs WHERE map_id = ? AND kind = 'build_nav' "
-                               "ORDER BY created_at DESC LIMIT 1", (row["id"],)).fetchone()
-        if job is not None and job["state"] in ("queued", "running"):
-            raise ConflictError(f"map {row['id']!r} is still building its navigation cells: follow its job",
-                                code="cells_not_ready", details={"job_state": job["state"]})
-        raise ConflictError(f"map {row['id']!r} has no navigation cells (built without them, or their job failed)",
-                            code="cells_not_built", details={"job_state": None if job is None else job["state"]})
-    key = (row["id"], (map_dir / "nav" / "lod.npz").stat().st_mtime_ns)
-    with _LOCK:
-        hit = _CACHE.get(key)
-        if hit is not None:
-            _CACHE.move_to_end(key)
-            return hit
-    nav = load_nav(map_dir)
-    with _LOCK:
-        _CACHE[key] = nav
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return nav
-
 
 def _cell(nav: NavMap, cell_id: int):
     if not 0 <= cell_id < len(nav.cells):
@@ -82,7 +46,7 @@ def list_cells(row: MapRow, state: StateDep,
                    json_schema_extra={"pattern": BBOX_PATTERN})] = None
                ) -> CellsPublic:
     """The map's navigation cells; with ``bbox`` only those whose box intersects it (touching counts)."""
-    nav = _nav(row, state)
+    nav = state.store.nav(row)
     cells = nav.cells
     if bbox:
         lo, hi = _bbox(bbox)
@@ -99,7 +63,7 @@ def locate_cell(row: MapRow, state: StateDep, x: float, y: float, z: float) -> C
     (inside or near geometry, below the ground, above the ceiling)."""
     from workers.navcells import locate
 
-    nav = _nav(row, state)
+    nav = state.store.nav(row)
     p = np.array([x, y, z])
     if not np.isfinite(p).all():
         raise InputError("x, y and z must be finite numbers", code="invalid_point")
@@ -115,7 +79,7 @@ def cell_lod(row: MapRow, state: StateDep, cell_id: int) -> CellLod:
     """Per feature potentially visible from the cell: its level of detail and the L(φ,d) maximum behind it."""
     from workers.lod import LodParams
 
-    nav = _nav(row, state)
+    nav = state.store.nav(row)
     _cell(nav, cell_id)
     feats, lm, lev = nav.lod(cell_id)
     params = LodParams(**nav.params.get("lod", {}))
@@ -129,7 +93,7 @@ def cell_pvs(row: MapRow, state: StateDep, cell_id: int) -> CellPvs:
     """The fine triangles potentially visible from the cell, with L(φ,d) maximised over the cell."""
     from workers.lod import LodParams, l_max
 
-    nav = _nav(row, state)
+    nav = state.store.nav(row)
     c = _cell(nav, cell_id)
     ids = nav.pvs(cell_id)
     feature = nav.feature

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
-
 import numpy as np
 from fastapi import APIRouter
 from starlette.concurrency import run_in_threadpool
 
-from schemas.errors import ConflictError, ErrorBody
+from schemas.errors import ErrorBody
 from schemas.localize import (
     LocalizeReplay,
     LocalizeRequest,
@@ -28,32 +25,6 @@ from workers.localize.scanplanes import extract_scan_planes, planes_from_descrip
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["localize"])
 _ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
            409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
-
-_CACHE: OrderedDict[tuple[str, int], MapPlanes] = OrderedDict()
-_LOCK = threading.Lock()
-_CACHE_SIZE = 8
-
-
-def _map_planes(row, state) -> MapPlanes:
-    if row["state"] != "ready":
-        raise ConflictError(f"map {row['id']!r} is {row['state']}; it can localise once its job has succeeded",
-                            code="map_not_ready", details={"state": row["state"]})
-    from workers.pipeline import load_planes
-
-    map_dir = state.settings.maps_dir / row["id"]
-    key = (row["id"], (map_dir / "planes" / "planes.json").stat().st_mtime_ns)
-    with _LOCK:
-        hit = _CACHE.get(key)
-        if hit is not None:
-            _CACHE.move_to_end(key)
-            return hit
-    mp = MapPlanes.from_planes(load_planes(map_dir).planes)
-    with _LOCK:
-        _CACHE[key] = mp
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return mp
-
 
 def _run(body: LocalizeRequest, mp: MapPlanes) -> LocalizeResult:
     if body.planes is not None:
@@ -85,7 +56,7 @@ async def localize_scan(body: LocalizeRequest, row: MapRow, state: StateDep) -> 
     explains two of them, ``underdetermined`` when, without a prior, the matched planes leave an axis
     unobservable; never a guessed position.
     """
-    mp = _map_planes(row, state)
+    mp = state.store.planes(row)
     return await run_in_threadpool(_run, body, mp)
 
 
@@ -119,5 +90,5 @@ async def localize_replay(body: ReplayRequest, row: MapRow, state: StateDep) -> 
     The map's meshes stand in for the world the LiDAR and GPS see; 422 ``replay_too_long`` above
     120 scans, ``invalid_path`` for a path without two distinct consecutive waypoints.
     """
-    mp = _map_planes(row, state)
-    return await run_in_threadpool(_replay, body, mp, state.settings.maps_dir / row["id"])
+    mp = state.store.planes(row)
+    return await run_in_threadpool(_replay, body, mp, state.store.map_dir(row["id"]))

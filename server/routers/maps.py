@@ -9,7 +9,7 @@ from fastapi import APIRouter, Request, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
-from schemas.errors import ConflictError, ErrorBody, InputError, TooLargeError
+from schemas.errors import ErrorBody, InputError, TooLargeError
 from schemas.maps import UNIT_SCALES, MapCreated, MapPublic, MapsPublic
 from schemas.planes import PlanesPublic
 from server.dependencies import Admin, DbDep, MapRow, Reader, StateDep
@@ -98,15 +98,11 @@ def delete_map(row: MapRow, state: StateDep, _who: Admin) -> Response:
     """Delete the map, its jobs (a running one stops) and all its files."""
     with state.db.transaction() as conn:
         conn.execute("DELETE FROM maps WHERE id = ?", (row["id"],))
-    shutil.rmtree(state.settings.maps_dir / row["id"], ignore_errors=True)
+    shutil.rmtree(state.store.map_dir(row["id"]), ignore_errors=True)
     return Response(status_code=204)
 
 
 @router.get("/{map_id}/planes", response_model=PlanesPublic, responses={404: {"model": ErrorBody}, 409: {"model": ErrorBody}})
 def get_planes(row: MapRow, state: StateDep) -> Response:
     """The map's planar features with their descriptors (normal, offset, inliers) and support outlines."""
-    if row["state"] != "ready":
-        raise ConflictError(f"map {row['id']!r} is {row['state']}; its planes exist once its job has succeeded",
-                            code="map_not_ready", details={"state": row["state"]})
-    path = state.settings.maps_dir / row["id"] / "planes" / "planes.json"
-    return Response(path.read_bytes(), media_type="application/json")
+    return Response(state.store.planes_file(row).read_bytes(), media_type="application/json")

@@ -4,8 +4,6 @@ missing items of a cell for a client that keeps what it received."""
 from __future__ import annotations
 
 import hashlib
-import threading
-from collections import OrderedDict
 
 import numpy as np
 from fastapi import APIRouter, Request, Response
@@ -13,12 +11,12 @@ from starlette.concurrency import run_in_threadpool
 
 from schemas.errors import ErrorBody, UnprocessableError
 from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
+from server.conditional import negotiate
 from server.dependencies import MapRow, StateDep
-from server.navcontent import MEDIA_TYPE, MapContent, map_content, negotiate
-from tiles.cells import LEVELS, SetEncoder, finest_set, missing_set
+from server.navcontent import MEDIA_TYPE
+from tiles.cells import LEVELS, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
-from workers.celltiles import content_sets, load_cell_sets
-from workers.stream import EncodedSizes, IndexSizes, plan_stream, split_path
+from workers.stream import IndexSizes, plan_stream, split_path
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["stream"])
 _ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
@@ -39,41 +37,16 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     the cells entered within that many seconds (``ahead``, ``initial_ahead``). Stretches of the path in no cell are skipped
     and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
     """
-    content = map_content(row, state)
+    content = state.store.content(row)
     split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
     if body.lod != "auto":
         sizes = content.forced_sizes(body.lod)
     elif body.deltas == "cached":
-        sizes = auto_sizes(content)
+        sizes = content.auto_sizes()
     else:
         sizes = IndexSizes(content.index)
     return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas,
                                                  lookahead_s=body.lookahead_s))
-
-
-_AUTO: OrderedDict[int, tuple[object, EncodedSizes]] = OrderedDict()
-_AUTO_LOCK = threading.Lock()
-
-
-def auto_sizes(content: MapContent) -> EncodedSizes:
-    """The map's own cell sets with the served files' encoder (loaded once per content index, kept for 8)."""
-    key = id(content.index)
-    with _AUTO_LOCK:
-        hit = _AUTO.get(key)
-        if hit is not None and hit[0] is content.index:
-            _AUTO.move_to_end(key)
-            return hit[1]
-    from workers.pipeline import load_meshes
-
-    encoder = SetEncoder(load_meshes(content.map_dir), center=np.asarray(content.index.center),
-                         quantize=content.index.quantized)
-    sizes = EncodedSizes(encoder, content_sets(load_cell_sets(content.map_dir), encoder),
-                         [sorted(n) for n in content.neighbors])
-    with _AUTO_LOCK:
-        _AUTO[key] = (content.index, sizes)
-        while len(_AUTO) > 8:
-            _AUTO.popitem(last=False)
-    return sizes
 
 
 def _set_key(items) -> bytes:
@@ -85,38 +58,6 @@ def _set_key(items) -> bytes:
     h.update(levels[order].astype(np.uint8).tobytes())
     return h.digest()
 
-
-class _AnswerCache:
-    """The last missing-route answers by (content, coding, item set), up to ``max_bytes`` in all: clients
-    flying the same path ask for the same sets, and an answer is a pure function of its set."""
-
-    def __init__(self, max_bytes: int = 64 * 1024**2):
-        self.max_bytes = max_bytes
-        self._items: OrderedDict[tuple, tuple[object, bytes]] = OrderedDict()
-        self._bytes = 0
-        self._lock = threading.Lock()
-
-    def get(self, key: tuple, owner: object) -> bytes | None:
-        with self._lock:
-            hit = self._items.get(key)
-            if hit is None or hit[0] is not owner:  # another index under a reused id(): not ours
-                return None
-            self._items.move_to_end(key)
-            return hit[1]
-
-    def put(self, key: tuple, owner: object, data: bytes) -> None:
-        with self._lock:
-            old = self._items.pop(key, None)
-            if old is not None:
-                self._bytes -= len(old[1])
-            self._items[key] = (owner, data)
-            self._bytes += len(data)
-            while self._bytes > self.max_bytes and self._items:
-                _k, (_o, d) = self._items.popitem(last=False)
-                self._bytes -= len(d)
-
-
-_ANSWERS = _AnswerCache()
 
 _MISSING_RESPONSES = {200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
                       **_ERRORS}
@@ -135,7 +76,7 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
     if len(body.features) != len(body.lods):
         raise UnprocessableError("features and lods need one entry per held item", code="invalid_held_set",
                                  details={"features": len(body.features), "lods": len(body.lods)})
-    content = await run_in_threadpool(map_content, row, state)
+    content = await run_in_threadpool(state.store.content, row)
     content.cell(cell_id)
     unknown = sorted({c for c in body.ahead if not 0 <= c < len(content.index.cells)})
     if unknown:
@@ -143,12 +84,13 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
                                  code="invalid_ahead", details={"cells": unknown[:20]})
     held = (np.asarray(body.features, np.int64), np.asarray([LEVELS.index(x) for x in body.lods], np.uint8))
     coding = negotiate(request.headers.get("accept-encoding"))
+    answers = state.store.answers
 
     def encode() -> bytes:
-        sizes = auto_sizes(content)
+        sizes = content.auto_sizes()
         wanted = missing_set(held, finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]]))
-        key = (id(content.index), coding, _set_key(wanted))
-        hit = _ANSWERS.get(key, content.index)
+        key = (content.version, coding, _set_key(wanted))
+        hit = answers.get(key)
         if hit is not None:
             return hit
         data = sizes.encoder.glb(wanted)
@@ -156,8 +98,7 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
             data = gzip_bytes(data)
         elif coding != "identity":
             data = ENCODERS[coding](data)
-        _ANSWERS.put(key, content.index, data)
-        return data
+        return answers.put(key, data)
 
     data = await run_in_threadpool(encode)
     headers = {"Cache-Control": "no-store", "Vary": "Accept-Encoding"}

@@ -1,8 +1,8 @@
-"""The map's tiles as plain cacheable files: ETag/If-None-Match → 304, gzip when the client accepts it.
+"""The map's tiles as plain cacheable files: ETag/If-None-Match → 304, a negotiated content coding.
 
-Besides the tileset, every navigation cell's GLB and the delta GLB between two neighbouring cells
-(docs/streaming.md): files with strong ETags, revalidated by every client (their URLs name a cell, not
-its bytes) and a negotiated coding.
+Besides the tileset (gzip or identity), every navigation cell's GLB and the delta GLB between two
+neighbouring cells (docs/streaming.md): files with strong ETags, revalidated by every client (their URLs
+name a cell, not its bytes). One set of rules for both: server/conditional.py.
 """
 
 from __future__ import annotations
@@ -16,36 +16,24 @@ from pathlib import Path
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
-from schemas.errors import ConflictError, ErrorBody, NotFoundError
-from server.dependencies import MapRow, StateDep
-from server.navcontent import (
-    CACHE_CONTROL,
-    MEDIA_TYPE,
-    MapContent,
-    TileMapRow,
-    content_response,
-    tile_content,
-)
-from tiles.cells import ContentEntry
+from schemas.errors import ErrorBody, NotFoundError
+from server.conditional import select
+from server.dependencies import MapRow, StateDep, TileMapRow
+from server.mapstore import MapContent
+from server.navcontent import MEDIA_TYPE, content_response
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
 _TYPES = {".json": "application/json", ".glb": "model/gltf-binary", ".subtree": "application/octet-stream"}
 _COMPRESSIBLE = {".json", ".glb", ".subtree"}
+#: the codings of the tileset's files: a gzip copy made once beside each (:func:`_gzipped`), or the file
+_CODINGS = ("gzip", "identity")
 
 
 def _etag(path: Path, encoding: str) -> str:
     st = path.stat()
     digest = hashlib.sha1(f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}".encode()).hexdigest()[:20]
     return f'"{digest}{"-gz" if encoding == "gzip" else ""}"'
-
-
-def _accepts_gzip(request: Request) -> bool:
-    for part in request.headers.get("accept-encoding", "").split(","):
-        token, _, params = part.strip().partition(";")
-        if token.strip().lower() in ("gzip", "*") and params.replace(" ", "") not in ("q=0", "q=0.0"):
-            return True
-    return False
 
 
 def _gzipped(path: Path) -> Path:
@@ -77,6 +65,15 @@ _CELL_RESPONSES = {
 }
 
 
+async def tile_content(row, request: Request) -> MapContent:
+    """The map's cell content for a tile route (the map store's 409s while it cannot be served)."""
+    return await request.app.state.navtiles.store.tile_content(row)
+
+
+async def _respond(content: MapContent, entry, request: Request) -> Response:
+    return await content_response(request.app.state.navtiles.store, content, entry, request)
+
+
 @router.get("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
 @router.head("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
 async def get_cell_tile(cell_id: int, row: TileMapRow, request: Request) -> Response:
@@ -84,7 +81,7 @@ async def get_cell_tile(cell_id: int, row: TileMapRow, request: Request) -> Resp
     node per feature with ``extras: {"feature", "lod"}``. 404 ``cell_not_found``; 409 while the map's
     navigation job runs."""
     content = await tile_content(row, request)
-    return await content_response(content, content.cell(cell_id), request)
+    return await _respond(content, content.cell(cell_id), request)
 
 
 @router.get("/{map_id}/cells/{from_id}/to/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
@@ -94,15 +91,7 @@ async def get_delta_tile(from_id: int, to_id: int, row: TileMapRow, request: Req
     another LOD. Only between neighbours: 404 ``delta_not_found`` otherwise, ``cell_not_found`` for an
     unknown cell."""
     content = await tile_content(row, request)
-    return await content_response(content, content.delta(from_id, to_id), request)
-
-
-def _upgrade_entry(content: MapContent, src: int, dst: int) -> ContentEntry:
-    content.delta(src, dst)  # the same 404s as the delta route
-    if content.index.upgrades is None:
-        raise ConflictError("this map's cell content has no upgrade deltas (built before they existed); build its "
-                            "navigation stage again, or use the delta route", code="upgrades_not_built")
-    return content.index.upgrades[(src, dst)]
+    return await _respond(content, content.delta(from_id, to_id), request)
 
 
 @router.get("/{map_id}/cells/{from_id}/upgrade/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
@@ -113,7 +102,7 @@ async def get_upgrade_tile(from_id: int, to_id: int, row: TileMapRow, request: R
     wants coarser is not sent again). Only between neighbours: 404 ``delta_not_found`` otherwise; 409
     ``upgrades_not_built`` for content built before upgrades existed."""
     content = await tile_content(row, request)
-    return await content_response(content, _upgrade_entry(content, from_id, to_id), request)
+    return await _respond(content, content.upgrade(from_id, to_id), request)
 
 
 @router.get(
@@ -122,7 +111,7 @@ async def get_upgrade_tile(from_id: int, to_id: int, row: TileMapRow, request: R
 )
 def get_tile(rel: str, row: MapRow, state: StateDep, request: Request) -> Response:
     """A file of the map's OGC 3D Tiles 1.1 tileset (tileset.json and its content)."""
-    root = (state.settings.maps_dir / row["id"] / "tiles").resolve()
+    root = state.store.layout(row["id"]).tiles.resolve()
     try:
         path = (root / rel).resolve()
         found = row["state"] == "ready" and root in path.parents and path.suffix in _TYPES and path.is_file()
@@ -130,14 +119,13 @@ def get_tile(rel: str, row: MapRow, state: StateDep, request: Request) -> Respon
         found = False
     if not found:
         raise _not_found(row["id"], rel)
-    encoding = "gzip" if path.suffix in _COMPRESSIBLE and _accepts_gzip(request) else "identity"
-    etag = _etag(path, encoding)
-    headers = {"ETag": etag, "Cache-Control": CACHE_CONTROL, "Vary": "Accept-Encoding"}
-    inm = request.headers.get("if-none-match")
-    if inm and (inm.strip() == "*" or etag in [t.strip() for t in inm.split(",")]):
+    chosen = select(request.headers.get("accept-encoding"), request.headers.get("if-none-match"),
+                    lambda coding: _etag(path, coding), _CODINGS if path.suffix in _COMPRESSIBLE else ("identity",))
+    headers = chosen.headers()
+    if chosen.not_modified:
         return Response(status_code=304, headers=headers)
     media = _TYPES[path.suffix]
-    if encoding == "gzip":
+    if chosen.coding == "gzip":
         headers["Content-Encoding"] = "gzip"
         return FileResponse(_gzipped(path), media_type=media, headers=headers)
     return FileResponse(path, media_type=media, headers=headers)
