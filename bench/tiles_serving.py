@@ -51,6 +51,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from tiles.layout import MapLayout  # noqa: E402
 from workers.celltiles import content_dir, has_cell_tiles, load_cell_content  # noqa: E402
 
 GOAL_RATIO = 0.3
@@ -97,7 +98,7 @@ def register_map(data_dir: Path, map_dir: Path) -> tuple[str, str]:
     map_id = new_id("map")
     (data_dir / "maps").mkdir(parents=True, exist_ok=True)
     (data_dir / "maps" / map_id).symlink_to(map_dir.resolve())
-    cells = len(json.loads((map_dir / "nav" / "cells.json").read_text())["cells"])
+    cells = len(json.loads(MapLayout(map_dir).nav_cells.read_text())["cells"])
     with db.transaction() as conn:
         conn.execute(
             "INSERT INTO maps (id, name, state, created_at, source_format, source_bytes, units, unit_scale, origin, "

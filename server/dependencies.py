@@ -36,6 +36,11 @@ class AppState:
     def __post_init__(self) -> None:
         self.store = MapStore(self.settings.maps_dir, self.db)
 
+    def bootstrap(self) -> str | None:
+        """The bootstrap admin key, if one is set."""
+        key = self.settings.bootstrap_key
+        return key.get_secret_value() if key else None
+
 
 def get_state(request: Request) -> AppState:
     return request.app.state.navtiles
@@ -53,7 +58,7 @@ DbDep = Annotated[sqlite3.Connection, Depends(get_db)]
 
 
 def get_identity(state: StateDep, db: DbDep, authorization: Annotated[str | None, Header()] = None) -> Identity:
-    bootstrap = state.settings.bootstrap_key.get_secret_value() if state.settings.bootstrap_key else None
+    bootstrap = state.bootstrap()
     return auth.identify(db, authorization, bootstrap)
 
 
@@ -98,7 +103,7 @@ def refusal_before_body(request: Request) -> Exception | None:
     if roles is None:
         return None
     state: AppState = request.app.state.navtiles
-    bootstrap = state.settings.bootstrap_key.get_secret_value() if state.settings.bootstrap_key else None
+    bootstrap = state.bootstrap()
     try:
         with state.db.connect() as conn:
             auth.require_role(auth.identify(conn, request.headers.get("authorization"), bootstrap), roles)
@@ -124,7 +129,7 @@ async def get_tile_map_row(map_id: str, request: Request,
     the event loop instead of a chain of thread-pool dependencies (the tile routes are hot)."""
     state: AppState = request.app.state.navtiles
     conn = state.store.reader()
-    bootstrap = state.settings.bootstrap_key.get_secret_value() if state.settings.bootstrap_key else None
+    bootstrap = state.bootstrap()
     auth.require_role(auth.identify(conn, authorization, bootstrap), ("admin", "operator"))
     return state.store.row(conn, map_id)
 

@@ -4,10 +4,11 @@
 navigation job let a part of it be served (the 404 ``map_not_found`` and the 409s ``map_not_ready``,
 ``cells_not_ready``, ``cells_not_built``, ``cell_tiles_not_built``), and keeps what it loaded in
 memory: each artefact keyed by its map and the modification time of the file that marks it complete,
-so a rebuilt map is read again on the next request. FastAPI reaches it through server/dependencies.py
-(``MapRow``, ``MapContentDep``, ``NavDep``, ``TileContentDep``), the tile fast path
-(server/middleware.py) through :meth:`MapStore.admitted_content`, and the desktop inspector through
-:func:`resolve_map_dir`.
+so a rebuilt map is read again on the next request. Each app has one (``AppState.store``): the
+dependencies ``MapRow`` and ``TileMapRow`` (server/dependencies.py) take a map's row from it, the
+routes its parts (:meth:`MapStore.content`, :meth:`MapStore.tile_content`, :meth:`MapStore.nav`,
+:meth:`MapStore.planes`), the tile fast path (server/middleware.py) :meth:`MapStore.admitted_content`
+by the same rules, and the desktop inspector a map directory from :func:`resolve_map_dir`.
 """
 
 from __future__ import annotations

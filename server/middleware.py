@@ -102,8 +102,7 @@ class TileFastPath:
         self.app = app
         self.state = state
         self.store = state.store
-        bootstrap = state.settings.bootstrap_key
-        self._bootstrap = bootstrap.get_secret_value() if bootstrap else None
+        self._bootstrap = state.bootstrap()
         self._version: bytes | int | None = None
         self._watch: ChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}

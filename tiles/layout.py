@@ -10,7 +10,7 @@ checked against these names by a test (it cannot import them).
     ├── cloud/meta.json, cloud/*.npy     the converted point cloud (stage ``ingest``)
     ├── planes/planes.json               the extracted planes
     ├── meshes/meshes.npz                the feature meshes at every LOD
-    ├── tiles/tileset.json, tiles/...    the OGC 3D Tiles 1.1 tileset
+    ├── tiles/tileset.json, tiles/...    the OGC 3D Tiles 1.1 tileset (points/: the cloud's, external)
     ├── nav/cells.json, triangles.npz,   the navigation cells, their PVS and per-cell LOD
     │   pvs.npz, lod.npz
     └── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
@@ -34,6 +34,8 @@ MESHES_DIR = "meshes"
 MESHES_FILE = "meshes.npz"
 TILES_DIR = "tiles"
 TILESET_FILE = "tileset.json"
+#: inside TILES_DIR: the point cloud's tileset, external to the map's
+POINTS_DIR = "points"
 NAV_DIR = "nav"
 NAV_CELLS = "cells.json"
 NAV_TRIANGLES = "triangles.npz"

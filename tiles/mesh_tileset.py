@@ -37,6 +37,7 @@ import numpy as np
 
 from schemas.errors import ConflictError, InputError
 from tiles.glb import generator_name
+from tiles.layout import TILESET_FILE
 from tiles.meshes import mesh_glb
 from tiles.tileset import BOX_PAD_M, aabb_box
 
@@ -164,7 +165,7 @@ def _check(items: Sequence[Mapping[str, LodMesh]], params: MeshTilingParams) -> 
 
 def _points_child(out_dir: Path, point_tileset_dir: Path) -> tuple[dict[str, Any], np.ndarray, np.ndarray, str]:
     """The tile referencing the point tileset, its box corners (lo, hi) and the URI."""
-    path = Path(point_tileset_dir) / "tileset.json"
+    path = Path(point_tileset_dir) / TILESET_FILE
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
@@ -215,7 +216,7 @@ def write_map_tileset(
     if georef_transform is not None and (len(georef_transform) != 16 or not np.all(np.isfinite(georef_transform))):
         raise InputError("georef_transform must be 16 finite numbers (a column-major 4x4 matrix)",
                          code="invalid_parameter")
-    if (out_dir / "tileset.json").exists() or (out_dir / "mesh").exists():
+    if (out_dir / TILESET_FILE).exists() or (out_dir / "mesh").exists():
         raise ConflictError(f"{out_dir} already holds a map tileset; write into a fresh directory",
                             code="tileset_exists")
 
@@ -307,11 +308,11 @@ def write_map_tileset(
     doc = {"asset": {"version": "1.1", "generator": generator_name()},
            "geometricError": root["geometricError"], "root": root}
     text = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    tmp = out_dir / "tileset.json.part"
+    tmp = out_dir / (TILESET_FILE + ".part")
     tmp.write_bytes(text)
-    os.replace(tmp, out_dir / "tileset.json")
+    os.replace(tmp, out_dir / TILESET_FILE)
     report(1.0)
     return MapTilesetInfo(
-        tileset_path=out_dir / "tileset.json", features=len(items), tiles=len(tiles),
+        tileset_path=out_dir / TILESET_FILE, features=len(items), tiles=len(tiles),
         bytes=len(text) + sum(lod_bytes.values()), lod_tiles={k: counters[k] for k in LEVELS},
         lod_bytes=lod_bytes, lod_faces=lod_faces, points_uri=uri)

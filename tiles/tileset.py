@@ -26,6 +26,7 @@ import numpy as np
 
 from schemas.errors import ConflictError, InputError
 from tiles.glb import column_bounds, generator_name, local_to_gltf, points_glb
+from tiles.layout import TILESET_FILE
 from tiles.octree import TilePlan, plan_tiles
 
 BOX_PAD_M = 1e-3  # every box grows by this much beyond what it must hold: no zero half-axes,
@@ -157,7 +158,7 @@ def write_point_tileset(
     colours = None if rgb is None else np.asarray(rgb)
     _check_inputs(xyz, colours, max_points_per_tile, georef_transform)
     out_dir = Path(out_dir)
-    if (out_dir / "tileset.json").exists() or (out_dir / "content").exists():
+    if (out_dir / TILESET_FILE).exists() or (out_dir / "content").exists():
         raise ConflictError(
             f"{out_dir} already holds a tileset; write into a fresh directory", code="tileset_exists"
         )
@@ -194,8 +195,8 @@ def write_point_tileset(
     lo, hi = tile_bounds(content_lo, content_hi, plan.parent, plan.depth, pad)
     doc = _tileset_json(plan, lo, hi, content_lo, content_hi, pad, georef_transform)
     text = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8")
-    tileset_path = out_dir / "tileset.json"
-    tmp = out_dir / "tileset.json.part"
+    tileset_path = out_dir / TILESET_FILE
+    tmp = out_dir / (TILESET_FILE + ".part")
     tmp.write_bytes(text)
     os.replace(tmp, tileset_path)
     report(1.0)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from schemas.planes import PlanePublic, PlanesPublic
-from tiles.layout import CLOUD_META, MESHES_FILE, PLANES_FILE, MapLayout
+from tiles.layout import CLOUD_META, MESHES_FILE, PLANES_FILE, POINTS_DIR, MapLayout
 from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
@@ -190,10 +190,10 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
     shutil.rmtree(partial, ignore_errors=True)
     try:
         points_info = write_point_tileset(
-            np.asarray(xyz), None if rgb is None else np.asarray(rgb), partial / "points",
+            np.asarray(xyz), None if rgb is None else np.asarray(rgb), partial / POINTS_DIR,
             progress=scaled(progress, "tiles", 0.0, 0.7),
         )
-        map_info = write_map_tileset(partial, meshes, point_tileset_dir=partial / "points", residual=residual.pieces,
+        map_info = write_map_tileset(partial, meshes, point_tileset_dir=partial / POINTS_DIR, residual=residual.pieces,
                                      progress=scaled(progress, "tiles", 0.7, 0.99))
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
