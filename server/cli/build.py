@@ -8,6 +8,7 @@ import json
 import time
 from pathlib import Path
 
+from schemas.cells import LOD_LEVELS
 from server.cli.base import Bar
 
 
@@ -53,7 +54,7 @@ def storage_table(storage: dict) -> str:
     """The storage report as a table: the cloud against each LOD's meshes (the dissertation's Table 5.1)."""
     rows = [("", "points/vertices", "faces", "bytes", "gzip bytes", "reduction", "max Hausdorff m"),
             ("cloud", storage["cloud"]["points"], "", storage["cloud"]["bytes"], "", "", "")]
-    for lod in ("fine", "medium", "coarse"):
+    for lod in LOD_LEVELS:
         x = storage["lods"][lod]
         rows.append((lod, x["vertices"], x["faces"], x["bytes"], x["gzip_bytes"], f"{x['reduction']}x",
                      x["max_hausdorff_m"]))

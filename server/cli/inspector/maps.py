@@ -8,40 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.errors import ConflictError, InputError, NotFoundError
+from server.mapstore import resolve_map_dir
 from workers.lod import LodParams
-from workers.navmap import NavMap, has_nav, load_nav
+from workers.navmap import NavMap, load_nav
 from workers.pipeline import load_meshes
 
-
-def resolve_map_dir(target: str | Path, maps_dir: Path) -> Path:
-    """The map directory ``target`` names, checked to hold a built map with navigation cells.
-
-    target: a directory (what ``navtiles build INPUT --out DIR`` wrote, or a server's map directory),
-    else a map id looked up as ``maps_dir / target``. Raises NotFoundError ``map_not_found`` when it is
-    neither, InputError ``not_a_map`` when the directory holds no built map, ConflictError
-    ``cells_not_built`` when the map has no navigation cells.
-    """
-    path = Path(target)
-    if path.is_dir():
-        map_dir = path
-    elif "/" not in str(target) and str(target) not in ("", ".", "..") and (maps_dir / str(target)).is_dir():
-        map_dir = maps_dir / str(target)
-    else:
-        raise NotFoundError(
-            f"{target} is neither a map directory nor a map id under {maps_dir}: give the --out directory "
-            f"of `navtiles build`, or a map id with --data-dir pointing at the server's data directory",
-            code="map_not_found", details={"target": str(target), "maps_dir": str(maps_dir)})
-    missing = [rel for rel in ("cloud/meta.json", "meshes/meshes.npz") if not (map_dir / rel).is_file()]
-    if missing:
-        raise InputError(
-            f"{map_dir} is not a built map (no {' or '.join(missing)}): build one with "
-            f"`navtiles build INPUT --out {map_dir}`", code="not_a_map", details={"missing": missing})
-    if not has_nav(map_dir):
-        raise ConflictError(
-            f"the map in {map_dir} has no navigation cells: build them with `navtiles build INPUT --out DIR` "
-            f"without --no-cells (a server builds them unless NAVTILES_NAV=false)", code="cells_not_built")
-    return map_dir
+__all__ = ["InspectedMap", "load_map", "resolve_map_dir", "scene_bounds"]
 
 
 @dataclass(frozen=True, eq=False)
