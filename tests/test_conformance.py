@@ -39,7 +39,7 @@ SEMANTIC_REJECTIONS = {
     "GET /api/events": (400, "a cursor must be a next_cursor this server issued for the same filters"),
     "GET /api/events.geojson": (400, "a cursor must be a next_cursor this server issued for the same filters"),
     "GET /api/maps/{map_id}/cells": (400, "a bbox's minimum must not exceed its maximum"),
-    "POST /api/maps/{map_id}/cells/{cell_id}/missing": (422, "features and lods pair up (equal lengths), ahead names the map's cells"),
+    "POST /api/maps/{map_id}/cells/{cell_id}/missing": (422, "the held items come as items or as features and lods, which pair up (equal lengths); ahead names the map's cells"),
     "POST /api/maps/{map_id}/stream-plan": (422, "the path must have a length and meet the map's cells"),
     "POST /api/reports": (422, "each report's sensor must be registered, with the fields its type needs"),
     "POST /api/sensors": (422, "a map_id must name an existing map"),

@@ -1,7 +1,7 @@
 import { boundsSize, formatBytes, formatCount, formatMetres, formatPercent, formatVec3 } from '../core/format.js';
 import { LOD_LEVELS_COARSE_FIRST, type LodFaces } from '../core/lod.js';
-import { LOD_LEVELS, type MapPublic, type StreamLod } from '../core/types.js';
-import { el, replaceChildren } from './dom.js';
+import { STREAM_LODS, type MapPublic, type StreamLod } from '../core/types.js';
+import { choice, el, replaceChildren } from './dom.js';
 
 export type ColorChoice = 'source' | 'height';
 export type MeshColorChoice = 'feature' | 'natural';
@@ -71,32 +71,26 @@ export class MapInfo {
       sizeValue.textContent = `${size.value} px`;
       handlers.onPointSize(Number(size.value));
     });
-    const color = el(
-      'select',
+    const color = choice<ColorChoice>(
       { id: 'color-mode' },
-      el('option', { value: 'source', text: 'colour: from file, else by height' }),
-      el('option', { value: 'height', text: 'colour: by height' }),
+      [['source', 'colour: from file, else by height'], ['height', 'colour: by height']],
+      initial.colorMode,
+      (v) => handlers.onColorMode(v),
     );
-    color.value = initial.colorMode;
-    color.addEventListener('change', () => handlers.onColorMode(color.value as ColorChoice));
     const points = el('input', { id: 'show-points', type: 'checkbox', checked: initial.pointsVisible });
     points.addEventListener('change', () => handlers.onShowPoints(points.checked));
-    const meshColor = el(
-      'select',
+    const meshColor = choice<MeshColorChoice>(
       { id: 'mesh-color', title: 'How the planar meshes are coloured' },
-      el('option', { value: 'feature', text: 'planes: coloured by feature' }),
-      el('option', { value: 'natural', text: 'planes: shaded (own material)' }),
+      [['feature', 'planes: coloured by feature'], ['natural', 'planes: shaded (own material)']],
+      initial.meshColorMode,
+      (v) => handlers.onMeshColorMode(v),
     );
-    meshColor.value = initial.meshColorMode;
-    meshColor.addEventListener('change', () => handlers.onMeshColorMode(meshColor.value as MeshColorChoice));
-    const lod = el(
-      'select',
+    const lod = choice<StreamLod>(
       { id: 'lod-mode', title: 'Level of detail of the meshes' },
-      el('option', { value: 'auto', text: 'LOD: auto (by distance)' }),
-      ...LOD_LEVELS.map((l) => el('option', { value: l, text: `LOD: ${l} everywhere` })),
+      STREAM_LODS.map((l) => [l, l === 'auto' ? 'LOD: auto (by distance)' : `LOD: ${l} everywhere`] as const),
+      initial.lodMode,
+      (v) => handlers.onLodMode(v),
     );
-    lod.value = initial.lodMode;
-    lod.addEventListener('change', () => handlers.onLodMode(lod.value as StreamLod));
     this.lodSelect = lod;
     const reset = el('button', { id: 'reset-view', type: 'button', text: 'Reset view' });
     reset.addEventListener('click', handlers.onResetView);

@@ -5,7 +5,6 @@ import {
   STREAM_LODS,
   TIME_SCALES,
   isAltitudeMode,
-  isPathPreset,
   isStreamDeltas,
   isStreamLod,
   planTotals,
@@ -15,7 +14,7 @@ import {
 } from '../core/mission.js';
 import { formatSiBytes } from '../core/streamChart.js';
 import type { StreamDeltas, StreamLod, StreamPlan } from '../core/types.js';
-import { el, replaceChildren } from './dom.js';
+import { choice, el, replaceChildren } from './dom.js';
 import { StreamChart } from './StreamChart.js';
 
 export interface MissionPanelHandlers {
@@ -122,17 +121,12 @@ export class MissionPanel {
     };
     altitude.addEventListener('change', altitudeChanged);
     height.addEventListener('change', altitudeChanged);
-    const preset = el(
-      'select',
+    const preset = choice<PathPreset>(
       { id: 'mission-preset', title: 'The path made from the clicked points' },
-      el('option', { value: 'clicked', text: 'path: as clicked' }),
-      el('option', { value: 'loop', text: 'path: loop back to the first point' }),
-      el('option', { value: 'out-and-back', text: 'path: out and back' }),
+      [['clicked', 'path: as clicked'], ['loop', 'path: loop back to the first point'], ['out-and-back', 'path: out and back']],
+      initial.preset,
+      (v) => handlers.onPreset(v),
     );
-    preset.value = initial.preset;
-    preset.addEventListener('change', () => {
-      if (isPathPreset(preset.value)) handlers.onPreset(preset.value);
-    });
     this.undo = el('button', { id: 'mission-undo', type: 'button', text: 'Undo point' });
     this.undo.addEventListener('click', () => handlers.onUndo());
     this.clear = el('button', { id: 'mission-clear', type: 'button', text: 'Clear' });
