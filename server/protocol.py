@@ -26,6 +26,11 @@ from server.middleware import tile_headers, wire_headers
 
 #: what ``uvicorn.run(..., http=PROTOCOL)`` takes
 PROTOCOL = "server.protocol:TileHttpProtocol"
+#: the uvicorn releases this subclass is tested with, as (lowest, first one not tested): it reads the
+#: protocol's internals (its ``cycle``, ``pipeline``, ``flow``, ``deadline`` from uvicorn 0.56's connection
+#: max age, ``server_state.default_headers``, ``STATUS_LINE``), which any release may change.
+#: pyproject.toml pins uvicorn to this range; tests/test_project.py fails on another.
+UVICORN_RANGE = ("0.56", "0.59")
 
 
 class _Set:

@@ -192,6 +192,33 @@ def test_every_module_the_installed_package_imports_is_a_base_dependency():
     assert not missing, f"imported but not a base dependency (add it, or guard it and name the extra): {missing}"
 
 
+def _release(version: str) -> tuple[int, ...]:
+    """(major, minor, micro) of a version string ("0.58.0", "0.59.0rc1" -> (0, 59, 0))."""
+    from itertools import takewhile
+
+    return tuple(int("".join(takewhile(str.isdigit, part)) or 0) for part in version.split(".")[:3])
+
+
+def test_uvicorn_is_a_release_the_fast_protocol_is_tested_with():
+    """server/protocol.py subclasses uvicorn's httptools protocol and reads its internals: pyproject.toml pins
+    uvicorn to the range it is tested with (UVICORN_RANGE), and the uvicorn installed is in it."""
+    import importlib.metadata as md
+    import tomllib
+
+    from server.protocol import UVICORN_RANGE
+
+    low, high = UVICORN_RANGE
+    wanted = f"uvicorn>={low},<{high}"
+    deps = [d.split(";")[0].replace(" ", "") for d in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]]
+    pinned = [d for d in deps if d.startswith("uvicorn")]
+    assert pinned == [wanted], f"pyproject.toml pins {pinned}, server/protocol.py is tested with {wanted} (UVICORN_RANGE)"
+    installed = md.version("uvicorn")
+    assert _release(low) <= _release(installed) < _release(high), (
+        f"uvicorn {installed} is installed, but server/protocol.py (TileHttpProtocol subclasses uvicorn's internals) "
+        f"is tested only with {wanted}: install one (pip install '{wanted}'), or run tests/test_tile_protocol.py "
+        f"and tests/test_tile_serving.py on {installed} and widen UVICORN_RANGE and pyproject.toml")
+
+
 def test_training_commands_name_their_extra_in_one_line_when_it_is_missing(monkeypatch, capsys):
     from server.cli import main
 
