@@ -50,20 +50,9 @@ DELFT = ROOT.parent / "shared" / "data" / "realworld" / "testarea.obj"
 
 
 def demo_city(points: int, seed: int = 7, size: tuple[float, float] = (170.0, 120.0)):
-    from workers.democity import FRAME_ORIGIN, CityParams, generate_city
-    from workers.meshes import plane_meshes, residual_meshes
-    from workers.pipeline import triangles_of
-    from workers.planes import PlaneParams, extract_planes
+    from tests.data_gen import city_triangles
 
-    city = generate_city(CityParams(seed=seed, points=points, size_m=size))
-    xyz = city.xyz - np.asarray(FRAME_ORIGIN)
-    planes = extract_planes(xyz, PlaneParams(sigma_m=0.03))
-    meshes = plane_meshes(planes.planes)
-    residual = residual_meshes(xyz[planes.labels < 0])
-    fine = {fid: (m["fine"].vertices, m["fine"].faces) for fid, m in sorted(meshes.items())}
-    fine.update({-1 - i: (p["fine"].vertices, p["fine"].faces) for i, p in enumerate(residual.pieces)})
-    tri, feature = triangles_of(fine)
-    return tri, feature, xyz
+    return city_triangles(seed, points, size)
 
 
 def delft():

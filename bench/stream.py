@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench._common import map_dir_or_scratch  # noqa: E402
 from workers.celltiles import content_dir, has_cell_tiles, load_cell_content  # noqa: E402
 from workers.stream_report import stream_report  # noqa: E402
 
@@ -113,13 +114,7 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     result: dict = {"bench": "stream", "speed_mps": args.speed, "dissertation_mean_kBps": list(DISSERTATION_KBPS)}
-    tmp = None
-    if args.map_dir is None:
-        tmp = tempfile.TemporaryDirectory()
-        map_dir = Path(tmp.name) / "demo"
-    else:
-        map_dir = args.map_dir
-    try:
+    with map_dir_or_scratch(args.map_dir, "demo") as map_dir:
         if not has_cell_tiles(map_dir):
             result["build"] = build_demo(map_dir, args.points, None if args.size is None else tuple(args.size))
         else:
@@ -131,9 +126,6 @@ def main() -> int:
         result["content"] = index.totals
         result["paths"] = summary(doc)
         result["table"] = doc["rows"]
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0

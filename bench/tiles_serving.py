@@ -51,6 +51,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench._common import map_dir_or_scratch  # noqa: E402
 from workers.celltiles import content_dir, has_cell_tiles, load_cell_content  # noqa: E402
 
 GOAL_RATIO = 0.3
@@ -446,13 +447,7 @@ def main() -> int:
     args = ap.parse_args()
     result: dict = {"bench": "tiles_serving", "cpus": os.cpu_count(), "nice": os.nice(0),
                     "load_average_before": [round(x, 2) for x in os.getloadavg()]}
-    tmp = None
-    if args.map_dir is None:
-        tmp = tempfile.TemporaryDirectory()
-        map_dir = Path(tmp.name) / "city"
-    else:
-        map_dir = args.map_dir
-    try:
+    with map_dir_or_scratch(args.map_dir, "city") as map_dir:
         result["build"] = {"reused": str(map_dir)} if has_cell_tiles(map_dir) else build_small_map(map_dir)
         index = load_cell_content(content_dir(map_dir))
         t = index.totals
@@ -460,9 +455,6 @@ def main() -> int:
                          "cell_gzip_bytes_mean": t.get("cell_gzip_bytes_mean"),
                          "delta_gzip_bytes_mean": t.get("delta_gzip_bytes_mean")}
         result["serving"] = serving(map_dir, args)
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
     result["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0

@@ -297,21 +297,26 @@ def make_bad_file(kind: str, directory: Path, *, limit: int = TOO_MANY_POINTS_LI
     return _MAKERS[kind](directory, limit)
 
 
-def small_city_triangles(seed: int = 5, points: int = 150_000):
-    """A seeded 100 m x 80 m demo city: its fine triangles (planes and residual pieces) and points."""
-    import numpy as np
-
+def city_triangles(seed: int, points: int, size_m: tuple[float, float]):
+    """A seeded demo city in map-local coordinates: its fine triangles (planes, then the residual pieces
+    as features ``-1 - i``), their features and the points."""
     from workers.democity import FRAME_ORIGIN, CityParams, generate_city
     from workers.meshes import plane_meshes, residual_meshes
     from workers.pipeline import triangles_of
     from workers.planes import PlaneParams, extract_planes
 
-    city = generate_city(CityParams(seed=5, points=150_000, size_m=(100.0, 80.0)))
+    city = generate_city(CityParams(seed=seed, points=points, size_m=size_m))
     xyz = city.xyz - np.asarray(FRAME_ORIGIN)
     planes = extract_planes(xyz, PlaneParams(sigma_m=0.03))
     meshes = plane_meshes(planes.planes)
     residual = residual_meshes(xyz[planes.labels < 0])
     fine = {fid: (m["fine"].vertices, m["fine"].faces) for fid, m in sorted(meshes.items())}
     fine.update({-1 - i: (p["fine"].vertices, p["fine"].faces) for i, p in enumerate(residual.pieces)})
-    tri, _feature = triangles_of(fine)
+    tri, feature = triangles_of(fine)
+    return tri, feature, xyz
+
+
+def small_city_triangles(seed: int = 5, points: int = 150_000):
+    """A seeded 100 m x 80 m demo city: its fine triangles (planes and residual pieces) and points."""
+    tri, _feature, xyz = city_triangles(seed, points, (100.0, 80.0))
     return tri, xyz

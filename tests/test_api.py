@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import leftovers, make_key, shared_path, wait_job
+from tests.conftest import assert_error, leftovers, make_key, shared_path, wait_job
 from workers.io.writers import write_point_cloud
 
 SCHEMA_DIR_REL = "spec/3d-tiles-1.1-schema"
@@ -28,14 +28,6 @@ def small_cloud(path: Path, n: int = 20_000, seed: int = 1) -> Path:
 def upload(client: TestClient, headers, path: Path, **data):
     with open(path, "rb") as f:
         return client.post("/api/maps", headers=headers, files={"file": (path.name, f)}, data=data)
-
-
-def assert_error(r, status: int, code: str) -> dict:
-    assert r.status_code == status, r.text
-    body = r.json()
-    assert set(body) == {"error"} and body["error"]["code"] == code, body
-    assert isinstance(body["error"]["message"], str) and len(body["error"]["message"]) > 10
-    return body["error"]
 
 
 def test_health_is_public(client):

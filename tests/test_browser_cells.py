@@ -13,36 +13,16 @@ artifacts/browser/ (cells*.png).
 from __future__ import annotations
 
 import json
-import os
-import secrets
-import subprocess
-import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
-from tests.test_browser import (
-    ARTIFACTS,
-    CHROMIUM,
-    ROOT,
-    WEB,
-    Server,
-    _free_port,
-    _navtiles,
-    _pump,
-    _require,
-    run_core_tests,
-    run_e2e,
-)
+from tests.conftest import NAV_PARAMS, Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
 
-NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
-              "pvs": {"uniform_rays": 1024, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 2,
-                      "coherence_passes": 1, "sample_edge_m": 8.0}}
 CITY = {"seed": 5, "points": 100_000, "size_m": (100.0, 80.0)}
 E2E_TIMEOUT_S = 240
 NAV_TIMEOUT_S = 200
@@ -58,81 +38,30 @@ class CellsServer:
 
     @property
     def base(self) -> str:
-        return f"http://127.0.0.1:{self.server.port}"
+        return self.server.base
 
     def get(self, path: str) -> dict:
-        r = httpx.get(f"{self.base}{path}", headers={"Authorization": f"Bearer {self.key}"}, timeout=30)
-        assert r.status_code == 200, f"GET {path}: {r.status_code} {r.text[:300]}"
-        return r.json()
+        return self.server.get(path)
 
     def get_bytes(self, path: str) -> bytes:
-        r = httpx.get(f"{self.base}{path}", headers={"Authorization": f"Bearer {self.key}"}, timeout=30)
-        assert r.status_code == 200, f"GET {path}: {r.status_code}"
-        return r.content
+        return self.server.get_bytes(path)
 
 
 @pytest.fixture(scope="module")
-def cells_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CellsServer]:
+def cells_server(navtiles_server: Callable[..., Server], tmp_path_factory: pytest.TempPathFactory) -> CellsServer:
     """`navtiles serve` with the nav stages on; the small demo city uploaded and its map ready (nav may still run)."""
-    _require(CHROMIUM.exists(), f"{CHROMIUM} is missing (apt-get install chromium)")
-    _require((WEB / "dist" / "index.html").exists(), "web/dist is missing: run `npm run build` in web/")
-    _require((WEB / "node_modules" / "playwright-core").exists(), "web/node_modules is missing: run `npm ci` in web/")
     from workers.democity import CityParams, generate_city
     from workers.io.writers import write_point_cloud
 
-    tmp = tmp_path_factory.mktemp("navtiles-cells-e2e")
+    server = navtiles_server("cells", health_timeout_s=60, env={
+        "NAVTILES_NAV": "true", "NAVTILES_NAV_PARAMS": json.dumps(NAV_PARAMS), "NAVTILES_WORKERS": "1"})
+    cloud = tmp_path_factory.mktemp("navtiles-cells-city") / "city.las"
     city = generate_city(CityParams(**CITY))
-    cloud = tmp / "city.las"
     write_point_cloud(cloud, city.xyz, city.rgb)
-    exe = _navtiles()
-    port = _free_port()
-    key = f"nt_cells_e2e_{secrets.token_hex(16)}"
-    data_dir = tmp / "data"
-    env = {**os.environ, "NAVTILES_NAV": "true", "NAVTILES_NAV_PARAMS": json.dumps(NAV_PARAMS),
-           "NAVTILES_BOOTSTRAP_KEY": key, "NAVTILES_WORKERS": "1", "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [exe, "serve", "--host", "127.0.0.1", "--port", str(port), "--data-dir", str(data_dir)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, env=env, cwd=ROOT,
-    )
-    server = Server(proc=proc, port=port)
-    threading.Thread(target=_pump, args=(server,), daemon=True).start()
-    base = f"http://127.0.0.1:{port}"
-    headers = {"Authorization": f"Bearer {key}"}
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"navtiles serve exited with {proc.returncode}:\n{server.log_tail()}")
-            try:
-                if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"the server did not answer within 60 s:\n{server.log_tail()}")
-            time.sleep(0.2)
-        with cloud.open("rb") as f:
-            r = httpx.post(f"{base}/api/maps", headers=headers, timeout=60,
-                           files={"file": (cloud.name, f, "application/octet-stream")},
-                           data={"name": "demo city 100 x 80 m (seed 5)", "units": "m"})
-        assert r.status_code == 202, f"uploading the city: {r.status_code} {r.text[:300]}"
-        map_id = r.json()["map_id"]
-        deadline = time.monotonic() + 120
-        while True:
-            m = httpx.get(f"{base}/api/maps/{map_id}", headers=headers, timeout=10).json()
-            if m["state"] == "ready":
-                break
-            if m["state"] == "failed" or time.monotonic() > deadline:
-                pytest.fail(f"map {map_id} did not become ready: {m.get('job')}\n{server.log_tail()}")
-            time.sleep(0.25)
-        yield CellsServer(server=server, key=key, map_id=map_id, data_dir=data_dir)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    map_id = server.upload(cloud, "demo city 100 x 80 m (seed 5)")
+    server.wait_ready(map_id, 120)
+    assert server.key is not None and server.data_dir is not None
+    return CellsServer(server=server, key=server.key, map_id=map_id, data_dir=server.data_dir)
 
 
 def _run_cells_e2e(cs: CellsServer, scenario: str = "cells",
@@ -141,7 +70,7 @@ def _run_cells_e2e(cs: CellsServer, scenario: str = "cells",
     summary, steps, context = run_e2e(cs.server, f"{cs.base}/?token={cs.key}",
                                       ["--scenario", scenario, "--map-id", cs.map_id, "--map-timeout-s", str(NAV_TIMEOUT_S),
                                        *VIEW], scenario, timeout_s)
-    assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
+    assert_page_clean(summary, context)
     return summary, steps, context
 
 
@@ -274,7 +203,6 @@ def test_cells_boxes_graph_pick_and_pvs_heatmap(cells_server: CellsServer) -> No
     got = np.array([fine[f][j] for f, j in zip(pvs["feature"], pvs["face"], strict=True) if f in fine])
     assert got.shape == want.shape and np.abs(got - want).max() < 1e-3, "the PVS faces name other triangles in the tiles"
 
-    for name in ("cells.png", "cells-canvas.png", "cells-pvs.png", "cells-pvs-canvas.png", "cells-pvs-hidden.png", "cells-pvs-aerial.png"):
-        path = ARTIFACTS / name
-        assert path.exists() and path.stat().st_size > 1000, f"screenshot {path} is missing or empty"
+    assert_screenshots("cells.png", "cells-canvas.png", "cells-pvs.png", "cells-pvs-canvas.png", "cells-pvs-hidden.png",
+                       "cells-pvs-aerial.png")
     assert time.monotonic() - t0 < E2E_TIMEOUT_S

@@ -22,7 +22,7 @@ import time
 import httpx
 import pytest
 
-from tests.test_browser import ARTIFACTS, run_core_tests
+from tests.conftest import assert_screenshots, run_core_tests
 from tests.test_browser_cells import NAV_TIMEOUT_S, CellsServer, _run_cells_e2e, cells_server  # noqa: F401
 
 E2E_TIMEOUT_S = 300
@@ -205,7 +205,5 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
         assert sorted(held) == sorted(want_level), f"{deltas}: the held features are not the last cell's"
         assert all(fineness[held[k]] >= fineness[v] for k, v in want_level.items()), f"{deltas}: a feature held coarser"
 
-    for name in ("mission-chart.png", "mission-plan.png", "mission-flight.png", "mission-flight-done.png",
-                 "mission-flight-canvas.png", "mission-flight-gzip.png"):
-        p = ARTIFACTS / name
-        assert p.exists() and p.stat().st_size > 1000, f"screenshot {p} is missing or empty"
+    assert_screenshots("mission-chart.png", "mission-plan.png", "mission-flight.png", "mission-flight-done.png",
+                       "mission-flight-canvas.png", "mission-flight-gzip.png")

@@ -11,13 +11,8 @@ artifacts/browser/ (ops*.png).
 
 from __future__ import annotations
 
-import os
-import secrets
-import subprocess
-import threading
-import time
 import wave
-from collections.abc import Iterator
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
@@ -25,20 +20,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.test_browser import (
-    ARTIFACTS,
-    CHROMIUM,
-    DEMO_POINTS,
-    ROOT,
-    WEB,
-    Server,
-    _free_port,
-    _navtiles,
-    _pump,
-    _require,
-    run_core_tests,
-    run_e2e,
-)
+from tests.conftest import DEMO_POINTS, Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
 
 ACOUSTIC = "aaus-e2e-01"
 RADIATION = "bgeigie-e2e-01"
@@ -68,49 +50,13 @@ def write_siren_clip(path: Path, seed: int = 1) -> Path:
 
 
 @pytest.fixture(scope="module")
-def ops_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, str, str]]:
+def ops_server(navtiles_server: Callable[..., Server]) -> tuple[Server, str, str]:
     """`navtiles serve --demo` with a bootstrap key; yields the server, the key and the demo map id."""
-    _require(CHROMIUM.exists(), f"{CHROMIUM} is missing (apt-get install chromium)")
-    _require((WEB / "dist" / "index.html").exists(), "web/dist is missing: run `npm run build` in web/")
-    _require((WEB / "node_modules" / "playwright-core").exists(), "web/node_modules is missing: run `npm ci` in web/")
-    exe = _navtiles()
-    port = _free_port()
-    key = f"nt_ops_e2e_{secrets.token_hex(16)}"
-    env = {**os.environ, "NAVTILES_DEMO_POINTS": str(DEMO_POINTS), "PYTHONUNBUFFERED": "1",
-           "NAVTILES_BOOTSTRAP_KEY": key,
-           "NAVTILES_DEMO_SENSORS": "0"}  # this test counts the markers of the two sensors it registers
-    proc = subprocess.Popen(
-        [exe, "serve", "--demo", "--host", "127.0.0.1", "--port", str(port),
-         "--data-dir", str(tmp_path_factory.mktemp("navtiles-ops-e2e"))],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, env=env, cwd=ROOT,
-    )
-    server = Server(proc=proc, port=port)
-    threading.Thread(target=_pump, args=(server,), daemon=True).start()
-    base = f"http://127.0.0.1:{port}"
-    headers = {"Authorization": f"Bearer {key}"}
-    try:
-        deadline = time.monotonic() + 120
-        map_id = None
-        while time.monotonic() < deadline and map_id is None:
-            if proc.poll() is not None:
-                pytest.fail(f"navtiles serve exited with {proc.returncode}:\n{server.log_tail()}")
-            try:
-                r = httpx.get(f"{base}/api/maps", headers=headers, timeout=2)
-                maps = r.json()["maps"] if r.status_code == 200 else []
-                map_id = maps[0]["id"] if maps and server.login_url else None
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.25)
-        if map_id is None:
-            pytest.fail(f"the demo map did not appear within 120 s:\n{server.log_tail()}")
-        yield server, key, map_id
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    server = navtiles_server("ops", demo=True, env={
+        "NAVTILES_DEMO_POINTS": str(DEMO_POINTS),
+        "NAVTILES_DEMO_SENSORS": "0"})  # this test counts the markers of the two sensors it registers
+    assert server.key is not None
+    return server, server.key, server.first_map(120)["id"]
 
 
 def _register(base: str, key: str, map_id: str) -> dict[str, dict]:
@@ -135,7 +81,7 @@ def test_ops_dashboard_live(ops_server: tuple[Server, str, str], tmp_path: Path)
     """Reports posted while the page is open show up live; filters, paging, resume, markers, sensors, audio."""
     server, key, map_id = ops_server
     clip = write_siren_clip(tmp_path / "siren-synth.wav")
-    base = f"http://127.0.0.1:{server.port}"
+    base = server.base
     registered = _register(base, key, map_id)
     assert server.login_url is not None and server.login_url.endswith(key), "the demo link should carry the bootstrap key"
     summary, steps, context = run_e2e(server, server.login_url,
@@ -203,8 +149,6 @@ def test_ops_dashboard_live(ops_server: tuple[Server, str, str], tmp_path: Path)
     assert audio["replay"]["played"] > audio["played"]["clip"]["played"]
     assert steps["ops maps tab"]["hash"] == ""
 
-    for name in ("ops.png", "ops-canvas.png", "ops-filtered.png", "ops-audio.png"):
-        path = ARTIFACTS / name
-        assert path.exists() and path.stat().st_size > 1000, f"screenshot {path} is missing or empty"
-    assert summary["pageErrors"] == [] and summary["consoleErrors"] == []
+    assert_screenshots("ops.png", "ops-canvas.png", "ops-filtered.png", "ops-audio.png")
+    assert_page_clean(summary)
     assert all(" 503 " in e for e in summary["httpErrors"]), f"unexpected HTTP errors: {summary['httpErrors']}"

@@ -9,32 +9,13 @@ This module checks their summaries against the API. Screenshots land in artifact
 
 from __future__ import annotations
 
-import os
 import re
-import secrets
-import subprocess
-import threading
-import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
-import httpx
 import pytest
 
-from tests.conftest import shared_path
-from tests.test_browser import (
-    ARTIFACTS,
-    CHROMIUM,
-    ROOT,
-    WEB,
-    Server,
-    _free_port,
-    _navtiles,
-    _pump,
-    _require,
-    run_core_tests,
-    run_e2e,
-)
+from tests.conftest import Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e, shared_path
 
 DEMO_POINTS = 100_000  # the smallest demo city the server makes
 DEMO_SEED = 7
@@ -53,92 +34,31 @@ class PlanesServer:
     real_id: str
 
     @property
-    def base(self) -> str:
-        return f"http://127.0.0.1:{self.server.port}"
-
-    @property
     def login_url(self) -> str:
-        return f"{self.base}/?token={self.key}"
+        return f"{self.server.base}/?token={self.key}"
 
     def get(self, path: str) -> dict:
-        r = httpx.get(f"{self.base}{path}", headers={"Authorization": f"Bearer {self.key}"}, timeout=30)
-        assert r.status_code == 200, f"GET {path}: {r.status_code} {r.text[:300]}"
-        return r.json()
-
-
-def _wait_ready(base: str, headers: dict[str, str], map_id: str, server: Server, timeout: float) -> dict:
-    deadline = time.monotonic() + timeout
-    m: dict = {}
-    while time.monotonic() < deadline:
-        if server.proc.poll() is not None:
-            pytest.fail(f"navtiles serve exited with {server.proc.returncode}:\n{server.log_tail()}")
-        m = httpx.get(f"{base}/api/maps/{map_id}", headers=headers, timeout=10).json()
-        if m.get("state") == "ready":
-            return m
-        if m.get("state") == "failed":
-            pytest.fail(f"map {map_id} failed to build: {m.get('job')}\n{server.log_tail()}")
-        time.sleep(0.25)
-    pytest.fail(f"map {map_id} was not ready within {timeout} s: {m.get('job')}\n{server.log_tail()}")
+        return self.server.get(path)
 
 
 @pytest.fixture(scope="module")
-def planes_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PlanesServer]:
+def planes_server(navtiles_server: Callable[..., Server]) -> PlanesServer:
     """`navtiles serve --demo` (seeded demo city) plus the Delft tile uploaded; both maps ready."""
-    _require(CHROMIUM.exists(), f"{CHROMIUM} is missing (apt-get install chromium)")
-    _require((WEB / "dist" / "index.html").exists(), "web/dist is missing: run `npm run build` in web/")
-    _require((WEB / "node_modules" / "playwright-core").exists(), "web/node_modules is missing: run `npm ci` in web/")
     cloud = shared_path(REAL_CLOUD)
-    exe = _navtiles()
-    port = _free_port()
-    key = f"nt_planes_e2e_{secrets.token_hex(16)}"
-    env = {**os.environ, "NAVTILES_DEMO_POINTS": str(DEMO_POINTS), "NAVTILES_DEMO_SEED": str(DEMO_SEED),
-           "NAVTILES_BOOTSTRAP_KEY": key, "NAVTILES_WORKERS": "2", "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [exe, "serve", "--demo", "--host", "127.0.0.1", "--port", str(port),
-         "--data-dir", str(tmp_path_factory.mktemp("navtiles-planes-e2e"))],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, env=env, cwd=ROOT,
-    )
-    server = Server(proc=proc, port=port)
-    threading.Thread(target=_pump, args=(server,), daemon=True).start()
-    base = f"http://127.0.0.1:{port}"
-    headers = {"Authorization": f"Bearer {key}"}
-    try:
-        deadline = time.monotonic() + 120
-        demo_id = None
-        while time.monotonic() < deadline and demo_id is None:
-            if proc.poll() is not None:
-                pytest.fail(f"navtiles serve exited with {proc.returncode}:\n{server.log_tail()}")
-            try:
-                r = httpx.get(f"{base}/api/maps", headers=headers, timeout=2)
-                maps = r.json()["maps"] if r.status_code == 200 else []
-                demo_id = maps[0]["id"] if maps else None
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.25)
-        if demo_id is None:
-            pytest.fail(f"the demo map did not appear within 120 s:\n{server.log_tail()}")
-        with cloud.open("rb") as f:
-            r = httpx.post(f"{base}/api/maps", headers=headers, timeout=60,
-                           files={"file": (cloud.name, f, "application/octet-stream")},
-                           data={"name": "Delft AHN3 tile 2", "units": "m"})
-        assert r.status_code == 202, f"uploading {cloud.name}: {r.status_code} {r.text[:300]}"
-        real_id = r.json()["map_id"]
-        _wait_ready(base, headers, demo_id, server, 180)
-        _wait_ready(base, headers, real_id, server, 180)
-        yield PlanesServer(server=server, key=key, demo_id=demo_id, real_id=real_id)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+    server = navtiles_server("planes", demo=True, env={
+        "NAVTILES_DEMO_POINTS": str(DEMO_POINTS), "NAVTILES_DEMO_SEED": str(DEMO_SEED), "NAVTILES_WORKERS": "2"})
+    demo_id = server.first_map(120)["id"]
+    real_id = server.upload(cloud, "Delft AHN3 tile 2")
+    server.wait_ready(demo_id, 180)
+    server.wait_ready(real_id, 180)
+    assert server.key is not None
+    return PlanesServer(server=server, key=server.key, demo_id=demo_id, real_id=real_id)
 
 
 def _run_e2e(ps: PlanesServer, scenario: str, map_id: str) -> tuple[dict, dict[str, dict], str]:
     """Run one e2e.mjs scenario; returns its summary, its steps by name and a context for messages."""
     summary, steps, context = run_e2e(ps.server, ps.login_url, ["--scenario", scenario, "--map-id", map_id, *VIEW], scenario)
-    assert summary["pageErrors"] == [] and summary["consoleErrors"] == [], context
+    assert_page_clean(summary, context)
     return summary, steps, context
 
 
@@ -202,10 +122,8 @@ def test_planes_coloured_lod_switch_pick_and_storage(planes_server: PlanesServer
     assert steps["pick coarse"]["id"] != steps["pick fine"]["id"]
     assert steps["planes fetched once"]["requests"] == 1
     assert steps["lod auto"]["points"] > 0
-    for name in ["planes.png", "planes-storage.png", "planes-natural.png", "planes-close-auto.png",
-                 *(f"planes-lod-{lod}.png" for lod in LEVELS), "planes-picked-coarse.png", "planes-picked-fine.png"]:
-        path = ARTIFACTS / name
-        assert path.exists() and path.stat().st_size > 1000, f"screenshot {path} is missing or empty"
+    assert_screenshots("planes.png", "planes-storage.png", "planes-natural.png", "planes-close-auto.png",
+                       *(f"planes-lod-{lod}.png" for lod in LEVELS), "planes-picked-coarse.png", "planes-picked-fine.png")
 
 
 @pytest.mark.browser
@@ -222,7 +140,5 @@ def test_planes_real_delft_tile(planes_server: PlanesServer) -> None:
     assert s["features"] >= 2 and s["colors"] >= 2 and s["hueBins"] >= 3, s
     lods = m["report"]["storage"]["lods"]
     assert s["faces"] <= lods["fine"]["faces"] + lods["medium"]["faces"] + lods["coarse"]["faces"]
-    for name in ("planes-real.png", "planes-real-meshes.png"):
-        path = ARTIFACTS / name
-        assert path.exists() and path.stat().st_size > 1000, f"screenshot {path} is missing or empty"
+    assert_screenshots("planes-real.png", "planes-real-meshes.png")
     assert summary["ok"]

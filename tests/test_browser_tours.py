@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 from server.demo import DEMO_SENSORS
-from tests.test_browser import ARTIFACTS, Server, demo_server, run_core_tests, run_e2e  # noqa: F401
+from tests.conftest import Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
+from tests.test_browser import demo_server  # noqa: F401
 
 MAP_TIMEOUT_S = 300
 DRAW_ABOVE_M = 4.0
@@ -74,7 +75,7 @@ def test_tours_core_units() -> None:
 @pytest.mark.slow
 def test_tours_panel_plan_slider_and_comparison(demo_server: Server) -> None:  # noqa: F811
     assert demo_server.login_url is not None
-    base = f"http://127.0.0.1:{demo_server.port}"
+    base = demo_server.base
     key = parse_qs(urlparse(demo_server.login_url).query)["token"][0]
     auth = {"Authorization": f"Bearer {key}"}
     deadline = time.monotonic() + MAP_TIMEOUT_S
@@ -90,7 +91,7 @@ def test_tours_panel_plan_slider_and_comparison(demo_server: Server) -> None:  #
                                       "tours")
     expected = ["tours sensors", "tours plan", "tours slider", "tours play", "tours radio", "tours compare"]
     assert not [s for s in expected if s not in steps], f"steps missing: {list(steps)}{context}"
-    assert summary["pageErrors"] == [] and summary["consoleErrors"] == [] and summary["httpErrors"] == [], summary
+    assert_page_clean(summary, summary, http=True)
 
     # 1. The sites are the demo's sensors as registered; each drawn with its circle.
     registered = {s["id"]: s for s in httpx.get(f"{base}/api/sensors", headers=auth, timeout=10).json()["sensors"]}
@@ -184,8 +185,5 @@ def test_tours_panel_plan_slider_and_comparison(demo_server: Server) -> None:  #
     assert by["optimized"] <= min(by["greedy"], by["random"], by["data_driven"]), by
     assert cmp["tour"]["planner"] == "optimized"
 
-    for name in ("tours-sensors.png", "tours-plan.png", "tours-panel.png", "tours-slider.png", "tours-radio.png",
-                 "tours-compare.png",
-                 "tours-compare-map.png"):
-        p = ARTIFACTS / name
-        assert p.exists() and p.stat().st_size > 1000, f"screenshot {p} is missing or empty"
+    assert_screenshots("tours-sensors.png", "tours-plan.png", "tours-panel.png", "tours-slider.png", "tours-radio.png",
+                       "tours-compare.png", "tours-compare-map.png")

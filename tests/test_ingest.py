@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -11,21 +10,10 @@ import pytest
 
 from schemas.errors import InputError, NavtilesError, TooLargeError
 from schemas.maps import UNIT_SCALES
+from tests.conftest import shared_path
 from tests.data_gen import BAD_INPUT_FORM, BAD_INPUTS, TOO_MANY_POINTS_LIMIT, make_bad_file, sample_cloud
 from workers.ingest import Limits, LocalCloud, load_cloud, prepare_cloud, resolve_units
 from workers.io import PointCloud, read_point_cloud, write_point_cloud
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def shared_path(rel: str) -> Path:
-    """A file of ../shared (next to the repository); skip when absent, fail when CI=true."""
-    path = (REPO / ".." / "shared" / rel).resolve()
-    if not path.is_file():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"required test data {path} is missing")
-        pytest.skip(f"test data {path} not present (../shared not mounted)")
-    return path
 
 
 def cloud_of(xyz: np.ndarray, rgb: np.ndarray | None = None, units: str | None = None) -> PointCloud:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
@@ -14,25 +13,15 @@ from hypothesis import strategies as st
 from laspy.vlrs.known import WktCoordinateSystemVlr
 
 from schemas.errors import InputError, TooLargeError
+from tests.conftest import shared_path
 from tests.data_gen import minimal_png, sample_cloud, write_sample
 from workers.io import SUPPORTED_FORMATS, WRITER_FORMATS, PointCloud, detect_format, read_point_cloud
 from workers.io import text as text_reader
 from workers.io.las import units_from_wkt
 from workers.io.writers import write_las, write_pcd, write_ply, write_point_cloud, write_text
 
-REPO = Path(__file__).resolve().parents[1]
 EXT = {"ply-ascii": "ply", "ply-be": "ply", "pcd-ascii": "pcd", "pcd-compressed": "pcd"}
 BASE = {"ply-ascii": "ply", "ply-be": "ply", "pcd-ascii": "pcd", "pcd-compressed": "pcd"}
-
-
-def shared_path(rel: str) -> Path:
-    """A file of ../shared (next to the repository); skip when absent, fail when CI=true."""
-    path = (REPO / ".." / "shared" / rel).resolve()
-    if not path.is_file():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"required test data {path} is missing")
-        pytest.skip(f"test data {path} not present (../shared not mounted)")
-    return path
 
 
 def error_of(excinfo: pytest.ExceptionInfo) -> tuple[int, str]:

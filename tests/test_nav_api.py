@@ -8,13 +8,10 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, wait_job, wait_nav
+from tests.conftest import BOOTSTRAP, NAV_PARAMS, upload_and_build, wait_job
 from workers.democity import CityParams, generate_city
 from workers.io.writers import write_point_cloud
 
-NAV_PARAMS = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
-              "pvs": {"uniform_rays": 1024, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 2,
-                      "coherence_passes": 1, "sample_edge_m": 8.0}}
 ADMIN = {"Authorization": f"Bearer {BOOTSTRAP}"}
 
 
@@ -27,13 +24,7 @@ def nav_map(tmp_path_factory):
     settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
                         nav_params=NAV_PARAMS)
     with TestClient(create_app(settings)) as c:
-        with open(path, "rb") as f:
-            r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "city", "sigma_m": "0.03"})
-        assert r.status_code == 202, r.text
-        ids = r.json()
-        upload = wait_job(c, ids["job_id"], ADMIN, timeout=400)  # includes the navigation job
-        m = wait_nav(c, ids["map_id"], ADMIN)
-        assert upload["state"] == "succeeded" and upload["nav_job_id"] == m["job"]["id"], (upload, m["job"])
+        upload, m = upload_and_build(c, path, ADMIN, name="city", sigma_m="0.03")
         assert upload["stage"] == m["job"]["stage"] and upload["progress"] == 1.0
         yield c, m
 

@@ -5,32 +5,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 from shapely import Polygon
 
 from schemas.errors import InputError
+from tests.conftest import shared_path
 from workers import outline as ol
 from workers.democity import LABEL_CLUTTER, LABEL_OUTLIER, CityParams, generate_city
 from workers.evaluate import match_planes
 from workers.planes import Plane, PlaneParams, PlaneSet, extract_planes
 
-SHARED = Path(__file__).resolve().parent.parent.parent / "shared"
 CITY = CityParams(seed=7, points=300_000, sigma_m=0.03, outlier_fraction=0.02)
 PARAMS = PlaneParams(sigma_m=0.03)
-
-
-def shared_file(rel: str) -> Path:
-    """A file of ../shared; the test skips when it is absent, except under CI=true (a failure there)."""
-    path = SHARED / rel
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{path} is missing: CI needs ../shared beside the checkout")
-        pytest.skip(f"{path} is not here (../shared beside the checkout holds the real test data)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -413,7 +401,7 @@ def test_real_airborne_tile_runs():
     from workers.ingest import prepare_cloud
     from workers.io import read_point_cloud
 
-    cloud = prepare_cloud(read_point_cloud(shared_file("data/realworld/ahn3_cropped_2.laz")))
+    cloud = prepare_cloud(read_point_cloud(shared_path("data/realworld/ahn3_cropped_2.laz")))
     ps = extract_planes(cloud.xyz, PlaneParams())
     assert len(ps.planes) > 50
     roofs_and_ground = [p for p in ps.planes if abs(p.normal[2]) > 0.5]

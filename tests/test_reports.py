@@ -30,7 +30,7 @@ from server.events import (
     store_events,
     to_us,
 )
-from tests.conftest import make_key
+from tests.conftest import assert_error, make_key
 
 T0 = datetime(2024, 5, 1, 12, 0, 0, tzinfo=UTC)
 
@@ -72,14 +72,6 @@ def all_events(client, headers, **params) -> list[dict]:
         cursor = page["next_cursor"]
         if cursor is None:
             return out
-
-
-def assert_error(r, status: int, code: str) -> dict:
-    assert r.status_code == status, r.text
-    body = r.json()
-    assert set(body) == {"error"} and body["error"]["code"] == code, body
-    assert isinstance(body["error"]["message"], str) and len(body["error"]["message"]) > 10
-    return body["error"]
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, make_key, wait_job, wait_nav
+from tests.conftest import BOOTSTRAP, make_key, upload_and_build
 from tiles.cells import (
     LEVELS,
     SetEncoder,
@@ -52,12 +52,7 @@ def city(tmp_path_factory):
     settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
                         nav_params=NAV_PARAMS)
     with TestClient(create_app(settings)) as c:
-        with open(path, "rb") as f:
-            r = c.post("/api/maps", headers=ADMIN, files={"file": (path.name, f)}, data={"name": "cut", "sigma_m": "0.03"})
-        assert r.status_code == 202, r.text
-        upload = wait_job(c, r.json()["job_id"], ADMIN, timeout=400)  # includes the navigation job
-        m = wait_nav(c, r.json()["map_id"], ADMIN)
-        assert upload["state"] == "succeeded" and upload["nav_job_id"] == m["job"]["id"], (upload, m["job"])
+        _, m = upload_and_build(c, path, ADMIN, name="cut", sigma_m="0.03")
         assert m["job"]["state"] == "succeeded", m["job"]
         yield c, m, settings.maps_dir / m["id"]
 

@@ -13,19 +13,17 @@ import socket
 import sqlite3
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import uvicorn
 
 from server.app import create_app
 from server.db import ChangeWatch, Database
 from server.protocol import TileHttpProtocol
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP
+from tests.conftest import BOOTSTRAP, LiveServer
 from tests.test_tile_serving import MAP_ID, NEIGHBORS, _register, _write_map
 from tiles.cells import load_cell_content
 
@@ -54,29 +52,13 @@ class _Counting:
         await self.app(scope, receive, send)
 
 
-class _Server:
+class _Server(LiveServer):
     def __init__(self, app, http) -> None:
         self.app = _Counting(app)
-        sock = socket.socket()
-        sock.bind(("127.0.0.1", 0))
-        self.port = sock.getsockname()[1]
-        sock.close()
-        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port, http=http,
-                                                    log_level="warning", access_log=False, lifespan="on",
-                                                    timeout_keep_alive=KEEP_ALIVE_S))
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.thread.start()
-        t0 = time.monotonic()
-        while not self.server.started:
-            assert self.thread.is_alive() and time.monotonic() - t0 < 30, "uvicorn did not start"
-            time.sleep(0.02)
+        super().__init__(app=self.app, http=http, timeout_keep_alive=KEEP_ALIVE_S)
 
     def connect(self) -> socket.socket:
         return socket.create_connection(("127.0.0.1", self.port), timeout=10)
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(15)
 
 
 def _request(method: str, path: str, headers: dict[str, str] | None = None, version: str = "1.1") -> bytes:

@@ -5,6 +5,7 @@
 // Run with `npm run test:core`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const cellsMod = await import(`${core}/cells.js`);
@@ -15,15 +16,6 @@ const {
 const { PVS_RAMP_STOPS, luminance, metresEquivalent, pvsNorm, pvsPlan, pvsRamp, pvsRange, pvsTicks, rgbHex } = await import(`${core}/pvs.js`);
 const { jobKindLabel, jobLine } = await import(`${core}/format.js`);
 const { ApiClient } = await import(`${core}/ApiClient.js`);
-
-/** Deterministic pseudo-random numbers in [0, 1) (a 32-bit LCG). */
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 /**
  * Cells tiling [0, nx·sx] × [0, ny·sy] × [z0, z0 + nz·sz] with random cuts along each axis (so

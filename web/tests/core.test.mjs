@@ -1,6 +1,7 @@
 // Unit tests of the viewer's core (no three.js, no DOM): run with `npm run test:core`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const { ApiClient } = await import(`${core}/ApiClient.js`);
@@ -12,15 +13,6 @@ const { Store } = await import(`${core}/Store.js`);
 const { heightRamp, heightColors, HEIGHT_RAMP_STOPS, srgbToLinear } = await import(`${core}/colorRamp.js`);
 const fmt = await import(`${core}/format.js`);
 const { frameBox } = await import('../node_modules/.navtiles-test/three/framing.js');
-
-/** Deterministic pseudo-random numbers in [0, 1) (a 32-bit LCG) for seeded property checks. */
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 function job(state, progress = 0.5) {
   return {

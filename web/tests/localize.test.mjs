@@ -3,18 +3,10 @@
 // Run with `npm run test:core`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const { TRACK_STYLES, cssColor, errorChart, runSegments, scanAt, trackRows, trackRuns } = await import(`${core}/localize.js`);
-
-/** Deterministic pseudo-random numbers in [0, 1) (a 32-bit LCG) for seeded property checks. */
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 describe('scanAt', () => {
   it('is the last scan taken at or before t, by bisection, against a linear scan', () => {

@@ -5,6 +5,7 @@
 // Run with `npm run test:core`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, downloadsDue, cellGlbPath, deltaGlbPath, upgradeGlbPath, missingPath, unflyableReason, planTotals, wallSeconds, isAltitudeMode, isPathPreset, isStreamLod, isStreamDeltas, STREAM_LODS, STREAM_DELTAS } =
@@ -12,14 +13,6 @@ const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, downloadsD
 const { HeldSet, glbFeatureLevels } = await import(`${core}/heldSet.js`);
 const { cumulativeBytes, bandwidthBins, binWidth, niceTicks, linearScale, chartLayout, formatSiBytes } = await import(`${core}/streamChart.js`);
 const { ApiClient, transferSize } = await import(`${core}/ApiClient.js`);
-
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 const LEVELS = ['fine', 'medium', 'coarse'];
 const FINENESS = { fine: 2, medium: 1, coarse: 0 };

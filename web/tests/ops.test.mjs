@@ -2,6 +2,7 @@
 // `tsc -p tsconfig.core.json`, then run `node --test tests/ops.test.mjs`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const { SseParser } = await import(`${core}/sse.js`);
@@ -14,15 +15,6 @@ const colors = await import(`${core}/classColors.js`);
 const view = await import(`${core}/opsView.js`);
 const fmt = await import(`${core}/format.js`);
 const { ApiClient } = await import(`${core}/ApiClient.js`);
-
-/** Deterministic pseudo-random numbers in [0, 1) (a 32-bit LCG) for seeded property checks. */
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 function event(over = {}) {
   return {

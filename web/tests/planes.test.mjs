@@ -3,6 +3,7 @@
 // API call. Run with `npm run test:core`.
 import assert from 'node:assert/strict';
 import { describe, it } from 'node:test';
+import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
 const { FEATURE_PALETTE, RESIDUAL_COLOR, RESIDUAL_FEATURE, featureColor, isResidualFeature } = await import(`${core}/featureColors.js`);
@@ -10,15 +11,6 @@ const { LOD_LEVELS, LOD_MODES, emptyLodFaces, forcedViewError, isLodLevel, isLod
 const { formatReduction, storageRows } = await import(`${core}/storage.js`);
 const { formatArea, indexPlanes, planeDescriptor, planeRings } = await import(`${core}/planes.js`);
 const { ApiClient } = await import(`${core}/ApiClient.js`);
-
-/** Deterministic pseudo-random numbers in [0, 1) (a 32-bit LCG) for seeded property checks. */
-function rng(seed) {
-  let s = seed >>> 0;
-  return () => {
-    s = (Math.imul(s, 1664525) + 1013904223) >>> 0;
-    return s / 2 ** 32;
-  };
-}
 
 function rgb(hex) {
   return [(hex >> 16) & 0xff, (hex >> 8) & 0xff, hex & 0xff];
