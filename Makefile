@@ -75,14 +75,18 @@ SOAK_SECONDS ?= 600
 soak: setup ## load the service for SOAK_SECONDS (10 min) and check RSS, open files and that no report is lost
 	$(PY) -m tests.loadgen --duration $(SOAK_SECONDS) --soak
 
-lint: venv web/node_modules/.package-lock.json ## ruff on the Python packages, tsc on the viewer
+lint: venv web/node_modules/.package-lock.json ## ruff on the Python code, tsc on the viewer, then make typecheck
 	$(VENV)/bin/ruff check server workers tiles schemas tests bench
 	cd web && npx tsc --noEmit
+	@$(MAKE) --no-print-directory typecheck
+
+typecheck: venv ## mypy on the Python packages (server workers tiles schemas; settings in pyproject.toml)
+	$(VENV)/bin/mypy
 
 schemas: venv ## regenerate schemas/openapi.json and web/src/core/types.ts from the pydantic models
 	$(PY) -m schemas.generate
 
 clean: ## remove build outputs (keeps ./var, the data directory)
-	rm -rf $(STAMPS) web/dist artifacts .pytest_cache
+	rm -rf $(STAMPS) web/dist artifacts .pytest_cache .mypy_cache
 
-.PHONY: help system venv web setup run test bench fuzz soak lint schemas clean
+.PHONY: help system venv web setup run test bench fuzz soak lint typecheck schemas clean
