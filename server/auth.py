@@ -46,7 +46,7 @@ def create_key(
         "INSERT INTO api_keys (id, key_hash, role, sensor_ids, label, created_at) VALUES (?, ?, ?, ?, ?, ?)",
         (key_id, hash_key(key), role, json.dumps(sensor_ids), label, utcnow()),
     )
-    return key, Identity(key_id=key_id, role=role, sensor_ids=sensor_ids)  # type: ignore[arg-type]
+    return key, Identity(key_id=key_id, role=role, sensor_ids=sensor_ids)
 
 
 def revoke_key(conn: sqlite3.Connection, key_or_id: str) -> tuple[str, bool]:

@@ -67,13 +67,14 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResp
 
 def storage_full(exc: BaseException) -> bool:
     """Whether ``exc`` (or what caused it) is the disk or the database running out of space."""
-    while exc is not None:
-        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+    cause: BaseException | None = exc
+    while cause is not None:
+        if isinstance(cause, OSError) and cause.errno in (errno.ENOSPC, errno.EDQUOT):
             return True
-        if isinstance(exc, sqlite3.Error) and (getattr(exc, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL
-                                               or "disk is full" in str(exc)):
+        if isinstance(cause, sqlite3.Error) and (getattr(cause, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL
+                                               or "disk is full" in str(cause)):
             return True
-        exc = exc.__cause__ or exc.__context__
+        cause = cause.__cause__ or cause.__context__
     return False
 
 
@@ -105,5 +106,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
     for kind in (OSError, sqlite3.Error):
-        app.add_exception_handler(kind, _storage_error)  # type: ignore[arg-type]
+        app.add_exception_handler(kind, _storage_error)
     app.add_exception_handler(Exception, _unhandled)

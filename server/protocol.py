@@ -73,15 +73,15 @@ class TileHttpProtocol(HttpToolsProtocol):
         self._state = None if self.access_log or self.limit_concurrency is not None else _app_state(self.app)
 
     def on_headers_complete(self) -> None:
-        if self._state is not None and self._answer():
+        if self._state is not None and self._answer(self._state):
             return
         # an answer written above, earlier in the same bytes, armed the keep-alive timer (uvicorn
         # cancels it only when bytes arrive): a request starting now must not be cut off by it
         self._unset_keepalive_if_required()
         super().on_headers_complete()
 
-    def _answer(self) -> bool:
-        fast = self._state.tile_fast_path
+    def _answer(self, state: AppState) -> bool:
+        fast = state.tile_fast_path
         cycle = self.cycle
         if fast is None or (cycle is not None and not cycle.response_complete) or self.pipeline:
             return False
@@ -112,6 +112,6 @@ class TileHttpProtocol(HttpToolsProtocol):
             self.transport.writelines((self._defaults_block.join(head), data))
         else:
             self.transport.write(self._defaults_block.join(head))
-        self.cycle = _ANSWERED
+        self.cycle = _ANSWERED  # type: ignore[assignment]  # stands for the cycle: the attributes uvicorn reads
         self.on_response_complete()
         return True

@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
@@ -139,7 +139,7 @@ RATE_AUDIO = Depends(rate_limit("audio"))
 RATE_UPLOADS = Depends(rate_limit("uploads"))
 
 #: the 429 of a rate-limited route, for its ``responses``
-RATE_LIMITED = {429: {"model": ErrorBody, "description": "the key is over its rate on this route group "
+RATE_LIMITED: dict[int | str, dict[str, Any]] = {429: {"model": ErrorBody, "description": "the key is over its rate on this route group "
                       "(code rate_limited); send again after Retry-After seconds",
                       "headers": {"Retry-After": {"description": "whole seconds until the key may send again",
                                                   "schema": {"type": "integer", "minimum": 1}}}}}

@@ -33,7 +33,7 @@ def _zstd() -> Callable[[bytes], bytes] | None:
 
 def _brotli() -> Callable[[bytes], bytes] | None:
     try:
-        import brotli  # type: ignore[import-not-found]
+        import brotli
     except ImportError:
         return None
 
@@ -69,7 +69,7 @@ def decode(data: bytes, encoding: str) -> bytes:
 
         return zstandard.ZstdDecompressor().decompress(data)
     if encoding == "br":
-        import brotli  # type: ignore[import-not-found]
+        import brotli
 
         return brotli.decompress(data)
     raise ValueError(f"unknown content coding {encoding!r}")

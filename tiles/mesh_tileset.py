@@ -45,13 +45,18 @@ _MAX_DEPTH = 24
 
 
 class LodMesh(Protocol):
-    """What the tileset reads of a mesh (e.g. ``workers.meshes.FeatureMesh``)."""
+    """What the tileset reads of a mesh (e.g. ``workers.meshes.FeatureMesh``; read-only, so frozen dataclasses fit)."""
 
-    feature: int
-    lod: str
-    vertices: np.ndarray
-    faces: np.ndarray
-    hausdorff_m: float
+    @property
+    def feature(self) -> int: ...
+    @property
+    def lod(self) -> str: ...
+    @property
+    def vertices(self) -> np.ndarray: ...
+    @property
+    def faces(self) -> np.ndarray: ...
+    @property
+    def hausdorff_m(self) -> float: ...
 
 
 @dataclass(frozen=True)

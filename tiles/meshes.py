@@ -67,12 +67,16 @@ RESIDUAL_COLOUR = [0.42, 0.50, 0.38, 1.0]
 
 
 class MeshLike(Protocol):
-    """What :func:`mesh_glb` reads (e.g. ``workers.meshes.FeatureMesh``)."""
+    """What :func:`mesh_glb` reads (e.g. ``workers.meshes.FeatureMesh``; read-only, so frozen dataclasses fit)."""
 
-    feature: int
-    lod: str
-    vertices: np.ndarray
-    faces: np.ndarray
+    @property
+    def feature(self) -> int: ...
+    @property
+    def lod(self) -> str: ...
+    @property
+    def vertices(self) -> np.ndarray: ...
+    @property
+    def faces(self) -> np.ndarray: ...
 
 
 def planar_normal(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
@@ -180,8 +184,9 @@ def encode_mesh(m: MeshLike, center_gltf: np.ndarray, *, quantize: bool = False)
     normal = planar_normal(verts, faces)
     small = len(verts) <= 65535  # largest index 65534: never the primitive-restart value
     data = np.ascontiguousarray(faces.reshape(-1), dtype="<u2" if small else "<u4").tobytes()
-    indices = dict(indices=data + b"\x00" * (-len(data) % 4), index_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
-                   index_count=int(faces.size), vertex_count=len(verts))
+    indices: dict[str, Any] = dict(indices=data + b"\x00" * (-len(data) % 4),
+                                   index_type=UNSIGNED_SHORT if small else UNSIGNED_INT,
+                                   index_count=int(faces.size), vertex_count=len(verts))
     grid = _quantize(rel64, faces) if quantize else None
     if grid is not None:
         q, translation, step = grid

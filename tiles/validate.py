@@ -16,7 +16,7 @@ import subprocess
 import tempfile
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 from urllib.parse import unquote, urlparse
 
 import numpy as np
@@ -283,15 +283,16 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
         if refine is not None and refine not in ("ADD", "REPLACE"):
             problems.append(f"{where}: refine {refine!r} is neither ADD nor REPLACE")
         bv = tile.get("boundingVolume")
-        bv_ok = isinstance(bv, dict) and _volume_shape_ok(bv)
-        if bv_ok:
+        if not (isinstance(bv, dict) and _volume_shape_ok(bv)):
+            bv = None
+        if bv is not None:
             problems += _volume_problems(bv, where)
         if parent is not None:
             pe, ce = parent.get("geometricError"), tile.get("geometricError")
             if _is_number(pe) and _is_number(ce) and ce > pe:
                 problems.append(f"{where}: geometricError {ce} is larger than its parent's {pe}")
             pbv = parent.get("boundingVolume")
-            if bv_ok and isinstance(pbv, dict) and _volume_shape_ok(pbv) and _volume_sane(pbv) and _volume_sane(bv):
+            if bv is not None and isinstance(pbv, dict) and _volume_shape_ok(pbv) and _volume_sane(pbv) and _volume_sane(bv):
                 inside = _volume_inside(bv, m, pbv, parent_m)
                 if inside is False:
                     problems.append(f"{where}: boundingVolume is not inside its parent's boundingVolume")
@@ -304,7 +305,7 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
             cbv = content.get("boundingVolume")
             if isinstance(cbv, dict) and _volume_shape_ok(cbv):
                 problems += _volume_problems(cbv, cw)
-                if bv_ok and _volume_sane(cbv) and _volume_sane(bv) and _volume_inside(cbv, m, bv, m) is False:
+                if bv is not None and _volume_sane(cbv) and _volume_sane(bv) and _volume_inside(cbv, m, bv, m) is False:
                     problems.append(f"{cw}: content boundingVolume is not inside the tile's boundingVolume")
             problems += _content_problems(content, base, cw)
         for i, child in enumerate(tile.get("children", []) or []):
@@ -312,7 +313,7 @@ def semantic_problems(doc: dict, base: Path) -> list[str]:
     return problems
 
 
-def _is_number(v: Any) -> bool:
+def _is_number(v: Any) -> TypeGuard[int | float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 

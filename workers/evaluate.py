@@ -73,7 +73,7 @@ def match_planes(detected: Sequence[Plane], truth: dict, frame_origin: Sequence[
             continue
         u, v = plane_basis(n)
         t_poly = _poly(to_plane(poly, centre, u, v), [to_plane(h, centre, u, v) for h in holes])
-        for di in cand:
+        for di in cand.tolist():
             p = detected[di]
             d_poly = _poly(to_plane(p.boundary, centre, u, v), [to_plane(h, centre, u, v) for h in p.holes])
             iou = _iou(t_poly, d_poly)

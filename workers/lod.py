@@ -184,7 +184,7 @@ def l_max_cells(triangles: np.ndarray | Triangles, pvs: Sequence[np.ndarray], lo
     per-call cost (about 1 ms) each."""
     raw = None if isinstance(triangles, Triangles) else np.asarray(triangles, dtype=np.float64)
     tr = prepare(triangles) if raw is None else None
-    count = tr.count if tr is not None else len(raw)
+    count = len(raw) if raw is not None else tr.count if tr is not None else 0  # one of the two is set
     if raw is not None and (raw.ndim != 3 or raw.shape[1:] != (3, 3)):
         raise InputError(f"triangles must have shape (N, 3, 3), got {raw.shape}", code="invalid_triangles")
     lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
@@ -205,7 +205,11 @@ def l_max_cells(triangles: np.ndarray | Triangles, pvs: Sequence[np.ndarray], lo
                 pairs += len(sets[stop])
                 stop += 1
         idx = np.concatenate(sets[start:stop]) if stop > start + 1 else sets[start]
-        sub = tr.take(idx) if tr is not None else Triangles.from_array(raw[idx])
+        if tr is not None:
+            sub = tr.take(idx)
+        else:
+            assert raw is not None  # either prepared triangles or the raw array
+            sub = Triangles.from_array(raw[idx])
         if stop == start + 1:
             vals = l_max(sub, lo[start], hi[start], params, two_sided=two_sided, d_min_m=d_min_m)
         else:

@@ -354,8 +354,8 @@ def greedy_boxes(kind: np.ndarray, caps: dict[int, tuple[int, int, int]]) -> tup
     nx, ny, nz = kind.shape
     nlab = int(kind.max()) + 1 if kind.size else 1
     cap = np.ones((3, max(nlab, 3)), dtype=np.int64)
-    for lab, c in caps.items():
-        cap[:, lab] = c
+    for label, c in caps.items():
+        cap[:, label] = c
     # 1. runs along z
     r, z0, z1, lab = _runs(kind.reshape(nx * ny, nz), cap[2])
     ix, iy = np.divmod(r, ny)

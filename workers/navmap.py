@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -76,7 +77,7 @@ class NavParams:
         if unknown:
             raise InputError(f"unknown navigation parameter groups {sorted(unknown)}: use cells, pvs, lod, content",
                              code="invalid_nav_params")
-        parts = {}
+        parts: dict[str, Any] = {}
         for name, klass in (("cells", CellParams), ("pvs", PvsParams), ("lod", LodParams), ("content", ContentParams)):
             given = dict(doc.get(name) or {})
             fields = set(klass.__dataclass_fields__)

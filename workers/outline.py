@@ -234,7 +234,7 @@ def mask_outlines(mask: np.ndarray, grid: Grid, simplify_tol: float) -> list[Out
         shell = np.asarray(poly.exterior.coords)[:-1]
         full = Polygon(grid.origin + shell * scale, [grid.origin + h * scale for h in hs])
         simple = full.simplify(simplify_tol, preserve_topology=True) if simplify_tol > 0 else full
-        if simple.is_empty or not simple.is_valid or simple.geom_type != "Polygon":
+        if not isinstance(simple, Polygon) or simple.is_empty or not simple.is_valid:
             simple = full
         simple = orient(simple, 1.0)
         outer = np.asarray(simple.exterior.coords)[:-1]

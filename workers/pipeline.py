@@ -129,7 +129,8 @@ def load_cloud(map_dir: Path) -> tuple[np.ndarray, np.ndarray | None, CloudMeta]
     """(xyz (N,3) float32, rgb (N,3) uint8 or None, meta) of a saved cloud."""
     d = map_dir / "cloud"
     meta_raw = json.loads((d / "meta.json").read_text())
-    meta = CloudMeta(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta_raw.items()})
+    fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in meta_raw.items()}
+    meta = CloudMeta(**fields)
     xyz = np.load(d / "xyz.npy", mmap_mode="r")
     rgb = np.load(d / "rgb.npy", mmap_mode="r") if meta.has_rgb else None
     return xyz, rgb, meta
@@ -174,7 +175,7 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
 
     t0 = time.perf_counter()
     progress("meshes", 0.0)
-    meshes = plane_meshes(planes.planes)
+    meshes = plane_meshes(planes.planes)  # type: ignore[arg-type]  # PlaneLike declares writable fields, Plane is frozen
     progress("meshes", 0.7)
     residual = residual_meshes(np.asarray(xyz)[planes.labels < 0])
     progress("meshes", 1.0)
@@ -261,7 +262,7 @@ def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
     """Every feature's mesh at each LOD in ``map_dir/meshes/meshes.npz`` (features as in workers.navmap:
     plane ids, ``-1 - i`` for residual piece i). Per LOD: ``{lod}_feature`` (M,), ``{lod}_voff`` and
     ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local)."""
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, Any] = {}  # np.savez(**arrays): numpy types its keyword allow_pickle as bool
     items = [(fid, meshes[fid]) for fid in sorted(meshes)] + [(-1 - i, p) for i, p in enumerate(residual_pieces)]
     for lod in ("fine", "medium", "coarse"):
         ms = [(fid, lods[lod]) for fid, lods in items if lod in lods]

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -93,7 +93,8 @@ def _segment_intervals(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.nd
     return hit, t_in[hit], t_out[hit]
 
 
-def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray, ids: Sequence[int] | None = None) -> PathSplit:
+def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray,
+               ids: Sequence[int] | np.ndarray | None = None) -> PathSplit:
     """The cells (boxes ``lo``, ``hi`` (C, 3), ids ``ids`` or 0..C-1) the polyline ``path`` (N, 3) crosses.
 
     Consecutive stretches in the same cell are merged (also across a stretch in no cell). Raises UnprocessableError
@@ -255,7 +256,7 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
         covered = max(covered, k, end - 1)
         return [visits[j].cell for j in range(start, end)]
 
-    transitions = []
+    transitions: list[dict[str, Any]] = []
     held: CellSet | None = None
     initial_ahead: list[int] = []
     if deltas == "cached" and not full_cells:
@@ -325,7 +326,7 @@ def _best_monotone_path(ok: np.ndarray, width: np.ndarray) -> tuple[int, np.ndar
             best[better], move[better] = from_prev[better], shift
         score[i] = np.where(ok[i], best + 1.0 + bonus[i], 0.0)
         step[i] = move
-    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+    i, j = (int(v) for v in np.unravel_index(int(np.argmax(score)), score.shape))
     rows = []
     while i >= 0 and score[i, j] > 0:
         rows.append(j)

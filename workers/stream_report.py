@@ -35,7 +35,7 @@ from tiles.cells import SetEncoder
 from tiles.compress import gzip_bytes
 from workers.celltiles import content_dir, content_sets, force_level, load_cell_content, load_cell_sets
 from workers.navmap import LEVELS, load_cells_json
-from workers.stream import EncodedSizes, IndexSizes, auto_paths, plan_stream, split_path
+from workers.stream import EncodedSizes, IndexSizes, Sizes, auto_paths, plan_stream, split_path
 
 STRATEGIES: dict[str, str] = {
     "whole_map": "whole map up front (fine)",
@@ -94,10 +94,10 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     fine = LEVELS.index("fine")
     everything = np.array(sorted(meshes["fine"]), np.int32)
     whole = len(gzip_bytes(encoder.glb((everything, np.full(len(everything), fine, np.uint8)))))
-    sizes = {"auto": IndexSizes(index),
-             "auto_encoded": EncodedSizes(encoder, content_sets(sets, encoder), neighbors),
-             "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
-             "coarse": EncodedSizes(encoder, force_level(sets, "coarse"), neighbors)}
+    sizes: dict[str, Sizes] = {"auto": IndexSizes(index),
+                               "auto_encoded": EncodedSizes(encoder, content_sets(sets, encoder), neighbors),
+                               "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
+                               "coarse": EncodedSizes(encoder, force_level(sets, "coarse"), neighbors)}
     paths = auto_paths(lo, hi, kinds)
     rows, plans = [], {}
     for k, (name, path) in enumerate(paths.items()):

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence
 from datetime import datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.applications import FastAPI
@@ -30,7 +31,7 @@ from server.dependencies import DbDep, Reader
 from server.events import EventFilter, EventHub, event_stream, query_events, register_hub, to_us
 
 router = APIRouter(prefix="/api", tags=["events"])
-_ERRORS = {400: {"model": ErrorBody}, 401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
+_ERRORS: dict[int | str, dict[str, Any]] = {400: {"model": ErrorBody}, 401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
 _HUB_GUARD = threading.Lock()
 
 
@@ -52,7 +53,7 @@ MinConfidence = Annotated[float | None, Query(ge=0.0, le=1.0, description="event
 
 
 def _filter(since: datetime | None, until: datetime | None, label: list[str] | None,
-            sensor_id: list[str] | None, source: list[str] | None, type_: list[str] | None,
+            sensor_id: list[str] | None, source: Sequence[str] | None, type_: Sequence[str] | None,
             min_confidence: float | None) -> EventFilter:
     return EventFilter(
         since_us=to_us(since) if since is not None else None, until_us=to_us(until) if until is not None else None,

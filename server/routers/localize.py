@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter
@@ -26,7 +27,7 @@ from workers.localize.replay import default_path, replay
 from workers.localize.scanplanes import extract_scan_planes, planes_from_descriptors
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["localize"])
-_ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
+_ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
            409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 _CACHE: OrderedDict[tuple[str, int], MapPlanes] = OrderedDict()

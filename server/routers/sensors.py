@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 import sqlite3
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Response
 
@@ -15,7 +15,7 @@ from server.events import durable_transaction, format_us, position_columns, posi
 router = APIRouter(prefix="/api/sensors", tags=["sensors"])
 
 Registrar = Annotated[Identity, Depends(require("admin", "ingest"))]
-_ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
+_ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
 
 
 def sensor_public(row: sqlite3.Row) -> SensorPublic:

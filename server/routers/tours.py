@@ -7,6 +7,7 @@ import math
 import secrets
 import sqlite3
 import time
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter
@@ -38,7 +39,7 @@ from workers.ferry.tour_link import fly_tour
 from workers.ferry.tours import Sensor, Tour, Vehicle
 
 router = APIRouter(prefix="/api/tours", tags=["tours"])
-_ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
+_ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
 
 MAX_PATH_POINTS = 50_000
 """The answer's path is sampled more coarsely than ``path_step_m`` when it would have more points."""
@@ -52,8 +53,9 @@ def _sensors(body: TourCreate, conn: sqlite3.Connection) -> list[Sensor]:
     """The request's sensors, registered ones resolved; UnprocessableError listing every bad entry."""
     out: list[Sensor] = []
     problems: list[dict] = []
-    for i, s in enumerate(body.sensors):
-        out.append(Sensor(s.id if s.id is not None else str(i), s.x, s.y, s.data_bytes, s.rate_bps, s.comm_radius_m))
+    for i, given in enumerate(body.sensors):
+        out.append(Sensor(given.id if given.id is not None else str(i), given.x, given.y, given.data_bytes,
+                          given.rate_bps, given.comm_radius_m))
     d = body.sensor_defaults
     for i, sid in enumerate(body.sensor_ids):
         row = conn.execute("SELECT frame, px, py, comm_radius_m, data_bytes, rate_bps FROM sensors WHERE id = ?", (sid,)).fetchone()
@@ -66,10 +68,11 @@ def _sensors(body: TourCreate, conn: sqlite3.Connection) -> list[Sensor]:
                                      "map-local x, y (give it in sensors instead)", "sensor_not_local"))
             continue
         v = body.sensor_values.get(sid)
-        data = next(x for x in (v and v.data_bytes, row["data_bytes"], d.data_bytes, DEFAULT_DATA_BYTES)
+        data = next(x for x in (v.data_bytes if v else None, row["data_bytes"], d.data_bytes, DEFAULT_DATA_BYTES)
                     if x is not None)
-        rate = next(x for x in (v and v.rate_bps, row["rate_bps"], d.rate_bps, DEFAULT_RATE_BPS) if x is not None)
-        radius = next(x for x in (v and v.comm_radius_m, row["comm_radius_m"], d.comm_radius_m,
+        rate = next(x for x in (v.rate_bps if v else None, row["rate_bps"], d.rate_bps, DEFAULT_RATE_BPS)
+                    if x is not None)
+        radius = next(x for x in (v.comm_radius_m if v else None, row["comm_radius_m"], d.comm_radius_m,
                                   DEFAULT_COMM_RADIUS_M) if x is not None)
         out.append(Sensor(sid, float(row["px"]), float(row["py"]), float(data), float(rate), float(radius)))
     seen: set[str] = set()

@@ -31,7 +31,10 @@ def _envelope(n: int, sr: int, attack_s: float, release_s: float) -> np.ndarray:
 
 def _harmonic(phase: np.ndarray, amps: np.ndarray) -> np.ndarray:
     """Sum of sin(k·phase)·amps[k−1] for k = 1..len(amps); phase (n,) in radians."""
-    return sum(a * np.sin((k + 1) * phase) for k, a in enumerate(amps))
+    total = np.zeros_like(phase, dtype=np.float64)
+    for k, a in enumerate(amps):
+        total = total + a * np.sin((k + 1) * phase)
+    return total
 
 
 def _band_noise(rng: np.random.Generator, n: int, sr: int, lo: float, hi: float) -> np.ndarray:

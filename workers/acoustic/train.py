@@ -22,6 +22,7 @@ import re
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -424,7 +425,8 @@ def default_dataset(shared_audio_dir: Path, seed: int = 0, per_fold: int = 24, f
         a, b = active_span(y, FEATURE_SR, top_db=40.0)
         recorded.setdefault(lab, []).append(y[a:b])
         licences[str(Path(path).relative_to(shared_audio_dir))] = {"class": lab, "licence": lic}
-    jobs_list, labels, fold_of = [], [], []
+    jobs_list: list[tuple[str, Any, list[np.ndarray], np.random.SeedSequence, int]] = []  # (kind, label or clip region, backgrounds, seed, augmentation version)
+    labels, fold_of = [], []
     classes = sorted(set(recorded) | set(GENERATORS))
     seeds = iter(root.spawn(len(classes) * folds * per_fold))
 
@@ -461,7 +463,7 @@ def evaluate_external(classifier_path: Path, sources: Sequence[tuple[Path, str]]
     from workers.acoustic.models import Classifier
 
     clf = Classifier.load(classifier_path)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for path, lab in sources:
         if lab not in clf.labels:
             continue

@@ -207,7 +207,9 @@ def path(q0, q1, r: float, word: str) -> DubinsPath | None:
     w = _words(np.atleast_1d(d), np.atleast_1d(alpha), np.atleast_1d(beta))[WORDS.index(word), :, 0]
     if np.isnan(w).any():
         return None
-    return DubinsPath(tuple(float(v) for v in q0), r, word, tuple(float(v) * r for v in w))
+    x0, y0, h0 = (float(v) for v in q0)
+    a, b, c = (float(v) * r for v in w)
+    return DubinsPath((x0, y0, h0), r, word, (a, b, c))
 
 
 def shortest_path(q0, q1, r: float) -> DubinsPath:

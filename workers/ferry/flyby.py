@@ -23,7 +23,7 @@ import numpy as np
 from workers.ferry import xbee
 from workers.ferry.arq import ArqConfig, Receiver, Sender
 from workers.ferry.frames import Message, SendData, StartTransfer, decode_frame, encode_frame
-from workers.ferry.link import ALTITUDE_M, SPEED_MPS, Link
+from workers.ferry.link import ALTITUDE_M, SPEED_MPS, EmpiricalLink, Link, ShannonLink
 
 UNREACHABLE_P = 1e-9
 """Frame success below which a stretch of track is out of reach: the simulation sends nothing there
@@ -167,7 +167,7 @@ def simulate_collection(track_t, track_xy, sensor_xy, data_bytes: int | bytes, l
     rng = np.random.default_rng(seed)
     queue: deque[tuple[str, Message]] = deque()
     in_flight: tuple[str, Message, float, float] | None = None   # origin, message, start, end
-    inbox = {"uav": [], "sensor": []}
+    inbox: dict[str, list[Message]] = {"uav": [], "sensor": []}
     on_air: list[Message] = []   # the sensor's frames that just went out (its radio's Transmit Status)
     frames_sent = frames_delivered = data_sent = data_delivered = 0
     log: list[tuple[float, float, int, int]] = []
@@ -286,8 +286,10 @@ def _through_radios(msg: Message, origin: str) -> Message:
     """The message as the other host reads it: frame → Transmit Request → air → Receive Packet → frame."""
     src, dst = (UAV_ADDRESS, SENSOR_ADDRESS) if origin == "uav" else (SENSOR_ADDRESS, UAV_ADDRESS)
     tx = xbee.decode(xbee.encode(xbee.TransmitRequest(1, dst, encode_frame(msg)), escaped=True), escaped=True)
-    rx = xbee.encode(xbee.ReceivePacket(src, tx.data), escaped=True)
-    return decode_frame(xbee.decode(rx, escaped=True).data)
+    assert isinstance(tx, xbee.TransmitRequest)
+    rx = xbee.decode(xbee.encode(xbee.ReceivePacket(src, tx.data), escaped=True), escaped=True)
+    assert isinstance(rx, xbee.ReceivePacket)
+    return decode_frame(rx.data)
 
 
 def pass_kbit_s(link: Link, size: int = 20 * 1024, *, seeds: int = 8, lateral_offset_m: float = 0.0) -> float:
@@ -297,7 +299,7 @@ def pass_kbit_s(link: Link, size: int = 20 * 1024, *, seeds: int = 8, lateral_of
                           for s in range(seeds)]))
 
 
-def calibrate_rate_on_pass(link: Link, target_kbit_s: float = 15.0, size: int = 20 * 1024, *,
+def calibrate_rate_on_pass(link: EmpiricalLink | ShannonLink, target_kbit_s: float = 15.0, size: int = 20 * 1024, *,
                            seeds: int = 8, iters: int = 16) -> float:
     """The link rate (bit/s) at which overhead passes over ``link`` collect ``size`` bytes at
     ``target_kbit_s`` on average (seeds 0..seeds-1, the same draws for every rate tried): Table 4.4's

@@ -302,7 +302,7 @@ class AckPing:
 
 
 Message = StartTransfer | SendData | EndTransfer | PingPayloads | SendAcks | AckPing
-MESSAGES: dict[MessageType, type] = {
+MESSAGES: dict[MessageType, type[Message]] = {
     m.TYPE: m for m in (StartTransfer, SendData, EndTransfer, PingPayloads, SendAcks, AckPing)
 }
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.special import ndtr
@@ -51,7 +51,7 @@ over the four runs (1 kB and 20 kB, open field and forest). The table's single c
 sources; the fit attributes the bounds: range 933 m and 100 % delivered to the open field, 635 m and
 73 % to the forest, 15 kbit/s to the 20 kB file in the open field."""
 
-TARGETS = {
+TARGETS: dict[str, Any] = {
     "open": {"range_m": 933.0, "delivered": 1.00},
     "forest": {"range_m": 635.0, "delivered": 0.73},
     "throughput_kbit_s_20kB_open": 15.0,
@@ -62,9 +62,14 @@ TARGETS = {
 class Link(Protocol):
     """What the fly-by simulation needs of a link model."""
 
-    name: str
-    rate_bps: float
-    latency_s: float
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def rate_bps(self) -> float: ...
+
+    @property
+    def latency_s(self) -> float: ...
 
     def packet_success(self, d_m): ...
 

@@ -180,8 +180,9 @@ def _loiter_chain(start, disks: list[_Disk], vehicle: Vehicle, next_rule: NextRu
     r, v = vehicle.turn_radius_m, vehicle.speed_mps
     entries = [_loiter_entries(d, ANGLES) for d in disks]
     remaining = list(range(len(disks)))
-    pose = tuple(float(a) for a in start)
-    since_pose, pending = pose, []  # segments flown since the previous sensor's data was complete
+    pose = _pose(start)
+    since_pose = pose
+    pending: list[Segment] = []  # segments flown since the previous sensor's data was complete
     out: list[Segment] = []
     order: list[int] = []
     j = next_rule(pose, remaining)
@@ -197,7 +198,7 @@ def _loiter_chain(start, disks: list[_Disk], vehicle: Vehicle, next_rule: NextRu
         need = max(0.0, disk.need_m(v) - got)
         direction, phi_e = dirs[e], phis[e]
         done_phi = phi_e + direction * need / disk.R
-        done_pose = tuple(float(a) for a in _circle_poses(disk, np.array([done_phi]), np.array([direction]))[0])
+        done_pose = _pose(_circle_poses(disk, np.array([done_phi]), np.array([direction]))[0])
         out += _arc(disk.R, direction, need)
         if not remaining:
             break
@@ -211,7 +212,7 @@ def _loiter_chain(start, disks: list[_Disk], vehicle: Vehicle, next_rule: NextRu
         extra = _arc(disk.R, direction, arcs[k] - need)
         out += extra
         since_pose, pending = done_pose, extra
-        pose = tuple(float(a) for a in exits[k])
+        pose = _pose(exits[k])
         j = nxt
     return out, order
 
@@ -387,6 +388,12 @@ def centre_order(start, disks: list[_Disk]) -> list[int]:
 
 # --- the optimized chain for a given order: dynamic programming over visits, then the replay --------------
 
+def _pose(v) -> tuple[float, float, float]:
+    """(x, y, heading) as floats."""
+    x, y, h = v
+    return float(x), float(y), float(h)
+
+
 @dataclass(frozen=True)
 class _Stage:
     entry: tuple[float, float, float]
@@ -431,7 +438,7 @@ def _dp_stages(start, disks: list[_Disk], order: list[int], vehicle: Vehicle) ->
         need = d.need_m(v)
         last = pos == len(order) - 1
         lp, lphi, ldir = _loiter_entries(d, ANGLES)
-        stages = [_Stage(tuple(map(float, p)), "loiter", float(di), float(ph)) for p, ph, di in zip(lp, lphi, ldir, strict=True)]
+        stages = [_Stage(_pose(p), "loiter", float(di), float(ph)) for p, ph, di in zip(lp, lphi, ldir, strict=True)]
         ent = [lp]
         pass_exits = []
         th = np.arange(PASS_ANGLES) * TWO_PI / PASS_ANGLES
@@ -444,7 +451,7 @@ def _dp_stages(start, disks: list[_Disk], order: list[int], vehicle: Vehicle) ->
                 q[:, 1] += need * np.sin(p[:, 2])
                 ent.append(p)
                 pass_exits.append(q)
-                stages += [_Stage(tuple(map(float, a)), "pass", 0.0, 0.0) for a in p]
+                stages += [_Stage(_pose(a), "pass", 0.0, 0.0) for a in p]
         E = np.concatenate(ent)
         L, C = _lengths_and_credit(X, E, d, r)
         from_x = np.argmin(D[:, None] + L - C, axis=0)
@@ -496,8 +503,9 @@ def _replay(start, disks: list[_Disk], order: list[int], stages: list[_Stage], v
     entry is left at once, a loiter or pass lasts only for the rest, and each egress is chosen again for the
     next entry. Returns the segments and the sensors whose loiter circle is flown."""
     r, v = vehicle.turn_radius_m, vehicle.speed_mps
-    pose = tuple(float(a) for a in start)
-    since_pose, pending = pose, []
+    pose = _pose(start)
+    since_pose = pose
+    pending: list[Segment] = []
     out: list[Segment] = []
     loitered: list[int] = []
     for pos, (j, st) in enumerate(zip(order, stages, strict=True)):
@@ -523,7 +531,7 @@ def _replay(start, disks: list[_Disk], order: list[int], stages: list[_Stage], v
         loitered.append(j)
         done_phi = st.phi + st.direction * need / d.R
         out += _arc(d.R, st.direction, need)
-        done_pose = tuple(float(a) for a in _circle_poses(d, np.array([done_phi]), np.array([st.direction]))[0])
+        done_pose = _pose(_circle_poses(d, np.array([done_phi]), np.array([st.direction]))[0])
         if last:
             pose = done_pose
             break
@@ -534,7 +542,7 @@ def _replay(start, disks: list[_Disk], order: list[int], stages: list[_Stage], v
         k = int(np.argmin(arcs + dub[:, 0] - credit[:, 0]))
         # the extra arc to the egress is flown with the next leg (it may be cut if the next sensor finishes)
         since_pose, pending = done_pose, _arc(d.R, st.direction, arcs[k] - need)
-        pose = tuple(float(a) for a in exits[k])
+        pose = _pose(exits[k])
     return out, loitered
 
 
@@ -639,6 +647,8 @@ def plan_tour(start: tuple[float, float, float], sensors: list[Sensor], vehicle:
     t0 = time.perf_counter()
     disks = _disks(sensors)
     loiters: list[Loiter] = []
+    segs: list[Segment]
+    order: list[int]
     if not sensors:
         segs, order = [], []
     elif vehicle.kind == "quadrotor":

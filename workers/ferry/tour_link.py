@@ -68,7 +68,8 @@ class SensorDelivery:
 
 
 @lru_cache(maxsize=512)
-def _fitted(kind: str, range_m: float, delivered: float, shape: float, rate_bps: float, latency_s: float) -> Link:
+def _fitted(kind: str, range_m: float, delivered: float, shape: float, rate_bps: float,
+            latency_s: float) -> EmpiricalLink | ShannonLink:
     if kind == "empirical":
         return fit_empirical("sensor", range_m, delivered, slope=shape, rate_bps=rate_bps, latency_s=latency_s)
     return fit_shannon("sensor", range_m, delivered, shadowing_db=shape, rate_bps=rate_bps, latency_s=latency_s)

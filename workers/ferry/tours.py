@@ -17,6 +17,7 @@ tour of every planner from below.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -247,7 +248,7 @@ def simulate(start: tuple[float, float, float], segments: list[Segment], vehicle
     return visits
 
 
-def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
+def gap_tree_m(start: Sequence[float], sensors: list[Sensor]) -> float:
     """Length of the minimum spanning tree of the start and the sensors' range disks, where two disks
     are ``max(0, centre distance − radii)`` apart (Prim's algorithm on the dense graph)."""
     if not sensors:
@@ -270,7 +271,7 @@ def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
     return total
 
 
-def lower_bound_s(start: tuple[float, float], sensors: list[Sensor], vehicle: Vehicle) -> float:
+def lower_bound_s(start: Sequence[float], sensors: list[Sensor], vehicle: Vehicle) -> float:
     """A lower bound on the duration of any tour: Σ receive_s + (gap tree) / speed.
 
     With one link at a time, a tour alternates receiving (Σ data/rate in all) with travel from the

@@ -212,7 +212,7 @@ class ReceivePacket:
 
 
 ApiFrame = ATCommand | TransmitRequest | TransmitStatus | ReceivePacket
-_PARSERS = {AT_COMMAND: ATCommand, TRANSMIT_REQUEST: TransmitRequest, TRANSMIT_STATUS: TransmitStatus,
+_PARSERS: dict[int, type[ApiFrame]] = {AT_COMMAND: ATCommand, TRANSMIT_REQUEST: TransmitRequest, TRANSMIT_STATUS: TransmitStatus,
             RECEIVE_PACKET: ReceivePacket}
 
 
@@ -324,7 +324,7 @@ class ApiFrameDecoder:
             if checksum(fd) != check:
                 self._reject(XBeeError(f"bad API frame checksum 0x{check:02X}"))
                 continue
-            used = ends[2 + length] if self.escaped else 2 + length + 1
+            used = ends[2 + length] if ends is not None else 2 + length + 1  # ends: escaped frames only
             self._drop(1 + used)
             out.append(fd)
 

@@ -26,10 +26,10 @@ def numbers_to_uint8(values: np.ndarray) -> np.ndarray | None:
     if values.size == 0:
         return values.reshape(-1, 3).astype(np.uint8)
     if values.dtype.kind in "iu":
-        lo, hi = int(values.min()), int(values.max())
-        if lo < 0 or hi > 65535:
+        ilo, ihi = int(values.min()), int(values.max())
+        if ilo < 0 or ihi > 65535:
             return None
-        return values.astype(np.uint8) if hi <= 255 else (values >> 8).astype(np.uint8)
+        return values.astype(np.uint8) if ihi <= 255 else (values >> 8).astype(np.uint8)
     values = values.astype(np.float64, copy=False)
     if not np.isfinite(values).all():
         return None

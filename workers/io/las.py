@@ -219,7 +219,7 @@ def _check_chunk_entries(path: Path, header: laspy.LasHeader, table: int, name: 
         raise malformed(name, "laz", head, f"a chunk claims {biggest} points, the header {header.point_count}")
 
 
-def _laz_cut(path: Path, offset_to_point_data: int, size: int, error: Exception) -> bool:
+def _laz_cut(path: Path, offset_to_point_data: int, size: int, error: BaseException) -> bool:
     """Whether a LAZ decoding error is due to the file ending early (chunk table beyond the end, EOF)."""
     text = str(error).lower()
     if "fill whole buffer" in text or "eof" in text or "end of file" in text:

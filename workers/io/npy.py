@@ -47,11 +47,12 @@ def read_npy(
     if any(d < 0 for d in shape):
         raise malformed(name, "npy", head, f"the shape {shape} has a negative dimension")
     structured = dtype.names is not None
+    names: tuple[str, ...] = dtype.names if dtype.names is not None else ()
     if structured:
-        if len(shape) != 1 or not {"x", "y", "z"} <= set(dtype.names):
+        if len(shape) != 1 or not {"x", "y", "z"} <= set(names):
             raise malformed(name, "npy", head, f"a structured array needs fields x, y, z and shape (N,), "
-                            f"got fields {list(dtype.names)} shape {shape}")
-        read = ["x", "y", "z"] + next((list(t) for t in _COLOUR_FIELDS if set(t) <= set(dtype.names)), [])
+                            f"got fields {list(names)} shape {shape}")
+        read = ["x", "y", "z"] + next((list(t) for t in _COLOUR_FIELDS if set(t) <= set(names)), [])
         odd = [f for f in read if dtype[f].kind not in "fiu" or dtype[f].shape != ()]
         if odd:
             raise malformed(name, "npy", head, "fields " + ", ".join(f"{f} ({dtype[f]})" for f in odd)
@@ -72,12 +73,12 @@ def read_npy(
     if structured:
         xyz = np.column_stack([np.asarray(data[a], dtype=np.float64) for a in "xyz"])
         for triple in _COLOUR_FIELDS:
-            if set(triple) <= set(dtype.names):
+            if set(triple) <= set(names):
                 rgb = numbers_to_uint8(np.column_stack([np.asarray(data[c]) for c in triple]))
                 break
     else:
         xyz = np.array(data[:, :3], dtype=np.float64, order="C")
-        if shape[1] >= 6:
+        if len(shape) == 2 and shape[1] >= 6:  # checked above: (N, 3) or (N, >=6)
             rgb = numbers_to_uint8(np.asarray(data[:, 3:6]))
     del data
     if progress is not None:

@@ -159,7 +159,9 @@ def read_pcd(
         progress(1.0)
     xyz = np.zeros((n, 3), dtype=np.float64)
     for axis, a in enumerate("xyz"):
-        xyz[:, axis] = columns[header.index(a)][:, 0]
+        i = header.index(a)
+        assert i is not None  # checked above: the fields have x, y and z
+        xyz[:, axis] = columns[i][:, 0]
     rgb = _colours(header, columns)
     dropped = 0
     if header.height > 1:
@@ -189,8 +191,8 @@ def _colours(header: PcdHeader, columns: list[np.ndarray]) -> np.ndarray | None:
         out[:, 1] = (bits >> 8) & 0xFF
         out[:, 2] = bits & 0xFF
         return out
-    separate = [header.index(c) for c in ("r", "g", "b")]
-    if all(i is not None for i in separate):
+    separate = [i for i in (header.index(c) for c in ("r", "g", "b")) if i is not None]
+    if len(separate) == 3:
         return numbers_to_uint8(np.column_stack([columns[i][:, 0] for i in separate]))
     return None
 

@@ -147,7 +147,7 @@ def read_ply(
             table = _read_binary(f, header, index, wanted, name, size, progress)
     xyz = np.ascontiguousarray(table[0])
     rgb = None
-    if colours is not None:
+    if colours is not None and table[1] is not None:  # the readers return colours when they are wanted
         rgb = numbers_to_uint8(table[1])
     return PointCloud(xyz=xyz, rgb=rgb, units=None, source_format="ply")
 
@@ -242,7 +242,9 @@ def _read_binary_rows_with_lists(
                 if p.name in slots:
                     target, col = slots[p.name]
                     value = float(np.frombuffer(raw, dtype=order + p.dtype)[0])
-                    (xyz if target == "xyz" else colour)[row, col] = value
+                    dest = xyz if target == "xyz" else colour
+                    assert dest is not None  # colour slots exist only when colours are read
+                    dest[row, col] = value
                 continue
             cw = np.dtype(p.count_dtype).itemsize
             raw = f.read(cw)

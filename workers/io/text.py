@@ -156,7 +156,7 @@ def read_text(
                     xyz = _grown(xyz, grow)
                     colour = _grown(colour, grow) if colour is not None else None
                 xyz[n : n + k] = table[:, list(layout.xyz)]
-                if colour is not None:
+                if colour is not None and layout.rgb is not None:  # colour exists only for a layout with rgb
                     colour[n : n + k] = table[:, list(layout.rgb)]
                 n += k
             if progress is not None:

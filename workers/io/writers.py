@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Literal
 
 import laspy
 import numpy as np
@@ -190,8 +191,8 @@ def write_ply(
         if encoding == "ascii":
             _write_rows_text(f, xyz.astype(ctype), rgb, " ", float_format=_float_format(ctype))
             return
-        order = "<" if encoding == "binary_little_endian" else ">"
-        fields = [(a, ctype.newbyteorder(order)) for a in "xyz"]
+        order: Literal["<", ">"] = "<" if encoding == "binary_little_endian" else ">"
+        fields: list[tuple[str, Any]] = [(a, ctype.newbyteorder(order)) for a in "xyz"]
         if rgb is not None:
             fields += [(c, np.uint8) for c in ("red", "green", "blue")]
         rows = np.zeros(n, dtype=fields)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -292,11 +293,11 @@ def track_metrics(truth: np.ndarray, est: np.ndarray, free: FreeSpace | None = N
     estimate lies outside free space."""
     ok = np.isfinite(est).all(axis=1)
     e = np.linalg.norm(est[ok] - truth[ok], axis=1)
-    out = {"mean_m": float(e.mean()) if len(e) else math.nan,
-           "se_m": float(e.std(ddof=1) / math.sqrt(len(e))) if len(e) > 1 else math.nan,
-           "ate_rmse_m": float(np.sqrt((e**2).mean())) if len(e) else math.nan,
-           "max_m": float(e.max()) if len(e) else math.nan,
-           "hausdorff_m": hausdorff(est, truth), "available": float(ok.mean())}
+    out: dict[str, Any] = {"mean_m": float(e.mean()) if len(e) else math.nan,
+                           "se_m": float(e.std(ddof=1) / math.sqrt(len(e))) if len(e) > 1 else math.nan,
+                           "ate_rmse_m": float(np.sqrt((e**2).mean())) if len(e) else math.nan,
+                           "max_m": float(e.max()) if len(e) else math.nan,
+                           "hausdorff_m": hausdorff(est, truth), "available": float(ok.mean())}
     if free is not None:
         outside = np.zeros(len(est), bool)
         outside[ok] = ~free.contains(est[ok])

@@ -91,7 +91,7 @@ class GpsReceiver:
         self.elev = el
         self.u = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
         self.err = self.rng.normal(0, params.correlated_sigma_m, n)
-        self.t = None
+        self.t: float | None = None
 
     def fix(self, position: np.ndarray, time_s: float) -> GpsFix:
         p = self.p

@@ -64,7 +64,7 @@ def localize(mp: MapPlanes, scan: ScanPlanes, prior_position: np.ndarray | None 
         raise UnprocessableError("the map has no planes to match", code="map_has_no_planes")
     has_prior = prior_position is not None
     if has_prior:
-        prior = Prior(position=np.asarray(prior_position, float), position_cov=np.eye(3) * float(prior_sigma_m) ** 2,
+        prior = Prior(position=np.asarray(prior_position, float), position_cov=np.eye(3) * float(prior_sigma_m) ** 2,  # type: ignore[arg-type]  # given with the position
                       rotation=None if prior_rotation is None else check_rotation(prior_rotation),
                       rotation_sigma_rad=math.radians(rotation_sigma_deg))
         used = scan

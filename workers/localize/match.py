@@ -336,6 +336,7 @@ def consistent_match(scan: ScanPlanes, mp: MapPlanes, prior: Prior, params: Matc
             chosen = k
             match = _finish(scan, mp, si, c.mj[k], c.n_m[k], c.d_m[k], prior, p,
                             score=float(w_s[si].sum()), hyps=len(t_h))
+            assert match.pose is not None  # si is not empty: _finish solved a pose
             rot, t = match.pose.rotation, match.pose.position
             cov = np.linalg.inv(match.pose.info + info0)
         if match.pose is None:

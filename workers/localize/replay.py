@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from schemas.errors import UnprocessableError
 from workers.localize.experiment import FlightParams, IcpTracker, fly
@@ -58,7 +59,7 @@ class Replay:
     length_m: float
 
 
-def default_path(bounds_min: np.ndarray, bounds_max: np.ndarray, altitude_m: float = DEFAULT_ALTITUDE_M) -> np.ndarray:
+def default_path(bounds_min: ArrayLike, bounds_max: ArrayLike, altitude_m: float = DEFAULT_ALTITUDE_M) -> np.ndarray:
     """(2, 3): the centre line of the bounds' longer horizontal axis, 6 m inside each end."""
     lo, hi = np.asarray(bounds_min, float), np.asarray(bounds_max, float)
     c = (lo + hi) / 2

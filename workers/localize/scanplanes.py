@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
@@ -63,7 +64,7 @@ class ScanPlanes:
         return len(self.offsets)
 
 
-def planes_from_descriptors(normals: np.ndarray, offsets: np.ndarray, inliers: np.ndarray) -> ScanPlanes:
+def planes_from_descriptors(normals: ArrayLike, offsets: ArrayLike, inliers: ArrayLike) -> ScanPlanes:
     """Scan planes given only as descriptors [n, d, I] (the API's ``planes``): centroids unknown
     (NaN), oriented so that d > 0."""
     n = np.asarray(normals, float).reshape(-1, 3)
@@ -76,7 +77,7 @@ def planes_from_descriptors(normals: np.ndarray, offsets: np.ndarray, inliers: n
                       method="descriptors")
 
 
-def _ring_grid(xyz: np.ndarray, lidar: LidarParams) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _ring_grid(xyz: np.ndarray, lidar: LidarParams) -> tuple[np.ndarray, np.ndarray, int] | None:
     """(ring (N,), column (N,), columns) of each point, or None when the angles fit no ring pattern."""
     r = np.linalg.norm(xyz, axis=1)
     el = np.degrees(np.arcsin(np.clip(xyz[:, 2] / np.maximum(r, 1e-9), -1, 1)))

@@ -107,7 +107,7 @@ def city_world(city: Any, turn_m: float = 0.0, altitude_m: float = 6.0) -> World
     truth = city.truth
     origin = np.asarray(truth["frame_origin"], float)
     planes = truth_planes(truth)
-    meshes = plane_meshes(planes)
+    meshes = plane_meshes(planes)  # type: ignore[arg-type]  # PlaneLike declares writable fields, OutlinePlane is frozen
     tri, _ = triangles_of({fid: (m["fine"].vertices, m["fine"].faces) for fid, m in meshes.items()})
     parts = [tri]
     for obj in truth["clutter"]:
@@ -304,14 +304,15 @@ class Raycaster:
 
         tri = np.ascontiguousarray(np.asarray(triangles, np.float32).reshape(-1, 3))
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(tri),
-                                 o3d.core.Tensor(np.arange(len(tri), dtype=np.uint32).reshape(-1, 3)))
+        # open3d's generated stubs list no numpy overload for Tensor, which takes numpy arrays at run time
+        self.scene.add_triangles(o3d.core.Tensor(tri),  # type: ignore[call-overload]
+                                 o3d.core.Tensor(np.arange(len(tri), dtype=np.uint32).reshape(-1, 3)))  # type: ignore[call-overload]
         self._o3d = o3d
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray, threads: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(t_hit (N,) float64, inf for no hit; unit normals (N, 3) of the hit triangles). dirs: unit (N, 3)."""
         rays = np.concatenate([np.broadcast_to(origins, dirs.shape), dirs], axis=1).astype(np.float32)
-        ans = self.scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=threads)
+        ans = self.scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=threads)  # type: ignore[call-overload]  # as above
         return ans["t_hit"].numpy().astype(np.float64), ans["primitive_normals"].numpy().astype(np.float64)
 
 
