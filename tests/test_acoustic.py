@@ -6,7 +6,6 @@ import csv
 import importlib.util
 import io
 import json
-import os
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import pytest
 import soundfile as sf
 
 from schemas.errors import InputError, TooLargeError
+from tests.conftest import shared_path
 from workers.acoustic.analyze import analyze_clip
 from workers.acoustic.audio import load_audio, resample
 from workers.acoustic.augment import active_span, mix_at_snr, pitch_shift, place_events, rms, time_stretch
@@ -66,12 +66,7 @@ MIXTURE_F1_FLOOR = {10: 0.74, 0: 0.64, -5: 0.39}
 
 def shared(rel: str) -> Path:
     """A file of ../shared/data/audio; skips when absent, except under CI=true where it fails."""
-    path = AUDIO / rel
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{path} is missing: CI needs ../shared beside the checkout")
-        pytest.skip(f"{path} is not here (../shared beside the checkout holds the real test data)")
-    return path
+    return shared_path(f"data/audio/{rel}")
 
 
 _CACHE: dict = {}

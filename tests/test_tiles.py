@@ -20,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from schemas.errors import ConflictError, InputError
+from tests.conftest import shared_path
 from tiles.glb import (
     CHUNK_BIN,
     CHUNK_JSON,
@@ -39,19 +40,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 
 
-def shared_or_skip(rel: str) -> Path:
-    """A path under ../shared; skip when absent, except under CI=true where that fails."""
-    path = SHARED / rel
-    if not path.exists():
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"{path} is missing: CI needs ../shared beside the checkout")
-        pytest.skip(f"{path} is not here (../shared beside the checkout holds the specs and real data)")
-    return path
-
-
 @pytest.fixture(scope="module")
 def schema_dir() -> Path:
-    return shared_or_skip("spec/3d-tiles-1.1-schema")
+    return shared_path("spec/3d-tiles-1.1-schema")
 
 
 def need_gltf_validator() -> None:
@@ -769,7 +760,7 @@ def test_property_random_clouds(shape, n, max_points, seed):
 
 def test_real_aerial_lidar_tiles_validate(tmp_path, schema_dir):
     laspy = pytest.importorskip("laspy")
-    las = laspy.read(shared_or_skip("data/realworld/ahn3_cropped_1.laz"))
+    las = laspy.read(shared_path("data/realworld/ahn3_cropped_1.laz"))
     xyz = np.column_stack([las.x, las.y, las.z])
     local = (xyz - xyz.min(0)).astype(np.float32)
     info = write_point_tileset(local, None, tmp_path / "ahn", max_points_per_tile=60_000)
