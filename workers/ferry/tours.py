@@ -17,6 +17,7 @@ tour of every planner from below.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -288,7 +289,7 @@ def received_by(tour: Tour, t: float, sensors: list[Sensor]) -> dict[str, float]
     return {v.sensor: v.bytes for v in visits}
 
 
-def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
+def gap_tree_m(start: Sequence[float], sensors: list[Sensor]) -> float:
     """Length of the minimum spanning tree of the start and the sensors' range disks, where two disks
     are ``max(0, centre distance − radii)`` apart (Prim's algorithm on the dense graph)."""
     if not sensors:
@@ -311,7 +312,7 @@ def gap_tree_m(start: tuple[float, float], sensors: list[Sensor]) -> float:
     return total
 
 
-def lower_bound_s(start: tuple[float, float], sensors: list[Sensor], vehicle: Vehicle) -> float:
+def lower_bound_s(start: Sequence[float], sensors: list[Sensor], vehicle: Vehicle) -> float:
     """A lower bound on the duration of any tour: Σ receive_s + (gap tree) / speed.
 
     With one link at a time, a tour alternates receiving (Σ data/rate in all) with travel from the
