@@ -84,4 +84,4 @@ def select(accept_encoding: str | None, if_none_match: str | None, etag_of: Call
     ``If-None-Match`` verdict."""
     coding = negotiate(accept_encoding, codings)
     tag = etag_of(coding)
-    return Selected(coding, tag, bool(if_none_match) and etag_matches(if_none_match, tag))
+    return Selected(coding, tag, bool(if_none_match and etag_matches(if_none_match, tag)))

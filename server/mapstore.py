@@ -91,6 +91,8 @@ class MapContent:
         index = self.index
         if kind is None:
             return index.cells[src] if src < len(index.cells) else None
+        if dst is None:  # deltas and upgrades are keyed by (src, dst)
+            return None
         if kind == "to":
             return index.deltas.get((src, dst))
         return None if index.upgrades is None else index.upgrades.get((src, dst))

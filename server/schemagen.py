@@ -14,7 +14,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pydantic import BaseModel
 
 ROOT = Path(__file__).resolve().parent.parent
 OPENAPI_PATH = ROOT / "schemas" / "openapi.json"
@@ -51,11 +54,11 @@ def _schema_modules() -> list[Any]:
     return [importlib.import_module(f"schemas.{info.name}") for info in pkgutil.iter_modules(schemas.__path__)]
 
 
-def wire_models() -> dict[str, type]:
+def wire_models() -> dict[str, type[BaseModel]]:
     """The pydantic models of schemas/ by name (to write a subclass as ``interface X extends Base``)."""
     from pydantic import BaseModel
 
-    found: dict[str, type] = {}
+    found: dict[str, type[BaseModel]] = {}
     for module in _schema_modules():
         for name, value in vars(module).items():
             if isinstance(value, type) and issubclass(value, BaseModel) and value.__module__ == module.__name__:
@@ -63,13 +66,15 @@ def wire_models() -> dict[str, type]:
     return found
 
 
-def _model_base(cls: type | None, models: dict[str, type]) -> type | None:
+def _model_base(cls: type[BaseModel] | None, models: dict[str, type[BaseModel]]) -> type[BaseModel] | None:
     """The wire model ``cls`` extends (not WireModel itself), if any."""
+    from pydantic import BaseModel
+
     from schemas.common import WireModel
 
     if cls is None:
         return None
-    bases = [b for b in cls.__bases__ if b is not WireModel and b in models.values()]
+    bases = [b for b in cls.__bases__ if b is not WireModel and b in models.values() and issubclass(b, BaseModel)]
     return bases[0] if len(bases) == 1 else None
 
 

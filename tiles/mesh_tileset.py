@@ -261,8 +261,8 @@ def write_map_tileset(
         (out_dir / t.uri).write_bytes(data)
         return len(data), sum(len(m.faces) for m in meshes)
 
-    lod_bytes = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
-    lod_faces = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
+    lod_bytes: dict[str, int] = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
+    lod_faces: dict[str, int] = dict.fromkeys(LEVELS_COARSE_FIRST, 0)
     with ThreadPoolExecutor(max_workers=2) as pool:
         for done, (t, (size, nf)) in enumerate(zip(tiles, pool.map(write, tiles), strict=True), start=1):
             lod_bytes[LEVELS_COARSE_FIRST[t.level]] += size

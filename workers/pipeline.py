@@ -179,7 +179,7 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
 
     t0 = time.perf_counter()
     progress("meshes", 0.0)
-    meshes = plane_meshes(planes.planes)  # type: ignore[arg-type]  # PlaneLike declares writable fields, Plane is frozen
+    meshes = plane_meshes(planes.planes)
     progress("meshes", 0.7)
     residual = residual_meshes(np.asarray(xyz)[planes.labels < 0])
     progress("meshes", 1.0)

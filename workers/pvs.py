@@ -241,8 +241,9 @@ def scene_for(tri: np.ndarray, one_sided: np.ndarray | None = None, sample_edge_
         return hit
     rays = o3d.t.geometry.RaycastingScene()
     if len(tri):
-        verts = o3d.core.Tensor(np.array(tri.reshape(-1, 3), dtype=np.float32, copy=True))  # own buffer (Dask hands views)
-        faces = o3d.core.Tensor(np.arange(3 * len(tri), dtype=np.uint32).reshape(-1, 3))
+        # own buffer (Dask hands views); open3d's stubs omit the defaults of dtype and device
+        verts = o3d.core.Tensor(np.array(tri.reshape(-1, 3), dtype=np.float32, copy=True))  # type: ignore[call-overload]
+        faces = o3d.core.Tensor(np.arange(3 * len(tri), dtype=np.uint32).reshape(-1, 3))  # type: ignore[call-overload]  # open3d's stubs omit the defaults of dtype and device
         rays.add_triangles(verts, faces)
     units, parent = subdivide(tri, sample_edge_m)
     e1 = units[:, 1] - units[:, 0]
@@ -261,7 +262,7 @@ def first_hits(scene: Any, origins: np.ndarray, dirs: np.ndarray, threads: int =
     if not len(origins):
         return np.zeros(0, dtype=np.int64)
     rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
-    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
+    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)  # type: ignore[call-overload]  # open3d's stubs omit the defaults of dtype and device
     ids = ans["primitive_ids"].numpy()
     out = ids.astype(np.int64)
     out[ids == _INVALID] = -1
@@ -603,8 +604,12 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     lo, hi = lo - params.guard_m, hi + params.guard_m
     pos = {int(c.id): i for i, c in enumerate(cells)}
     nbrs = [[pos[j] for j in c.neighbors if j in pos] for c in cells]
-    own = executor is None
-    ex = default_executor() if own else executor
+    owned = None  # an executor made here is closed here, one passed in is not
+    ex: Executor
+    if executor is None:
+        ex = owned = default_executor()
+    else:
+        ex = executor
     try:
         chunks = [np.arange(s, min(s + params.chunk_cells, n)) for s in range(0, n, params.chunk_cells)]
         res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, None, None, params, 0) for c in chunks],
@@ -639,8 +644,8 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             if not added:
                 break
     finally:
-        if own:
-            ex.close()  # type: ignore[union-attr]
+        if owned is not None:
+            owned.close()
     dilated = [np.zeros(0, np.int32)] * n
     if params.dilate_budget > 0:
         vinc, areas = vertex_incidence(tri), triangle_areas(tri)

@@ -7,6 +7,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 from schemas.cells import LOD_LEVELS
 from server.cli.base import Bar
@@ -29,7 +30,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     nav = None if args.no_cells else build_nav_stage(out, bar, params)
     bar.close()
     elapsed = time.perf_counter() - t0
-    report = {
+    report: dict[str, Any] = {
         "input": str(args.input), "out": str(out), "points": result.points, "dropped_points": local.dropped,
         "units": local.units, "origin": list(local.origin), "planes": result.planes,
         "points_on_planes": result.points_on_planes, "tiles": result.tiles,

@@ -42,6 +42,8 @@ def position_columns(p: LocalPosition | GeoPosition | None) -> tuple[str | None,
 
 def position_from_columns(frame: str | None, a: float | None, b: float | None, c: float | None
                           ) -> LocalPosition | GeoPosition | None:
+    if a is None or b is None or c is None:  # position_columns writes all four columns or none
+        return None
     if frame == "wgs84":
         return GeoPosition.model_construct(lat=a, lon=b, alt=c)
     if frame == "map_local":

@@ -62,7 +62,7 @@ async def event_stream(hub: EventHub, filt: EventFilter, after_seq: int | None, 
         newest = await run_in_threadpool(hub.last_seq)
         # seqs only grow, so an id past the newest one comes from another database: start from now
         resume = after_seq is not None and after_seq <= newest
-        cursor = after_seq if resume else newest
+        cursor = after_seq if after_seq is not None and resume else newest
         yield f"retry: 2000\n: stream open after seq {cursor}\n\n".encode()
         last_sent = time.monotonic()
         catch_up = resume

@@ -98,6 +98,10 @@ def event_rows(events: Sequence[NewEvent], sensors: dict[str, SensorFrame], rece
                              details={"source": e.source, "report_id": e.report_id})
         if e.time.tzinfo is None:
             raise InputError("event times must be timezone-aware", code="naive_time")
+        frame: str | None
+        a: float | None
+        b: float | None
+        c: float | None
         if e.position is None:
             frame, a, b, c = s[0], s[1], s[2], s[3]
         else:

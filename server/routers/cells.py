@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 from fastapi import APIRouter, Query
@@ -14,7 +14,7 @@ from server.dependencies import MapRow, StateDep
 from workers.navmap import LEVELS, NavMap
 
 router = APIRouter(prefix="/api/maps/{map_id}/cells", tags=["cells"])
-_ERRORS = {400: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody}}
+_ERRORS: dict[int | str, dict[str, Any]] = {400: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody}}
 
 def _cell(nav: NavMap, cell_id: int):
     if not 0 <= cell_id < len(nav.cells):

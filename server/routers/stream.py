@@ -4,6 +4,7 @@ missing items of a cell for a client that keeps what it received."""
 from __future__ import annotations
 
 import hashlib
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Request, Response
@@ -16,10 +17,10 @@ from server.dependencies import MapRow, StateDep
 from server.navcontent import MEDIA_TYPE
 from tiles.cells import LEVELS, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
-from workers.stream import IndexSizes, plan_stream, split_path
+from workers.stream import IndexSizes, Sizes, plan_stream, split_path
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["stream"])
-_ERRORS = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
+_ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
            409: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 
@@ -39,6 +40,7 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     """
     content = state.store.content(row)
     split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
+    sizes: Sizes
     if body.lod != "auto":
         sizes = content.forced_sizes(body.lod)
     elif body.deltas == "cached":
@@ -59,7 +61,7 @@ def _set_key(items) -> bytes:
     return h.digest()
 
 
-_MISSING_RESPONSES = {200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
+_MISSING_RESPONSES: dict[int | str, dict[str, Any]] = {200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
                       **_ERRORS}
 
 

@@ -12,6 +12,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
@@ -58,7 +59,7 @@ def _not_found(map_id: str, rel: str) -> NotFoundError:
                          code="tile_not_found")
 
 
-_CELL_RESPONSES = {
+_CELL_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
     304: {"description": "the client's copy (If-None-Match) is current"},
     401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody},

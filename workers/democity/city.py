@@ -115,9 +115,9 @@ def generate_city(params: CityParams = CityParams(), progress: Callable[[float],
     report(0.85)
 
     theta = math.radians(params.rotation_deg)
-    c, s = math.cos(theta), math.sin(theta)
-    _rotate_xy(xyz[:at], c, s)
-    truth_planes, lo, hi = truth_geometry(layout, planes, c, s)
+    cos_t, sin_t = math.cos(theta), math.sin(theta)
+    _rotate_xy(xyz[:at], cos_t, sin_t)
+    truth_planes, lo, hi = truth_geometry(layout, planes, cos_t, sin_t)
     xyz[at:] = rng.uniform(lo, hi, (n_out, 3))
     xyz += np.asarray(FRAME_ORIGIN)
     rgb = np.clip(base_rgb.astype(np.int16) + rng.integers(-9, 10, (n_total, 3), dtype=np.int16), 0, 255).astype(np.uint8)
@@ -125,7 +125,7 @@ def generate_city(params: CityParams = CityParams(), progress: Callable[[float],
     report(0.9)
     order = rng.permutation(n_total)
     xyz, rgb, labels = xyz[order], rgb[order], labels[order]
-    truth = truth_document(params, layout, planes, truth_planes, counts, lo, hi, c, s, n_out, xyz)
+    truth = truth_document(params, layout, planes, truth_planes, counts, lo, hi, cos_t, sin_t, n_out, xyz)
     report(1.0)
     return DemoCity(xyz=xyz, rgb=rgb, labels=labels, truth=truth)
 

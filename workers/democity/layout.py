@@ -223,14 +223,14 @@ def make_layout(rng: np.random.Generator, size: tuple[float, float]) -> Layout:
                 y0, y1 = sorted((inner, inner + sign * depth))
                 add(x0, x1, y0, y1, "rear", side, int(rng.integers(1, 4)), 0.4)
     # at least four gable roofs: turn the first flat front-row buildings into gables
-    flats = [b for b in buildings if b.roof == "flat" and b.row == "front"]
-    for b in flats[: max(0, 4 - sum(b.roof == "gable" for b in buildings))]:
-        b.roof, b.ridge_axis = "gable", "x"
-        b.pitch = math.radians(rng.uniform(25.0, 40.0))
-        b.roof_colour = _pick(rng, _GABLE_COLOURS)
+    flats = [bd for bd in buildings if bd.roof == "flat" and bd.row == "front"]
+    for bd in flats[: max(0, 4 - sum(bd.roof == "gable" for bd in buildings))]:
+        bd.roof, bd.ridge_axis = "gable", "x"
+        bd.pitch = math.radians(rng.uniform(25.0, 40.0))
+        bd.roof_colour = _pick(rng, _GABLE_COLOURS)
     layout = Layout(size, slope, streets, buildings, [], [])
-    for b in buildings:
-        b.base_z = float(max(layout.ground_z(c[0], c[1]) for c in b.rect.corners()))
+    for bd in buildings:
+        bd.base_z = float(max(layout.ground_z(c[0], c[1]) for c in bd.rect.corners()))
     layout.vehicles = _place_vehicles(rng, layout)
     layout.trees = _place_trees(rng, layout)
     return layout
@@ -264,6 +264,7 @@ def _place_vehicles(rng: np.random.Generator, layout: Layout) -> list[Vehicle]:
         return True
 
     band = (main.rect.cy - main.width / 2 - 4.0, main.rect.cy + main.width / 2 + 4.0)
+    plan: list[tuple[Street, float, float, tuple[float, float] | None, int]]
     plan = [(main, 6.0, lx - 6.0, None, int(rng.integers(6, 11)))]
     plan += [(street, 6.0, ly - 6.0, band, int(rng.integers(1, 3))) for street in layout.streets[1:]]
     for street, lo, hi, avoid, wanted in plan:
@@ -347,7 +348,8 @@ def _building_planes(b: Building, layout: Layout, next_id: int) -> list[SitePlan
     corners = b.rect.corners()  # CCW seen from above: (x0,y0) (x1,y0) (x1,y1) (x0,y1)
     x0, y0 = corners[0]
     x1, y1 = corners[2]
-    ze, zr = b.eave_z, b.ridge_z
+    ze, ridge = b.eave_z, b.ridge_z
+    zr = ze if ridge is None else ridge  # a flat roof has no ridge (zr is only used for gables)
     xm, ym = (x0 + x1) / 2, (y0 + y1) / 2
     planes: list[SitePlane] = []
 

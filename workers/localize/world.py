@@ -107,7 +107,7 @@ def city_world(city: Any, turn_m: float = 0.0, altitude_m: float = 6.0) -> World
     truth = city.truth
     origin = np.asarray(truth["frame_origin"], float)
     planes = truth_planes(truth)
-    meshes = plane_meshes(planes)  # type: ignore[arg-type]  # PlaneLike declares writable fields, OutlinePlane is frozen
+    meshes = plane_meshes(planes)
     tri, _ = triangles_of({fid: (m["fine"].vertices, m["fine"].faces) for fid, m in meshes.items()})
     parts = [tri]
     for obj in truth["clutter"]:

@@ -82,7 +82,7 @@ def ring_pairs(fine: Sequence[Polygon], lod: Sequence[Polygon],
 def ring_hausdorff(ring_a: np.ndarray, ring_b: np.ndarray, step: float) -> float:
     """Symmetric Hausdorff distance between two closed rings (K,2) (first = last), sampled every ``step``."""
     la, lb = shapely.linearrings(ring_a), shapely.linearrings(ring_b)
-    if la.equals_exact(lb, 0.0):
+    if shapely.equals_exact(la, lb, 0.0):
         return 0.0
     sa = shapely.get_coordinates(shapely.segmentize(la, step))
     sb = shapely.get_coordinates(shapely.segmentize(lb, step))

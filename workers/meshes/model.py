@@ -17,11 +17,20 @@ RESIDUAL_FEATURE = -1
 class PlaneLike(Protocol):
     """What :func:`plane_meshes` reads of a plane (e.g. ``workers.planes.Plane``)."""
 
-    id: int
-    normal: np.ndarray
-    offset: float
-    boundary: np.ndarray
-    holes: list[np.ndarray]
+    @property
+    def id(self) -> int: ...
+
+    @property
+    def normal(self) -> np.ndarray: ...
+
+    @property
+    def offset(self) -> float: ...
+
+    @property
+    def boundary(self) -> np.ndarray: ...
+
+    @property
+    def holes(self) -> list[np.ndarray]: ...
 
 
 @dataclass(frozen=True)

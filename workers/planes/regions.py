@@ -457,8 +457,8 @@ def finish_support(xyz: np.ndarray, idx: np.ndarray, cell: float, params: PlaneP
     None when too small."""
     thr = params.threshold
     p = xyz[idx]
-    n, d, _, _ = fit_moments(point_moments(p, None, 1))
-    n, d = n[0], float(d[0])
+    normals, offsets, _, _ = fit_moments(point_moments(p, None, 1))
+    n, d = normals[0], float(offsets[0])
     dist = p @ n + d
     ok = np.abs(dist) <= thr
     if ok.sum() < params.min_points:

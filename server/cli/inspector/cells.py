@@ -62,7 +62,8 @@ class CellLayer:
 
     def color_of(self, cell: int) -> tuple[int, int, int]:
         """The colour cell ``cell``'s box is drawn in."""
-        return tuple(int(v) for v in self.boxes[cell].colors[0, 0])  # type: ignore[return-value]
+        r, g, b = (int(v) for v in self.boxes[cell].colors[0, 0])
+        return r, g, b
 
     def _paint(self, cell: int, color: tuple[int, int, int], thickness: float) -> None:
         box = self.boxes[cell]
@@ -93,8 +94,9 @@ class CellLayer:
     def place_selection(self, cell: int, visible: bool) -> None:
         """Fit the selection box to ``cell``."""
         c = self.cells[cell]
-        self.selection.position = tuple(float(v) for v in 0.5 * (c.min + c.max))
-        self.selection.dimensions = tuple(float(v) for v in (c.max - c.min))
+        centre, size = 0.5 * (c.min + c.max), c.max - c.min
+        self.selection.position = (float(centre[0]), float(centre[1]), float(centre[2]))
+        self.selection.dimensions = (float(size[0]), float(size[1]), float(size[2]))
         self.selection.visible = visible
 
     def neighbor_pairs(self, shown: set[int]) -> np.ndarray:

@@ -3,6 +3,7 @@ control wired to the :class:`~server.cli.inspector.inspector.Inspector` method i
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -33,7 +34,7 @@ class Controls:
             self.prev = gui.add_button("prev", disabled=n == 0, hint="previous cell of a shown kind")
             self.next = gui.add_button("next", disabled=n == 0, hint="next cell of a shown kind")
             centre = np.round(0.5 * (insp.bounds[0] + insp.bounds[1]), 1)
-            self.point = gui.add_vector3("point x,y,z", tuple(float(v) for v in centre), step=0.1,
+            self.point = gui.add_vector3("point x,y,z", (float(centre[0]), float(centre[1]), float(centre[2])), step=0.1,
                                          hint="map-local metres")
             self.locate = gui.add_button("locate point", disabled=n == 0,
                                          hint="select the cell holding the point (or the nearest)")
@@ -56,16 +57,31 @@ class Controls:
 
     def bind(self, insp: Inspector) -> None:
         """Make every control call its inspector method when a browser (or a script) changes it."""
+        def step_back(_e: object) -> None:
+            insp.step(-1)
+
+        def step_on(_e: object) -> None:
+            insp.step(+1)
+
+        def locate_point(_e: object) -> None:
+            insp.locate(self.point.value)
+
+        def kind_toggle(k: str, h: viser.GuiCheckboxHandle) -> Callable[[object], None]:
+            return lambda _e: insp.set_kind(k, bool(h.value))
+
+        def layer_toggle(k: str, h: viser.GuiCheckboxHandle) -> Callable[[object], None]:
+            return lambda _e: insp.set_layer(k, bool(h.value))
+
         self.cell.on_update(lambda _e: insp.show_cell(int(self.cell.value)))
-        self.prev.on_click(lambda _e: insp.step(-1))
-        self.next.on_click(lambda _e: insp.step(+1))
-        self.locate.on_click(lambda _e: insp.locate(self.point.value))
+        self.prev.on_click(step_back)
+        self.next.on_click(step_on)
+        self.locate.on_click(locate_point)
         for k, h in self.kinds.items():
-            h.on_update(lambda _e, k=k, h=h: insp.set_kind(k, bool(h.value)))
+            h.on_update(kind_toggle(k, h))
         self.lod.on_update(lambda _e: insp.set_lod(str(self.lod.value)))
         self.color.on_update(lambda _e: insp.set_color_mode(str(self.color.value)))
         self.fine_l.on_update(lambda _e: insp.on_threshold("fine"))
         self.medium_l.on_update(lambda _e: insp.on_threshold("medium"))
         for k, h in self.layers.items():
-            h.on_update(lambda _e, k=k, h=h: insp.set_layer(k, bool(h.value)))
+            h.on_update(layer_toggle(k, h))
         self.outside.on_update(lambda _e: insp.set_outside(str(self.outside.value)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import viser
@@ -39,6 +39,14 @@ def _check(value: str, choices: tuple[str, ...], what: str, code: str) -> None:
     """InputError ``code`` naming the choices unless ``value`` is one of them."""
     if value not in choices:
         raise InputError(f"unknown {what} {value!r}: use one of {', '.join(choices)}", code=code)
+
+
+T = TypeVar("T")
+
+
+def _assign(handle: viser.GuiInputHandle[T], value: T) -> None:
+    """Set a GUI control's value; its handlers run as when a browser moves it."""
+    handle.value = value  # type: ignore[misc]  # viser's value setter is not adjacent to its getter: mypy sees it read-only
 
 
 def _sync(handle: Any, value: Any) -> None:
@@ -141,7 +149,7 @@ class Inspector:
         if int(self.gui.cell.value) == int(cell):
             self.show_cell(int(cell))
         else:
-            self.gui.cell.value = int(cell)  # calls show_cell
+            _assign(self.gui.cell, int(cell))  # calls show_cell
 
     def step(self, delta: int) -> int | None:
         """Select the next (``delta`` > 0) or previous cell of a shown kind, cyclically; returns its id."""
@@ -233,7 +241,7 @@ class Inspector:
         return {name: int((levels == i).sum()) for i, name in enumerate(LEVELS)}
 
     def _recolor_meshes(self) -> None:
-        level_of = None
+        level_of: dict[int, str] | None = None
         if self.color_mode == "LOD in cell" and self.selected is not None:
             feats, _l, levels = self.cell_feature_lods()
             level_of = {int(f): LEVELS[int(x)] for f, x in zip(feats, levels, strict=True)}
@@ -253,8 +261,8 @@ class Inspector:
         with self._lock:
             self._updating = True
             try:
-                self.gui.fine_l.value = float(fine_l)
-                self.gui.medium_l.value = float(medium_l)
+                _assign(self.gui.fine_l, float(fine_l))
+                _assign(self.gui.medium_l, float(medium_l))
             finally:
                 self._updating = False
             self._apply_thresholds()
@@ -270,14 +278,14 @@ class Inspector:
                 self._updating = True
                 try:
                     if moved == "fine":
-                        self.gui.medium_l.value = fine
+                        _assign(self.gui.medium_l, fine)
                     else:
-                        self.gui.fine_l.value = medium
+                        _assign(self.gui.fine_l, medium)
                 finally:
                     self._updating = False
             if self.color_mode != "LOD in cell":
                 self.color_mode = "LOD in cell"
-                self.gui.color.value = "LOD in cell"
+                _assign(self.gui.color, "LOD in cell")
             self._apply_thresholds()
 
     def _apply_thresholds(self) -> None:

@@ -54,7 +54,7 @@ class PvsLayer:
         for b in np.unique(bins):
             v, f = soup(tri[bins == b])
             self.nodes.append(self.scene.add_mesh_simple(
-                f"/selected/pvs/{int(b):02d}", v, f, color=tuple(int(x) for x in colors[b]), side="double",
+                f"/selected/pvs/{int(b):02d}", v, f, color=(int(colors[b][0]), int(colors[b][1]), int(colors[b][2])), side="double",
                 flat_shading=True, visible=on, cast_shadow=False, receive_shadow=False))
         rest = np.ones(len(self.tri), dtype=bool)
         rest[pvs] = False
