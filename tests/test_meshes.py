@@ -1,4 +1,4 @@
-"""Planar meshes at three LODs (workers/meshes.py): planarity, orientation, simplification bounds,
+"""Planar meshes at three LODs (workers/meshes/): planarity, orientation, simplification bounds,
 face budgets, Hausdorff measurement, residual pieces and the storage report."""
 
 from __future__ import annotations

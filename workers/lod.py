@@ -44,7 +44,7 @@ class LodParams:
 
     fine_l, medium_l: L_max at or above ``fine_l`` is fine, at or above ``medium_l`` medium, else
         coarse. The defaults keep the angle t·L under which an LOD's outline error t shows (0.10 m
-        medium, 0.50 m coarse, workers/meshes.py) at or below 10-12.5 mrad (docs/lod.md).
+        medium, 0.50 m coarse, workers/meshes/) at or below 10-12.5 mrad (docs/lod.md).
     two_sided: L uses |cos φ| (triangles seen from both sides); False counts the front only.
     d_min_m: L is capped at 1 / d_min_m, the value of a surface seen head-on from d_min_m (a box
         touching the triangle gets the cap); 0 disables the cap (then such boxes give inf).
