@@ -5,8 +5,10 @@ navigation job or a rebuilt index takes effect on the very next request. ``navti
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -280,11 +282,9 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
-    import httpx
-
-    from tests.test_api import small_cloud
-
+def _serve_two_processes(tmp_path: Path) -> tuple[Database, subprocess.Popen, int, list[int]]:
+    """``navtiles serve --workers 1 --processes 2`` on a data directory holding one map: (database,
+    the supervising process, its port, the two HTTP processes), once one of them answers."""
     data = tmp_path / "data"
     db = Database(data / "navtiles.sqlite3")
     db.migrate()
@@ -298,13 +298,12 @@ def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
     proc = subprocess.Popen([str(Path(sys.executable).parent / "navtiles"), "serve", "--host", "127.0.0.1", "--port",
                              str(port), "--data-dir", str(data), "--workers", "1", "--processes", "2"],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    base = f"http://127.0.0.1:{port}"
     try:
         t0 = time.monotonic()
         while True:
             assert proc.poll() is None, proc.stderr.read()
             try:
-                urllib.request.urlopen(f"{base}/api/health", timeout=2).close()
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/api/health", timeout=2).close()
                 break
             except OSError:
                 assert time.monotonic() - t0 < 60, "navtiles serve --processes 2 did not answer in 60 s"
@@ -317,6 +316,30 @@ def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
                 break
             time.sleep(0.2)
         assert len(servers) == 2
+    except BaseException:
+        proc.kill()
+        proc.wait(30)
+        raise
+    return db, proc, port, servers
+
+
+def _stop(proc: subprocess.Popen) -> int:
+    proc.terminate()
+    try:
+        return proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+
+
+def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
+    import httpx
+
+    from tests.test_api import small_cloud
+
+    db, proc, port, servers = _serve_two_processes(tmp_path)
+    base = f"http://127.0.0.1:{port}"
+    try:
         for child in servers:  # the HTTP processes run no job workers
             environ = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
             assert b"NAVTILES_WORKERS=0" in environ
@@ -340,10 +363,60 @@ def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
             owners = [r["lease_owner"] for r in conn.execute("SELECT lease_owner FROM jobs")]
         assert owners and all(o.split(":")[1] == str(proc.pid) for o in owners), (proc.pid, owners)
     finally:
-        proc.terminate()
-        try:
-            code = proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            raise
+        code = _stop(proc)
+    assert code == 0
+
+
+def _accepted_and_read(port: int, client_port: int) -> bool:
+    """Whether a server process accepted the connection from ``client_port`` and read every byte sent
+    on it: /proc/net/tcp gives a socket an inode once accept() made it a file, and its receive queue."""
+    want_local, want_remote = f":{port:04X}", f":{client_port:04X}"
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[1].endswith(want_local) and f[2].endswith(want_remote):
+            return f[9] != "0" and int(f[4].split(":")[1], 16) == 0
+    return False
+
+
+@pytest.mark.slow
+def test_serve_with_two_processes_keeps_a_connection_whose_process_is_starved_of_cpu(tmp_path):
+    """An HTTP process that gets no CPU for longer than uvicorn's default health-ping timeout (5 s), as
+    on a busy machine, keeps its connections: its upload in the middle of its body completes."""
+    from tests.test_api import small_cloud
+
+    db, proc, port, servers = _serve_two_processes(tmp_path)
+    try:
+        body_file = small_cloud(tmp_path / "cloud.npy", n=2_000).read_bytes()
+        boundary = "b0undary"
+        body = (f'--{boundary}\r\nContent-Disposition: form-data; name="name"\r\n\r\ncloud\r\n'
+                f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="cloud.npy"\r\n'
+                f"Content-Type: application/octet-stream\r\n\r\n").encode() + body_file + f"\r\n--{boundary}--\r\n".encode()
+        head = (f"POST /api/maps HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: {ADMIN['Authorization']}\r\n"
+                f"Content-Type: multipart/form-data; boundary={boundary}\r\nContent-Length: {len(body)}\r\n\r\n").encode()
+        with socket.create_connection(("127.0.0.1", port), timeout=60) as sock:
+            sock.sendall(head + body[: len(body) // 2])
+            t0 = time.monotonic()
+            while not _accepted_and_read(port, sock.getsockname()[1]):
+                assert time.monotonic() - t0 < 30, "no server process read the upload's first half"
+                time.sleep(0.05)
+            for child in servers:  # no CPU for 12 s: longer than two of the supervisor's 5 s pings in a row
+                os.kill(child, signal.SIGSTOP)
+            try:
+                time.sleep(12)
+            finally:
+                for child in servers:
+                    with contextlib.suppress(ProcessLookupError):  # a process killed as hung
+                        os.kill(child, signal.SIGCONT)
+            answer = b""
+            with contextlib.suppress(ConnectionError):  # closed by the server: no answer
+                sock.sendall(body[len(body) // 2:])
+                while b"\r\n\r\n" not in answer and (chunk := sock.recv(65536)):
+                    answer += chunk
+        assert answer.startswith(b"HTTP/1.1 202 "), answer[:300]  # b"": closed without an answer
+        assert sorted(c for c in _children(proc.pid)
+                      if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()) == sorted(servers)
+        with db.connect() as conn:
+            assert conn.execute("SELECT COUNT(*) FROM maps WHERE name = 'cloud'").fetchone()[0] == 1
+    finally:
+        code = _stop(proc)
     assert code == 0

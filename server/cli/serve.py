@@ -15,6 +15,11 @@ from server.settings import Settings
 from server.version import VERSION
 
 DEMO_NAME = "Demo city"
+#: seconds an HTTP process of ``--processes N`` may take to answer the supervisor's health ping
+#: before it is killed and replaced. uvicorn's default (5 s) kills a process that is only starved of
+#: CPU on a busy machine, and with it every connection it holds: its clients see the connection
+#: closed without an answer. A process that is really hung is still replaced, later.
+HEALTHCHECK_TIMEOUT_S = 60
 
 
 def _demo_key(settings: Settings, db) -> str:
@@ -99,7 +104,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         uvicorn.run("server.app:create_app", factory=True, workers=args.processes, host=settings.host,
                     port=settings.port, log_level="warning", access_log=False, timeout_graceful_shutdown=5,
-                    http=http)
+                    http=http, timeout_worker_healthcheck=HEALTHCHECK_TIMEOUT_S)
     finally:
         pool.stop()
     return 0
