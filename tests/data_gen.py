@@ -315,3 +315,53 @@ def small_city_triangles(seed: int = 5, points: int = 150_000):
     fine.update({-1 - i: (p["fine"].vertices, p["fine"].faces) for i, p in enumerate(residual.pieces)})
     tri, _feature = triangles_of(fine)
     return tri, xyz
+
+
+def village(density_per_m2: float, *, seed: int = 11, size_m: tuple[float, float] = (130.0, 100.0),
+            sigma_m: float = 0.03):
+    """A seeded generated village (``workers.democity``) at ``density_per_m2`` points per m² of its site.
+
+    Returns (xyz (N, 3) map-local metres, the village's :class:`workers.democity.DemoCity`). The
+    site is at least 13,000 m² so 8 points/m² reaches the generator's minimum of 100,000 points.
+    """
+    import numpy as np
+
+    from workers.democity import FRAME_ORIGIN, CityParams, generate_city
+
+    city = generate_city(CityParams(seed=seed, points=int(round(density_per_m2 * size_m[0] * size_m[1])),
+                                    size_m=size_m, sigma_m=sigma_m))
+    return city.xyz - np.asarray(FRAME_ORIGIN), city
+
+
+def free_street_points(city, n: int, *, low_m: float, high_m: float, away_m: float, seed: int = 0):
+    """Seeded points over the streets of a :func:`village`, ``low_m`` to ``high_m`` above the true
+    ground, at least ``away_m`` (horizontally) from every point of every non-ground surface (walls,
+    vehicles, trees) lower than ``high_m`` + ``away_m`` above the ground. Returns (M, 3) map-local
+    metres (M <= n) and their heights above the ground (M,).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from workers.democity import FRAME_ORIGIN, LABEL_OUTLIER
+
+    t = city.truth
+    origin = np.asarray(FRAME_ORIGIN)
+    xyz = city.xyz - origin
+    slope = np.asarray(t["ground_slope"])
+    ground_ids = [p["id"] for p in t["planes"] if p["kind"] == "ground"]
+    on_ground = np.isin(city.labels, ground_ids)
+    rng = np.random.default_rng(seed)
+    boxes = [(np.min(np.asarray(s["polygon"])[:, :2] - origin[:2], axis=0),
+              np.max(np.asarray(s["polygon"])[:, :2] - origin[:2], axis=0)) for s in t["streets"]]
+    area = np.array([np.prod(b[1] - b[0]) for b in boxes])
+    pick = rng.choice(len(boxes), n, p=area / area.sum())
+    lo = np.array([boxes[i][0] for i in pick])
+    hi = np.array([boxes[i][1] for i in pick])
+    xy = lo + rng.random((n, 2)) * (hi - lo)
+    g = xy @ slope
+    other = xyz[~on_ground & (city.labels != LABEL_OUTLIER)]
+    other = other[other[:, 2] - other[:, :2] @ slope < high_m + away_m]
+    d, _ = cKDTree(other[:, :2]).query(xy)
+    keep = d >= away_m
+    h = rng.uniform(low_m, high_m, n)[keep]
+    return np.column_stack([xy[keep], g[keep] + h]), h

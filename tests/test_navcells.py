@@ -221,3 +221,40 @@ def test_demo_city_cells(small_city_nav_input):
                 seen.add(j)
                 todo.append(j)
     assert len(seen) == len(cells)
+
+
+@pytest.mark.parametrize("density,dz", [(8.0, 0.0), (12.0, 0.25), pytest.param(12.0, 0.5, marks=pytest.mark.slow),
+                                        pytest.param(60.0, 0.75, marks=pytest.mark.slow)])
+def test_the_ground_band_holds_the_street(density, dz):
+    """On generated villages (3 cm noise, default parameters, the cloud shifted by dz against the
+    lattice), at least 95 % of free street points between clearance + 0.25 m and ground_height_m
+    above the true ground lie in ``ground`` cells. Free: at least clearance + 2 voxels (horizontally)
+    from every non-ground surface, the voxel quantisation on both sides of a wall."""
+    from tests.data_gen import free_street_points, village
+
+    p = CellParams()
+    xyz, city = village(density)
+    cells = decompose(None, xyz + [0.0, 0.0, dz], p)
+    q, h = free_street_points(city, 4000, low_m=p.clearance_m + 0.25, high_m=p.ground_height_m,
+                              away_m=p.clearance_m + 2 * p.voxel_m)
+    assert len(q) > 1000
+    lo, hi = _boxes(cells)
+    ground = np.array([c.kind == "ground" for c in cells])
+    q = q + [0.0, 0.0, dz]
+    inside = np.zeros(len(q), dtype=bool)
+    for i in range(0, len(lo), 512):
+        m = ((q[:, None] >= lo[None, i:i + 512]) & (q[:, None] < hi[None, i:i + 512])).all(axis=2)
+        inside |= (m & ground[None, i:i + 512]).any(axis=1)
+    assert inside.mean() >= 0.95, (inside.mean(), [float(inside[(h >= a) & (h < a + 0.5)].mean())
+                                                   for a in (1.25, 1.75, 2.25, 2.75)])
+    # the ground cells still keep the clearance from every counted point (voxels of >= 3 points)
+    lo_g, hi_g = lo[ground], hi[ground]
+    vox = np.floor((xyz + [0, 0, dz]) / p.voxel_m).astype(np.int64)
+    _, inv, cnt = np.unique(vox, axis=0, return_inverse=True, return_counts=True)
+    dense = (xyz + [0, 0, dz])[cnt[inv.ravel()] >= p.min_points_per_voxel]
+    near = dense[dense[:, 2] < dense[:, 2].min() + 6.0]
+    near = near[np.random.default_rng(5).choice(len(near), min(len(near), 20_000), replace=False)]
+    m = p.clearance_m - 1e-3
+    for i in range(0, len(lo_g), 64):
+        bad = ((near[:, None] > lo_g[None, i:i + 64] - m) & (near[:, None] < hi_g[None, i:i + 64] + m)).all(axis=2)
+        assert not bad.any(), "a sampled counted point is within the clearance of a ground cell"

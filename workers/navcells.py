@@ -71,6 +71,7 @@ class CellParams:
     max_aerial_cell_m: tuple[float, float, float] = (8.0, 8.0, 8.0)
     sky_cell_m: tuple[float, float, float] = (20.0, 20.0, 25.0)
     min_points_per_voxel: int = 3
+    ground_voxel_z_m: float = 0.125
 
 
 @dataclass
@@ -134,6 +135,7 @@ def _check(p: CellParams) -> None:
         (p.ceiling_m > p.ground_height_m, "ceiling_m", "a ceiling above the ground band"),
         (p.ground_window_m > 0, "ground_window_m", "a positive opening window"),
         (p.min_points_per_voxel >= 1, "min_points_per_voxel", "at least 1 point"),
+        (0 < p.ground_voxel_z_m <= p.voxel_m, "ground_voxel_z_m", "a vertical step in (0, voxel_m]"),
     ]
     for size_name in ("max_ground_cell_m", "max_aerial_cell_m", "sky_cell_m"):
         size = getattr(p, size_name)
@@ -168,13 +170,14 @@ def _points(points: np.ndarray | None) -> np.ndarray:
 def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
     """(K, 3) int voxel indices (possibly repeated, inside the grid) of every voxel a triangle may touch.
 
-    tri: (T, 3, 3). Conservative: every voxel whose closed box meets a triangle is listed. Each
+    tri: (T, 3, 3); ``grid.voxel`` is one edge or (3,) edges per axis. Conservative: every voxel
+    whose closed box meets a triangle is listed. Each
     triangle is cut into columns along its dominant normal axis ``a``: for every row of the other
     two axes (b, c), the triangle clipped to the row strip gives the exact b-range, each voxel
     column of that range gets the plane's a-range over the column's square (clipped to the
     triangle's a-range). Zero-area triangles are skipped (nothing can hit them).
     """
-    v = grid.voxel
+    v = np.broadcast_to(np.asarray(grid.voxel, dtype=np.float64), (3,))
     org = grid.origin
     shape = np.asarray(grid.shape)
     e1 = tri[:, 1] - tri[:, 0]
@@ -183,7 +186,9 @@ def rasterize_triangles(tri: np.ndarray, grid: Grid) -> np.ndarray:
     nlen = np.linalg.norm(n, axis=1)
     scale = np.maximum(np.linalg.norm(e1, axis=1), np.linalg.norm(e2, axis=1))
     keep = nlen > 1e-12 * np.maximum(scale, 1.0) ** 2
-    tri, n = tri[keep], n[keep]
+    tri = tri[keep]
+    # the normal in lattice units (the lattice may be finer along z than across)
+    n = np.cross((tri[:, 1] - tri[:, 0]) / v, (tri[:, 2] - tri[:, 0]) / v)
     dom = np.argmax(np.abs(n), axis=1)
     out: list[np.ndarray] = []
     for a in range(3):
@@ -450,6 +455,26 @@ def grid_neighbor_pairs(ids: np.ndarray) -> np.ndarray:
     return np.stack(np.divmod(codes, max(n, 1)), axis=1)
 
 
+def _fine_ground(surf_f: np.ndarray, oz: float, vz: float, max_run_m: float) -> np.ndarray:
+    """(nx, ny) height of the lowest surface from fine marks (nan where a column has none).
+
+    The lowest run of consecutive marked layers (at most ``max_run_m`` deep) is the surface with its
+    noise; its middle is the surface height.
+    """
+    has = surf_f.any(axis=2)
+    m0 = np.argmax(surf_f, axis=2)
+    cap = max(int(round(max_run_m / vz)), 1)
+    nzf = surf_f.shape[2]
+    run = np.ones_like(m0)
+    alive = has.copy()
+    for d in range(1, cap):
+        idx = np.minimum(m0 + d, nzf - 1)
+        nxt = np.take_along_axis(surf_f, idx[:, :, None], axis=2)[:, :, 0] & (m0 + d < nzf)
+        alive &= nxt
+        run += alive
+    return np.where(has, oz + (m0 + 0.5 * run) * vz, np.nan)
+
+
 def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
                    params: CellParams = CellParams()) -> Decomposition:
     """The cells with the voxel fields they were cut from (see the module docstring).
@@ -480,75 +505,155 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     surf = np.zeros((nx, ny, nz), dtype=bool)
     idx = rasterize_triangles(tri, grid)
     surf[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    counts = None
     if len(pts):
         pi = np.floor((pts - origin) / v).astype(np.int64)
         ok = ((pi >= 0) & (pi < np.asarray(grid.shape))).all(axis=1)
         flat = np.ravel_multi_index(pi[ok].T, grid.shape)
-        counts = np.bincount(flat, minlength=nx * ny * nz)
-        surf |= (counts >= params.min_points_per_voxel).reshape(grid.shape)
-    # ground surface: lowest mark per column, opened
+        counts = np.bincount(flat, minlength=nx * ny * nz).reshape(grid.shape)
+        surf |= counts >= params.min_points_per_voxel
+    # a first ground surface from the coarse marks: where the fine ground slab goes
     has = surf.any(axis=2)
     low = np.where(has, origin[2] + (np.argmax(surf, axis=2) + 0.5) * v, np.inf)
     window = max(int(round(params.ground_window_m / v)), 1)
-    ground_z = _grey_open_ground(low, window)
+    ground_coarse = _grey_open_ground(low, window)
     occ = ndimage.binary_dilation(surf, structure=np.ones((3, 3, 3), bool), iterations=k_dil) if k_dil else surf
     free = ~occ
     # reachable free space: components touching the top layer
     lab, _ = ndimage.label(free)
     top_labels = np.unique(lab[:, :, -1])
     reach = np.isin(lab, top_labels[top_labels > 0])
-    zc = origin[2] + (np.arange(nz) + 0.5) * v
-    h = zc[None, None, :] - ground_z[:, :, None]
-    ceiling_z = float(ground_z.min() + params.ceiling_m)
 
     def vox(size: tuple[float, float, float]) -> tuple[int, int, int]:
         return tuple(max(int(round(s / v)), 1) for s in size)  # type: ignore[return-value]
 
-    kind = np.zeros(grid.shape, dtype=np.int8)
-    band = reach & (h >= 0) & (zc[None, None, :] < ceiling_z)
-    # the ground band's top is level across each ground parent tile (at its lowest column's top),
-    # so the ground/aerial interface does not staircase inside a tile
     gcap = vox(params.max_ground_cell_m)
+    acap = vox(params.max_aerial_cell_m)
+    # --- the ground slab: the same occupancy on a lattice `sub` times finer along z
+    sub = max(int(math.ceil(v / params.ground_voxel_z_m - 1e-9)), 1)
+    vz = v / sub
+    kz_dil = math.ceil(params.clearance_m / vz - 1e-9)
+    core0 = int(math.floor((float(ground_coarse.min()) - origin[2]) / v)) - 1
+    core0 = max(core0 - core0 % gcap[2], 0)  # starts on a ground parent tile's floor
+    core1 = min(int(math.ceil((float(ground_coarse.max()) + params.ground_height_m - origin[2]) / v)) + 2, nz)
+    core1 = max(core1, core0 + 1)
+    ext0, ext1 = max(core0 - k_dil - 1, 0), min(core1 + k_dil + 1, nz)
+    nzf = (ext1 - ext0) * sub
+    if nx * ny * nzf > _MAX_VOXELS:
+        raise InputError(
+            f"the ground band needs {nx}×{ny}×{nzf} voxels, more than {_MAX_VOXELS}: use a larger voxel_m "
+            "or ground_voxel_z_m", code="too_many_voxels", details={"shape": [nx, ny, nzf], "voxel_m": v})
+    oz_f = origin[2] + ext0 * v
+    fgrid = Grid(origin=np.array([origin[0], origin[1], oz_f]), voxel=(v, v, vz), shape=(nx, ny, nzf))  # type: ignore[arg-type]
+    zlo, zhi = oz_f - v, oz_f + (ext1 - ext0 + 1) * v
+    tz = tri[:, :, 2]
+    sel = (tz.min(axis=1) <= zhi) & (tz.max(axis=1) >= zlo)
+    surf_f = np.zeros((nx, ny, nzf), dtype=bool)
+    fi = rasterize_triangles(tri[sel], fgrid)
+    surf_f[fi[:, 0], fi[:, 1], fi[:, 2]] = True
+    if counts is not None:
+        # a fine voxel holding a point is marked when its coarse voxel holds enough points
+        q = (pts - fgrid.origin) / np.array([v, v, vz])
+        qi = np.floor(q).astype(np.int64)
+        ok = ((qi >= 0) & (qi < np.asarray(fgrid.shape))).all(axis=1)
+        qi = qi[ok]
+        dense = counts[qi[:, 0], qi[:, 1], ext0 + qi[:, 2] // sub] >= params.min_points_per_voxel
+        qi = qi[dense]
+        surf_f[qi[:, 0], qi[:, 1], qi[:, 2]] = True
+    # the ground surface: the middle of the lowest fine run of marks (coarse where the slab has none)
+    fine_low = _fine_ground(surf_f, oz_f, vz, 0.5)
+    low = np.where(np.isfinite(fine_low) & (fine_low < low + v), fine_low, low)
+    ground_z = _grey_open_ground(low, window)
+    ceiling_z = float(ground_z.min() + params.ceiling_m)
+    if k_dil or kz_dil:
+        occ_f = ndimage.maximum_filter(surf_f, size=(2 * k_dil + 1, 2 * k_dil + 1, 2 * kz_dil + 1),
+                                       mode="constant", cval=False)
+    else:
+        occ_f = surf_f
+    c0, c1 = (core0 - ext0) * sub, (core1 - ext0) * sub
+    free_f = ~occ_f[:, :, c0:c1]
+    # reachable: a fine free component holding a voxel whose coarse voxel is reachable
+    lab_f, _ = ndimage.label(free_f)
+    reach_up = np.repeat(reach[:, :, core0:core1], sub, axis=2)
+    good = np.unique(lab_f[reach_up & free_f])
+    reach_f = np.isin(lab_f, good[good > 0])
+    # the top of the ground band: level across each ground parent tile (ground_height_m over its
+    # lowest column), on the first coarse lattice plane at or above it, so the aerial band above
+    # keeps the coarse lattice
     top_z = _tile_min(ground_z + params.ground_height_m, gcap[0], gcap[1])
-    under = zc[None, None, :] < top_z[:, :, None]
+    kt = np.ceil((top_z - origin[2]) / v - 1e-9).astype(np.int64)
+    kt = np.clip(kt, core0, core1)
+    zc = origin[2] + (np.arange(nz) + 0.5) * v
+    h = zc[None, None, :] - ground_z[:, :, None]
+    band = reach & (h >= 0) & (zc[None, None, :] < ceiling_z)
+    under = np.arange(nz)[None, None, :] < kt[:, :, None]
+    kind = np.zeros(grid.shape, dtype=np.int8)
     kind[band & under] = _GROUND
     kind[band & ~under] = _AERIAL
+    coarse = np.where(kind == _AERIAL, kind, 0).astype(np.int8)
+    gf = np.arange(c0, c1) + ext0 * sub  # global fine layer index of each core layer
+    zcf = origin[2] + (gf + 0.5) * vz
+    kind_f = np.zeros(free_f.shape, dtype=np.int8)
+    gmask = (reach_f & (zcf[None, None, :] >= ground_z[:, :, None]) & (zcf[None, None, :] < ceiling_z)
+             & (gf[None, None, :] < (kt * sub)[:, :, None]))
+    kind_f[gmask] = _GROUND
 
-    lo, hi, labs = greedy_boxes(kind, {_GROUND: vox(params.max_ground_cell_m),
-                                       _AERIAL: vox(params.max_aerial_cell_m)})
+    lo, hi, labs = greedy_boxes(coarse, {_AERIAL: acap})
+    flo, fhi, flabs = greedy_boxes(kind_f, {_GROUND: (gcap[0], gcap[1], gcap[2] * sub)})
     ids = paint(lo, hi, grid.shape)
     pairs = [grid_neighbor_pairs(ids)]
+    n_in = len(lo)
+    # the slab with the aerial boxes over it, on the fine lattice: every pair that touches there
+    ids_f = paint(flo, fhi, free_f.shape)
+    comb = np.repeat(ids[:, :, core0:core1], sub, axis=2)
+    comb = np.where(ids_f >= 0, ids_f.astype(np.int64) + n_in, comb).astype(np.int64)
     # the sky above the grid, tiled; its tiles form a lattice, painted one voxel per tile
     kz_ceiling = int(math.floor((ceiling_z - origin[2]) / v + 1e-9))
+    slo = np.zeros((0, 3), np.int64)
+    shi = np.zeros((0, 3), np.int64)
+    n_sky = 0
+    top_ids = ids[:, :, -1].astype(np.int64)
+    if core1 == nz:
+        top_f = comb[:, :, -1]
+        top_ids = np.where(top_ids >= 0, top_ids, top_f)
     if kz_ceiling > nz:
         step = np.array(vox(params.sky_cell_m))
         axes = [np.arange(0, nx, step[0]), np.arange(0, ny, step[1]), np.arange(nz, kz_ceiling, step[2])]
         gx, gy, gz = np.meshgrid(*axes, indexing="ij")
         slo = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
         shi = np.minimum(slo + step, np.array([nx, ny, kz_ceiling]))
-        n_in = len(lo)
-        lattice = np.arange(len(slo), dtype=np.int32).reshape(gx.shape)
-        pairs.append(n_in + grid_neighbor_pairs(lattice))
-        # cells on the grid's top voxel layer meet the lowest sky tiles above them
-        low = np.flatnonzero(slo[:, 2] == nz)
-        sky_img = paint(slo[low, :2], shi[low, :2], (nx, ny))
-        top_ids = ids[:, :, -1]
+        n_sky = len(slo)
+    # numbering: coarse in-grid boxes, fine ground boxes, sky tiles
+    sky_offset = n_in + len(flo)
+    comb_pairs = grid_neighbor_pairs(comb.astype(np.int32)) if comb.size else np.zeros((0, 2), np.int64)
+    pairs.append(comb_pairs)
+    if n_sky:
+        lattice = np.arange(n_sky, dtype=np.int32).reshape(gx.shape)
+        pairs.append(sky_offset + grid_neighbor_pairs(lattice))
+        low_t = np.flatnonzero(slo[:, 2] == nz)
+        sky_img = paint(slo[low_t, :2], shi[low_t, :2], (nx, ny))
         m = (top_ids >= 0) & (sky_img >= 0)
         if m.any():
-            pairs.append(np.unique(np.stack([top_ids[m], n_in + low[sky_img[m]]], axis=1).astype(np.int64), axis=0))
-        lo = np.concatenate([lo, slo])
-        hi = np.concatenate([hi, shi])
-        labs = np.concatenate([labs, np.full(len(slo), _AERIAL, dtype=labs.dtype)])
+            pairs.append(np.unique(np.stack([top_ids[m], sky_offset + low_t[sky_img[m]]], axis=1).astype(np.int64), axis=0))
+    # corners in fine z units (sub per voxel) so all boxes sort and convert alike
+    all_lo = np.concatenate([lo * [1, 1, sub], flo + [0, 0, ext0 * sub + c0], slo * [1, 1, sub]]).astype(np.int64)
+    all_hi = np.concatenate([hi * [1, 1, sub], fhi + [0, 0, ext0 * sub + c0], shi * [1, 1, sub]]).astype(np.int64)
+    labs = np.concatenate([labs, flabs, np.full(n_sky, _AERIAL, dtype=labs.dtype)])
     # ids follow the lowest corner: z, then y, then x
-    order = np.lexsort((lo[:, 0], lo[:, 1], lo[:, 2]))
+    order = np.lexsort((all_lo[:, 0], all_lo[:, 1], all_lo[:, 2]))
     rank = np.zeros(len(order), dtype=np.int64)
     rank[order] = np.arange(len(order))
-    nbrs = _lists(rank[np.concatenate(pairs)], len(lo))
-    lo, hi, labs = lo[order], hi[order], labs[order]
-    mins = origin + lo * v
-    maxs = origin + hi * v
+    nbrs = _lists(rank[np.concatenate(pairs).astype(np.int64)], len(all_lo))
+    all_lo, all_hi, labs = all_lo[order], all_hi[order], labs[order]
+
+    def world(b: np.ndarray) -> np.ndarray:
+        out = origin + b * v
+        out[:, 2] = origin[2] + (b[:, 2] // sub) * v + (b[:, 2] % sub) * vz
+        return out
+
+    mins, maxs = world(all_lo), world(all_hi)
     cells = [Cell(id=i, kind=KINDS[int(labs[i]) - 1], min=mins[i], max=maxs[i], neighbors=nbrs[i])  # type: ignore[arg-type]
-             for i in range(len(lo))]
+             for i in range(len(all_lo))]
     return Decomposition(grid=grid, occupied=occ, kind=kind, ground_z=ground_z, ceiling_z=ceiling_z, cells=cells)
 
 
