@@ -9,14 +9,19 @@ The algorithm (documented with its parameters in docs/navcells.md):
    every voxel holding at least ``min_points_per_voxel`` points is marked. The marks are dilated by
    ``ceil(clearance_m / voxel_m)`` voxels (Chebyshev), so a free voxel is at least ``clearance_m``
    from every triangle and every counted point along each axis.
-2. **Ground surface.** Per voxel column the lowest mark, grey-opened over ``ground_window_m`` so
-   roofs of floorless buildings (peaks narrower than the window) fall to the street level around
-   them; columns with no geometry take the nearest column's value.
+2. **Ground surface.** Per voxel column the lowest mark, measured on the fine lattice of step 3
+   (the middle of its lowest run of marked fine layers, at most 0.5 m deep), grey-opened over
+   ``ground_window_m`` so roofs of floorless buildings (peaks narrower than the window) fall to the
+   street level around them; columns with no geometry take the nearest column's value.
 3. **Bands.** Free voxels connected (6-neighbours) to the top of the grid are reachable; closed
-   interiors and the space under the terrain are not. A reachable voxel whose centre is less than
-   ``ground_height_m`` above the ground surface is ``ground``, above that up to the ceiling
-   (``ceiling_m`` above the lowest ground) it is ``aerial``. Above the grid everything is free and
-   ``aerial``.
+   interiors and the space under the terrain are not. Up to the first voxel plane at or above
+   ``ground_height_m`` over the ground (level across each ground parent tile) the space is
+   ``ground``, above that up to the ceiling (``ceiling_m`` above the lowest ground) it is
+   ``aerial``. Above the grid everything is free and ``aerial``. The ground band is cut on a
+   lattice ``voxel_m / ground_voxel_z_m`` times finer along z (the same marks; points count where
+   their coarse voxel holds enough of them; dilated by ``ceil(clearance_m / ground_voxel_z_m)``
+   fine layers along z), so where it begins does not depend on where the coarse lattice falls
+   relative to the street (docs/navcells.md has the measurements).
 4. **Boxes.** Voxels of one kind are merged greedily into boxes: runs along z, then runs of equal
    runs along x, then along y, never crossing a multiple of the kind's maximum cell size (the
    parent tiles), so every box stays inside one parent tile and hugs the occupied space. The free
@@ -24,7 +29,7 @@ The algorithm (documented with its parameters in docs/navcells.md):
 5. **Neighbours.** Two cells are neighbours when they share a face with positive area.
 
 All coordinates are map-local metres; boxes are stored as float ``min``/``max`` corners on the
-voxel lattice (``origin + integer · voxel_m``). Deterministic for a given input.
+voxel lattice (``origin + integer · voxel_m``; ground cells' z on the fine lattice). Deterministic for a given input.
 """
 
 from __future__ import annotations
@@ -115,7 +120,7 @@ class Decomposition:
     """Everything :func:`decompose_grid` computed: the cells and the voxel fields behind them.
 
     grid: the lattice; occupied: (nx, ny, nz) bool, dilated occupancy; kind: (nx, ny, nz) int8
-    (0 none, 1 ground, 2 aerial) of the free band voxels; ground_z: (nx, ny) ground surface height;
+    (0 none, 1 ground, 2 aerial) of the free band voxels on the coarse lattice; ground_z: (nx, ny) ground surface height;
     ceiling_z: absolute top of the aerial band; cells: the boxes.
     """
 
