@@ -16,7 +16,9 @@ is an admissible, consistent A* heuristic:
   so ties go to the shorter route;
 - ``localizable``: length × (1 + ``localize_weight`` × u), u in [0, 1] the entered cell's
   shortfall of localizability: with λ the smallest eigenvalue of the cell's plane information
-  ``Λ = Σ n nᵀ`` over the planes in its PVS (one unit per plane), u = max(0, 1 - λ / ``min_eigen``);
+  ``Λ = Σ n nᵀ`` over the planes in its PVS (one unit per plane), u = max(0, 1 - λ / ``good_eigen``)
+  (``good_eigen`` = 8 plane-equivalents along the weakest axis cost nothing extra; below
+  ``min_eigen`` = 1 the axis counts as unobservable in the figures);
 - ``safest``: length × (1 + ``safety_weight`` × max(0, 1 - d / ``safe_distance_m``)), d the
   distance from the entered cell's centre to the nearest triangle.
 
@@ -68,6 +70,7 @@ class RouteParams:
     bytes_per_m: float = 1.0
     localize_weight: float = 4.0
     min_eigen: float = 1.0
+    good_eigen: float = 8.0
     safety_weight: float = 4.0
     safe_distance_m: float = 6.0
     portal_margin_m: float = 0.05
@@ -205,7 +208,7 @@ def cost_model(g: CellGraph, objective: str, params: RouteParams = RouteParams()
     if objective == "localizable":
         if g.min_eigen is None:
             raise RouteError("localizable needs the cells' plane information", code="invalid_route")
-        u = np.clip(1.0 - g.min_eigen / params.min_eigen, 0.0, 1.0)
+        u = np.clip(1.0 - g.min_eigen / params.good_eigen, 0.0, 1.0)
         w = params.localize_weight
         return (lambda a, b, length: length * (1.0 + w * float(u[b]))), 1.0
     if objective == "safest":
@@ -405,6 +408,7 @@ def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.
     ``sweeps`` rounds of exact block moves (:func:`best_on_rect` on the odd, then the even
     waypoints) polish it. Returns (len(portals) + 2, 3)."""
     from scipy.optimize import minimize
+    from threadpoolctl import threadpool_limits
 
     m = len(portals)
     start = np.asarray(start, float)
@@ -443,8 +447,10 @@ def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.
 
     x0 = base[1 + rows, cols]
     bounds = list(zip(plo[rows, cols], phi[rows, cols], strict=True))
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"maxiter": 2000, "ftol": 1e-15, "gtol": tol})
+    # a solve this small is ten times slower with a BLAS thread pool fighting over the cores
+    with threadpool_limits(limits=1, user_api="blas"):
+        res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": 2000, "ftol": 1e-15, "gtol": tol})
     pts = unpack(np.clip(res.x, plo[rows, cols], phi[rows, cols]))
     sets = [np.arange(0, m, 2), np.arange(1, m, 2)]
     for _ in range(sweeps):
