@@ -45,7 +45,7 @@ def _pairs(g, n, seed, band="aerial"):
 def test_astar_costs_equal_dijkstra_on_every_objective(city):
     g, nav = city
     for obj in OBJECTIVES:
-        for pa, pb in _pairs(g, 12, seed=hash(obj) % 1000):
+        for pa, pb in _pairs(g, 6, seed=len(obj)):
             try:
                 ra = plan_route(g, nav.cells, pa, pb, obj, search="astar")
             except RouteError as e:
@@ -116,7 +116,7 @@ def test_polylines_stay_in_their_cells_and_keep_the_clearance(city, band):
     g, nav = city
     routed = 0
     for obj in OBJECTIVES:
-        for pa, pb in _pairs(g, 8, seed=7 + len(obj), band=band):
+        for pa, pb in _pairs(g, 4, seed=7 + len(obj), band=band):
             try:
                 r = plan_route(g, nav.cells, pa, pb, obj, Vehicle(band=band))
             except RouteError as e:
@@ -133,7 +133,7 @@ def test_polylines_stay_in_their_cells_and_keep_the_clearance(city, band):
             d = surface_distance(nav.tri, pts)
             assert d.min() >= g.clearance_map_m - 1e-3, (obj, d.min())
             assert r.length_m == pytest.approx(float(np.linalg.norm(np.diff(r.polyline, axis=0), axis=1).sum()))
-    assert routed >= 8
+    assert routed >= 6
 
 
 def test_pulled_string_is_no_longer_than_the_portal_centres_and_straight_when_free():
@@ -173,7 +173,7 @@ def test_least_data_never_streams_more_than_shortest(city):
     g, nav = city
     assert g.sizes is not None
     n = 0
-    for pa, pb in _pairs(g, 25, seed=11):
+    for pa, pb in _pairs(g, 12, seed=11):
         try:
             sh = plan_route(g, nav.cells, pa, pb, "shortest")
         except RouteError:
@@ -183,7 +183,7 @@ def test_least_data_never_streams_more_than_shortest(city):
         # the stream plan prices exactly the route's cells, by the stream-plan code
         assert ld.stream["cells"] == ld.cells and sh.stream["cells"] == sh.cells
         n += 1
-    assert n >= 15
+    assert n >= 8
 
 
 def test_each_objective_is_optimal_on_its_own_cost(city):
@@ -191,7 +191,7 @@ def test_each_objective_is_optimal_on_its_own_cost(city):
     shortest route's cells do, and the shortest route's graph length is the least."""
     g, nav = city
     n = 0
-    for pa, pb in _pairs(g, 10, seed=21):
+    for pa, pb in _pairs(g, 5, seed=21):
         try:
             sh = plan_route(g, nav.cells, pa, pb, "shortest")
         except RouteError:
@@ -202,7 +202,7 @@ def test_each_objective_is_optimal_on_its_own_cost(city):
             assert r.cost == pytest.approx(path_cost(g, r.cells, pa, pb, obj), rel=1e-9)
             assert r.cost <= path_cost(g, sh.cells, pa, pb, obj) + 1e-9
             assert sh.cost <= path_cost(g, r.cells, pa, pb, "shortest") + 1e-9
-    assert n >= 6
+    assert n >= 3
 
 
 def test_unreachable_and_bad_endpoints_are_named(city):

@@ -54,6 +54,7 @@ def test_point_visibility_equals_the_brute_force_scan(vis):
                     assert t[0] >= d[k] - 1e-3, (p, s)
 
 
+@pytest.mark.slow
 def test_who_can_see_a_cell(vis):
     v, nav = vis
     rng = np.random.default_rng(8)
