@@ -29,6 +29,7 @@ def _points(vis, nav, seed):
     return np.array(free), on
 
 
+@pytest.mark.slow
 def test_point_visibility_equals_the_brute_force_scan(vis):
     """From every cell's 27 samples (3 x 3 x 3 lattice at 10/50/90 % of each extent) the exact ray
     test finds exactly the cells the candidate search returns: none missed, none extra; each
