@@ -535,9 +535,9 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     gcap = vox(params.max_ground_cell_m)
     acap = vox(params.max_aerial_cell_m)
     # --- the ground slab: the same occupancy on a lattice `sub` times finer along z
-    sub = max(int(math.ceil(v / params.ground_voxel_z_m - 1e-9)), 1)
+    sub = max(int(math.ceil(v / params.ground_voxel_z_m - tol.snap)), 1)
     vz = v / sub
-    kz_dil = math.ceil(params.clearance_m / vz - 1e-9)
+    kz_dil = math.ceil(params.clearance_m / vz - tol.snap)
     core0 = int(math.floor((float(ground_coarse.min()) - origin[2]) / v)) - 1
     core0 = max(core0 - core0 % gcap[2], 0)  # starts on a ground parent tile's floor
     core1 = min(int(math.ceil((float(ground_coarse.max()) + params.ground_height_m - origin[2]) / v)) + 2, nz)
@@ -586,7 +586,7 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     # lowest column), on the first coarse lattice plane at or above it, so the aerial band above
     # keeps the coarse lattice
     top_z = _tile_min(ground_z + params.ground_height_m, gcap[0], gcap[1])
-    kt = np.ceil((top_z - origin[2]) / v - 1e-9).astype(np.int64)
+    kt = np.ceil((top_z - origin[2]) / v - tol.snap).astype(np.int64)
     kt = np.clip(kt, core0, core1)
     zc = origin[2] + (np.arange(nz) + 0.5) * v
     h = zc[None, None, :] - ground_z[:, :, None]
