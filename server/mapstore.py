@@ -31,7 +31,9 @@ from tiles.layout import MapLayout
 if TYPE_CHECKING:
     from workers.localize.match import MapPlanes
     from workers.navmap import NavMap
+    from workers.routes import CellGraph
     from workers.stream import EncodedSizes
+    from workers.visibility import Visibility
 
 T = TypeVar("T")
 
@@ -41,6 +43,8 @@ BUILDING = ("queued", "running")
 CONTENT_MAPS = 8
 NAV_MAPS = 4
 PLANES_MAPS = 8
+#: the maps whose route graph and visibility scene are kept in memory (each)
+ROUTE_MAPS = 4
 #: encoded cell bytes and the missing route's answers kept in memory
 BYTES_LIMIT = 128 * 1024 * 1024
 ANSWERS_LIMIT = 64 * 1024 * 1024
@@ -158,6 +162,8 @@ class MapStore:
         self._contents: LRU[tuple[str, int], MapContent] = LRU(max_entries=CONTENT_MAPS)
         self._navs: LRU[tuple[str, int], NavMap] = LRU(max_entries=NAV_MAPS)
         self._planes: LRU[tuple[str, int], MapPlanes] = LRU(max_entries=PLANES_MAPS)
+        self._graphs: LRU[tuple[str, int, int], CellGraph] = LRU(max_entries=ROUTE_MAPS)
+        self._visibility: LRU[tuple[str, int], Visibility] = LRU(max_entries=ROUTE_MAPS)
         #: the cell, delta and upgrade GLBs' bytes by (content, file, coding): shared by the routes and
         #: the fast path
         self.bytes: LRU[tuple[str, str, str], bytes] = LRU(max_bytes=BYTES_LIMIT)
@@ -288,6 +294,35 @@ class MapStore:
         from workers.navmap import load_nav
 
         return self._by_mtime(self._navs, row["id"], layout.nav_lod, lambda: load_nav(layout.root))
+
+    def route_graph(self, row) -> tuple[CellGraph, NavMap, MapContent]:
+        """The map's cell graph with every objective's cell figures and the served content's sizes (kept
+        while its navigation cells and its cell content keep their versions), its cells and its content;
+        the 409s of :meth:`nav` and :meth:`content`."""
+        nav = self.nav(row)
+        content = self.content(row)
+        layout = self.layout(row["id"])
+        key = (row["id"], layout.nav_lod.stat().st_mtime_ns, layout.content_index.stat().st_mtime_ns)
+
+        def load() -> CellGraph:
+            from workers.routes import nav_graph
+            from workers.stream import IndexSizes
+
+            clearance = (nav.params.get("cells") or {}).get("clearance_m")
+            return nav_graph(nav, IndexSizes(content.index), float(clearance) if clearance is not None else None)
+
+        return self._graphs.get_or_load(key, load), nav, content
+
+    def visibility(self, row) -> Visibility:
+        """The map's inverse PVS and ray-casting scene (kept with its navigation cells); the 409s of :meth:`nav`."""
+        nav = self.nav(row)
+
+        def load() -> Visibility:
+            from workers.visibility import Visibility
+
+            return Visibility.of_nav(nav)
+
+        return self._by_mtime(self._visibility, row["id"], self.layout(row["id"]).nav_lod, load)
 
     def planes_file(self, row) -> Path:
         """The map's planes.json; ConflictError (409) while the map builds."""

@@ -43,7 +43,7 @@ def test_point_visibility_equals_the_brute_force_scan(vis):
             assert [s.cell for s in got] == [s.cell for s in brute], (kind, p)
             assert len(got) > 0
             for s in got:
-                assert s.distance_m > 0 and s.l > 0 and 1 <= s.samples <= 27
+                assert s.distance_m > 0 and s.l_value > 0 and 1 <= s.samples <= 27
             if kind == "free":
                 # independent check from the other end: p -> the nearest seeing sample is unobstructed
                 for s in got[:50]:

@@ -18,7 +18,7 @@ escape to the sky), and the neighbours of both (visibility is coherent). Each ca
 the exact test.
 
 **L(φ, d).** For each seeing cell: ``distance_m``, the least distance from a seeing sample to p,
-and ``l``, the largest cos φ / d over its seeing samples, φ the angle between the sight line and
+and ``l_value``, the largest cos φ / d over its seeing samples, φ the angle between the sight line and
 the normal of the triangle p lies on (within ``surface_m``); for a point between triangles φ = 0.
 
 :meth:`Visibility.cell` answers "who can see cell C": the union of the point queries of C's 8
@@ -54,16 +54,16 @@ def sphere_directions(n: int) -> np.ndarray:
 
 @dataclass
 class Seen:
-    """A cell that sees the point: ``cell``, ``distance_m`` (least), ``l`` (largest L = cos φ / d),
+    """A cell that sees the point: ``cell``, ``distance_m`` (least), ``l_value`` (largest L = cos φ / d),
     ``samples`` (how many of its 27 samples see it)."""
 
     cell: int
     distance_m: float
-    l: float
+    l_value: float
     samples: int
 
     def to_json(self) -> dict:
-        return {"cell": self.cell, "distance_m": round(self.distance_m, 6), "l": round(self.l, 6),
+        return {"cell": self.cell, "distance_m": round(self.distance_m, 6), "l_value": round(self.l_value, 6),
                 "samples": self.samples}
 
 
@@ -203,9 +203,9 @@ class Visibility:
                     continue
                 b = best.get(s.cell)
                 if b is None:
-                    best[s.cell] = Seen(s.cell, s.distance_m, s.l, s.samples)
+                    best[s.cell] = Seen(s.cell, s.distance_m, s.l_value, s.samples)
                 else:
                     b.distance_m = min(b.distance_m, s.distance_m)
-                    b.l = max(b.l, s.l)
+                    b.l_value = max(b.l_value, s.l_value)
                     b.samples = max(b.samples, s.samples)
         return [best[c] for c in sorted(best)]

@@ -15,6 +15,7 @@ export type MapState = "processing" | "ready" | "failed";
 export type PositionFrame = "map_local" | "wgs84";
 export type ReportType = "acoustic_event" | "radiation";
 export type Role = "admin" | "operator" | "ingest";
+export type RouteObjective = "shortest" | "least_data" | "localizable" | "safest";
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
 export type StreamDeltas = "exact" | "upgrade" | "cached";
 export type StreamLod = "auto" | "fine" | "medium" | "coarse";
@@ -529,6 +530,92 @@ export interface ResidualStorage {
   pieces: number;
 }
 
+/** The best route by ``objective`` from the start to the goal. */
+export interface Route {
+  objective: RouteObjective;
+  /** the cells crossed, in order */
+  cells: number[];
+  /** the string-pulled path through the cells' shared faces, map-local m */
+  polyline: Vec3[];
+  length_m: number;
+  duration_s: number;
+  /** the objective's graph cost of the cell path */
+  cost: number;
+  /** what streaming the map along the polyline costs (stream-plan's answer for it: lod auto, deltas exact) */
+  stream: StreamPlan;
+  figures: RouteFigures;
+  /** for see and see_event goals */
+  vantage: RouteVantage | null;
+}
+
+/** A navigation cell by its id: the route starts or ends at its centre. */
+export interface RouteCell {
+  /** a cell id (GET /api/maps/{map_id}/cells) */
+  cell: number;
+}
+
+/** Every objective's figures for one route, so routes by different objectives compare. */
+export interface RouteFigures {
+  /** polyline length, m */
+  length_m: number;
+  /** length_m / the vehicle's speed_mps, s */
+  duration_s: number;
+  /** what a client streams along it (the stream plan's total_bytes, gzip) */
+  bytes: number;
+  /** the least, over the route's cells, of the smallest eigenvalue of the plane information Σ n nᵀ of the planes in the cell's PVS */
+  worst_lambda_min: number;
+  /** its mean over the route's cells */
+  mean_lambda_min: number;
+  /** route cells with an axis their visible planes do not fix (an eigenvalue below 1) */
+  unobservable_cells: number;
+  /** the least distance from the polyline (sampled every 0.25 m) to a triangle of the map; null without triangles */
+  least_clearance_m: number | null;
+}
+
+/** A point in the map-local frame, metres (z up). */
+export interface RoutePoint {
+  x: number;
+  y: number;
+  z: number;
+}
+
+/** From a start to a goal by one objective. */
+export interface RouteRequest {
+  /** a point {x, y, z} or a cell {cell} */
+  start: RoutePoint | RouteCell;
+  /** a point {x, y, z}, a cell {cell}, a point to see {see: {x, y, z}} or an event to see {see_event: id} */
+  goal: RoutePoint | RouteCell | SeePoint | SeeEvent;
+  vehicle?: RouteVehicle;
+  /** the edge cost minimised (docs/routes.md) */
+  objective?: RouteObjective;
+}
+
+/** For a see goal: the point seen and the route's last cell, which sees it. */
+export interface RouteVantage {
+  /** the point seen, map-local metres */
+  point: Vec3;
+  /** the seeing cell (the route's last) */
+  cell: number;
+  /** least distance from a seeing sample of the cell to the point */
+  distance_m: number;
+  /** largest L = cos φ / d over the cell's seeing samples */
+  l_value: number;
+  /** how many of the cell's 27 samples see the point */
+  samples: number;
+  /** the event seen (see_event goals) */
+  event_id: string | null;
+}
+
+/** What flies or drives the route. */
+export interface RouteVehicle {
+  /** the cells it may use: ground, only ground cells; aerial, every cell */
+  band?: CellKind;
+  /** speed along the route, m/s */
+  speed_mps?: number;
+  /** distance to keep from every surface, m: at most the clearance the map's cells were cut with (more is 422 clearance_unavailable) */
+  clearance_m?: number;
+}
+
 /** A plane of the scan in the sensor frame: ``normal · p + offset = 0``; descriptor D = [n, d, I]. */
 export interface ScanPlane {
   /** normal (need not be unit: it is normalised; not zero) */
@@ -536,6 +623,28 @@ export interface ScanPlane {
   offset: number;
   /** points supporting the plane */
   inliers: number;
+}
+
+/** Goal: the nearest cell, by the objective, that sees where an event of this map happened. */
+export interface SeeEvent {
+  /** an event id (GET /api/events) with a map-local position in this map */
+  see_event: string;
+}
+
+/** Goal: the nearest cell, by the objective, from which the point is potentially visible. */
+export interface SeePoint {
+  see: RoutePoint;
+}
+
+/** A cell from which the point is potentially visible. */
+export interface SeenCell {
+  cell: number;
+  /** least distance from a seeing sample of the cell, m */
+  distance_m: number;
+  /** largest L = cos φ / d over its seeing samples (φ against the normal of the triangle the point lies on; φ = 0 for a point in the air) */
+  l_value: number;
+  /** how many of the cell's 27 samples (3 × 3 × 3 at 10, 50, 90 %) see it */
+  samples: number;
 }
 
 /** ``POST /api/sensors``: register a sensor once; reports and audio name it by ``id``. */
@@ -830,6 +939,16 @@ export interface TourVisit {
 
 export interface ToursPublic {
   tours: TourSummary[];
+}
+
+/** The cells that potentially see a point, or a cell (``cell``: who can see it). */
+export interface VisibilityPublic {
+  /** the point queried; null for a cell query */
+  point: Vec3 | null;
+  /** the cell queried (its 8 inset corners and centre); null for a point */
+  cell: number | null;
+  /** the seeing cells, by id */
+  cells: SeenCell[];
 }
 
 /** A feature visible from the cell, at the level the cell wants it. */
