@@ -323,6 +323,10 @@ CASES = [
         "json": {"planes": _seen_from_the_origin(w)}}), READ),
     Case("POST", "/api/maps/{map_id}/localize/replay", lambda w, who: (f"/api/maps/{w.map_id}/localize/replay", {
         "json": {"path": [[1.0, 1.0, 1.5], [3.0, 1.0, 1.5]], "speed_mps": 2.0, "scan_hz": 1.0, "icp": False}}), READ),
+    Case("POST", "/api/maps/{map_id}/routes", lambda w, who: (f"/api/maps/{w.map_id}/routes", {
+        "json": {"start": {"cell": w.cell}, "goal": {"cell": w.neighbor}}}), READ),
+    Case("GET", "/api/maps/{map_id}/visibility", lambda w, who: (f"/api/maps/{w.map_id}/visibility", {
+        "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),
     Case("POST", "/api/maps/{map_id}/cells/{cell_id}/missing", lambda w, who: (
         f"/api/maps/{w.map_id}/cells/{w.cell}/missing", {"json": {"features": [], "lods": []}}), READ),
     Case("GET", "/api/jobs/{job_id}", url("/api/jobs/{j}"), READ),
@@ -481,6 +485,7 @@ NOT_JSON = {
     "/api/tours/{tour_id}/simulate": (401, 401, 403, 403, 422, 422),
     "/api/maps/{map_id}/localize": (401, 401, 403, 403, 422, 422),
     "/api/maps/{map_id}/localize/replay": (401, 401, 403, 403, 422, 422),
+    "/api/maps/{map_id}/routes": (401, 401, 403, 403, 422, 422),
 }
 
 

@@ -49,6 +49,9 @@ SEMANTIC_REJECTIONS = {
     "POST /api/maps/{map_id}/localize": (422, "exactly one of planes or points, enough of them to fix a pose"),
     "POST /api/maps/{map_id}/localize/replay": (422, "the path has two distinct consecutive waypoints and a replay "
                                                      "of at most 120 scans"),
+    "POST /api/maps/{map_id}/routes": (422, "the start and goal lie in cells of the vehicle's band that connect, a seen "
+                                            "point is seen by some cell, a seen event has a position in this map"),
+    "GET /api/maps/{map_id}/visibility": (422, "a point (x, y and z) or a cell, not both"),
 }
 
 

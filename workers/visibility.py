@@ -102,6 +102,7 @@ class Visibility:
         e2 = self.tri[:, 2] - self.tri[:, 0]
         nrm = np.cross(e1, e2)
         self.normals = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
+        self._boxes = None  # the cells' faces as a ray-casting scene, made on the first query
 
     @classmethod
     def of_nav(cls, nav, **kw) -> Visibility:
@@ -169,23 +170,44 @@ class Visibility:
         cand = np.zeros(len(self.lo), bool)
         if len(hit):
             cand[self.inverse[hit].indices] = True
-        # cells crossed by the free stretch of each ray (slab test, chunked)
-        tmax = np.where(np.isfinite(t), t, 1e9)
-        inv = np.where(np.abs(dirs) > 1e-12, 1.0 / np.where(np.abs(dirs) > 1e-12, dirs, 1.0), np.inf)
-        for i in range(0, len(self.lo), 256):
-            lo, hi = self.lo[i:i + 256], self.hi[i:i + 256]
-            t0 = (lo[None] - p) * inv[:, None]
-            t1 = (hi[None] - p) * inv[:, None]
-            par = np.abs(dirs) <= 1e-12  # parallel axes: inside the slab or never
-            tn = np.where(par[:, None], np.where((p >= lo) & (p <= hi), -np.inf, np.inf)[None], np.minimum(t0, t1))
-            tf = np.where(par[:, None], np.where((p >= lo) & (p <= hi), np.inf, -np.inf)[None], np.maximum(t0, t1))
-            enter = np.maximum(tn.max(axis=2), 0.0)
-            leave = np.minimum(tf.min(axis=2), tmax[:, None])
-            cand[i:i + 256] |= (enter <= leave).any(axis=0)
+        # cells crossed by the free stretch of each ray: those holding p, and those whose surface a ray
+        # meets before its first triangle (the boxes' faces as a second ray-casting scene)
+        cand[self._holding(p)] = True
+        tmax = np.where(np.isfinite(t), t, np.inf)
+        cand[self._boxes_crossed(p, dirs, tmax)] = True
         core = np.flatnonzero(cand)
         for c in core:
             cand[self.neighbors[c]] = True
         return np.flatnonzero(cand)
+
+    def _holding(self, p: np.ndarray) -> np.ndarray:
+        return np.flatnonzero(((self.lo <= p) & (p <= self.hi)).all(axis=1))
+
+    def _box_scene(self):
+        if self._boxes is None:
+            # 12 triangles per box, two per face
+            corners = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
+            faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                              [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.uint32)
+            verts = (self.lo[:, None] + corners[None] * (self.hi - self.lo)[:, None]).reshape(-1, 3)
+            tris = (faces[None] + 8 * np.arange(len(self.lo), dtype=np.uint32)[:, None, None]).reshape(-1, 3)
+            scene = self._o3d.t.geometry.RaycastingScene()
+            if len(verts):
+                scene.add_triangles(self._o3d.core.Tensor(verts.astype(np.float32)), self._o3d.core.Tensor(tris))
+            self._boxes = scene
+        return self._boxes
+
+    def _boxes_crossed(self, p: np.ndarray, dirs: np.ndarray, tmax: np.ndarray) -> np.ndarray:
+        """The cells whose surface a ray from p along ``dirs`` meets at t <= ``tmax`` (per ray)."""
+        if not len(self.lo):
+            return np.zeros(0, np.int64)
+        rays = np.concatenate([np.broadcast_to(p, dirs.shape), dirs], axis=1).astype(np.float32)
+        ans = self._box_scene().list_intersections(self._o3d.core.Tensor(rays))
+        splits = ans["ray_splits"].numpy().astype(np.int64)
+        t = ans["t_hit"].numpy().astype(np.float64)
+        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        ray = np.repeat(np.arange(len(dirs)), np.diff(splits))
+        return np.unique(prim[t <= tmax[ray] + self.eps] // 12)
 
     def point(self, p: np.ndarray) -> list[Seen]:
         """The cells that see point p, by cell id, with distance and L(φ, d)."""
