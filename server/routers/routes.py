@@ -20,6 +20,7 @@ from schemas.routes import (
     SeePoint,
     VisibilityPublic,
 )
+from schemas.sensors import GeoPosition
 from schemas.stream import StreamPlan
 from server.dependencies import DbDep, MapRow, StateDep
 from server.events.rows import COLUMNS, event_from_row
@@ -55,7 +56,7 @@ def _event_point(conn, map_id: str, event_id: str) -> np.ndarray:
     if pos is None:
         raise UnprocessableError(f"event {event_id!r} has no position (neither its report's nor its sensor's)",
                                  code="event_without_position", details={"event_id": event_id})
-    if not hasattr(pos, "x"):
+    if isinstance(pos, GeoPosition):
         raise UnprocessableError(f"event {event_id!r} has a WGS 84 position, not one in the frame of map {map_id!r}",
                                  code="event_not_map_local", details={"event_id": event_id})
     if e.map_id != map_id:
