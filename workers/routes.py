@@ -167,11 +167,11 @@ class SurfaceDistance:
         self._o3d = o3d
         verts = np.asarray(tri, np.float32).reshape(-1, 3)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(verts),
-                                 o3d.core.Tensor(np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)))
+        self.scene.add_triangles(o3d.core.Tensor(verts),  # type: ignore[call-overload]
+                                 o3d.core.Tensor(np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)))  # type: ignore[call-overload]
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        q = self._o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))
+        q = self._o3d.core.Tensor(np.asarray(points, np.float32).reshape(-1, 3))  # type: ignore[call-overload]  # open3d's stubs omit the defaults of dtype and device
         return self.scene.compute_distance(q).numpy().astype(np.float64)
 
 
@@ -519,7 +519,7 @@ def _endpoint(g: CellGraph, cells: Sequence[Cell], point: np.ndarray | int, allo
         p = g.centre[c].copy()
     else:
         p = np.asarray(point, float).reshape(3)
-        found = locate(cells, p)
+        found = locate(list(cells), p)
         if found is None:
             raise RouteError(f"the {role} point is in no free cell (inside or too near geometry, or outside the map)",
                              code="no_cell_at_point", details={role: p.tolist()})
@@ -581,6 +581,7 @@ def plan_route(g: CellGraph, cells: Sequence[Cell], start: np.ndarray | int, goa
         if s in goal_p:
             goal_p[s] = sp.copy()
     else:
+        assert not isinstance(goal, Sequence)  # a list of cells was handled above
         c, p = _endpoint(g, cells, goal, allowed, "goal")
         goals, goal_p = [c], {c: p}
     cost, hw = cost_model(g, objective, params)

@@ -96,8 +96,8 @@ class Visibility:
         self.scene = o3d.t.geometry.RaycastingScene()
         verts = self.tri.reshape(-1, 3).astype(np.float32)
         if len(verts):
-            self.scene.add_triangles(o3d.core.Tensor(verts),
-                                     o3d.core.Tensor(np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)))
+            self.scene.add_triangles(o3d.core.Tensor(verts),  # type: ignore[call-overload]
+                                     o3d.core.Tensor(np.arange(len(verts), dtype=np.uint32).reshape(-1, 3)))  # type: ignore[call-overload]
         e1 = self.tri[:, 1] - self.tri[:, 0]
         e2 = self.tri[:, 2] - self.tri[:, 0]
         nrm = np.cross(e1, e2)
@@ -114,13 +114,13 @@ class Visibility:
 
     def _cast(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
-        ans = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        ans = self.scene.cast_rays(self._o3d.core.Tensor(rays))  # type: ignore[call-overload]
         return ans["t_hit"].numpy().astype(np.float64), ans["primitive_ids"].numpy().astype(np.int64)
 
     def _surface_normal(self, p: np.ndarray) -> np.ndarray | None:
         if not len(self.tri):
             return None
-        q = self._o3d.core.Tensor(p.reshape(1, 3).astype(np.float32))
+        q = self._o3d.core.Tensor(p.reshape(1, 3).astype(np.float32))  # type: ignore[call-overload]
         ans = self.scene.compute_closest_points(q)
         pt = ans["points"].numpy()[0].astype(np.float64)
         if np.linalg.norm(pt - p) > self.surface_m:
@@ -202,7 +202,7 @@ class Visibility:
         if not len(self.lo):
             return np.zeros(0, np.int64)
         rays = np.concatenate([np.broadcast_to(p, dirs.shape), dirs], axis=1).astype(np.float32)
-        ans = self._box_scene().list_intersections(self._o3d.core.Tensor(rays))
+        ans = self._box_scene().list_intersections(self._o3d.core.Tensor(rays))  # type: ignore[call-overload]  # open3d's stubs omit the defaults of dtype and device
         splits = ans["ray_splits"].numpy().astype(np.int64)
         t = ans["t_hit"].numpy().astype(np.float64)
         prim = ans["primitive_ids"].numpy().astype(np.int64)
