@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.db import Database
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, assert_error
 from workers.routes import OBJECTIVES, Vehicle, components, load_graph, path_cost, plan_route
@@ -187,6 +188,7 @@ def test_a_point_no_cell_sees_is_not_visible(world, monkeypatch):
 
 def test_see_event_goals(world):
     c, map_id, g, nav, vis = world
+    db_path = c.app.state.navtiles.settings.db_path
     p = _surface_point(g, vis, np.random.default_rng(13))
     assert c.post("/api/sensors", headers=H, json={"id": "mic1", "kind": "acoustic", "map_id": map_id,
                                                    "position": {"x": 1.0, "y": 2.0, "z": 0.5}}).status_code == 201
@@ -213,6 +215,15 @@ def test_see_event_goals(world):
     assert_error(_route(c, map_id, start={"cell": start}, goal={"see_event": "ev_nope"}), 404, "event_not_found")
     assert_error(_route(c, map_id, start={"cell": start}, goal={"see_event": events["far"]["id"]}), 422,
                  "event_not_map_local")
+    # an event stored without a position, and one in another map's frame
+    with Database(db_path).transaction() as conn:
+        conn.execute("UPDATE events SET frame = NULL, px = NULL, py = NULL, pz = NULL WHERE id = ?",
+                     (events["far"]["id"],))
+        conn.execute("UPDATE events SET map_id = 'map_0000000000000000' WHERE id = ?", (shot,))
+    assert_error(_route(c, map_id, start={"cell": start}, goal={"see_event": events["far"]["id"]}), 422,
+                 "event_without_position")
+    err = assert_error(_route(c, map_id, start={"cell": start}, goal={"see_event": shot}), 422, "event_other_map")
+    assert err["details"] == {"event_id": shot, "map_id": "map_0000000000000000"}
 
 
 def test_visibility_by_point_and_by_cell(world):
