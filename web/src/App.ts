@@ -4,6 +4,7 @@ import { CellsController } from './CellsController.js';
 import { debugView, type DebugView } from './DebugView.js';
 import { LocalizeController } from './LocalizeController.js';
 import { MissionController } from './MissionController.js';
+import { RoutesController } from './RoutesController.js';
 import { ToursController } from './ToursController.js';
 import { emptyLodFaces } from './core/lod.js';
 import { indexPlanes, planeRings } from './core/planes.js';
@@ -67,6 +68,7 @@ export class App {
   private readonly storage: StoragePanel;
   private readonly cells: CellsController;
   private readonly mission: MissionController;
+  private readonly routes: RoutesController;
   private readonly localize: LocalizeController;
   private readonly tours: ToursController;
 
@@ -160,6 +162,8 @@ export class App {
       messageOf,
     });
     this.mission = new MissionController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
+    this.routes = new RoutesController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
+    this.mission.side.append(this.routes.root);
     this.localize = new LocalizeController(this.api, {
       requestRender: () => this.viewer?.requestRender(),
       messageOf,
@@ -172,6 +176,10 @@ export class App {
       this.api,
       (reason) => this.logout(reason),
       () => this.queueOverlay(),
+      (e) => {
+        this.setTab('maps');
+        this.routes.setGoalEvent(e);
+      },
     );
     this.placeholder = el('div', { id: 'viewport-message', class: 'viewport-message' });
     this.viewport = el('main', { id: 'viewport' }, this.placeholder, this.ops.legendRoot, this.featurePanel.root, this.cells.card, this.cells.legendRoot);
@@ -227,6 +235,7 @@ export class App {
       ops: this.ops,
       cells: this.cells,
       mission: this.mission,
+      routes: this.routes,
       localize: this.localize,
       tours: this.tours,
     });
@@ -318,6 +327,7 @@ export class App {
     this.ops.setMap(isViewable(selected) ? selected : null);
     this.cells.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     this.mission.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
+    this.routes.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     this.localize.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     this.tours.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     if (!prev || prev.selectedMapId !== s.selectedMapId || prev.maps !== s.maps || prev.view !== s.view) {
@@ -507,6 +517,7 @@ export class App {
     viewer.scene.add(this.tiles.group);
     this.cells.attach(three, viewer, this.tiles);
     this.mission.attach(three, viewer, this.tiles);
+    this.routes.attach(three, viewer, this.tiles);
     this.localize.attach(three, viewer);
     this.tours.attach(three, viewer);
     this.outline ??= new three.FeatureOutline();
@@ -656,6 +667,7 @@ export class App {
         return;
       }
       if (this.currentTab() !== 'maps' || !this.tiles) return;
+      if (this.routes.handleClick(x, y)) return;
       if (this.mission.handleClick(x, y)) return;
       if (this.cells.handleClick(x, y)) return;
       void this.selectFeature(this.tiles.pickFeature(x, y, viewer.camera));
@@ -666,6 +678,7 @@ export class App {
     this.disposeOverlay();
     this.cells.detach();
     this.mission.detach();
+    this.routes.detach();
     this.localize.detach();
     this.tours.detach();
     if (this.selection) this.clearSelection();

@@ -6,6 +6,7 @@
 import type { CellsController, CellsSnapshot, SelectedCellSnapshot } from './CellsController.js';
 import type { LocalizeController, LocalizeSnapshot } from './LocalizeController.js';
 import type { MissionController, MissionSnapshot } from './MissionController.js';
+import type { RoutesController, RoutesSnapshot } from './RoutesController.js';
 import type { OpsDashboard, OpsSnapshot } from './OpsDashboard.js';
 import type { ToursController, ToursSnapshot } from './ToursController.js';
 import type { Tab, ViewState } from './core/state.js';
@@ -60,6 +61,8 @@ export interface DebugView {
   cellCenter(cellId: number): [number, number, number] | null;
   /** The mission: clicked points, path, stream plan, fly-through counters and what it holds. */
   mission(): MissionSnapshot;
+  /** Routes: start, goal, the routes as answered and as drawn, the visibility query and the cells it paints. */
+  routes(): RoutesSnapshot;
   /** The localisation replay: request, answer, scan shown, what is drawn. */
   localize(): LocalizeSnapshot;
   /** The Tours panel: the map's sensors, the tour shown, the slider's time, the aircraft, bytes per sensor, the comparison. */
@@ -88,6 +91,7 @@ export interface DebugSource {
   readonly ops: OpsDashboard;
   readonly cells: CellsController;
   readonly mission: MissionController;
+  readonly routes: RoutesController;
   readonly localize: LocalizeController;
   readonly tours: ToursController;
 }
@@ -190,6 +194,9 @@ export function debugView(app: DebugSource): DebugView {
     },
     mission() {
       return app.mission.snapshot();
+    },
+    routes() {
+      return app.routes.snapshot();
     },
     localize() {
       return app.localize.snapshot();

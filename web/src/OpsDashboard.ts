@@ -102,7 +102,10 @@ export class OpsDashboard {
   private heatCache: { key: string; value: HeatLayerData | null } | null = null;
   private dataRevision = 0;
 
-  constructor(api: ApiClient, onUnauthorized: (message: string) => void, onOverlayChange: () => void) {
+  /**
+   * @param onRouteTo "plan a route to see it" on an event row (absent: the rows offer no such action)
+   */
+  constructor(api: ApiClient, onUnauthorized: (message: string) => void, onOverlayChange: () => void, onRouteTo?: (e: OpsEvent) => void) {
     this.api = api;
     this.onUnauthorized = onUnauthorized;
     this.onOverlayChange = onOverlayChange;
@@ -122,6 +125,12 @@ export class OpsDashboard {
           this.selectEvent(e.id, false);
           void this.player.play(e);
         },
+        onRouteTo: onRouteTo
+          ? (e) => {
+              this.selectEvent(e.id, false);
+              onRouteTo(e);
+            }
+          : undefined,
         onLoadMore: () => void this.loadMore(),
         onToggleLive: () => this.toggleLive(),
       },

@@ -1,6 +1,6 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
-import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units } from './types.js';
+import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, Route, RouteRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units, VisibilityPublic } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -139,6 +139,20 @@ export class ApiClient {
   /** What flying a path costs in cell content (`POST /api/maps/{id}/stream-plan`). */
   streamPlan(mapId: string, body: StreamPlanRequest): Promise<StreamPlan> {
     return this.request<StreamPlan>('POST', `/api/maps/${encodeURIComponent(mapId)}/stream-plan`, JSON.stringify(body), 'application/json');
+  }
+
+  /** The best route by an objective between a start and a goal on the cell graph (`POST /api/maps/{id}/routes`). */
+  planRoute(mapId: string, body: RouteRequest): Promise<Route> {
+    return this.request<Route>('POST', `/api/maps/${encodeURIComponent(mapId)}/routes`, JSON.stringify(body), 'application/json');
+  }
+
+  /** The cells from which a map-local point (or, with a number, a cell) is potentially visible (`GET /api/maps/{id}/visibility`). */
+  visibility(mapId: string, target: readonly [number, number, number] | number): Promise<VisibilityPublic> {
+    const q =
+      typeof target === 'number'
+        ? `cell=${encodeURIComponent(target)}`
+        : `x=${encodeURIComponent(target[0])}&y=${encodeURIComponent(target[1])}&z=${encodeURIComponent(target[2])}`;
+    return this.request<VisibilityPublic>('GET', `/api/maps/${encodeURIComponent(mapId)}/visibility?${q}`);
   }
 
   /**

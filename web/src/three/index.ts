@@ -8,3 +8,4 @@ export { type PvsPaintStats } from './PvsPaint.js';
 export { MissionLayer } from './MissionLayer.js';
 export { LocalizeLayer } from './LocalizeLayer.js';
 export { ToursLayer, type TourCircle } from './ToursLayer.js';
+export { RoutesLayer } from './RoutesLayer.js';

@@ -12,6 +12,8 @@ const FRESH_MS = 4000;
 export interface EventsTableHandlers {
   onSelect: (id: string) => void;
   onPlay: (event: OpsEvent) => void;
+  /** "Plan a route to see it" (events with a map-local position); absent: no such action. */
+  onRouteTo?: (event: OpsEvent) => void;
   onLoadMore: () => void;
   onToggleLive: () => void;
 }
@@ -182,6 +184,11 @@ export class EventsTable {
       const b = el('button', { type: 'button', class: 'play-clip', title: 'Play the audio clip', text: '▶ play' });
       b.addEventListener('click', () => this.handlers.onPlay(e));
       play.append(b);
+    }
+    if (this.handlers.onRouteTo && e.position !== null && 'x' in e.position) {
+      const r = el('button', { type: 'button', class: 'route-to', title: 'Plan a route to a cell that sees where it happened', text: 'plan a route to see it' });
+      r.addEventListener('click', () => this.handlers.onRouteTo?.(e));
+      play.append(r);
     }
     const time = cell(formatTime(e.time), 'c-time');
     time.title = e.time;
