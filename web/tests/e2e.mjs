@@ -9,7 +9,7 @@
 // server's message; reload keeps the login; logout returns to the form. Other scenarios:
 // `upload` (a real cloud through the form), `ops` (ops.mjs), `planes` and `planes-real` (planes.mjs),
 // `cells` (cells.mjs), `mission` (mission.mjs), `tours` (tours.mjs),
-// `localize` (localize.mjs).
+// `localize` (localize.mjs), `routes` (routes.mjs).
 // Prints one JSON summary line on stdout; exits 1 with the step that failed.
 import { mkdirSync, writeFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
@@ -19,6 +19,7 @@ import { runOps } from './ops.mjs';
 import { runCells } from './cells.mjs';
 import { runLocalize } from './localize.mjs';
 import { runMission } from './mission.mjs';
+import { runRoutes } from './routes.mjs';
 import { runTours } from './tours.mjs';
 import { runPlanes, runPlanesReal } from './planes.mjs';
 import { changedFraction, decodePng, pixelStats } from './png.mjs';
@@ -37,14 +38,15 @@ const { values: args } = parseArgs({
     audio: { type: 'string' },
     'tiles-timeout-s': { type: 'string', default: '120' },
     'map-id': { type: 'string' },
+    'event-id': { type: 'string' },
     width: { type: 'string', default: '1280' },
     height: { type: 'string', default: '800' },
   },
 });
 
 const badOps = args.scenario === 'ops' && (!args['acoustic-sensor'] || !args['radiation-sensor'] || !args.audio);
-const badPlanes = ['planes-real', 'cells', 'mission', 'tours', 'localize'].includes(args.scenario) && !args['map-id'];
-const scenarios = ['viewer', 'upload', 'ops', 'planes', 'planes-real', 'cells', 'mission', 'tours', 'localize'];
+const badPlanes = ['planes-real', 'cells', 'mission', 'tours', 'localize', 'routes'].includes(args.scenario) && !args['map-id'];
+const scenarios = ['viewer', 'upload', 'ops', 'planes', 'planes-real', 'cells', 'mission', 'tours', 'localize', 'routes'];
 if (!args.url || !scenarios.includes(args.scenario) || (args.scenario === 'upload' && !args.upload) || badOps || badPlanes) {
   console.error(
     'usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]\n' +
@@ -52,7 +54,7 @@ if (!args.url || !scenarios.includes(args.scenario) || (args.scenario === 'uploa
       '                | --scenario ops --acoustic-sensor ID --radiation-sensor ID --audio WAV\n' +
       '                | --scenario planes [--map-id ID] | --scenario planes-real --map-id ID\n' +
       '                | --scenario cells --map-id ID | --scenario mission --map-id ID | --scenario tours --map-id ID\n' +
-      '                | --scenario localize --map-id ID]',
+      '                | --scenario localize --map-id ID | --scenario routes --map-id ID [--event-id ID]]',
   );
   process.exit(2);
 }
@@ -171,6 +173,8 @@ async function main() {
       await runMission(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else if (args.scenario === 'tours') {
       await runTours(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
+    } else if (args.scenario === 'routes') {
+      await runRoutes(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else if (args.scenario === 'localize') {
       await runLocalize(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else await runViewer(browser);
