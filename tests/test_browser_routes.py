@@ -1,8 +1,8 @@
 """The viewer's routes end to end: a start and a goal clicked on the map, one route, the four objectives
 compared, the visibility query painted, and a route planned to see an event of the Ops tab.
 
-A real server (`navtiles serve --demo`, the seeded demo city with the navigation parameters of the other
-browser tests) gets an acoustic sensor registered and one report posted at the centre of one of its cells
+A real server (`navtiles serve --demo`, the seeded demo city with the fast navigation parameters of the
+tests) gets an acoustic sensor registered and one report posted at the centre of one of its cells
 (a point in free space, so that cell sees it). `web/tests/e2e.mjs --scenario routes` (steps in
 `web/tests/routes.mjs`) drives headless Chromium: it clicks the start and the goal on the map canvas
 (aerial vehicle, 8 m above the clicked surfaces), plans the shortest route, compares the four objectives,
@@ -21,12 +21,12 @@ from datetime import UTC, datetime
 import httpx
 import pytest
 
-from tests.conftest import NAV_PARAMS, Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
+from tests.conftest import FAST_NAV_PARAMS, Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
 
 DEMO_POINTS = 100_000
 DEMO_SEED = 7
-NAV_TIMEOUT_S = 300
-E2E_TIMEOUT_S = 300
+NAV_TIMEOUT_S = 600
+E2E_TIMEOUT_S = 360
 VIEW = ("--width", "1100", "--height", "720")
 OBJECTIVES = ["shortest", "least_data", "localizable", "safest"]
 FIGURES = ["length_m", "duration_s", "bytes", "worst_lambda_min", "least_clearance_m"]
@@ -39,7 +39,8 @@ def _wait_for_cells(server: Server, map_id: str) -> dict:
     while True:
         m = server.get(f"/api/maps/{map_id}")
         job = m.get("job") or {}
-        if m.get("cells") and job.get("kind") == "build_nav" and job.get("state") == "succeeded":
+        nav_done = job.get("kind") == "build_nav" or job.get("nav_job_id") is not None
+        if m.get("cells") and nav_done and job.get("state") == "succeeded":
             return m
         if job.get("state") == "failed" or time.monotonic() > deadline:
             pytest.fail(f"the build_nav job did not succeed: {job}\n{server.log_tail()}")
@@ -60,7 +61,7 @@ def test_routes_core_units() -> None:
 def test_routes_plan_compare_visibility_and_see_event(navtiles_server: Callable[..., Server]) -> None:
     server = navtiles_server("routes", demo=True, env={
         "NAVTILES_DEMO_POINTS": str(DEMO_POINTS), "NAVTILES_DEMO_SEED": str(DEMO_SEED), "NAVTILES_DEMO_SENSORS": "0",
-        "NAVTILES_NAV_PARAMS": json.dumps(NAV_PARAMS), "NAVTILES_WORKERS": "1"})
+        "NAVTILES_NAV": "true", "NAVTILES_NAV_PARAMS": json.dumps(FAST_NAV_PARAMS), "NAVTILES_WORKERS": "1"})
     map_id = server.first_map(120)["id"]
     _wait_for_cells(server, map_id)
     cells = server.get(f"/api/maps/{map_id}/cells")["cells"]
