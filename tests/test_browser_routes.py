@@ -21,7 +21,14 @@ from datetime import UTC, datetime
 import httpx
 import pytest
 
-from tests.conftest import FAST_NAV_PARAMS, Server, assert_page_clean, assert_screenshots, run_core_tests, run_e2e
+from tests.conftest import (
+    FAST_NAV_PARAMS,
+    Server,
+    assert_page_clean,
+    assert_screenshots,
+    run_core_tests,
+    run_e2e,
+)
 
 DEMO_POINTS = 100_000
 DEMO_SEED = 7
@@ -154,7 +161,8 @@ def test_routes_plan_compare_visibility_and_see_event(navtiles_server: Callable[
     # 5. The refused clearance: the server's code and message are what the panel shows.
     r = _post_route(server, map_id, {**base, "vehicle": {**vehicle, "clearance_m": 1000.0}, "objective": "shortest"})
     assert r.status_code == 422, r.text
-    err = r.json()
+    err = r.json()["error"]
+    assert err["code"] == "clearance_unavailable", err
     refused = steps["routes refused"]
     assert err["message"] in refused["text"] and err["message"] in refused["error"], (err, refused)
 
