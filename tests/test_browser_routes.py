@@ -179,7 +179,7 @@ def test_routes_plan_compare_visibility_and_see_event(navtiles_server: Callable[
         lo, hi = min(ls, key=ls.get), max(ls, key=ls.get)
         colors = {p["cell"]: p["color"] for p in vis["painted"]}
         assert colors[lo] != colors[hi], "the cells seeing the point at the least and the most L share a colour"
-    assert str(len(painted)) in vis["text"]
+    assert vis["text"].startswith(f"{len(painted):,} cells see the point")
 
     # 7. "Plan a route to see it": the goal is the event; the route is the API's for the same body.
     see = steps["routes see event"]
