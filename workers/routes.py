@@ -183,10 +183,28 @@ def surface_distance(tri: np.ndarray, points: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- costs and search
 
 
+def _adjacency(g: CellGraph) -> tuple[list[tuple[float, float, float]], list[list[tuple[int, tuple[float, float, float], float]]]]:
+    """(cell centres as tuples, per cell [(neighbour, portal centre, centre-to-portal-to-centre
+    length)]): the query-independent part of every edge length, built once per graph."""
+    cache = g.__dict__.get("_adj")
+    if cache is not None and cache[0] is g.edges and cache[1] is g.centre:
+        return cache[2], cache[3]
+    centre = [tuple(float(v) for v in row) for row in g.centre]
+    adj = []
+    for c, e in enumerate(g.edges):
+        row = []
+        for nb, (plo, phi, _) in e.items():
+            m = tuple(float(v) for v in 0.5 * (plo + phi))
+            row.append((int(nb), m, math.dist(m, centre[c]) + math.dist(centre[nb], m)))
+        adj.append(row)
+    g.__dict__["_adj"] = (g.edges, g.centre, centre, adj)
+    return centre, adj
+
+
 def _edge_len(g: CellGraph, a: int, b: int, pa: np.ndarray, pb: np.ndarray) -> float:
     plo, phi, _ = g.edges[a][b]
-    m = 0.5 * (plo + phi)
-    return float(np.linalg.norm(m - pa) + np.linalg.norm(pb - m))
+    m = tuple(float(v) for v in 0.5 * (plo + phi))
+    return math.dist(m, tuple(float(v) for v in pa)) + math.dist(tuple(float(v) for v in pb), m)
 
 
 def cost_model(g: CellGraph, objective: str, params: RouteParams = RouteParams()
@@ -225,23 +243,38 @@ def _search(g: CellGraph, start: int, goals: set[int], start_p: np.ndarray, goal
             cost: Callable[[int, int, float], float], h_weight: float, allowed: np.ndarray,
             astar_on: bool) -> tuple[float, list[int]] | None:
     """Best (cost, cell path) from ``start`` to any of ``goals``; the heuristic is h_weight × the
-    distance to the nearest goal point (0 for Dijkstra)."""
-    gp = np.array(list(goal_p.values())) if goal_p else np.zeros((0, 3))
+    distance to the nearest goal point (0 for Dijkstra). Edge lengths between cell centres come
+    from the graph's cached adjacency; only edges at the start and goal points are measured anew."""
+    centre, adj = _adjacency(g)
+    special = {int(c): tuple(float(v) for v in p) for c, p in goal_p.items()}
+    special[start] = tuple(float(v) for v in start_p)
+    allowed_l = allowed.tolist()
+    gp = [tuple(float(v) for v in p) for p in goal_p.values()]
+    use_h = astar_on and bool(gp)
+    hcache: dict[int, float] = {}
+    tree = None
+    if use_h and len(gp) > 8:
+        from scipy.spatial import cKDTree
 
-    def pos(c: int) -> np.ndarray:
-        if c == start:
-            return start_p
-        return goal_p.get(c, g.centre[c])
+        tree = cKDTree(np.array(gp))
 
-    def h(c: int) -> float:
-        if not astar_on or not len(gp):
+    def h(c: int, pc: tuple[float, float, float]) -> float:
+        if not use_h:
             return 0.0
-        return h_weight * float(np.min(np.linalg.norm(gp - pos(c), axis=1)))
+        v = hcache.get(c)
+        if v is None:
+            if tree is not None:
+                v = h_weight * float(tree.query(pc)[0])
+            else:
+                v = h_weight * min(math.dist(q, pc) for q in gp)
+            hcache[c] = v
+        return v
 
     best = {start: 0.0}
     prev: dict[int, int] = {}
-    heap = [(h(start), 0.0, start)]
+    heap = [(h(start, special[start]), 0.0, start)]
     closed: set[int] = set()
+    dist = math.dist
     while heap:
         f, d, c = heapq.heappop(heap)
         if c in closed:
@@ -252,15 +285,21 @@ def _search(g: CellGraph, start: int, goals: set[int], start_p: np.ndarray, goal
                 path.append(prev[path[-1]])
             return d, path[::-1]
         closed.add(c)
-        pc = pos(c)
-        for nb in g.edges[c]:
-            if not allowed[nb] or nb in closed:
+        pc_special = special.get(c)
+        for nb, m, base in adj[c]:
+            if not allowed_l[nb] or nb in closed:
                 continue
-            nd = d + cost(c, nb, _edge_len(g, c, nb, pc, pos(nb)))
+            pn_special = special.get(nb)
+            if pc_special is None and pn_special is None:
+                length = base
+            else:
+                length = dist(m, centre[c] if pc_special is None else pc_special) + \
+                    dist(centre[nb] if pn_special is None else pn_special, m)
+            nd = d + cost(c, nb, length)
             if nd < best.get(nb, math.inf) - 1e-12:
                 best[nb] = nd
                 prev[nb] = c
-                heapq.heappush(heap, (nd + h(nb), nd, nb))
+                heapq.heappush(heap, (nd + h(nb, centre[nb] if pn_special is None else pn_special), nd, nb))
     return None
 
 
@@ -398,8 +437,96 @@ def _rect_min_v(a: np.ndarray, b: np.ndarray, plo: np.ndarray, phi: np.ndarray, 
     return np.stack(cands, axis=1)[r, best]
 
 
+_BLAS: list = []
+
+
+def _blas_controller():
+    """The process's threadpool controller, found once (finding the libraries reads the process's
+    memory map, a few milliseconds)."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0]
+
+
+def _pg_norm(x: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The largest component of the projected gradient (0 at a bound the gradient pushes against)."""
+    pg = np.where(x <= lo + 1e-12, np.minimum(g, 0.0), np.where(x >= hi - 1e-12, np.maximum(g, 0.0), g))
+    return float(np.abs(pg).max())
+
+
+def _projected_newton(fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+                      unpack: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray, free: np.ndarray, tol: float, max_iter: int = 200) -> np.ndarray | None:
+    """Bertsekas' projected Newton method on the smoothed length: the variables at a bound whose
+    gradient points outwards are held, the others take a Newton step with the exact Hessian (each
+    segment's (I - u uᵀ) / L, a band of width 3 in the waypoints' in-plane coordinates, solved in
+    O(m)), projected onto the bounds with an Armijo backtracking. Returns the point where the
+    projected gradient is below ``tol`` (as L-BFGS-B's ``gtol``), or None when it does not get there."""
+    from scipy.linalg import solveh_banded
+
+    m = len(free)
+    n = 2 * m
+    ka = np.arange(m)
+    x = np.clip(x0, lo, hi)
+    f, gr = fun(x)
+    eye = np.eye(3)
+    for _ in range(max_iter):
+        at_lo = x <= lo + 1e-12
+        at_hi = x >= hi - 1e-12
+        if _pg_norm(x, gr, lo, hi) <= tol:
+            return x
+        active = (at_lo & (gr > 0)) | (at_hi & (gr < 0))
+        pts = unpack(x)
+        d = np.diff(pts, axis=0)
+        ln = np.sqrt((d * d).sum(axis=1) + 1e-14)
+        u = d / ln[:, None]
+        h = (eye[None] - u[:, :, None] * u[:, None, :]) / ln[:, None, None]  # (m + 1, 3, 3)
+        f0, f1 = free[:, 0], free[:, 1]
+        hs = h[:-1] + h[1:]  # waypoint k: segments k and k + 1
+        ab = np.zeros((4, n))
+        ab[0, 0::2] = hs[ka, f0, f0]
+        ab[0, 1::2] = hs[ka, f1, f1]
+        ab[1, 0::2] = hs[ka, f1, f0]
+        if m > 1:
+            k = ka[:-1]
+            hn = h[1:-1]  # the segment from waypoint k to k + 1
+            ab[1, 1:-1:2] = -hn[k, f1[k], f0[k + 1]]
+            ab[2, 0:-2:2] = -hn[k, f0[k], f0[k + 1]]
+            ab[2, 1:-2:2] = -hn[k, f1[k], f1[k + 1]]
+            ab[3, 0:-2:2] = -hn[k, f0[k], f1[k + 1]]
+        act = np.flatnonzero(active)
+        for i in range(1, 4):
+            ab[i, act] = 0.0
+            j = act - i
+            ab[i, j[j >= 0]] = 0.0
+        ab[0, act] = 1.0
+        ab[0] += 1e-9 * (1.0 + float(ab[0].max()))
+        rhs = np.where(active, 0.0, -gr)
+        try:
+            step = solveh_banded(ab, rhs, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return None
+        t = 1.0
+        while t > 1e-12:
+            xn = np.clip(x + t * step, lo, hi)
+            fn, gn = fun(xn)
+            if fn <= f + 1e-4 * float(gr @ (xn - x)):
+                break
+            if fn <= f + 1e-13 * f and _pg_norm(xn, gn, lo, hi) < _pg_norm(x, gr, lo, hi):
+                break  # the length is flat to rounding here: the gradient decides
+            t *= 0.5
+        else:
+            return None
+        if fn >= f and float(np.abs(xn - x).max()) <= 1e-15:
+            return None
+        x, f, gr = xn, fn, gn
+    return None
+
+
 def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.ndarray, np.ndarray, int]],
-                tol: float = 1e-9, sweeps: int = 3) -> np.ndarray:
+                tol: float = 1e-9, sweeps: int = 3, method: str = "newton") -> np.ndarray:
     """The shortest polyline start → portal 1 → ... → goal, one waypoint per portal rectangle.
 
     Each waypoint's two in-plane coordinates are bounded by its rectangle, so the problem is a
@@ -408,7 +535,6 @@ def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.
     ``sweeps`` rounds of exact block moves (:func:`best_on_rect` on the odd, then the even
     waypoints) polish it. Returns (len(portals) + 2, 3)."""
     from scipy.optimize import minimize
-    from threadpoolctl import threadpool_limits
 
     m = len(portals)
     start = np.asarray(start, float)
@@ -446,12 +572,16 @@ def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.
         return float(ln.sum()), g[1 + rows, cols]
 
     x0 = base[1 + rows, cols]
-    bounds = list(zip(plo[rows, cols], phi[rows, cols], strict=True))
-    # a solve this small is ten times slower with a BLAS thread pool fighting over the cores
-    with threadpool_limits(limits=1, user_api="blas"):
-        res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": 2000, "ftol": 1e-15, "gtol": tol})
-    pts = unpack(np.clip(res.x, plo[rows, cols], phi[rows, cols]))
+    vlo, vhi = plo[rows, cols], phi[rows, cols]
+    x = _projected_newton(fun, unpack, x0, vlo, vhi, free, tol) if method == "newton" else None
+    if x is None:
+        bounds = list(zip(vlo, vhi, strict=True))
+        # a solve this small is ten times slower with a BLAS thread pool fighting over the cores
+        with _blas_controller().limit(limits=1, user_api="blas"):
+            res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                           options={"maxiter": 2000, "ftol": 1e-15, "gtol": tol})
+        x = res.x
+    pts = unpack(np.clip(x, vlo, vhi))
     sets = [np.arange(0, m, 2), np.arange(1, m, 2)]
     for _ in range(sweeps):
         for k in sets:
@@ -509,6 +639,16 @@ def allowed_cells(g: CellGraph, vehicle: Vehicle) -> np.ndarray:
     return np.ones(len(g), bool) if vehicle.band == "aerial" else (g.kinds == "ground")
 
 
+def _locate(g: CellGraph, p: np.ndarray) -> int | None:
+    """:func:`workers.navcells.locate` on the graph's boxes (cell ids are their indices)."""
+    if not len(g) or not np.isfinite(p).all():
+        return None
+    hit = np.flatnonzero(((p >= g.lo) & (p < g.hi)).all(axis=1))
+    if not len(hit):
+        hit = np.flatnonzero(((p >= g.lo) & (p <= g.hi)).all(axis=1))
+    return int(hit[0]) if len(hit) else None
+
+
 def _endpoint(g: CellGraph, cells: Sequence[Cell], point: np.ndarray | int, allowed: np.ndarray, role: str
               ) -> tuple[int, np.ndarray]:
     if isinstance(point, (int, np.integer)):
@@ -519,7 +659,7 @@ def _endpoint(g: CellGraph, cells: Sequence[Cell], point: np.ndarray | int, allo
         p = g.centre[c].copy()
     else:
         p = np.asarray(point, float).reshape(3)
-        found = locate(list(cells), p)
+        found = _locate(g, p) if len(cells) == len(g) else locate(list(cells), p)
         if found is None:
             raise RouteError(f"the {role} point is in no free cell (inside or too near geometry, or outside the map)",
                              code="no_cell_at_point", details={role: p.tolist()})
@@ -551,22 +691,46 @@ def route_figures(g: CellGraph, cells: list[int], polyline: np.ndarray, speed_mp
 
 def polyline_clearance(dist: SurfaceDistance, polyline: np.ndarray, step_m: float = 0.25) -> float:
     """The least distance from the polyline, sampled every ``step_m``, to a triangle."""
-    pts = [polyline[:1]]
-    for a, b in zip(polyline[:-1], polyline[1:], strict=True):
-        n = max(int(math.ceil(np.linalg.norm(b - a) / step_m)), 1)
-        pts.append(a + (np.arange(1, n + 1) / n)[:, None] * (b - a))
-    return float(dist(np.concatenate(pts)).min())
+    polyline = np.asarray(polyline, np.float64)
+    d = np.diff(polyline, axis=0)
+    n = np.maximum(np.ceil(np.linalg.norm(d, axis=1) / step_m).astype(np.int64), 1)
+    seg = np.repeat(np.arange(len(d)), n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n) + 1  # 1..n within each segment
+    pts = polyline[seg] + (k / n[seg])[:, None] * d[seg]
+    return float(dist(np.concatenate([polyline[:1], pts])).min())
+
+
+class _Clock:
+    """Adds the process time since the last lap to ``timings[key]`` (nothing when timings is None)."""
+
+    def __init__(self, timings: dict | None):
+        import time
+
+        self.timings = timings
+        self._now = time.process_time
+        self.t = self._now() if timings is not None else 0.0
+
+    def lap(self, key: str | None) -> None:
+        if self.timings is None:
+            return
+        t = self._now()
+        if key is not None:
+            self.timings[key] = self.timings.get(key, 0.0) + t - self.t
+        self.t = t
 
 
 def plan_route(g: CellGraph, cells: Sequence[Cell], start: np.ndarray | int, goal: np.ndarray | int | Sequence[int],
                objective: str = "shortest", vehicle: Vehicle = Vehicle(), params: RouteParams = RouteParams(),
-               *, tri: np.ndarray | None = None, search: str = "astar") -> Route:
+               *, tri: np.ndarray | None = None, search: str = "astar", timings: dict | None = None) -> Route:
     """The best route by ``objective`` from ``start`` to ``goal``.
 
     start, goal: a point (3,) map-local metres or a cell id; goal may also be a list of cell ids
     (plan to the best of them, e.g. the cells that see a point; the polyline ends at its centre).
-    tri: triangles for the route's measured clearance (default: the graph's ``distance``). Raises RouteError.
+    tri: triangles for the route's measured clearance (default: the graph's ``distance``).
+    timings: when a dict, the process time (s) of each phase is added to its keys ``search``,
+    ``string``, ``stream`` and ``figures`` (the clearance check). Raises RouteError.
     """
+    clock = _Clock(timings)
     if objective not in OBJECTIVES:
         raise RouteError(f"objective must be one of {OBJECTIVES}", code="invalid_route",
                          details={"objective": objective})
@@ -585,6 +749,7 @@ def plan_route(g: CellGraph, cells: Sequence[Cell], start: np.ndarray | int, goa
         c, p = _endpoint(g, cells, goal, allowed, "goal")
         goals, goal_p = [c], {c: p}
     cost, hw = cost_model(g, objective, params)
+    clock.lap(None)
     if search == "astar":
         found = astar(g, s, set(goals), sp, goal_p, cost, hw, allowed)
     elif search == "dijkstra":
@@ -598,6 +763,7 @@ def plan_route(g: CellGraph, cells: Sequence[Cell], start: np.ndarray | int, goa
                          details={"start_cell": s, "goal_cells": goals[:20], "start_component": int(lab[s]),
                                   "goal_components": sorted({int(lab[c]) for c in goals})[:20]})
     total, path = found
+    clock.lap("search")
     end = goal_p[path[-1]]
     portals = [_shrunk(g.edges[a][b], params.portal_margin_m) for a, b in zip(path[:-1], path[1:], strict=True)]
     poly = pull_string(sp, end, portals)
@@ -610,15 +776,18 @@ def plan_route(g: CellGraph, cells: Sequence[Cell], start: np.ndarray | int, goa
     seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
     s_at = np.concatenate([[0.0], np.cumsum(seg)])
     length = float(s_at[-1])
+    clock.lap("string")
     stream = None
     if g.sizes is not None and length > 0:
         visits = [Visit(c, float(s_at[k]), float(s_at[k + 1])) for k, c in enumerate(path)]
         split = PathSplit(visits=visits, length_m=length, outside_m=0.0, skipped_points=0,
                           vertex_s=s_at)
         stream = plan_stream(split, g.sizes, vehicle.speed_mps)
+    clock.lap("stream")
+    figures = route_figures(g, path, poly_k if len(poly_k) >= 2 else poly, vehicle.speed_mps, params, tri)
+    clock.lap("figures")
     return Route(objective=objective, cells=[int(c) for c in path], polyline=poly_k, length_m=length,
-                 duration_s=length / vehicle.speed_mps, cost=float(total), stream=stream,
-                 figures=route_figures(g, path, poly_k if len(poly_k) >= 2 else poly, vehicle.speed_mps, params, tri))
+                 duration_s=length / vehicle.speed_mps, cost=float(total), stream=stream, figures=figures)
 
 
 def nav_graph(nav, sizes: Sizes | None = None, clearance_map_m: float | None = None,
