@@ -24,11 +24,10 @@ is an admissible, consistent A* heuristic:
 
 :func:`plan_route` runs A* (:func:`astar`; :func:`dijkstra` is the check), then pulls the string:
 the shortest polyline from start to goal through the consecutive portals (each shrunk by
-``portal_margin_m`` so the line crosses faces, not edges), by block coordinate descent: each
-waypoint is moved to the exact minimiser of the distance to its two neighbours on its portal
-rectangle (the segment's crossing of the portal plane, the far point reflected when both lie on one
-side, clamped to the rectangle's edges by an exact convex 1-D search), sweep after sweep until no
-waypoint moves more than 1e-6 m. Consecutive waypoints lie on two faces of one box, so the polyline
+``portal_margin_m`` so the line crosses faces, not edges), a convex length minimisation under
+box bounds solved by a projected Newton method (:func:`pull_string`) and polished by exact
+per-waypoint moves (each waypoint to the minimiser of the distance to its two neighbours on its
+portal rectangle). Consecutive waypoints lie on two faces of one box, so the polyline
 stays inside the route's cells. The route's stream plan is :func:`workers.stream.plan_stream` of the
 polyline's visits of those cells.
 """
@@ -119,8 +118,10 @@ def build_graph(cells: Sequence[Cell], *, clearance_map_m: float | None = None) 
                 p = portal(lo[c.id], hi[c.id], lo[j], hi[j])
                 edges[c.id][j] = p
                 edges[j][c.id] = p
-    return CellGraph(lo=lo, hi=hi, kinds=np.array([c.kind for c in cells]), edges=edges,
-                     clearance_map_m=clearance_map_m)
+    g = CellGraph(lo=lo, hi=hi, kinds=np.array([c.kind for c in cells]), edges=edges,
+                  clearance_map_m=clearance_map_m)
+    _adjacency(g)  # once per graph, not on a route's clock
+    return g
 
 
 def plane_information(tri: np.ndarray, feature: np.ndarray, pvs: Sequence[np.ndarray],
@@ -183,7 +184,7 @@ def surface_distance(tri: np.ndarray, points: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- costs and search
 
 
-def _adjacency(g: CellGraph) -> tuple[list[tuple[float, float, float]], list[list[tuple[int, tuple[float, float, float], float]]]]:
+def _adjacency(g: CellGraph) -> tuple[list[tuple[float, ...]], list[list[tuple[int, tuple[float, ...], float]]]]:
     """(cell centres as tuples, per cell [(neighbour, portal centre, centre-to-portal-to-centre
     length)]): the query-independent part of every edge length, built once per graph."""
     cache = g.__dict__.get("_adj")
@@ -258,7 +259,7 @@ def _search(g: CellGraph, start: int, goals: set[int], start_p: np.ndarray, goal
 
         tree = cKDTree(np.array(gp))
 
-    def h(c: int, pc: tuple[float, float, float]) -> float:
+    def h(c: int, pc: tuple[float, ...]) -> float:
         if not use_h:
             return 0.0
         v = hcache.get(c)
@@ -530,9 +531,11 @@ def pull_string(start: np.ndarray, goal: np.ndarray, portals: Sequence[tuple[np.
     """The shortest polyline start → portal 1 → ... → goal, one waypoint per portal rectangle.
 
     Each waypoint's two in-plane coordinates are bounded by its rectangle, so the problem is a
-    convex length minimisation under box bounds: solved by L-BFGS-B on the length with every
-    segment's norm smoothed by 1e-7 m (at most that much per segment from the exact length), then
-    ``sweeps`` rounds of exact block moves (:func:`best_on_rect` on the odd, then the even
+    convex length minimisation under box bounds on the length with every segment's norm smoothed
+    by 1e-7 m (at most that much per segment from the exact length): solved by a projected Newton
+    method with the exact banded Hessian (:func:`_projected_newton`, ``method="newton"``), or
+    L-BFGS-B (``method="lbfgsb"``, also the fallback should Newton stall), to a projected gradient
+    of ``tol``; then ``sweeps`` rounds of exact block moves (:func:`best_on_rect` on the odd, then the even
     waypoints) polish it. Returns (len(portals) + 2, 3)."""
     from scipy.optimize import minimize
 
