@@ -113,6 +113,12 @@ def pct(a: float, b: float) -> float:
     return round(100.0 * (a - b) / b, 2) if b else 0.0
 
 
+def streamed(route) -> int:
+    """The bytes a route's stream plan streams."""
+    assert route.stream is not None
+    return int(route.stream["total_bytes"])
+
+
 def stats_ms(v) -> dict:
     a = np.asarray(v, float) * 1000
     return {"p50": round(float(np.percentile(a, 50)), 2), "p95": round(float(np.percentile(a, 95)), 2),
@@ -177,21 +183,20 @@ def run_routes(g, nav, pairs: int, seed: int, baseline=None) -> dict:
         ext = [pct(r[obj].length_m, r["shortest"].length_m) for r in rows]
         loc = [r[obj].figures["worst_min_eigen"] - r["shortest"].figures["worst_min_eigen"] for r in rows]
         saf = [r[obj].figures["least_cell_surface_m"] - r["shortest"].figures["least_cell_surface_m"] for r in rows]
-        t = {"extra_length_pct_mean": round(float(np.mean(ext)), 2),
-             "extra_length_pct_p95": round(float(np.percentile(ext, 95)), 2),
-             "worst_min_eigen_gain_mean": round(float(np.mean(loc)), 4),
-             "routes_more_localizable": int(sum(x > 1e-9 for x in loc)),
-             "least_surface_gain_m_mean": round(float(np.mean(saf)), 3),
-             "routes_safer": int(sum(x > 1e-9 for x in saf))}
+        tr: dict = {"extra_length_pct_mean": round(float(np.mean(ext)), 2),
+                    "extra_length_pct_p95": round(float(np.percentile(ext, 95)), 2),
+                    "worst_min_eigen_gain_mean": round(float(np.mean(loc)), 4),
+                    "routes_more_localizable": int(sum(x > 1e-9 for x in loc)),
+                    "least_surface_gain_m_mean": round(float(np.mean(saf)), 3),
+                    "routes_safer": int(sum(x > 1e-9 for x in saf))}
         if g.sizes is not None:
-            byt = [(100.0 * (r["shortest"].stream["total_bytes"] - r[obj].stream["total_bytes"])
-                    / r["shortest"].stream["total_bytes"]) for r in rows]
-            t["bytes_saved_pct_mean"] = round(float(np.mean(byt)), 2)
-        trade[obj] = t
+            byt = [100.0 * (streamed(r["shortest"]) - streamed(r[obj])) / streamed(r["shortest"]) for r in rows]
+            tr["bytes_saved_pct_mean"] = round(float(np.mean(byt)), 2)
+        trade[obj] = tr
     out["vs_shortest"] = trade
     out["shortest_length_m_mean"] = round(float(np.mean([r["shortest"].length_m for r in rows])), 2)
     if g.sizes is not None:
-        out["shortest_bytes_mean"] = round(float(np.mean([r["shortest"].stream["total_bytes"] for r in rows])), 1)
+        out["shortest_bytes_mean"] = round(float(np.mean([streamed(r["shortest"]) for r in rows])), 1)
     return out
 
 
