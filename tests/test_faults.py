@@ -153,7 +153,11 @@ def test_a_worker_killed_inside_each_stage_leaves_the_job_to_the_next_one_which_
                         time.sleep(0.1)  # well inside the stage
                         worker.kill()
                         worker.wait(10)
-                        killed.append(target)
+                        # what the kill hit: a short stage (tiles) can end within the 0.1 s, and its job
+                        # with it; a job left running took the kill, anything else lost no attempt
+                        hit = _running(settings.db_path)
+                        if hit is not None and hit[2] == "running":
+                            killed.append((hit[0], hit[1]))
                         worker = _worker(data)
                         break
                     if at > order[target]:
