@@ -39,7 +39,7 @@ from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import ConflictError, InputError
 from tiles.glb import generator_name
 from tiles.layout import TILESET_FILE
-from tiles.meshes import mesh_glb
+from tiles.meshes import MeshLike, mesh_glb
 from tiles.tileset import aabb_box
 from tiles.tolerance import tol
 
@@ -48,17 +48,9 @@ LEVELS_COARSE_FIRST: tuple[LodLevel, ...] = LOD_LEVELS[::-1]
 _MAX_DEPTH = 24
 
 
-class LodMesh(Protocol):
-    """What the tileset reads of a mesh (e.g. ``workers.meshes.FeatureMesh``; read-only, so frozen dataclasses fit)."""
+class LodMesh(MeshLike, Protocol):
+    """What the tileset reads of a mesh: what :func:`mesh_glb` reads and its Hausdorff distance."""
 
-    @property
-    def feature(self) -> int: ...
-    @property
-    def lod(self) -> str: ...
-    @property
-    def vertices(self) -> np.ndarray: ...
-    @property
-    def faces(self) -> np.ndarray: ...
     @property
     def hausdorff_m(self) -> float: ...
 

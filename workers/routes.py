@@ -333,13 +333,13 @@ def components(g: CellGraph, allowed: np.ndarray) -> np.ndarray:
         if lab[s] >= 0:
             continue
         lab[s] = k
-        todo = [int(s)]
-        while todo:
-            c = todo.pop()
+        stack = [int(s)]
+        while stack:
+            c = stack.pop()
             for nb in g.edges[c]:
                 if allowed[nb] and lab[nb] < 0:
                     lab[nb] = k
-                    todo.append(nb)
+                    stack.append(nb)
         k += 1
     return lab
 
