@@ -17,14 +17,17 @@ origin; :meth:`Georef.ecef_transform` returns its largest residual over the boun
 from __future__ import annotations
 
 import functools
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pyproj
 from pyproj.exceptions import CRSError
 
 from schemas.errors import InputError
+from tiles.layout import MapLayout
 
 #: WGS 84 geographic 3D: lon, lat (degrees), ellipsoidal height (m)
 WGS84_3D = "EPSG:4979"
@@ -167,6 +170,12 @@ class Georef:
         m[:3, 3] = coef[3] + base
         residual = float(np.max(np.linalg.norm(design @ coef - (ecef - base), axis=1)))
         return m, residual
+
+
+def load_georef(map_dir: Path) -> Georef | None:
+    """The :class:`Georef` a map's ingest stage recorded (``cloud/meta.json``), None when the map has none."""
+    raw = json.loads(MapLayout(map_dir).cloud_meta.read_text()).get("georef")
+    return Georef.from_json(raw) if raw else None
 
 
 def tileset_transform(matrix: np.ndarray) -> list[float]:

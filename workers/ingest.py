@@ -15,6 +15,7 @@ import numpy as np
 
 from schemas.errors import InputError, TooLargeError
 from schemas.maps import UNIT_SCALES
+from workers.geo import Georef
 from workers.io import PointCloud, read_point_cloud
 
 
@@ -47,6 +48,8 @@ class LocalCloud:
     bounds_max: tuple[float, float, float]
     dropped: int
     source_format: str
+    #: where the local frame lies, when the input's CRS is known
+    georef: Georef | None = None
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])

@@ -77,6 +77,8 @@ class CloudMeta:
     dropped: int
     source_format: str
     has_rgb: bool
+    #: workers.geo.Georef.to_json() of a georeferenced map, else None
+    georef: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,7 @@ def save_cloud(cloud: LocalCloud, map_dir: Path) -> CloudMeta:
         dropped=int(cloud.dropped),
         source_format=cloud.source_format,
         has_rgb=cloud.rgb is not None,
+        georef=cloud.georef.to_json() if cloud.georef is not None else None,
     )
     (partial / CLOUD_META).write_text(json.dumps(asdict(meta), indent=1))
     shutil.rmtree(final, ignore_errors=True)
