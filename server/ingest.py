@@ -69,13 +69,15 @@ def create_map_from_file(
             staging.rename(final)
             conn.execute(
                 "INSERT INTO maps (id, name, state, created_at, source_format, source_bytes, units, unit_scale, "
-                "origin, bounds, points, dropped_points, params) VALUES (?, ?, 'processing', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "origin, bounds, points, dropped_points, params, georef) "
+                "VALUES (?, ?, 'processing', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     map_id, name, utcnow(), meta.source_format, size, meta.units, meta.unit_scale,
                     json.dumps(list(meta.origin)),
                     json.dumps({"min": list(meta.bounds_min), "max": list(meta.bounds_max)}),
                     meta.points, meta.dropped,
                     json.dumps({"sigma_m": sigma_m} if sigma_m is not None else {}),
+                    json.dumps(meta.georef) if meta.georef is not None else None,
                 ),
             )
             job_id = enqueue(conn, "build_map", map_id)

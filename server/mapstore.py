@@ -13,6 +13,8 @@ by the same rules, and the desktop inspector a map directory from :func:`resolve
 
 from __future__ import annotations
 
+import functools
+import json
 import sqlite3
 import threading
 from dataclasses import dataclass, field
@@ -27,6 +29,7 @@ from server.db import Database
 from server.lru import LRU
 from tiles.cells import CellContentIndex, ContentEntry, SetEncoder
 from tiles.layout import MapLayout
+from workers.geo import Georef
 
 if TYPE_CHECKING:
     from workers.localize.match import MapPlanes
@@ -145,6 +148,17 @@ def _mtime(path: Path) -> int | None:
         return path.stat().st_mtime_ns
     except FileNotFoundError:
         return None
+
+
+def georef_of(row) -> Georef | None:
+    """Where a map's local frame lies (its row's ``georef``), None for a map that is not georeferenced."""
+    raw = row["georef"]
+    return _georef(raw) if raw else None
+
+
+@functools.lru_cache(maxsize=256)
+def _georef(raw: str) -> Georef:
+    return Georef.from_json(json.loads(raw))
 
 
 def not_ready(row, what: str) -> ConflictError | None:
