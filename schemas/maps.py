@@ -103,6 +103,21 @@ class MapPublic(WireModel):
     tileset_bytes: int | None = None
     report: MapReport | None = Field(None, description="what the build measured, once built")
     job: JobPublic | None = Field(None, description="the map's latest job")
+    crs: str | None = Field(None, description="a georeferenced map's CRS: EPSG:n, or WKT2 for a CRS without "
+                                              "an EPSG code; null for a map that is not georeferenced")
+    crs_name: str | None = Field(None, description="the CRS's name, e.g. Amersfoort / RD New")
+    origin_wgs84: list[float] | None = Field(
+        None, min_length=3, max_length=3,
+        description="[lon_deg, lat_deg, h] of the local frame's origin (WGS 84, h: metres above the ellipsoid)")
+    vertical_unit_scale: float | None = Field(
+        None, description="metres per input unit of z, when it differs from unit_scale (a CRS whose vertical "
+                          "unit is not its horizontal one): local z = input z * vertical_unit_scale - origin z")
+    ecef_transform: list[float] | None = Field(
+        None, min_length=16, max_length=16,
+        description="the tileset root's transform: 16 numbers, a column-major 4 x 4 matrix taking map-local "
+                    "metres to ECEF (EPSG:4978), fitted to pyproj over the map's bounds")
+    ecef_residual_m: float | None = Field(
+        None, description="the largest distance between ecef_transform and pyproj over the map's bounds, m")
 
 
 class MapsPublic(WireModel):

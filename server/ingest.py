@@ -45,9 +45,11 @@ def parse_sigma(raw: str | float | None) -> float | None:
 
 def create_map_from_file(
     settings: Settings, db: Database, upload: Path, filename: str, name: str | None, units: str | None,
-    sigma_m: float | None = None,
+    sigma_m: float | None = None, crs: str | None = None,
 ) -> MapCreated:
     """Validate ``upload`` (named ``filename`` by the client), store the map and queue its build.
+
+    crs: the coordinates' CRS when the caller gives one (it wins over the file's; see workers.ingest).
 
     ``upload`` is the caller's temporary file; it is never moved into the data directory.
     Raises InputError/TooLargeError; on any failure nothing stays behind.
@@ -56,7 +58,7 @@ def create_map_from_file(
     name = clean_name(name, filename)
     size = upload.stat().st_size
     cloud = read_point_cloud(upload, fmt=fmt, max_points=settings.max_points, name=filename)
-    local = prepare_cloud(cloud, units, limits=Limits(max_points=settings.max_points))
+    local = prepare_cloud(cloud, units, crs=crs, limits=Limits(max_points=settings.max_points))
     del cloud
 
     map_id = new_id("map")

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import sqlite3
+from typing import Any
 
 from schemas.errors import ErrorInfo
 from schemas.jobs import JobPublic
 from schemas.maps import FaceCounts, MapPublic, MapReport
+from server.mapstore import georef_of
+from workers.geo import tileset_transform
 
 
 def job_public(row: sqlite3.Row) -> JobPublic:
@@ -65,4 +69,25 @@ def map_public(conn: sqlite3.Connection, row: sqlite3.Row) -> MapPublic:
         tileset_bytes=row["tileset_bytes"] if ready else None,
         report=MapReport.model_validate_json(row["report"]) if ready and row["report"] else None,
         job=latest_job(conn, row["id"]),
+        **placement(row),
     )
+
+
+def placement(row: sqlite3.Row) -> dict[str, Any]:
+    """A georeferenced map's ``crs``, ``crs_name``, ``origin_wgs84``, ``ecef_transform`` (the tileset
+    root's) and ``ecef_residual_m``, with ``vertical_unit_scale`` when z has a unit of its own; {} for
+    any other map."""
+    return dict(_placement(row["georef"], row["bounds"])) if georef_of(row) is not None else {}
+
+
+@functools.lru_cache(maxsize=256)
+def _placement(georef_raw: str, bounds_raw: str) -> tuple[tuple[str, Any], ...]:
+    georef = georef_of({"georef": georef_raw})
+    assert georef is not None
+    bounds = json.loads(bounds_raw)
+    matrix, residual = georef.ecef_transform(bounds["min"], bounds["max"])
+    out: dict[str, Any] = {"crs": georef.crs, "crs_name": georef.name, "origin_wgs84": list(georef.origin_wgs84()),
+                           "ecef_transform": tileset_transform(matrix), "ecef_residual_m": round(residual, 6)}
+    if georef.vertical_unit_scale != georef.unit_scale:
+        out["vertical_unit_scale"] = georef.vertical_unit_scale
+    return tuple(out.items())

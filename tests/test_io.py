@@ -15,9 +15,10 @@ from laspy.vlrs.known import WktCoordinateSystemVlr
 from schemas.errors import InputError, TooLargeError
 from tests.conftest import shared_path
 from tests.data_gen import minimal_png, sample_cloud, write_sample
+from workers.geo import crs_units
 from workers.io import SUPPORTED_FORMATS, WRITER_FORMATS, PointCloud, detect_format, read_point_cloud
 from workers.io import text as text_reader
-from workers.io.las import units_from_wkt
+from workers.io.las import crs_from_wkt
 from workers.io.writers import write_las, write_pcd, write_ply, write_point_cloud, write_text
 
 EXT = {"ply-ascii": "ply", "ply-be": "ply", "pcd-ascii": "pcd", "pcd-compressed": "pcd"}
@@ -544,16 +545,28 @@ WKT2_USFT = ('PROJCRS["NAD83 / Oregon North (ftUS)",BASEGEOGCRS["NAD83",DATUM["N
              'AXIS["northing (Y)",north,ORDER[2],LENGTHUNIT["US survey foot",0.304800609601219]]]')
 WKT_COMPOUND_M = ('COMPD_CS["RD New + NAP",PROJCS["Amersfoort / RD New",GEOGCS["Amersfoort",'
                   'DATUM["Amersfoort",SPHEROID["Bessel 1841",6377397.155,299.1528128]],'
-                  'UNIT["degree",0.0174532925199433]],UNIT["metre",1]],VERT_CS["NAP",UNIT["metre",1]]]')
+                  'PRIMEM["Greenwich",0],UNIT["degree",0.0174532925199433]],'
+                  'PROJECTION["Oblique_Stereographic"],PARAMETER["latitude_of_origin",52.1561605555556],'
+                  'PARAMETER["central_meridian",5.38763888888889],PARAMETER["scale_factor",0.9999079],'
+                  'PARAMETER["false_easting",155000],PARAMETER["false_northing",463000],UNIT["metre",1]],'
+                  'VERT_CS["NAP",VERT_DATUM["Normaal Amsterdams Peil",2005],UNIT["metre",1]]]')
+WKT_GEOGRAPHIC = ('GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257223563]],PRIMEM["Greenwich",0],'
+                  'UNIT["degree",0.0174532925199433]]')
+WKT_LINKS = ('PROJCS["odd",GEOGCS["WGS 84",DATUM["WGS_1984",SPHEROID["WGS 84",6378137,298.257223563]],'
+             'PRIMEM["Greenwich",0],UNIT["degree",0.0174532925199433]],PROJECTION["Transverse_Mercator"],'
+             'PARAMETER["latitude_of_origin",0],PARAMETER["central_meridian",0],PARAMETER["scale_factor",1],'
+             'PARAMETER["false_easting",0],PARAMETER["false_northing",0],UNIT["link",0.201168]]')
 
 
 def test_units_from_wkt() -> None:
-    assert units_from_wkt(WKT1_FT) == "ft"
-    assert units_from_wkt(WKT2_USFT) == "us-ft"
-    assert units_from_wkt(WKT_COMPOUND_M) == "m"
-    assert units_from_wkt('GEOGCS["WGS 84",DATUM["WGS_1984"],UNIT["degree",0.0174532925199433]]') is None
-    assert units_from_wkt('PROJCS["odd",UNIT["link",0.201168]]') is None
-    assert units_from_wkt("not wkt at all") is None
+    """pyproj reads the CRS; only the projected CRS's axis unit counts (not an ellipsoid's or a datum's)."""
+    assert crs_units(crs_from_wkt(WKT1_FT)) == ("ft", None)
+    assert crs_units(crs_from_wkt(WKT2_USFT)) == ("us-ft", None)
+    assert crs_units(crs_from_wkt(WKT_COMPOUND_M)) == ("m", "m")
+    assert crs_units(crs_from_wkt(WKT_GEOGRAPHIC)) == (None, None)
+    assert crs_units(crs_from_wkt(WKT_LINKS)) == (None, None)  # a unit without a name here: none stated
+    assert crs_from_wkt("not wkt at all") is None
+    assert crs_from_wkt('PROJCS["odd",UNIT["link",0.201168]]') is None  # a CRS pyproj cannot build
 
 
 def test_las_units_from_wkt_vlr_only(tmp_path: Path) -> None:

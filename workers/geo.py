@@ -5,7 +5,9 @@ and y, the vertical unit's for z). When the input's CRS is known, :class:`Georef
 map-local metres into the CRS's coordinates, WGS 84 (EPSG:4979: lon, lat in degrees, ellipsoidal
 height in metres) and ECEF (EPSG:4978), and back. Heights follow pyproj's transformation from the CRS
 as given: a compound CRS (``EPSG:7415``, ``EPSG:28992+5709``) applies its vertical datum where pyproj
-can; a 2D projected CRS passes heights through as heights above the WGS 84 ellipsoid.
+can; a 2D projected CRS passes heights through as heights above the ellipsoid, in metres whatever the
+horizontal unit (PROJ reads a 2D CRS's third coordinate as metres, so a height in feet is turned into
+metres before it reaches pyproj).
 
 :meth:`Georef.ecef_transform` is the affine map (a 4 × 4 matrix) that places the local frame in ECEF
 over a map's bounds, fitted by least squares to pyproj's transformation of points spread over the
@@ -27,12 +29,15 @@ import pyproj
 from pyproj.exceptions import CRSError
 
 from schemas.errors import InputError
+from schemas.maps import UNIT_SCALES
 from tiles.layout import MapLayout
 
 #: WGS 84 geographic 3D: lon, lat (degrees), ellipsoidal height (m)
 WGS84_3D = "EPSG:4979"
 #: WGS 84 geocentric (Earth-centred, Earth-fixed), metres
 ECEF = "EPSG:4978"
+#: how far (degrees) a cloud may reach beyond its CRS's area of use and still count as lying in it
+AREA_MARGIN_DEG = 1.0
 
 
 def parse_crs(text: str) -> pyproj.CRS:
@@ -71,14 +76,62 @@ def vertical_crs(crs: pyproj.CRS) -> pyproj.CRS | None:
 
 
 def crs_unit_scales(crs: pyproj.CRS) -> tuple[float, float | None]:
-    """Metres per unit of the horizontal axes and of the vertical axis (None when the CRS has none)."""
+    """Metres per unit of the horizontal axes and of the vertical axis (None when the CRS has none:
+    a 2D CRS). The vertical axis is a compound CRS's vertical part, or a 3D CRS's third axis."""
     horizontal = horizontal_crs(crs)
     if horizontal is None or not horizontal.axis_info:
         raise InputError(f"the CRS {crs.name!r} has no horizontal axes", code="crs_not_projected")
     h = float(horizontal.axis_info[0].unit_conversion_factor)
     vertical = vertical_crs(crs)
-    v = float(vertical.axis_info[0].unit_conversion_factor) if vertical is not None and vertical.axis_info else None
-    return h, v
+    if vertical is not None and vertical.axis_info:
+        return h, float(vertical.axis_info[0].unit_conversion_factor)
+    if len(horizontal.axis_info) >= 3:
+        return h, float(horizontal.axis_info[2].unit_conversion_factor)
+    return h, None
+
+
+def unit_name(metres_per_unit: float | None) -> str | None:
+    """The name in :data:`schemas.maps.UNIT_SCALES` ("m", "ft", "us-ft") of a linear unit, None for any
+    other (a link, a Clarke foot, a degree)."""
+    if metres_per_unit is None:
+        return None
+    for name, scale in UNIT_SCALES.items():
+        if abs(metres_per_unit - scale) <= 1e-9 * scale:
+            return name
+    return None
+
+
+def crs_units(crs: pyproj.CRS) -> tuple[str | None, str | None]:
+    """The unit names (see :func:`unit_name`) of a projected CRS's horizontal axes and of its vertical
+    axis; (None, None) for a CRS that is not projected, None for a unit without a name or no vertical axis."""
+    horizontal = horizontal_crs(crs)
+    if horizontal is None or not horizontal.is_projected:
+        return None, None
+    h, v = crs_unit_scales(crs)
+    return unit_name(h), unit_name(v)
+
+
+def crs_fits(crs: pyproj.CRS, lo: Sequence[float] | np.ndarray, hi: Sequence[float] | np.ndarray) -> bool:
+    """Whether coordinates spanning [lo, hi] (x, y in the CRS's units) lie where the CRS is meant for:
+    every corner and the centre project back to finite longitudes and latitudes of its geodetic datum,
+    within its area of use grown by :data:`AREA_MARGIN_DEG` (a CRS without an area of use, as a custom
+    WKT, only needs the finite, on-Earth part)."""
+    horizontal = horizontal_crs(crs)
+    if horizontal is None or not horizontal.is_projected or horizontal.geodetic_crs is None:
+        return False
+    xs = [lo[0], hi[0], lo[0], hi[0], (lo[0] + hi[0]) / 2]
+    ys = [lo[1], lo[1], hi[1], hi[1], (lo[1] + hi[1]) / 2]
+    transformer = pyproj.Transformer.from_crs(horizontal, horizontal.geodetic_crs, always_xy=True)
+    lon, lat = (np.asarray(v, dtype=np.float64) for v in transformer.transform(xs, ys, errcheck=False))
+    if not (np.all(np.isfinite(lon)) and np.all(np.isfinite(lat)) and np.all(np.abs(lat) <= 90.0)):
+        return False
+    area = crs.area_of_use or horizontal.area_of_use
+    if area is None:
+        return True
+    m = AREA_MARGIN_DEG
+    west, east = area.west - m, area.east + m
+    lon_ok = (lon >= west) & (lon <= east) if west <= east else (lon >= west) | (lon <= east)
+    return bool(np.all(lon_ok) and np.all(lat >= area.south - m) and np.all(lat <= area.north + m))
 
 
 def crs_label(crs: pyproj.CRS) -> str:
@@ -130,25 +183,38 @@ class Georef:
         p = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
         return p * self._scales() - np.asarray(self.origin, dtype=np.float64)
 
+    def _pyproj_in(self, crs_xyz: np.ndarray) -> np.ndarray:
+        """CRS coordinates as pyproj takes them: heights in the CRS's vertical unit, or in metres (as
+        heights above the ellipsoid) when the CRS has no vertical axis."""
+        p = np.array(crs_xyz, dtype=np.float64)
+        p[:, 2] *= self.vertical_unit_scale / _height_unit(self.crs)
+        return p
+
+    def _pyproj_out(self, pyproj_xyz: np.ndarray) -> np.ndarray:
+        p = np.array(pyproj_xyz, dtype=np.float64)
+        p[:, 2] *= _height_unit(self.crs) / self.vertical_unit_scale
+        return p
+
     def local_to_wgs84(self, xyz: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
         """(N, 3) map-local metres → (N, 3) lon, lat (degrees), ellipsoidal height (m)."""
-        return _apply(_transformer(self.crs, WGS84_3D), self.local_to_crs(xyz))
+        return _apply(_transformer(self.crs, WGS84_3D), self._pyproj_in(self.local_to_crs(xyz)))
 
     def wgs84_to_local(self, lonlath: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
         """(N, 3) lon, lat (degrees), ellipsoidal height (m) → (N, 3) map-local metres."""
         p = np.asarray(lonlath, dtype=np.float64).reshape(-1, 3)
-        return self.crs_to_local(_apply(_transformer(WGS84_3D, self.crs), p))
+        return self.crs_to_local(self._pyproj_out(_apply(_transformer(WGS84_3D, self.crs), p)))
 
     def local_to_ecef(self, xyz: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
         """(N, 3) map-local metres → (N, 3) ECEF metres."""
-        return _apply(_transformer(self.crs, ECEF), self.local_to_crs(xyz))
+        return _apply(_transformer(self.crs, ECEF), self._pyproj_in(self.local_to_crs(xyz)))
 
     def origin_wgs84(self) -> tuple[float, float, float]:
         """lon, lat (degrees), ellipsoidal height (m) of the local frame's origin."""
         lon, lat, h = self.local_to_wgs84([[0.0, 0.0, 0.0]])[0]
         return float(lon), float(lat), float(h)
 
-    def ecef_transform(self, bounds_min: Sequence[float], bounds_max: Sequence[float]) -> tuple[np.ndarray, float]:
+    def ecef_transform(self, bounds_min: Sequence[float] | np.ndarray,
+                       bounds_max: Sequence[float] | np.ndarray) -> tuple[np.ndarray, float]:
         """(4 × 4 affine matrix taking map-local metres to ECEF, its largest residual in m over the bounds).
 
         Fitted by least squares to pyproj's ECEF of a 5 × 5 × 3 lattice spanning the bounds (grown to
@@ -195,6 +261,15 @@ def georef_for(crs_text: str, origin: Sequence[float], unit_scale: float,
 @functools.lru_cache(maxsize=64)
 def _crs(text: str) -> pyproj.CRS:
     return pyproj.CRS.from_user_input(int(text) if text.isdigit() else text)
+
+
+@functools.lru_cache(maxsize=64)
+def _height_unit(text: str) -> float:
+    """Metres per unit of the heights pyproj reads and writes in the CRS ``text``: its vertical axis's
+    unit, metres when it has none (PROJ takes a 2D CRS's third coordinate as metres whatever its
+    horizontal unit)."""
+    vertical = crs_unit_scales(_crs(text))[1]
+    return 1.0 if vertical is None else vertical
 
 
 @functools.lru_cache(maxsize=64)

@@ -1,7 +1,20 @@
 """Validation of a read cloud and its move into the map-local frame (metres, float32).
 
 ``local = input * unit_scale - origin`` with the origin's x, y the floor of the bounding-box centre
-and z the floor of the lowest point, all in metres (see the public contract, "Frames").
+and z the floor of the lowest point, all in metres (see the public contract, "Frames"); z scales by the
+vertical unit, which differs from the horizontal one only for a georeferenced map whose CRS says so.
+
+Units and CRS (:func:`resolve_frame`):
+
+- a ``crs`` given with the upload wins over the file's and brings its own units: x, y in its axis
+  unit, z in its vertical part's (a compound CRS such as ``EPSG:7415``), else in the horizontal unit.
+  ``units`` may restate the CRS's horizontal unit; one that contradicts it is refused
+  (``units_contradict_crs``): both came from the caller and cannot both be true.
+- else the file's CRS places the map when it is projected, its unit has a name (m, ft, us-ft) and the
+  cloud lies within its area of use (:func:`workers.geo.crs_fits`); the file's units (from that CRS)
+  apply. ``units`` that contradict them override the file's header as they always did, and then the
+  file's CRS, which they contradict, is not used: the map is not georeferenced.
+- else no CRS: ``units``, else the file's, else metres, on every axis.
 """
 
 from __future__ import annotations
@@ -12,10 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyproj
 
 from schemas.errors import InputError, TooLargeError
 from schemas.maps import UNIT_SCALES
-from workers.geo import Georef
+from workers.geo import Georef, crs_fits, crs_label, crs_units, georef_for, parse_crs
 from workers.io import PointCloud, read_point_cloud
 
 
@@ -50,6 +64,8 @@ class LocalCloud:
     source_format: str
     #: where the local frame lies, when the input's CRS is known
     georef: Georef | None = None
+    #: metres per input unit of z, when it differs from ``unit_scale`` (a georeferenced map only)
+    vertical_unit_scale: float | None = None
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
@@ -75,18 +91,93 @@ def resolve_units(requested: str | None, from_file: str | None) -> tuple[str, fl
     return "m", UNIT_SCALES["m"]
 
 
+@dataclass(frozen=True)
+class Frame:
+    """How an input's coordinates become map-local metres: the horizontal and vertical units and
+    their scales (metres per unit), and the CRS that places the map (None: not georeferenced)."""
+
+    units: str
+    unit_scale: float
+    vertical_units: str
+    vertical_unit_scale: float
+    crs: pyproj.CRS | None = None
+
+
+def given_crs(crs: str | None, units: str | None = None) -> pyproj.CRS | None:
+    """The CRS a caller gave (None for none or blank), checked: InputError ``unknown_crs``,
+    ``crs_not_projected``, ``unsupported_crs_units`` (a unit other than m, ft, us-ft) or
+    ``units_contradict_crs`` (``units`` given too and naming another unit than the CRS's)."""
+    if crs is None or not crs.strip():
+        return None
+    parsed = parse_crs(crs)
+    horizontal, _vertical = crs_units(parsed)
+    if horizontal is None:
+        raise InputError(f"the CRS {parsed.name!r} is in a unit navtiles does not take; use one in "
+                         f"{', '.join(UNIT_SCALES)}", code="unsupported_crs_units",
+                         details={"crs": crs.strip()[:200], "allowed": list(UNIT_SCALES)})
+    requested = resolve_units(units, None)[0] if units is not None and units.strip() else None
+    if requested is not None and requested != horizontal:
+        raise InputError(f"units={requested} contradicts the CRS {parsed.name!r}, whose coordinates are in "
+                         f"{horizontal}; leave units out (the CRS states them) or give the CRS the data is in",
+                         code="units_contradict_crs",
+                         details={"units": requested, "crs_units": horizontal, "crs": crs.strip()[:200]})
+    return parsed
+
+
+def resolve_frame(units: str | None, crs: str | None, cloud: PointCloud,
+                  lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> Frame:
+    """The :class:`Frame` of ``cloud`` given the caller's ``units`` and ``crs`` (rules: module doc).
+
+    lo, hi: the cloud's bounds in its own units (x, y), to check that the file's CRS fits them
+    (without them the file's CRS is taken as it is). Raises what :func:`given_crs` and
+    :func:`resolve_units` raise.
+    """
+    given = given_crs(crs, units)
+    if given is not None:
+        horizontal, vertical = crs_units(given)
+        assert horizontal is not None
+        vertical = vertical or horizontal
+        return Frame(horizontal, UNIT_SCALES[horizontal], vertical, UNIT_SCALES[vertical], given)
+    name, scale = resolve_units(units, cloud.units)
+    placed = _file_crs(cloud, name, lo, hi)
+    if placed is None:
+        return Frame(name, scale, name, scale)
+    vertical = cloud.vertical_units if cloud.vertical_units in UNIT_SCALES else name
+    assert vertical is not None
+    return Frame(name, scale, vertical, UNIT_SCALES[vertical], placed)
+
+
+def _file_crs(cloud: PointCloud, units: str, lo: np.ndarray | None, hi: np.ndarray | None) -> pyproj.CRS | None:
+    """The file's CRS when it places the map (projected, in ``units``, fitting the cloud), else None."""
+    if not cloud.crs:
+        return None
+    try:
+        crs = parse_crs(cloud.crs)
+    except InputError:
+        return None
+    if crs_units(crs)[0] != units:
+        return None
+    if lo is not None and hi is not None and not crs_fits(crs, lo, hi):
+        return None
+    return crs
+
+
 def _axis_names(mask: np.ndarray) -> list[str]:
     return [a for a, bad in zip("xyz", mask, strict=True) if bad]
 
 
-def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits = Limits()) -> LocalCloud:
-    """Validate ``cloud`` and move it into the map-local frame.
+def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | None = None,
+                  limits: Limits = Limits()) -> LocalCloud:
+    """Validate ``cloud`` and move it into the map-local frame; georeference it when a CRS is known
+    (``crs``, else the file's: see the module doc).
 
     cloud.xyz: (N, 3) in file units. Returns LocalCloud with xyz (N, 3) float32.
-    Raises TooLargeError ``too_many_points``; InputError ``unknown_units``, ``too_few_points``,
-    ``non_finite_coordinates``, ``coordinates_out_of_range`` or ``degenerate_cloud``.
+    Raises TooLargeError ``too_many_points``; InputError ``unknown_units``, the CRS's codes
+    (:func:`given_crs`, ``crs_transform_failed``), ``too_few_points``, ``non_finite_coordinates``,
+    ``coordinates_out_of_range`` or ``degenerate_cloud``.
     """
-    unit_name, scale = resolve_units(units, cloud.units)
+    resolve_units(units, cloud.units)
+    given_crs(crs, units)
     xyz = np.asarray(cloud.xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise ValueError(f"cloud.xyz must have shape (N, 3), got {xyz.shape}")
@@ -114,7 +205,9 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
             details={"count": bad, "first_index": first},
         )
     lo, hi = column_bounds(xyz)
-    lo, hi = lo * scale, hi * scale
+    frame = resolve_frame(units, crs, cloud, lo, hi)
+    scales = np.array([frame.unit_scale, frame.unit_scale, frame.vertical_unit_scale])
+    lo, hi = lo * scales, hi * scales
     extent = hi - lo
     biggest = np.maximum(np.abs(lo), np.abs(hi))
     if (biggest > limits.max_abs_coordinate_m).any():
@@ -146,23 +239,29 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, limits: Limits
         float(math.floor((lo[1] + hi[1]) / 2.0)),
         float(math.floor(lo[2])),
     )
-    local = to_local(xyz, scale, origin)
+    local = to_local(xyz, scales, origin)
+    bmin, bmax = column_bounds(local)
+    georef = None
+    if frame.crs is not None:
+        georef = georef_for(crs_label(frame.crs), origin, frame.unit_scale, frame.vertical_unit_scale)
+        georef.ecef_transform(bmin, bmax)  # InputError crs_transform_failed where pyproj cannot place it
     rgb = cloud.rgb
     if rgb is not None:
         rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
         if rgb.shape != xyz.shape:
             raise ValueError(f"cloud.rgb must have shape {xyz.shape}, got {rgb.shape}")
-    bmin, bmax = column_bounds(local)
     return LocalCloud(
         xyz=local,
         rgb=rgb,
         origin=origin,
-        unit_scale=scale,
-        units=unit_name,
+        unit_scale=frame.unit_scale,
+        units=frame.units,
         bounds_min=(float(bmin[0]), float(bmin[1]), float(bmin[2])),
         bounds_max=(float(bmax[0]), float(bmax[1]), float(bmax[2])),
         dropped=int(cloud.dropped),
         source_format=cloud.source_format,
+        georef=georef,
+        vertical_unit_scale=None if frame.vertical_unit_scale == frame.unit_scale else frame.vertical_unit_scale,
     )
 
 
@@ -176,11 +275,14 @@ def column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def to_local(xyz: np.ndarray, unit_scale: float, origin: tuple[float, float, float]) -> np.ndarray:
-    """(N, 3) input coordinates to (N, 3) float32 local metres; scaling and subtraction in float64."""
+def to_local(xyz: np.ndarray, unit_scale: float | np.ndarray, origin: tuple[float, float, float]) -> np.ndarray:
+    """(N, 3) input coordinates to (N, 3) float32 local metres; scaling and subtraction in float64.
+
+    unit_scale: metres per unit, one for every axis or (3,) per axis."""
     out = np.zeros((xyz.shape[0], 3), dtype=np.float32)
+    scales = np.broadcast_to(np.asarray(unit_scale, dtype=np.float64), (3,))
     for axis in range(3):
-        column = np.asarray(xyz[:, axis], dtype=np.float64) * unit_scale
+        column = np.asarray(xyz[:, axis], dtype=np.float64) * float(scales[axis])
         column -= origin[axis]
         out[:, axis] = column
     return out
@@ -190,6 +292,7 @@ def load_cloud(
     path: Path,
     units: str | None = None,
     *,
+    crs: str | None = None,
     fmt: str | None = None,
     limits: Limits = Limits(),
     progress: Callable[[float], None] | None = None,
@@ -197,9 +300,10 @@ def load_cloud(
 ) -> LocalCloud:
     """Read ``path`` (format from ``fmt`` or the extension) and :func:`prepare_cloud` it.
 
-    ``units`` is checked before the file is read, and the point limit before its body is.
+    ``units`` and ``crs`` are checked before the file is read, and the point limit before its body is.
     name: the file's name for error messages (default: the path's name).
     """
     resolve_units(units, None)
+    given_crs(crs, units)
     cloud = read_point_cloud(Path(path), fmt=fmt, max_points=limits.max_points, progress=progress, name=name)
-    return prepare_cloud(cloud, units, limits=limits)
+    return prepare_cloud(cloud, units, crs=crs, limits=limits)

@@ -7,7 +7,7 @@ Layout of a map directory (its names: tiles/layout.py)::
 
     cloud/xyz.npy         (N, 3) float32 map-local metres
     cloud/rgb.npy         (N, 3) uint8, when the upload had colour
-    cloud/meta.json       origin, unit scale, units, bounds, counts
+    cloud/meta.json       origin, unit scale, units, bounds, counts, georef (where the map lies, if known)
     planes/planes.json    {"planes": [PlanePublic...]} (schemas/planes.py)
     planes/labels.npy     (N,) int32 plane id of each point, -1 on no plane
     tiles/                the tileset (tileset.json, mesh content, points/tileset.json + content)
@@ -38,6 +38,7 @@ from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress, scaled
 from workers.executor import default_executor
+from workers.geo import Georef, tileset_transform
 from workers.ingest import LocalCloud
 from workers.meshes import plane_meshes, residual_meshes, storage_report
 from workers.planes import PlaneParams, PlaneSet, extract_planes
@@ -168,6 +169,16 @@ def load_planes(map_dir: Path) -> PlanesPublic:
     return PlanesPublic.model_validate_json(MapLayout(map_dir).planes_file.read_text())
 
 
+def root_transform(meta: CloudMeta) -> list[float] | None:
+    """The tileset root's ``transform`` of a georeferenced map (local metres → ECEF, fitted over its
+    bounds: :meth:`workers.geo.Georef.ecef_transform`), None for any other map. Set once at the root,
+    it carries over to the points' external tileset, whose root has none."""
+    if meta.georef is None:
+        return None
+    matrix, _residual = Georef.from_json(meta.georef).ecef_transform(meta.bounds_min, meta.bounds_max)
+    return tileset_transform(matrix)
+
+
 def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> BuildResult:
     """Run every stage on the cloud saved in ``map_dir``; raises what a stage raises (partials removed)."""
     xyz, rgb, meta = load_cloud(map_dir)
@@ -199,7 +210,8 @@ def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildPara
             progress=scaled(progress, "tiles", 0.0, 0.7),
         )
         map_info = write_map_tileset(partial, meshes, point_tileset_dir=partial / POINTS_DIR, residual=residual.pieces,
-                                     progress=scaled(progress, "tiles", 0.7, 0.99))
+                                     progress=scaled(progress, "tiles", 0.7, 0.99),
+                                     georef_transform=root_transform(meta))
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

@@ -14,15 +14,16 @@ from server.cli.base import Bar
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from workers.ingest import Limits, prepare_cloud
+    from workers.ingest import Limits, given_crs, prepare_cloud
     from workers.io import read_point_cloud
     from workers.pipeline import BuildParams, build_map, build_nav_stage, save_cloud
 
+    given_crs(args.crs, args.units)  # a bad CRS fails before the file is read
     out = Path(args.out)
     t0 = time.perf_counter()
     bar = Bar("read", enabled=not args.json)
     cloud = read_point_cloud(Path(args.input), max_points=Limits().max_points, progress=bar.fraction("read"))
-    local = prepare_cloud(cloud, args.units)
+    local = prepare_cloud(cloud, args.units, crs=args.crs)
     t_read = time.perf_counter() - t0
     save_cloud(local, out)
     params = BuildParams(sigma_m=args.sigma, processes=args.processes)
@@ -32,7 +33,10 @@ def cmd_build(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t0
     report: dict[str, Any] = {
         "input": str(args.input), "out": str(out), "points": result.points, "dropped_points": local.dropped,
-        "units": local.units, "origin": list(local.origin), "planes": result.planes,
+        "units": local.units, "origin": list(local.origin),
+        "crs": None if local.georef is None else local.georef.crs,
+        "origin_wgs84": None if local.georef is None else list(local.georef.origin_wgs84()),
+        "planes": result.planes,
         "points_on_planes": result.points_on_planes, "tiles": result.tiles,
         "tileset_bytes": result.tileset_bytes, "timings_s": result.timings, "faces": result.faces,
         "storage": result.storage, "cells": None if nav is None else nav["cells"], "nav": nav,
@@ -78,6 +82,8 @@ def add_parsers(sub) -> None:
     b.add_argument("input")
     b.add_argument("--out", required=True)
     b.add_argument("--units", choices=["m", "ft", "us-ft"])
+    b.add_argument("--crs", help="the coordinates' projected CRS (EPSG:28992, EPSG:7415, WKT), for files that "
+                                 "carry none; it wins over the file's")
     b.add_argument("--sigma", type=float, default=0.05, help="sensor noise along normals, m (planes take 4 sigma)")
     b.add_argument("--report", action="store_true", help="print the storage report (default output)")
     b.add_argument("--no-cells", action="store_true", help="skip the navigation cells, PVS and LOD stages")

@@ -18,6 +18,7 @@ from server.ingest import create_map_from_file, parse_sigma
 from server.ratelimit import RATE_LIMITED, RATE_UPLOADS
 from server.scratch import scratch_dir
 from server.views import map_public
+from workers.ingest import given_crs
 
 router = APIRouter(prefix="/api/maps", tags=["maps"])
 
@@ -34,6 +35,11 @@ _CHUNK = 1 << 20
             "name": {"type": "string"},
             "units": {"type": "string", "enum": list(UNIT_SCALES),
                       "description": "units of the coordinates; default: the file's CRS units, else m"},
+            "crs": {"type": "string",
+                    "description": "the coordinates' projected CRS, for files that carry none or carry a wrong "
+                                   "one (it wins over the file's): EPSG:28992, 28992, a compound CRS with a "
+                                   "vertical datum (EPSG:7415, EPSG:28992+5709), WKT or PROJ JSON; it brings "
+                                   "its units, which units may restate but not contradict"},
             "sigma_m": {"type": "number", "exclusiveMinimum": 0, "maximum": 1,
                         "description": "the sensor's noise along surface normals, m (default 0.05); "
                                        "planes take points within 4 sigma"},
@@ -52,6 +58,9 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
         if units is not None and (not isinstance(units, str) or units not in UNIT_SCALES):
             raise InputError(f"unknown units {units!r}; use one of {', '.join(UNIT_SCALES)}",
                              code="unknown_units", details={"allowed": list(UNIT_SCALES)})
+        crs = form.get("crs")
+        crs = crs if isinstance(crs, str) and crs.strip() else None
+        given_crs(crs, units)  # a bad CRS is refused before the file is stored
         sigma_m = parse_sigma(form.get("sigma_m"))  # type: ignore[arg-type]
         filename = upload.filename or ""
         settings = state.settings
@@ -63,7 +72,7 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
             await run_in_threadpool(_copy_limited, upload, tmp, limit)
             return await run_in_threadpool(
                 create_map_from_file, settings, state.db, tmp, filename,
-                name if isinstance(name, str) else None, units or None, sigma_m,
+                name if isinstance(name, str) else None, units or None, sigma_m, crs,
             )
         finally:
             tmp.unlink(missing_ok=True)

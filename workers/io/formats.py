@@ -46,9 +46,13 @@ class PointCloud:
 
     xyz: (N, 3) float64 coordinates in file units (LAS scale/offset applied).
     rgb: (N, 3) uint8 colours, or None when the file has none.
-    units: "m" | "ft" | "us-ft" when the file states its units, else None.
+    units: "m" | "ft" | "us-ft" when the file states its (horizontal) units, else None.
     source_format: one of :data:`SUPPORTED_FORMATS`.
     dropped: entries without a return that the reader dropped (NaN pixels of organised PCD clouds).
+    vertical_units: the unit of z when the file states it (LAS: a compound CRS's vertical part or
+        VerticalUnitsGeoKey), else None.
+    crs: the CRS the file states (``EPSG:n`` or WKT2, see :func:`workers.geo.crs_label`), else None;
+        whether it places the map is :func:`workers.ingest.prepare_cloud`'s to decide.
     """
 
     xyz: np.ndarray
@@ -56,6 +60,8 @@ class PointCloud:
     units: str | None
     source_format: str
     dropped: int = 0
+    vertical_units: str | None = None
+    crs: str | None = None
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])

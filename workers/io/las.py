@@ -1,16 +1,19 @@
-"""LAS / LAZ reader (laspy + lazrs) with unit detection from GeoKeys and WKT VLRs."""
+"""LAS / LAZ reader (laspy + lazrs): the points, their colours, the CRS the file states (WKT or GeoKey
+VLRs, read by laspy and pyproj) and the horizontal and vertical units it implies."""
 
 from __future__ import annotations
 
-import re
 import struct
 from collections.abc import Callable
 from pathlib import Path
 
 import laspy
 import numpy as np
+import pyproj
+from laspy.vlrs.known import GeoKeyDirectoryVlr, WktCoordinateSystemVlr
+from pyproj.exceptions import CRSError
 
-from tiles.tolerance import tol
+from workers.geo import crs_label, crs_units, unit_name
 from workers.io.colour import wide_to_uint8
 from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
 
@@ -22,12 +25,12 @@ MIN_LAZ_CHUNK_BYTES = 20
 # a chunk may decode to more than the header's points (a fixed chunk size above a small cloud), up to this
 MAX_LAZ_CHUNK_BYTES = 64 << 20
 
-# GeoTIFF keys naming linear units, and the EPSG unit codes we map
+# GeoTIFF keys naming linear units and the vertical CRS, and the EPSG unit codes we map
 PROJ_LINEAR_UNITS_GEOKEY = 3076
 GEOG_LINEAR_UNITS_GEOKEY = 2052
+VERTICAL_CS_TYPE_GEOKEY = 4096
+VERTICAL_UNITS_GEOKEY = 4099
 EPSG_UNITS: dict[int, str] = {9001: "m", 9002: "ft", 9003: "us-ft"}
-# metres per unit of each name, to recognise WKT UNIT factors
-_UNIT_FACTORS: tuple[tuple[float, str], ...] = ((1.0, "m"), (0.3048, "ft"), (1200.0 / 3937.0, "us-ft"))
 
 
 def read_las(
@@ -37,10 +40,11 @@ def read_las(
     progress: Callable[[float], None] | None = None,
     name: str | None = None,
 ) -> PointCloud:
-    """Read a LAS or LAZ file: coordinates with scale/offset applied, colours, stated units.
+    """Read a LAS or LAZ file: coordinates with scale/offset applied, colours, stated CRS and units.
 
     Returns PointCloud with xyz (N, 3) float64, rgb (N, 3) uint8 for point formats with colour
-    (16-bit colours scaled down; files storing 8-bit values in the 16-bit fields kept as they are).
+    (16-bit colours scaled down; files storing 8-bit values in the 16-bit fields kept as they are),
+    crs (:func:`crs_of`, as :func:`workers.geo.crs_label` writes it) and units (:func:`las_units`).
     """
     path = Path(path)
     name = name or path.name
@@ -84,7 +88,9 @@ def read_las(
             expected = header.offset_to_point_data + count * record_size
             if size < expected:
                 raise truncated(name, fmt, expected, size, f"{count} points of {record_size} bytes")
-        units = units_from_vlrs(list(header.vlrs) + list(reader.evlrs or []))
+        evlrs = list(reader.evlrs or [])
+        crs = crs_of(header, evlrs)
+        units, vertical_units = las_units(crs, geo_keys_of(list(header.vlrs) + evlrs))
         dims = set(header.point_format.dimension_names)
         has_rgb = {"red", "green", "blue"} <= dims
         xyz = np.zeros((count, 3), dtype=np.float64)
@@ -118,7 +124,8 @@ def read_las(
     if done < count:
         raise truncated(name, fmt, None, size, f"{count} points (only {done} present)")
     rgb = wide_to_uint8(wide) if wide is not None else None
-    return PointCloud(xyz=xyz, rgb=rgb, units=units, source_format=fmt)
+    return PointCloud(xyz=xyz, rgb=rgb, units=units, source_format=fmt, vertical_units=vertical_units,
+                      crs=None if crs is None else crs_label(crs))
 
 
 def _lazrs_panic(error: BaseException) -> bool:
@@ -234,104 +241,77 @@ def _laz_cut(path: Path, offset_to_point_data: int, size: int, error: BaseExcept
     return table_offset >= size
 
 
-def units_from_vlrs(vlrs: list) -> str | None:
-    """Linear units a LAS file states: GeoKey 3076 (projected), else 2052, else the WKT CRS's unit."""
+def geo_keys_of(vlrs: list) -> dict[int, int]:
+    """The GeoTIFF keys of a GeoKeyDirectory VLR stored inline (``{key id: value}``)."""
     keys: dict[int, int] = {}
-    wkt: str | None = None
     for vlr in vlrs:
-        geo_keys = getattr(vlr, "geo_keys", None)
-        if geo_keys is not None:
-            for key in geo_keys:
-                if key.tiff_tag_location == 0 and key.count == 1:
-                    keys.setdefault(int(key.id), int(key.value_offset))
-        text = getattr(vlr, "string", None)
-        if isinstance(text, str) and text.strip() and wkt is None:
-            wkt = text
-    for key_id in (PROJ_LINEAR_UNITS_GEOKEY, GEOG_LINEAR_UNITS_GEOKEY):
-        if key_id in keys and keys[key_id] in EPSG_UNITS:
-            return EPSG_UNITS[keys[key_id]]
-    if wkt is not None:
-        return units_from_wkt(wkt)
-    return None
+        for key in getattr(vlr, "geo_keys", None) or ():
+            if key.tiff_tag_location == 0 and key.count == 1:
+                keys.setdefault(int(key.id), int(key.value_offset))
+    return keys
 
 
-# ---------------------------------------------------------------- WKT (1 and 2) unit extraction
+def crs_of(header: laspy.LasHeader, evlrs: list) -> pyproj.CRS | None:
+    """The CRS a LAS file states (laspy's ``parse_crs``: a WKT VLR first, else the GeoKeys' projected or
+    geographic CRS code), None when it states none that pyproj understands.
 
-_TOKEN = re.compile(r'\s*(?:"((?:[^"]|"")*)"|([\[\]\(\),])|([^\s\[\]\(\),"]+))')
-
-
-def _parse_wkt(text: str) -> list:
-    """Parse WKT into nested ``[keyword, child...]`` lists (strings and numbers as leaves)."""
-    stack: list[list] = [["", ]]
-    pending: str | None = None
-    pos = 0
-    for m in _TOKEN.finditer(text):
-        if m.start() != pos and text[pos : m.start()].strip():
-            break
-        pos = m.end()
-        quoted, punct, word = m.groups()
-        if punct in ("[", "("):
-            node = [pending.upper() if pending else ""]
-            pending = None
-            stack[-1].append(node)
-            stack.append(node)
-        elif punct in ("]", ")"):
-            if pending is not None:
-                stack[-1].append(pending)
-                pending = None
-            if len(stack) > 1:
-                stack.pop()
-        elif punct == ",":
-            if pending is not None:
-                stack[-1].append(pending)
-                pending = None
-        elif quoted is not None:
-            stack[-1].append(quoted.replace('""', '"'))
-        elif word is not None:
-            pending = word
-    return stack[0][1:]
-
-
-def _units_of_node(node: list) -> list[float]:
-    """Factors of the UNIT / LENGTHUNIT children of a CRS node and of its AXIS children."""
-    found = []
-    for child in node[1:]:
-        if not isinstance(child, list):
-            continue
-        if child[0] in ("UNIT", "LENGTHUNIT") and len(child) >= 3:
-            try:
-                found.append(float(child[2]))
-            except (TypeError, ValueError):
-                continue
-        elif child[0] == "AXIS":
-            found.extend(_units_of_node(child))
-        elif child[0] == "CS" or child[0] == "ORDER":
-            continue
-    return found
-
-
-def _find_projected(nodes: list) -> list | None:
-    for node in nodes:
-        if not isinstance(node, list):
-            continue
-        if node[0] in ("PROJCS", "PROJCRS", "PROJECTEDCRS"):
-            return node
-        inner = _find_projected(node[1:])
-        if inner is not None:
-            return inner
-    return None
-
-
-def units_from_wkt(text: str) -> str | None:
-    """The linear unit of the projected CRS in a WKT string ("m" | "ft" | "us-ft"), else None.
-
-    Only the unit belonging to the projected CRS counts (not an ellipsoid's or a datum's).
+    A file whose header's CRS cannot be parsed at all (a broken WKT) falls back to whatever single
+    record pyproj does read, the EVLRs of LAS 1.4 included.
     """
-    projected = _find_projected(_parse_wkt(text))
-    if projected is None:
-        return None
-    for factor in _units_of_node(projected):
-        for reference, unit in _UNIT_FACTORS:
-            if abs(factor - reference) <= tol.rel * reference:
-                return unit
+    try:
+        crs = header.parse_crs()
+    except Exception:  # pyproj's CRSError on a broken WKT or an unknown EPSG code, laspy's on odd VLRs
+        crs = None
+    if crs is not None:
+        return crs
+    records = [r for r in list(header.vlrs) + list(evlrs)
+               if isinstance(r, (WktCoordinateSystemVlr, GeoKeyDirectoryVlr))]
+    records.sort(key=lambda r: not isinstance(r, WktCoordinateSystemVlr))
+    for record in records:
+        try:
+            found = record.parse_crs()
+        except Exception:
+            continue
+        if found is not None:
+            return found
     return None
+
+
+def _epsg_unit(code: int | None) -> str | None:
+    return EPSG_UNITS.get(code) if code is not None else None
+
+
+def _vertical_cs_unit(code: int | None) -> str | None:
+    """The unit of the vertical CRS an EPSG code (VerticalCSTypeGeoKey) names, None when unknown."""
+    if code is None or not 1024 <= code <= 32766:
+        return None
+    try:
+        vertical = pyproj.CRS.from_epsg(code)
+    except CRSError:
+        return None
+    return unit_name(vertical.axis_info[0].unit_conversion_factor) if vertical.is_vertical and vertical.axis_info else None
+
+
+def las_units(crs: pyproj.CRS | None, keys: dict[int, int]) -> tuple[str | None, str | None]:
+    """The horizontal and vertical units ("m" | "ft" | "us-ft", or None when not stated) of a LAS file
+    with CRS ``crs`` and GeoKeys ``keys``.
+
+    Horizontal: a projected CRS's axis unit, else ProjLinearUnitsGeoKey (3076), else
+    GeogLinearUnitsGeoKey (2052). Vertical: a compound (or 3D) CRS's vertical axis unit, else
+    VerticalUnitsGeoKey (4099), else the unit of the VerticalCSTypeGeoKey's CRS (4096), else the
+    horizontal unit.
+    """
+    horizontal, vertical = crs_units(crs) if crs is not None else (None, None)
+    if horizontal is None:
+        horizontal = _epsg_unit(keys.get(PROJ_LINEAR_UNITS_GEOKEY)) or _epsg_unit(keys.get(GEOG_LINEAR_UNITS_GEOKEY))
+    if vertical is None:
+        vertical = _epsg_unit(keys.get(VERTICAL_UNITS_GEOKEY)) or _vertical_cs_unit(keys.get(VERTICAL_CS_TYPE_GEOKEY))
+    return horizontal, vertical or horizontal
+
+
+def crs_from_wkt(text: str) -> pyproj.CRS | None:
+    """The CRS of a WKT (1 or 2) string, None for text pyproj does not read as one."""
+    try:
+        return pyproj.CRS.from_wkt(text)
+    except CRSError:
+        return None

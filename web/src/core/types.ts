@@ -386,6 +386,18 @@ export interface MapPublic {
   report: MapReport | null;
   /** the map's latest job */
   job: JobPublic | null;
+  /** a georeferenced map's CRS: EPSG:n, or WKT2 for a CRS without an EPSG code; null for a map that is not georeferenced */
+  crs: string | null;
+  /** the CRS's name, e.g. Amersfoort / RD New */
+  crs_name: string | null;
+  /** [lon_deg, lat_deg, h] of the local frame's origin (WGS 84, h: metres above the ellipsoid) */
+  origin_wgs84: Vec3 | null;
+  /** metres per input unit of z, when it differs from unit_scale (a CRS whose vertical unit is not its horizontal one): local z = input z * vertical_unit_scale - origin z */
+  vertical_unit_scale: number | null;
+  /** the tileset root's transform: 16 numbers, a column-major 4 x 4 matrix taking map-local metres to ECEF (EPSG:4978), fitted to pyproj over the map's bounds */
+  ecef_transform: number[] | null;
+  /** the largest distance between ecef_transform and pyproj over the map's bounds, m */
+  ecef_residual_m: number | null;
 }
 
 /** What the map's build measured. */
