@@ -79,6 +79,8 @@ def test_state_plane_code_alone_gives_us_feet_and_the_crs(tmp_path: Path) -> Non
     path = las_with_geokeys(tmp_path / "ca.las", xyz, {1024: 1, 1025: 1, 3072: 2229, 4099: 9003})
     cloud = read_point_cloud(path)
     assert (cloud.units, cloud.vertical_units, cloud.crs) == ("us-ft", "us-ft", "EPSG:2229")
+    no_vertical = read_point_cloud(las_with_geokeys(tmp_path / "ca2.las", xyz, {1024: 1, 3072: 2229}))
+    assert (no_vertical.units, no_vertical.vertical_units) == ("us-ft", "us-ft")
     local = prepare_cloud(cloud)
     assert local.units == "us-ft" and local.unit_scale == US_FT and local.vertical_unit_scale is None
     extent = np.array(local.bounds_max) - np.array(local.bounds_min)
@@ -95,10 +97,12 @@ def test_state_plane_code_alone_gives_us_feet_and_the_crs(tmp_path: Path) -> Non
     assert np.linalg.norm(got - want, axis=1).max() < 0.01 and residual < 0.01
 
 
-def test_vertical_units_of_their_own_scale_z_alone(tmp_path: Path) -> None:
-    """US feet across, metres up (VerticalUnitsGeoKey 9001): z keeps its metres in the local frame."""
+@pytest.mark.parametrize("vertical_key", [{4099: 9001}, {4096: 5703}, {4096: 6360, 4099: 9001}])
+def test_vertical_units_of_their_own_scale_z_alone(tmp_path: Path, vertical_key: dict[int, int]) -> None:
+    """US feet across, metres up (VerticalUnitsGeoKey 9001, or VerticalCSTypeGeoKey NAVD88 height in
+    metres; 4099 wins over 4096): z keeps its metres in the local frame."""
     xyz, _ = sample_cloud(300, seed=4, rgb=False, origin=LA_FT, size=(300.0, 200.0, 20.0))
-    path = las_with_geokeys(tmp_path / "ca_m.las", xyz, {1024: 1, 3072: 2229, 4099: 9001})
+    path = las_with_geokeys(tmp_path / "ca_m.las", xyz, {1024: 1, 3072: 2229, **vertical_key})
     cloud = read_point_cloud(path)
     assert (cloud.units, cloud.vertical_units) == ("us-ft", "m")
     local = prepare_cloud(cloud)
