@@ -434,9 +434,12 @@ export class MapTiles {
     if (Array.isArray(transform) && transform.length === 16) {
       const identity = new Matrix4().toArray();
       this.georef = transform.some((v, i) => Math.abs(v - identity[i]) > 1e-12);
-      const inv = new Matrix4().fromArray(transform).invert();
+      // the exact inverse, not a position/rotation/scale decomposition of it: the transform carries the
+      // projection's scale on x, y only, which no such decomposition holds (it put the map a km away)
       const g = this.tiles.group;
-      inv.decompose(g.position, g.quaternion, g.scale);
+      g.matrixAutoUpdate = false;
+      g.matrix.fromArray(transform).invert();
+      g.matrixWorldNeedsUpdate = true;
       g.updateMatrixWorld(true);
     }
     this.opts.onChange();
