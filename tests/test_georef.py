@@ -289,3 +289,24 @@ def test_delft_uploaded_with_its_crs_round_trips_through_the_tileset_within_a_ce
     err = np.linalg.norm(through(transform, local) - ecef_of("EPSG:28992", file_xyz), axis=1)
     assert err.max() < 0.01, err.max()
     assert m["ecef_residual_m"] < 0.01
+
+
+def test_demo_map_is_placed_at_its_site_in_pennsylvania(tmp_path: Path) -> None:
+    """The demo city's cloud is in UTM 18N (workers.democity.CRS); its map says so."""
+    from server.cli.serve import _ensure_demo_map
+    from server.db import Database
+    from server.mapstore import georef_of
+    from server.settings import Settings
+    from workers.democity import CRS
+
+    settings = Settings(data_dir=tmp_path / "d", demo_points=100_000, workers=0)
+    db = Database(settings.db_path)
+    db.migrate()
+    map_id = _ensure_demo_map(settings, db)
+    with db.connect() as conn:
+        row = conn.execute("SELECT * FROM maps WHERE id = ?", (map_id,)).fetchone()
+    georef = georef_of(row)
+    assert georef is not None and georef.crs == CRS == "EPSG:32618" and row["units"] == "m"
+    assert georef.origin == tuple(json.loads(row["origin"])) and georef.unit_scale == georef.vertical_unit_scale == 1.0
+    lon, lat, _h = georef.origin_wgs84()
+    assert -76.7 < lon < -76.5 and 40.3 < lat < 40.5  # Fort Indiantown Gap

@@ -45,7 +45,7 @@ def _demo_key(settings: Settings, db) -> str:
 def _ensure_demo_map(settings: Settings, db) -> str:
     from server.ingest import create_map_from_file
     from server.scratch import scratch_dir
-    from workers.democity import CityParams, generate_city
+    from workers.democity import CRS, CityParams, generate_city
     from workers.io.writers import write_point_cloud
 
     with db.connect() as conn:
@@ -58,7 +58,8 @@ def _ensure_demo_map(settings: Settings, db) -> str:
     with tempfile.TemporaryDirectory(dir=scratch_dir(settings)) as tmp:
         path = Path(tmp) / "demo-city.npy"
         write_point_cloud(path, city.xyz, city.rgb)
-        created = create_map_from_file(settings, db, path, path.name, DEMO_NAME, "m", sigma_m=city.truth["sigma_m"])
+        created = create_map_from_file(settings, db, path, path.name, DEMO_NAME, "m", sigma_m=city.truth["sigma_m"],
+                                       crs=CRS)  # the city's absolute frame: UTM 18N, Pennsylvania
     print(f"demo city queued: map {created.map_id}, job {created.job_id}", flush=True)
     return created.map_id
 
