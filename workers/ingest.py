@@ -29,7 +29,7 @@ import pyproj
 
 from schemas.errors import InputError, TooLargeError
 from schemas.maps import UNIT_SCALES
-from workers.geo import Georef, crs_fits, crs_label, crs_units, georef_for, parse_crs
+from workers.geo import Georef, crs_fits, crs_label, crs_units, parse_crs
 from workers.io import PointCloud, read_point_cloud
 
 
@@ -94,13 +94,15 @@ def resolve_units(requested: str | None, from_file: str | None) -> tuple[str, fl
 @dataclass(frozen=True)
 class Frame:
     """How an input's coordinates become map-local metres: the horizontal and vertical units and
-    their scales (metres per unit), and the CRS that places the map (None: not georeferenced)."""
+    their scales (metres per unit), and the CRS that places the map (None: not georeferenced) with its
+    label (:func:`workers.geo.crs_label`)."""
 
     units: str
     unit_scale: float
     vertical_units: str
     vertical_unit_scale: float
     crs: pyproj.CRS | None = None
+    label: str | None = None
 
 
 def given_crs(crs: str | None, units: str | None = None) -> pyproj.CRS | None:
@@ -137,14 +139,22 @@ def resolve_frame(units: str | None, crs: str | None, cloud: PointCloud,
         horizontal, vertical = crs_units(given)
         assert horizontal is not None
         vertical = vertical or horizontal
-        return Frame(horizontal, UNIT_SCALES[horizontal], vertical, UNIT_SCALES[vertical], given)
+        return Frame(horizontal, UNIT_SCALES[horizontal], vertical, UNIT_SCALES[vertical], given, crs_label(given))
     name, scale = resolve_units(units, cloud.units)
     placed = _file_crs(cloud, name, lo, hi)
     if placed is None:
         return Frame(name, scale, name, scale)
     vertical = cloud.vertical_units if cloud.vertical_units in UNIT_SCALES else name
     assert vertical is not None
-    return Frame(name, scale, vertical, UNIT_SCALES[vertical], placed)
+    if lo is not None and hi is not None:
+        scales = np.array([scale, scale, UNIT_SCALES[vertical]])
+        try:  # pyproj places every corner of the cloud (the fit over its bounds would fail later otherwise)
+            Georef(crs=cloud.crs, origin=(0.0, 0.0, 0.0), unit_scale=scale,  # type: ignore[arg-type]
+                   vertical_unit_scale=UNIT_SCALES[vertical]).ecef_transform(np.asarray(lo) * scales,
+                                                                             np.asarray(hi) * scales)
+        except InputError:
+            return Frame(name, scale, name, scale)
+    return Frame(name, scale, vertical, UNIT_SCALES[vertical], placed, cloud.crs)
 
 
 def _file_crs(cloud: PointCloud, units: str, lo: np.ndarray | None, hi: np.ndarray | None) -> pyproj.CRS | None:
@@ -242,8 +252,9 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | Non
     local = to_local(xyz, scales, origin)
     bmin, bmax = column_bounds(local)
     georef = None
-    if frame.crs is not None:
-        georef = georef_for(crs_label(frame.crs), origin, frame.unit_scale, frame.vertical_unit_scale)
+    if frame.crs is not None and frame.label is not None:
+        georef = Georef(crs=frame.label, origin=origin, unit_scale=frame.unit_scale,
+                        vertical_unit_scale=frame.vertical_unit_scale)
         georef.ecef_transform(bmin, bmax)  # InputError crs_transform_failed where pyproj cannot place it
     rgb = cloud.rgb
     if rgb is not None:
