@@ -31,6 +31,7 @@ from server.routers import (
     routes,
     sensors,
     stream,
+    tak,
     tiles,
     tours,
 )
@@ -57,9 +58,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool = WorkerPool(settings, db, settings.workers)
         pool.start()
         app.state.pool = pool
+        pusher = tak.start_tak_pusher(app)
         try:
             yield
         finally:
+            if pusher is not None:
+                pusher.stop()
             pool.stop()
 
     app = FastAPI(
@@ -71,7 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
-    for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, audio, tours, localize, routes):
+    for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, tak, audio, tours, localize, routes):
         app.include_router(module.router)
     # 405s with every method of the path in Allow (innermost: never on the tile fast path's way)
     app.add_middleware(AllowedMethods, routes=app.router.routes)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated
+from urllib.parse import urlsplit
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -52,6 +54,23 @@ class Settings(BaseSettings):
 
     otel: bool = Field(False, description="FastAPI's OpenTelemetry spans, metrics and logs, for a process with an "
                                            "OpenTelemetry SDK configured; off, requests skip its check")
+    tak_url: str | None = Field(None, description="push the CoT form of new events to a TAK server or ATAK: "
+                                "udp://host:port (one datagram per event) or tcp://host:port (a stream, "
+                                "reconnecting with backoff); none by default (see docs/tak.md)")
+    tak_stale_s: float = Field(600.0, gt=0, le=31_536_000, description="a CoT event goes stale this many seconds "
+                               "after the later of its time and its receipt")
+    tak_types: dict[str, str] = Field(default_factory=dict, description='CoT types by event type, e.g. {"radiation": '
+                                      '"b-d-c-n-r"} (JSON); the others a-u-G')
+    tak_sensor_ce_m: float = Field(5.0, ge=0, description="CoT ce (1 sigma, m) of an event at its sensor's registered position")
+    tak_sensor_le_m: float = Field(5.0, ge=0, description="CoT le (1 sigma, m) of an event at its sensor's registered position")
+    tak_report_ce_m: float = Field(10.0, ge=0, description="CoT ce (1 sigma, m) of a position a report carried")
+    tak_report_le_m: float = Field(15.0, ge=0, description="CoT le (1 sigma, m) of a position a report carried")
+    tak_queue: int = Field(10_000, ge=1, description="CoT events waiting for a slow or absent TAK receiver; "
+                           "past this the oldest are dropped")
+    tak_backoff_s: float = Field(0.5, gt=0, description="first wait before reconnecting to a TCP TAK receiver (doubles)")
+    tak_backoff_max_s: float = Field(30.0, gt=0, description="longest wait between TCP reconnection attempts")
+    tak_write_timeout_s: float = Field(10.0, gt=0, description="a TCP TAK receiver that takes no data for this long "
+                                       "is dropped and reconnected")
     web_dist: Path | None = Field(None, description="built viewer to serve at /; default web/dist of the checkout")
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="origins whose browser pages may call the API and fetch tiles "
@@ -62,6 +81,30 @@ class Settings(BaseSettings):
     def _split_origins(cls, value: object) -> object:
         if isinstance(value, str):
             return [v.strip() for v in value.split(",") if v.strip()]
+        return value
+
+    @field_validator("tak_url")
+    @classmethod
+    def _check_tak_url(cls, value: str | None) -> str | None:
+        if value is None or value.strip() == "":
+            return None
+        split = urlsplit(value.strip())
+        try:
+            port = split.port
+        except ValueError:
+            port = None
+        if split.scheme not in ("udp", "tcp") or not split.hostname or port is None or port == 0:
+            raise ValueError("NAVTILES_TAK_URL must be udp://host:port or tcp://host:port")
+        return value.strip()
+
+    @field_validator("tak_types")
+    @classmethod
+    def _check_tak_types(cls, value: dict[str, str]) -> dict[str, str]:
+        for event_type, cot_type in value.items():
+            if event_type not in ("acoustic_event", "radiation"):
+                raise ValueError(f"NAVTILES_TAK_TYPES: {event_type!r} is not an event type (acoustic_event, radiation)")
+            if not re.fullmatch(r"[A-Za-z0-9_]+(-[A-Za-z0-9_]+)*", cot_type):
+                raise ValueError(f"NAVTILES_TAK_TYPES: {cot_type!r} is not a CoT type such as a-u-G")
         return value
 
     @property
