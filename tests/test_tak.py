@@ -22,7 +22,7 @@ from schemas.events import EventPublic
 from schemas.sensors import LocalPosition
 from server.app import create_app
 from server.db import Database, utcnow
-from server.events import EventHub, event_id_for_report, register_hub, to_us
+from server.events import EventHub, event_id_for_report, register_hub
 from server.events.cot import CotConfig, Placement, callsign, cot_event, decimal, placements
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, assert_error

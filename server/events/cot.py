@@ -98,7 +98,7 @@ def placements(conn: sqlite3.Connection, events: Sequence[EventPublic], cfg: Cot
         p = e.position
         if isinstance(p, GeoPosition):
             wgs[i] = (p.lat, p.lon, p.alt)
-        elif isinstance(p, LocalPosition) and e.map_id in georefs:
+        elif isinstance(p, LocalPosition) and e.map_id is not None and e.map_id in georefs:
             local.setdefault(e.map_id, []).append(i)
     for map_id, idx in local.items():
         xyz = np.array([[events[i].position.x, events[i].position.y, events[i].position.z]  # type: ignore[union-attr]
