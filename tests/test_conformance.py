@@ -5,7 +5,8 @@ its checks: no 5xx, every status documented, responses matching their schemas an
 A real map (with cells, PVS and cell tiles), an acoustic sensor with events, an analysed clip and a tour exist
 before the run, and their ids are given to every operation that takes them, so the routes are exercised
 past their 404s. Bounded here (``NAVTILES_CONFORMANCE_EXAMPLES``, default 15 per operation); ``make
-fuzz`` runs more. The live event stream is left to tests/test_reliability.py (it never ends by itself).
+fuzz`` runs more. The live event streams are left to tests/test_reliability.py and tests/test_tak.py
+(they never end by themselves).
 The per-key rate limits are off here, so every request reaches the route's own checks however many
 schemathesis sends (429 and ``Retry-After`` are in the document; tests/test_ratelimit.py answers them).
 """
@@ -122,20 +123,24 @@ def _config(ids: dict, path: Path) -> Path:
     return path
 
 
+LIVE_STREAMS = ("/api/events/stream", "/api/events/cot/stream")
+"""Routes that never end by themselves: left out of the run."""
+
+
 def test_every_route_conforms_to_the_openapi_document(populated):
     server, ids, tmp = populated
     examples = int(os.environ.get("NAVTILES_CONFORMANCE_EXAMPLES", "15"))
     config = _config(ids, tmp / "schemathesis.toml")
     cmd = [str(Path(sys.executable).parent / "schemathesis"), "--config-file", str(config), "run",
            str(ROOT / "schemas" / "openapi.json"), "--url", server.url, "-H", f"Authorization: Bearer {BOOTSTRAP}",
-           "--checks", "all", "--max-examples", str(examples), "--seed", "1", "--exclude-path", "/api/events/stream",
-           "--no-color", "--request-timeout", "60"]
+           "--checks", "all", "--max-examples", str(examples), "--seed", "1",
+           *(a for path in LIVE_STREAMS for a in ("--exclude-path", path)), "--no-color", "--request-timeout", "60"]
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=tmp)
     out = run.stdout + run.stderr
     (ROOT / "artifacts").mkdir(exist_ok=True)
     (ROOT / "artifacts" / "schemathesis.txt").write_text(out)
     assert run.returncode == 0, out[-12_000:]
     doc = json.loads((ROOT / "schemas" / "openapi.json").read_text())
-    operations = sum(1 for path, item in doc["paths"].items() if path != "/api/events/stream"
+    operations = sum(1 for path, item in doc["paths"].items() if path not in LIVE_STREAMS
                      for method in item if method in ("get", "head", "post", "put", "patch", "delete"))
     assert f"Tested: {operations}" in out, out[-3000:]  # every operation but the stream was exercised

@@ -3,6 +3,7 @@ validated against the CoT event schema (schemas/cot/, MITRE's public-release XSD
 
 from __future__ import annotations
 
+import asyncio
 import json
 import random
 import re
@@ -22,10 +23,11 @@ from schemas.events import EventPublic
 from schemas.sensors import LocalPosition
 from server.app import create_app
 from server.db import Database, utcnow
-from server.events import EventHub, event_id_for_report, register_hub
+from server.events import EventFilter, EventHub, event_id_for_report, register_hub
 from server.events.cot import CotConfig, Placement, callsign, cot_event, decimal, placements
+from server.events.tak import cot_stream
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, assert_error
+from tests.conftest import BOOTSTRAP, assert_error, make_key
 from workers.geo import georef_for
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -313,6 +315,35 @@ def test_stream_sends_each_new_event_as_cot_and_resumes(settings, admin):
         assert any(x.startswith("left out 1 events without a WGS 84 position") for x in comments), comments
         assert_error(c.get("/api/events/cot/stream", headers={**admin, "Last-Event-ID": "x"}), 400,
                      "invalid_last_event_id")
+
+
+def test_stream_ends_when_the_server_exits_or_the_hub_closes(settings):
+    db = Database(settings.db_path)
+    db.migrate()
+    hub = EventHub(db, poll_s=0.05, keepalive_s=30.0)
+    exiting: list[bool] = []
+
+    async def read(stop) -> list[bytes]:
+        out = []
+        async for chunk in cot_stream(hub, db, CotConfig(), EventFilter(), None, should_stop=stop):
+            out.append(chunk)
+            exiting.append(True)  # told to exit once the stream is open
+        return out
+
+    t0 = time.monotonic()
+    assert asyncio.run(read(lambda: bool(exiting))) == [b"retry: 2000\n: stream open after seq 0\n\n"]
+    assert time.monotonic() - t0 < 2.0
+    threading.Timer(0.2, hub.close).start()
+    assert len(asyncio.run(read(lambda: False))) == 1 and time.monotonic() - t0 < 4.0
+
+
+def test_roles(world, admin, settings):
+    post(world, admin, [rep("k1", "g1")])
+    operator = make_key(settings, "operator")
+    assert world.get("/api/events.cot", headers=operator).status_code == 200
+    ingest = make_key(settings, "ingest", sensors=["g1"])
+    assert_error(world.get("/api/events.cot", headers=ingest), 403, "forbidden")
+    assert_error(world.get("/api/events/cot/stream", headers=ingest), 403, "forbidden")
 
 
 # ------------------------------------------------------------------ push: UDP and TCP

@@ -177,24 +177,32 @@ def _georefs(conn: sqlite3.Connection, ids: set) -> dict:
 
 
 _NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+_SPECIAL = re.compile('[&<>"\t\n\r\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]')
 
 
 def _text(s: str) -> str:
     """Character data on one line: escaped, line breaks as references, characters XML 1.0 forbids replaced."""
+    if _SPECIAL.search(s) is None:  # most values (ids, times, numbers) need nothing
+        return s
     s = _NOT_XML.sub("\ufffd", s)
     return (s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
             .replace("\n", "&#10;").replace("\r", "&#13;"))
 
 
 def _attr(s: str) -> str:
+    if _SPECIAL.search(s) is None:
+        return s
     return _text(s).replace('"', "&quot;").replace("\t", "&#9;")
 
 
 def decimal(v: float, places: int | None = None) -> str:
     """An xs:decimal: positional notation (never an exponent), ``places`` decimals at most."""
-    if places is not None:
-        v = round(float(v), places)
-    text = np.format_float_positional(float(v), trim="-")
+    v = float(v) if places is None else round(float(v), places)
+    text = repr(v)
+    if "e" in text or "n" in text:  # exponent (or inf/nan, which callers never pass): spell it out
+        text = np.format_float_positional(v, trim="-")
+    elif text.endswith(".0"):
+        text = text[:-2]
     return "0" if text in ("-0", "0") else text
 
 
