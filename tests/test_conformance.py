@@ -39,6 +39,7 @@ SEMANTIC_REJECTIONS = {
     "POST /api/sensors/{sensor_id}/audio": (400, "the file must be WAV, FLAC or OGG audio"),
     "GET /api/events": (400, "a cursor must be a next_cursor this server issued for the same filters"),
     "GET /api/events.geojson": (400, "a cursor must be a next_cursor this server issued for the same filters"),
+    "GET /api/events.cot": (400, "a cursor must be a next_cursor this server issued for the same filters"),
     "GET /api/maps/{map_id}/cells": (400, "a bbox's minimum must not exceed its maximum"),
     "POST /api/maps/{map_id}/cells/{cell_id}/missing": (422, "the held items come as items or as features and lods, which pair up (equal lengths); ahead names the map's cells"),
     "POST /api/maps/{map_id}/stream-plan": (422, "the path must have a length and meet the map's cells"),

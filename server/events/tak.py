@@ -274,8 +274,16 @@ class TakPusher:
 
     async def _send_udp(self) -> None:
         assert self._wake is not None
-        infos = await asyncio.get_running_loop().getaddrinfo(self.target.host, self.target.port,
-                                                             type=socket.SOCK_DGRAM)
+        delay = self.backoff_s
+        while True:  # a name that does not resolve yet (the receiver's host not up): try again later
+            try:
+                infos = await asyncio.get_running_loop().getaddrinfo(self.target.host, self.target.port,
+                                                                     type=socket.SOCK_DGRAM)
+                break
+            except OSError:
+                self.stats.send_errors += 1
+                await asyncio.sleep(delay)
+                delay = min(delay * 2, self.backoff_max_s)
         family, _, _, _, addr = infos[0]
         with socket.socket(family, socket.SOCK_DGRAM) as sock:
             sock.setblocking(False)
