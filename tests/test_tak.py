@@ -27,7 +27,7 @@ from server.events import EventFilter, EventHub, event_id_for_report, register_h
 from server.events.cot import CotConfig, Placement, callsign, cot_event, decimal, placements
 from server.events.tak import cot_stream
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, assert_error, make_key
+from tests.conftest import BOOTSTRAP, assert_error, free_port, make_key
 from workers.geo import georef_for
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -447,7 +447,12 @@ class TcpReceiver:
         return found
 
     def kill(self) -> None:
-        self.sock.close()  # first: nothing may connect to a receiver that is going away
+        # first: nothing may connect to a receiver that is going away (shutdown also ends a pending accept)
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
         for c in self.conns:
             c.shutdown(socket.SHUT_RDWR)
             c.close()
@@ -483,16 +488,17 @@ def test_tcp_push_streams_events_and_reconnects_after_the_receiver_dies(tmp_path
 
 
 def test_tcp_events_that_went_stale_while_nobody_listened_are_dropped(tmp_path, admin):
-    probe = TcpReceiver()  # bound once to find a free port, then closed: nobody listens
-    port = probe.port
-    probe.kill()
+    port = free_port()  # nobody listens there
     settings = pusher_settings(tmp_path, f"tcp://127.0.0.1:{port}", tak_stale_s=1.0)
     with TestClient(live_app(settings)) as c:
         pusher = c.app.state.tak_pusher
         setup_world(c, settings, admin)
         post(c, admin, [rep(f"s{i}", "g1") for i in range(5)])
         wait_for(lambda: pusher.stats.events == 5)
+        failures = pusher.stats.connect_failures
         time.sleep(1.2)  # all five are stale now
+        # retried with backoff (0.05 s doubling to 0.2 s): a handful of attempts, not a busy loop
+        assert 2 <= pusher.stats.connect_failures - failures <= 12, pusher.stats
         rx = TcpReceiver(port)
         assert rx.accepted.wait(10)
         post(c, admin, [rep("fresh", "g1")])

@@ -167,6 +167,7 @@ class TakStats:
     dropped_full: int = 0  # pushed out of a full queue
     send_errors: int = 0
     connects: int = 0  # TCP connections made
+    connect_failures: int = 0  # TCP connection attempts that failed (each followed by a backoff wait)
     connected: bool = False
 
 
@@ -306,6 +307,7 @@ class TakPusher:
                 reader, writer = await asyncio.wait_for(
                     asyncio.open_connection(self.target.host, self.target.port), self.connect_timeout_s)
             except (OSError, TimeoutError):
+                self.stats.connect_failures += 1
                 await asyncio.sleep(delay)
                 delay = min(delay * 2, self.backoff_max_s)
                 continue
