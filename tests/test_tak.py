@@ -23,7 +23,15 @@ from schemas.events import EventPublic
 from schemas.sensors import LocalPosition
 from server.app import create_app
 from server.db import Database, utcnow
-from server.events import EventFilter, EventHub, event_id_for_report, register_hub
+from server.events import (
+    EventFilter,
+    EventHub,
+    NewEvent,
+    durable_transaction,
+    event_id_for_report,
+    insert_events,
+    register_hub,
+)
 from server.events.cot import CotConfig, Placement, callsign, cot_event, decimal, placements
 from server.events.tak import cot_stream
 from server.settings import Settings
@@ -313,6 +321,7 @@ def test_stream_sends_each_new_event_as_cot_and_resumes(settings, admin):
         with c.stream("GET", "/api/events/cot/stream", headers=admin, params={"after": "1", "timeout_s": 0.5}) as r:
             _, comments = sse(r.iter_lines(), 10, deadline_s=3.0)
         assert any(x.startswith("left out 1 events without a WGS 84 position") for x in comments), comments
+        assert "keep-alive" in comments  # 0.5 s with keep-alives every 0.2 s when idle
         assert_error(c.get("/api/events/cot/stream", headers={**admin, "Last-Event-ID": "x"}), 400,
                      "invalid_last_event_id")
 
@@ -402,6 +411,12 @@ def test_udp_push_one_datagram_per_event_and_a_missing_receiver_never_blocks_ing
         rx = udp_receiver(port)  # back: the next events arrive
         post(c, admin, [rep("u4", "g1")])
         assert report_ids([rx.recvfrom(65536)[0].decode()]) == ["u4"]
+        # written without publishing, as `navtiles worker` would: the database poll brings it
+        with durable_transaction(Database(settings.db_path)) as conn:
+            insert_events(conn, [NewEvent(sensor_id="d1", time=T0, type="acoustic_event", source="audio",
+                                          label="siren", confidence=0.7, clip_id="clip_1", onset_s=0.5, offset_s=1.0)])
+        nav = ET.fromstring(rx.recvfrom(65536)[0].decode()).find("detail/navtiles")
+        assert (nav.get("source"), nav.get("clip_id"), nav.get("frame")) == ("audio", "clip_1", "map_local")
     rx.close()
     assert not pusher._thread.is_alive()
 
