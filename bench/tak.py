@@ -94,7 +94,8 @@ def conversion(repeat: int) -> dict:
 def ingest(batches: int, **kw) -> tuple[dict, Settings]:
     with tempfile.TemporaryDirectory() as tmp:
         settings = app_settings(Path(tmp), **kw)
-        with TestClient(create_app(settings)) as c:
+        app = create_app(settings)
+        with TestClient(app) as c:
             world(c, settings)
             lat = []
             for k in range(batches):
@@ -102,7 +103,7 @@ def ingest(batches: int, **kw) -> tuple[dict, Settings]:
                 t0 = time.perf_counter()
                 assert c.post("/api/reports", headers=H, json=body).status_code == 200
                 lat.append(time.perf_counter() - t0)
-            stats = getattr(c.app.state, "tak_pusher", None)
+            stats = getattr(app.state, "tak_pusher", None)
             stats = stats.stats if stats is not None else None
             if stats is not None:  # let the pusher drain before the app stops
                 deadline = time.monotonic() + 10
