@@ -254,27 +254,6 @@ def stale_us(e: EventPublic, cfg: CotConfig) -> int:
     return max(t, received) + round(cfg.stale_s * 1e6)
 
 
-def cot_event(e: EventPublic, place: Placement, cfg: CotConfig) -> str:
-    """One CoT ``<event>`` element on a single line (no XML declaration)."""
-    time = format_us(to_us(datetime.fromisoformat(e.time)))
-    head = _attrs([("version", "2.0"), ("uid", UID_PREFIX + e.id), ("type", cfg.cot_type(e.type)),
-                   ("how", place.how), ("time", time), ("start", time), ("stale", format_us(stale_us(e, cfg)))])
-    point = _attrs([("lat", decimal(place.lat, 8)), ("lon", decimal(place.lon, 8)), ("hae", decimal(place.hae, 3)),
-                    ("ce", decimal(place.ce, 2)), ("le", decimal(place.le, 2))])
-    frame = "wgs84" if isinstance(e.position, GeoPosition) else "map_local"
-    nav = _attrs([
-        ("event_id", e.id), ("seq", str(e.seq)), ("sensor_id", e.sensor_id), ("event_type", e.type),
-        ("source", e.source), ("detection", DETECTION[e.type]), ("label", e.label),
-        ("confidence", None if e.confidence is None else decimal(e.confidence)),
-        ("cpm", None if e.cpm is None else decimal(e.cpm)), ("usv_h", None if e.usv_h is None else decimal(e.usv_h)),
-        ("frame", frame), ("map_id", e.map_id), ("report_id", e.report_id), ("clip_id", e.clip_id),
-        ("received_at", e.received_at),
-    ])
-    return (f"<event{head}><point{point}/><detail><contact{_attrs([('callsign', callsign(e))])}/>"
-            f"<remarks{_attrs([('source', 'navtiles'), ('time', time)])}>{_text(remarks(e))}</remarks>"
-            f"<navtiles{nav}/></detail></event>")
-
-
 @dataclass(frozen=True, slots=True)
 class CotFrame:
     seq: int
@@ -282,9 +261,39 @@ class CotFrame:
     xml: str
 
 
+def cot_frame(e: EventPublic, place: Placement, cfg: CotConfig) -> CotFrame:
+    """One CoT ``<event>`` element on a single line (no XML declaration), with when it goes stale."""
+    t_us = to_us(datetime.fromisoformat(e.time))
+    stale = max(t_us, to_us(datetime.fromisoformat(e.received_at))) + round(cfg.stale_s * 1e6)
+    time = format_us(t_us)
+    optional = "".join(f' {k}="{v}"' for k, v in (
+        ("label", None if e.label is None else _attr(e.label)),
+        ("confidence", None if e.confidence is None else decimal(e.confidence)),
+        ("cpm", None if e.cpm is None else decimal(e.cpm)), ("usv_h", None if e.usv_h is None else decimal(e.usv_h)),
+    ) if v is not None)
+    frame = "wgs84" if isinstance(e.position, GeoPosition) else "map_local"
+    origin = "".join(f' {k}="{_attr(v)}"' for k, v in (("map_id", e.map_id), ("report_id", e.report_id),
+                                                       ("clip_id", e.clip_id)) if v is not None)
+    xml = (f'<event version="2.0" uid="{UID_PREFIX}{_attr(e.id)}" type="{cfg.cot_type(e.type)}" how="{place.how}" '
+           f'time="{time}" start="{time}" stale="{format_us(stale)}">'
+           f'<point lat="{decimal(place.lat, 8)}" lon="{decimal(place.lon, 8)}" hae="{decimal(place.hae, 3)}" '
+           f'ce="{decimal(place.ce, 2)}" le="{decimal(place.le, 2)}"/>'
+           f'<detail><contact callsign="{_attr(callsign(e))}"/>'
+           f'<remarks source="navtiles" time="{time}">{_text(remarks(e))}</remarks>'
+           f'<navtiles event_id="{_attr(e.id)}" seq="{e.seq}" sensor_id="{_attr(e.sensor_id)}" event_type="{e.type}" '
+           f'source="{e.source}" detection="{DETECTION[e.type]}"{optional} frame="{frame}"{origin} '
+           f'received_at="{_attr(e.received_at)}"/></detail></event>')
+    return CotFrame(seq=e.seq, stale_us=stale, xml=xml)
+
+
+def cot_event(e: EventPublic, place: Placement, cfg: CotConfig) -> str:
+    """One CoT ``<event>`` element on a single line (no XML declaration)."""
+    return cot_frame(e, place, cfg).xml
+
+
 def cot_each(conn: sqlite3.Connection, events: Sequence[EventPublic], cfg: CotConfig) -> list[CotFrame | None]:
     """The CoT form of each event, None for those without a WGS 84 position."""
-    return [None if place is None else CotFrame(seq=e.seq, stale_us=stale_us(e, cfg), xml=cot_event(e, place, cfg))
+    return [None if place is None else cot_frame(e, place, cfg)
             for e, place in zip(events, placements(conn, events, cfg), strict=True)]
 
 

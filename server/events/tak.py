@@ -27,7 +27,7 @@ from starlette.concurrency import run_in_threadpool
 
 from schemas.events import EventPublic
 from server.db import Database
-from server.events.cot import XML_DECLARATION, CotConfig, CotFrame, cot_each, cot_frames
+from server.events.cot import XML_DECLARATION, CotConfig, CotFrame, cot_each
 from server.events.hub import EventHub
 from server.events.query import EventFilter
 from server.events.rows import to_us
@@ -86,14 +86,26 @@ async def follow(hub: EventHub, after_seq: int | None, *, should_stop: Callable[
             yield cursor, fresh
 
 
-def _frames(db: Database, events: Sequence[EventPublic], cfg: CotConfig) -> tuple[list[CotFrame], int]:
-    with db.connect() as conn:
-        return cot_frames(conn, events, cfg)
+LIVE_CHUNK = 32
+"""Events converted between two yields of the GIL on the live paths: a writer's request thread then
+waits at most a chunk's worth (about a millisecond), not the interpreter's 5 ms switch interval,
+each time it wants the GIL back (after every sqlite call, the commit's fsync included)."""
 
 
 def _each(db: Database, events: Sequence[EventPublic], cfg: CotConfig) -> list[CotFrame | None]:
+    out: list[CotFrame | None] = []
     with db.connect() as conn:
-        return cot_each(conn, events, cfg)
+        for k in range(0, len(events), LIVE_CHUNK):
+            if k:
+                time.sleep(0)  # let a waiting thread take the GIL
+            out += cot_each(conn, events[k:k + LIVE_CHUNK], cfg)
+    return out
+
+
+def _frames(db: Database, events: Sequence[EventPublic], cfg: CotConfig) -> tuple[list[CotFrame], int]:
+    each = _each(db, events, cfg)
+    frames = [f for f in each if f is not None]
+    return frames, len(each) - len(frames)
 
 
 async def cot_stream(hub: EventHub, db: Database, cfg: CotConfig, filt: EventFilter, after_seq: int | None, *,
