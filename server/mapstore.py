@@ -367,8 +367,9 @@ class MapStore:
         return resolve_map_dir(target, self.maps_dir)
 
 
-def resolve_map_dir(target: str | Path, maps_dir: Path) -> Path:
-    """The map directory ``target`` names, checked to hold a built map with navigation cells.
+def resolve_map_dir(target: str | Path, maps_dir: Path, *, cells: bool = True) -> Path:
+    """The map directory ``target`` names, checked to hold a built map with navigation cells (unless
+    ``cells`` is False).
 
     target: a directory (what ``navtiles build INPUT --out DIR`` wrote, or a server's map directory),
     else a map id looked up as ``maps_dir / target``. Raises NotFoundError ``map_not_found`` when it is
@@ -391,7 +392,7 @@ def resolve_map_dir(target: str | Path, maps_dir: Path) -> Path:
         raise InputError(
             f"{map_dir} is not a built map (no {' or '.join(missing)}): build one with "
             f"`navtiles build INPUT --out {map_dir}`", code="not_a_map", details={"missing": missing})
-    if not layout.nav_lod.is_file():
+    if cells and not layout.nav_lod.is_file():
         raise ConflictError(
             f"the map in {map_dir} has no navigation cells: build them with `navtiles build INPUT --out DIR` "
             f"without --no-cells (a server builds them unless NAVTILES_NAV=false)", code="cells_not_built")

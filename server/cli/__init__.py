@@ -1,10 +1,10 @@
-"""The ``navtiles`` command: serve, worker, build, demo-city, keys, bench."""
+"""The ``navtiles`` command: serve, worker, build, demo-city, export, keys, bench."""
 
 from __future__ import annotations
 
 import argparse
 
-from server.cli import bench, build, inspect, keys, report, serve
+from server.cli import bench, build, export, inspect, keys, report, serve
 from server.version import VERSION
 from workers.cli import run
 
@@ -15,6 +15,7 @@ def parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     serve.add_parsers(sub)
     build.add_parsers(sub)
+    export.add_parsers(sub)
     keys.add_parsers(sub)
     from workers.acoustic.cli import add_parser as add_acoustic_parser
 
