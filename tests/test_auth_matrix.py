@@ -312,6 +312,9 @@ CASES = [
     Case("DELETE", "/api/maps/{map_id}", lambda w, who: (f"/api/maps/{victim_map(w)}", {}), admin_only(204),
          writes=True),
     Case("GET", "/api/maps/{map_id}/planes", url("/api/maps/{m}/planes"), READ),
+    Case("GET", "/api/maps/{map_id}/mesh.glb", url("/api/maps/{m}/mesh.glb?lod=coarse"), READ),
+    Case("GET", "/api/maps/{map_id}/mesh.obj", url("/api/maps/{m}/mesh.obj?lod=coarse"), READ),
+    Case("GET", "/api/maps/{map_id}/tileset.zip", url("/api/maps/{m}/tileset.zip"), READ),
     Case("GET", "/api/maps/{map_id}/cells", url("/api/maps/{m}/cells"), READ),
     Case("GET", "/api/maps/{map_id}/cells/locate", lambda w, who: (f"/api/maps/{w.map_id}/cells/locate", {
         "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),

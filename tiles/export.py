@@ -192,6 +192,9 @@ class _Sink:
     def flush(self) -> None:
         pass
 
+    def close(self) -> None:
+        pass
+
     def take(self) -> bytes:
         data = b"".join(self.parts)
         self.parts.clear()
@@ -203,7 +206,7 @@ def zip_chunks(files: Iterable[tuple[Path, str]]) -> Iterator[bytes]:
     megabyte of one file is held at a time. JSON is deflated; GLB and subtree files are stored as they are
     (binary float data gains little from deflate, and a host can serve them straight out of the zip)."""
     sink = _Sink()
-    with zipfile.ZipFile(sink, "w", allowZip64=True) as zf:  # type: ignore[arg-type]
+    with zipfile.ZipFile(sink, "w", allowZip64=True) as zf:
         for path, name in files:
             info = zipfile.ZipInfo.from_file(path, name)
             info.compress_type = zipfile.ZIP_DEFLATED if name.endswith(".json") else zipfile.ZIP_STORED
