@@ -23,13 +23,14 @@ from fastapi.testclient import TestClient
 from scipy.spatial import cKDTree
 
 from schemas.cells import LOD_LEVELS
+from schemas.errors import InputError
 from server import cli
 from server.app import create_app
 from server.db import Database
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, assert_error, make_key, shared_path, wait_job
 from tests.test_tiles import need_gltf_validator
-from tiles.export import Y_UP_TO_Z_UP, column_major
+from tiles.export import Y_UP_TO_Z_UP, column_major, export_glb, tileset_files, zip_chunks
 from tiles.glb import local_to_gltf, read_glb
 from tiles.meshes import decode_meshes
 from tiles.validate import validate_glb, validate_tileset
@@ -126,8 +127,16 @@ def test_every_glb_passes_the_gltf_validator(world, glbs, tmp_path):
         p = tmp_path / f"{map_id}-{lod}-{frame}.glb"
         p.write_bytes(data)
         paths.append(p)
+    # a map without meshes at a LOD still gives a valid GLB: a scene without nodes, its placement in extras
+    bounds = json.loads((world.map_dir(world.geo) / "cloud" / "meta.json").read_text())
+    placement = placement_of(world.georef, bounds["bounds_min"], bounds["bounds_max"])
+    for frame in ("local", "ecef"):
+        p = tmp_path / f"empty-{frame}.glb"
+        p.write_bytes(export_glb([], frame=frame, placement=placement))
+        paths.append(p)
+        assert read_glb(p.read_bytes())[0]["asset"]["extras"]["crs"] == "EPSG:28992"
     reports = validate_glb(paths)
-    assert len(reports) == 9
+    assert len(reports) == 11
     for p, rep in reports.items():
         assert rep["errors"] == 0 and rep["warnings"] == 0, (p.name, rep["messages"][:5])
 
@@ -299,6 +308,26 @@ def test_the_tileset_zip_is_a_servable_tileset(world, tmp_path):
     assert "points/tileset.json" in seen
     n_glb = sum(n.endswith(".glb") for n in names)
     assert n_glb >= 4 and len(seen) == 2
+
+
+def test_the_zip_is_written_a_megabyte_at_a_time(tmp_path):
+    rng = np.random.default_rng(7)
+    tiles = tmp_path / "tiles"
+    (tiles / "mesh").mkdir(parents=True)
+    (tiles / "tileset.json").write_text(json.dumps({"asset": {"version": "1.1"}}))
+    big = rng.integers(0, 256, 3_500_000, dtype=np.uint8).tobytes()
+    (tiles / "mesh" / "0.glb").write_bytes(big)
+    (tiles / "mesh" / "0.glb.gz").write_bytes(b"not part of the tileset")
+    (tiles / "tileset.json.part").write_text("{}")
+    files = tileset_files(tiles)
+    assert [name for _, name in files] == ["tileset.json", "mesh/0.glb"]
+    chunks = list(zip_chunks(files))
+    assert len(chunks) >= 4 and max(len(c) for c in chunks) <= (1 << 20) + 4096
+    zf = zipfile.ZipFile(io.BytesIO(b"".join(chunks)))
+    assert zf.read("mesh/0.glb") == big and zf.testzip() is None
+    with pytest.raises(InputError) as e:
+        tileset_files(tmp_path / "nothing")
+    assert e.value.code == "no_tileset"
 
 
 # ----------------------------------------------------------------------------- navtiles export
