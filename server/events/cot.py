@@ -18,7 +18,8 @@ navtiles' own detail):
   ``<navtiles>`` with the event's fields.
 
 An event without a WGS 84 position (no position, a map-local one on a map that is not
-georeferenced, or one pyproj cannot transform) has no CoT form; callers count it as left out.
+georeferenced, or one that lands more than ``AREA_MARGIN_DEG`` outside its CRS's area of use) has
+no CoT form; callers count it as left out.
 """
 
 from __future__ import annotations
