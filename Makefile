@@ -32,7 +32,7 @@ $(STAMPS)/venv: pyproject.toml | $(STAMPS)
 
 venv: $(STAMPS)/venv ## create .venv and install navtiles with its development tools
 
-WEB_SOURCES := $(shell find web/src web/index.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null)
+WEB_SOURCES := $(shell find web/src web/index.html web/globe.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null)
 
 web/node_modules/.package-lock.json: web/package.json web/package-lock.json
 	cd web && npm ci --no-audit --no-fund

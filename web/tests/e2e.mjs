@@ -9,7 +9,7 @@
 // server's message; reload keeps the login; logout returns to the form. Other scenarios:
 // `upload` (a real cloud through the form), `ops` (ops.mjs), `planes` and `planes-real` (planes.mjs),
 // `cells` (cells.mjs), `mission` (mission.mjs), `tours` (tours.mjs),
-// `localize` (localize.mjs), `routes` (routes.mjs).
+// `localize` (localize.mjs), `routes` (routes.mjs), `globe` (globe.mjs: the map in CesiumJS).
 // Prints one JSON summary line on stdout; exits 1 with the step that failed.
 import { mkdirSync, writeFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
@@ -17,6 +17,7 @@ import { parseArgs } from 'node:util';
 import { chromium } from 'playwright-core';
 import { runOps } from './ops.mjs';
 import { runCells } from './cells.mjs';
+import { runGlobe } from './globe.mjs';
 import { runLocalize } from './localize.mjs';
 import { runMission } from './mission.mjs';
 import { runRoutes } from './routes.mjs';
@@ -45,8 +46,8 @@ const { values: args } = parseArgs({
 });
 
 const badOps = args.scenario === 'ops' && (!args['acoustic-sensor'] || !args['radiation-sensor'] || !args.audio);
-const badPlanes = ['planes-real', 'cells', 'mission', 'tours', 'localize', 'routes'].includes(args.scenario) && !args['map-id'];
-const scenarios = ['viewer', 'upload', 'ops', 'planes', 'planes-real', 'cells', 'mission', 'tours', 'localize', 'routes'];
+const badPlanes = ['planes-real', 'cells', 'mission', 'tours', 'localize', 'routes', 'globe'].includes(args.scenario) && !args['map-id'];
+const scenarios = ['viewer', 'upload', 'ops', 'planes', 'planes-real', 'cells', 'mission', 'tours', 'localize', 'routes', 'globe'];
 if (!args.url || !scenarios.includes(args.scenario) || (args.scenario === 'upload' && !args.upload) || badOps || badPlanes) {
   console.error(
     'usage: e2e.mjs --url http://HOST:PORT/?token=KEY [--out DIR] [--chromium PATH]\n' +
@@ -54,7 +55,8 @@ if (!args.url || !scenarios.includes(args.scenario) || (args.scenario === 'uploa
       '                | --scenario ops --acoustic-sensor ID --radiation-sensor ID --audio WAV\n' +
       '                | --scenario planes [--map-id ID] | --scenario planes-real --map-id ID\n' +
       '                | --scenario cells --map-id ID | --scenario mission --map-id ID | --scenario tours --map-id ID\n' +
-      '                | --scenario localize --map-id ID | --scenario routes --map-id ID [--event-id ID]]',
+      '                | --scenario localize --map-id ID | --scenario routes --map-id ID [--event-id ID]\n' +
+      '                | --scenario globe --map-id ID]',
   );
   process.exit(2);
 }
@@ -175,6 +177,8 @@ async function main() {
       await runTours(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else if (args.scenario === 'routes') {
       await runRoutes(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
+    } else if (args.scenario === 'globe') {
+      await runGlobe(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else if (args.scenario === 'localize') {
       await runLocalize(browser, { args, origin, token, viewport, tilesTimeout, mapTimeout, summary, step, check, waitInPage, shot, openLoggedIn, waitForTiles, fetchMap });
     } else await runViewer(browser);

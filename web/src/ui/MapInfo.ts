@@ -1,4 +1,5 @@
 import { boundsSize, formatBytes, formatCount, formatMetres, formatPercent, formatVec3 } from '../core/format.js';
+import { formatLonLat, georeferenceOf, globeHref } from '../core/globe.js';
 import { LOD_LEVELS_COARSE_FIRST, type LodFaces } from '../core/lod.js';
 import { STREAM_LODS, type MapPublic, type StreamLod } from '../core/types.js';
 import { choice, el, replaceChildren } from './dom.js';
@@ -46,6 +47,20 @@ function navRow(map: MapPublic): HTMLElement | null {
   const job = map.job;
   if (!job || job.kind !== 'build_nav' || (job.state !== 'queued' && job.state !== 'running')) return null;
   return row('Cells', `building · ${job.stage || job.state} ${formatPercent(job.progress)}`, 'cells');
+}
+
+/** The CRS, the WGS 84 origin and the globe page's link of a georeferenced map, else nothing. */
+function geoRows(map: MapPublic): HTMLElement[] {
+  const geo = georeferenceOf(map);
+  if (!geo) return [];
+  const [lon, lat, h] = geo.origin_wgs84;
+  const rows = [row('CRS', geo.crs, 'crs'), row('WGS 84', `${formatLonLat(lon, lat)}, ${h.toFixed(2)} m`, 'origin_wgs84')];
+  const href = globeHref(map);
+  if (href) {
+    rows.push(el('div', { class: 'info-row', 'data-key': 'globe' }, el('dt', { text: 'Globe' }),
+      el('dd', {}, el('a', { id: 'globe-link', href, target: '_blank', rel: 'noopener', text: 'open in CesiumJS' }))));
+  }
+  return rows;
 }
 
 /** The selected map's facts (size, origin, units, tiles) and the view controls. */
@@ -123,6 +138,7 @@ export class MapInfo {
       row('Size', `${formatMetres(sx)} × ${formatMetres(sy)} × ${formatMetres(sz)}`, 'size'),
       row('Origin', formatVec3(map.origin), 'origin'),
       row('Units', unitNote, 'units'),
+      ...geoRows(map),
       row('Source', `${map.source_format.toUpperCase()}, ${formatBytes(map.source_bytes)}`, 'source'),
       row('Tileset', formatBytes(map.tileset_bytes), 'tileset_bytes'),
       map.planes !== null ? row('Planes', formatCount(map.planes), 'planes') : null,
