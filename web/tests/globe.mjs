@@ -38,7 +38,7 @@ export async function runGlobe(browser, h) {
   const { args, origin, tilesTimeout, step, check, waitInPage, shot, openLoggedIn, fetchMap } = h;
   const mapId = args['map-id'];
   const server = new URL(origin);
-  const requests = { local: 0, leaving: [], failed: [] };
+  const requests = { local: 0, leaving: [], failed: [], cancelled: [] };
   const { ctx, page } = await openLoggedIn(browser, 'globe', new Set());
   const isLocal = (url) => {
     if (url.startsWith('data:') || url.startsWith('blob:')) return true;
@@ -57,7 +57,13 @@ export async function runGlobe(browser, h) {
     if (isLocal(req.url())) requests.local += 1;
     else if (!requests.leaving.includes(req.url())) requests.leaving.push(req.url());
   });
-  ctx.on('requestfailed', (req) => requests.failed.push(`${req.url()}: ${req.failure()?.errorText}`));
+  // CesiumJS cancels the requests of tiles a moving camera no longer needs (net::ERR_ABORTED): those
+  // are counted apart; any other failure is one.
+  ctx.on('requestfailed', (req) => {
+    const why = req.failure()?.errorText ?? '';
+    if (isLocal(req.url()) && why === 'net::ERR_ABORTED') requests.cancelled.push(req.url());
+    else requests.failed.push(`${req.url()}: ${why}`);
+  });
 
   const map = await fetchMap(page, mapId);
   check(map.state === 'ready', `map ${mapId} is ${map.state}`);
