@@ -1,31 +1,32 @@
 """CesiumJS as a second 3D Tiles client: a georeferenced map's tileset on the globe page (web/globe.html).
 
 A real server gets a real Delft AHN3 cloud (../shared/data/realworld/ahn3_cropped_2.laz, RD New
-coordinates, every 4th point) uploaded as EPSG:28992. `web/tests/e2e.mjs --scenario globe` (steps in
+coordinates, every 4th point; the file names no CRS) uploaded with ``crs=EPSG:28992``: its ingest places
+the map (the answer's ``crs``, ``origin_wgs84``, ``ecef_transform``; the tileset root's ``transform``). `web/tests/e2e.mjs --scenario globe` (steps in
 `web/tests/globe.mjs`) logs in through the viewer, follows its globe link and drives CesiumJS in headless
 Chromium (SwiftShader): the tileset loads (``tilesLoaded``, ``allTilesLoaded``) and draws (the last
 frame's statistics select tiles and issue draw commands, no tile failed, the tileset changes the pixels of
 the empty globe), and no request leaves the machine (no Cesium ion, no imagery, no terrain). This module
 checks where CesiumJS put the map against pyproj: the tileset's bounding sphere centre within 2 m of
-pyproj's ECEF of the map's bounds centre, the root transform as served, the origin it implies against
-pyproj's. Screenshots land in artifacts/browser/ (globe*.png).
+pyproj's ECEF (EPSG:4978) of the map's bounds centre in RD New, the root transform as served and as the
+answer gives it, the origin it implies against pyproj's, the legend and the viewer's link. Screenshots land in artifacts/browser/ (globe*.png).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sqlite3
 from collections.abc import Callable
 from pathlib import Path
 
 import httpx
 import laspy
 import numpy as np
+import pyproj
 import pytest
 
 from tests.conftest import ARTIFACTS, Server, assert_page_clean, assert_screenshots, run_e2e, shared_path
-from workers.geo import georef_for, tileset_transform
+from workers.geo import georef_for
 
 CRS = "EPSG:28992"
 KEEP_EVERY = 4
@@ -56,18 +57,6 @@ def _upload(server: Server, path: Path, name: str) -> str:
     return r.json()["map_id"]
 
 
-def _georeference(server: Server, m: dict) -> None:
-    """Place the map as its ingest would for a cloud in EPSG:28992: the row's georef and the root transform."""
-    georef = georef_for(CRS, m["origin"], m["unit_scale"])
-    assert server.data_dir is not None
-    with sqlite3.connect(server.data_dir / "navtiles.sqlite3") as db:
-        db.execute("UPDATE maps SET georef = ? WHERE id = ?", (json.dumps(georef.to_json()), m["id"]))
-    path = server.data_dir / "maps" / m["id"] / "tiles" / "tileset.json"
-    doc = json.loads(path.read_text())
-    doc["root"]["transform"] = tileset_transform(georef.ecef_transform(m["bounds"]["min"], m["bounds"]["max"])[0])
-    path.write_text(json.dumps(doc))
-
-
 def _lon_lat(lon: float, lat: float) -> str:
     return f"{abs(lon):.5f}° {'W' if lon < 0 else 'E'}, {abs(lat):.5f}° {'S' if lat < 0 else 'N'}"
 
@@ -79,8 +68,11 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
     server = navtiles_server("globe", env={"NAVTILES_NAV": "false", "NAVTILES_WORKERS": "1"})
     map_id = _upload(server, _delft_subset(tmp_path), "Delft AHN3 (globe)")
     m = server.wait_ready(map_id, MAP_TIMEOUT_S)
-    _georeference(server, m)
+    assert m["crs"] == CRS and m["crs_name"] == "Amersfoort / RD New", m
+    assert m["unit_scale"] == 1.0
     georef = georef_for(CRS, m["origin"], m["unit_scale"])
+    lon, lat, h = georef.origin_wgs84()
+    assert m["origin_wgs84"] == pytest.approx([lon, lat, h], abs=1e-9)
 
     summary, steps, context = run_e2e(server, f"{server.base}/?token={server.key}",
                                       ["--scenario", "globe", "--map-id", map_id, "--tiles-timeout-s", "150", *VIEW],
@@ -97,12 +89,16 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
     assert stats["numberOfPointsSelected"] > 0, stats  # the point cloud child draws too
     assert stats["numberOfPendingRequests"] == 0 and stats["numberOfTilesProcessing"] == 0, stats
 
-    # 2. Where CesiumJS put it: the root transform as served, the sphere where pyproj puts the bounds' centre.
+    # 2. Where CesiumJS put it: the root transform as served, the sphere where pyproj puts the bounds' centre
+    # (RD New coordinates = local + origin, straight through pyproj to ECEF).
     served = json.loads(server.get_bytes(f"/tiles/{map_id}/tileset.json"))["root"]["transform"]
+    assert served == pytest.approx(m["ecef_transform"], rel=1e-12, abs=1e-9)
     assert tiles["rootTransform"] == pytest.approx(served, rel=1e-12, abs=1e-9)
     lo, hi = np.asarray(m["bounds"]["min"]), np.asarray(m["bounds"]["max"])
-    want_centre = georef.local_to_ecef([(lo + hi) / 2])[0]
-    want_origin = georef.local_to_ecef([[0.0, 0.0, 0.0]])[0]
+    to_ecef = pyproj.Transformer.from_crs(CRS, "EPSG:4978", always_xy=True)
+    rd = np.array([(lo + hi) / 2, [0.0, 0.0, 0.0]]) + np.asarray(m["origin"])
+    want_centre, want_origin = np.stack(to_ecef.transform(rd[:, 0], rd[:, 1], rd[:, 2]), axis=1)
+    assert np.linalg.norm(georef.local_to_ecef([(lo + hi) / 2])[0] - want_centre) < 1e-3
     sphere = tiles["boundingSphere"]
     centre = np.asarray(sphere["center"])
     to_centre = float(np.linalg.norm(centre - want_centre))
@@ -115,7 +111,6 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
     assert abs(to_origin - float(np.linalg.norm((lo + hi) / 2))) <= SPHERE_TOLERANCE_M
     assert half_diagonal <= sphere["radius"] <= half_diagonal + 2.0, (sphere["radius"], half_diagonal)
     # the local origin where the transform puts it (CesiumJS's geodetic conversion) is pyproj's
-    lon, lat, h = georef.origin_wgs84()
     tlon, tlat, th = tiles["transformOrigin"]
     assert math.isclose(tlon, lon, abs_tol=1e-7) and math.isclose(tlat, lat, abs_tol=1e-7), (tlon, tlat, lon, lat)
     assert abs(th - h) <= 0.01, (th, h)
@@ -130,10 +125,11 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
     assert px["repeat"]["fraction"] <= 0.1 * px["tileset"]["fraction"], px
 
     # 4. The legend: name, CRS, origin; the viewer's link to the page.
+    link = steps["globe link"]
+    assert link["georeferenced"] and link["href"] == f"/globe.html?map={map_id}" and link["crs"] == CRS, link
     legend = steps["globe legend"]["legend"]
     assert legend["name"] == m["name"]
-    want_crs = m.get("crs") or "not given"
-    assert legend["crs"] == want_crs
+    assert legend["crs"] == CRS and legend["crs_name"] == m["crs_name"]
     assert legend["origin"] == _lon_lat(lon, lat), (legend, lon, lat)
     assert legend["height"] == f"{h:.2f} m (WGS 84 ellipsoid)"
 

@@ -10,11 +10,12 @@ const base = {
   id: 'm-1', name: 'Delft AHN3', state: 'ready', tileset_url: '/tiles/m-1/tileset.json',
   origin: [85000, 446000, 0], bounds: { min: [0, 0, 0], max: [10, 10, 10] },
 };
-const delft = { ...base, crs: 'EPSG:28992', origin_wgs84: [4.3571, 52.0116, 43.2] };
+const delft = { ...base, crs: 'EPSG:28992', crs_name: 'Amersfoort / RD New', origin_wgs84: [4.3571, 52.0116, 43.2] };
 
 describe('georeferenceOf', () => {
   it('reads crs and origin_wgs84 of a georeferenced map', () => {
-    assert.deepEqual(georeferenceOf(delft), { crs: 'EPSG:28992', origin_wgs84: [4.3571, 52.0116, 43.2] });
+    assert.deepEqual(georeferenceOf(delft), { crs: 'EPSG:28992', crsName: 'Amersfoort / RD New', origin_wgs84: [4.3571, 52.0116, 43.2] });
+    assert.equal(georeferenceOf({ ...delft, crs_name: null }).crsName, null);
   });
   it('is null for a map in its local frame only, or with a broken placement', () => {
     assert.equal(georeferenceOf(base), null);
@@ -53,12 +54,12 @@ describe('legend', () => {
     assert.equal(formatLonLat(-123.0751, 44.0498), '123.07510° W, 44.04980° N');
     assert.equal(formatLonLat(151.2, -33.86, 2), '151.20° E, 33.86° S');
   });
-  it('lists name, CRS, origin and height', () => {
+  it('lists name, CRS, its name, origin and height', () => {
     const rows = legendRows(delft, georeferenceOf(delft));
-    assert.deepEqual(rows.map((r) => r[0]), ['name', 'crs', 'origin', 'height']);
-    assert.equal(rows[0][2], 'Delft AHN3');
-    assert.equal(rows[1][2], 'EPSG:28992');
-    assert.equal(rows[2][2], '4.35710° E, 52.01160° N');
-    assert.equal(rows[3][2], '43.20 m (WGS 84 ellipsoid)');
+    assert.deepEqual(rows.map((r) => r[0]), ['name', 'crs', 'crs_name', 'origin', 'height']);
+    assert.deepEqual(rows.map((r) => r[2]), ['Delft AHN3', 'EPSG:28992', 'Amersfoort / RD New', '4.35710° E, 52.01160° N',
+      '43.20 m (WGS 84 ellipsoid)']);
+    const unnamed = legendRows(delft, { ...georeferenceOf(delft), crsName: null });
+    assert.deepEqual(unnamed.map((r) => r[0]), ['name', 'crs', 'origin', 'height']);
   });
 });

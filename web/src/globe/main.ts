@@ -224,7 +224,7 @@ async function start(): Promise<void> {
   if (!geo && !placed) {
     return fail(`map ${map.name} is not georeferenced: it has no CRS and its tileset no transform, so it has no place on the globe`);
   }
-  const legend = geo ?? { crs: 'not given', origin_wgs84: placed as [number, number, number] };
+  const legend = geo ?? { crs: 'not given', crsName: null, origin_wgs84: placed as [number, number, number] };
   facts.replaceChildren(...legendRows(map, legend).map(([k, label, text]) => row(k, label, text)));
   scene.primitives.add(tileset);
   const sphere = tileset.boundingSphere;
