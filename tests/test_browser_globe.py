@@ -25,7 +25,15 @@ import numpy as np
 import pyproj
 import pytest
 
-from tests.conftest import ARTIFACTS, Server, assert_page_clean, assert_screenshots, run_e2e, shared_path
+from tests.conftest import (
+    ARTIFACTS,
+    Server,
+    assert_page_clean,
+    assert_screenshots,
+    run_core_tests,
+    run_e2e,
+    shared_path,
+)
 from workers.geo import georef_for
 
 CRS = "EPSG:28992"
@@ -61,6 +69,11 @@ def _lon_lat(lon: float, lat: float) -> str:
     return f"{abs(lon):.5f}° {'W' if lon < 0 else 'E'}, {abs(lat):.5f}° {'S' if lat < 0 else 'N'}"
 
 
+def test_globe_core_units() -> None:
+    """Which maps the globe page shows, its address (ids escaped and read back), the legend's text."""
+    run_core_tests("globe.test.mjs", 7)
+
+
 @pytest.mark.browser
 @pytest.mark.slow
 def test_globe_cesium_places_and_draws_a_georeferenced_map(
@@ -86,7 +99,8 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
     assert tiles["tilesLoaded"] and tiles["allTilesLoadedCount"] >= 1 and tiles["tileErrors"] == []
     stats = tiles["stats"]
     assert stats["selected"] > 0 and stats["numberOfCommands"] > 0 and stats["numberOfTilesWithContentReady"] > 0, stats
-    assert stats["numberOfPointsSelected"] > 0, stats  # the point cloud child draws too
+    # the point cloud child draws too: at this view, every point of the map (its tiles refine by ADD)
+    assert stats["numberOfPointsSelected"] == m["points"] == 208_432 // KEEP_EVERY, (stats, m["points"])
     assert stats["numberOfPendingRequests"] == 0 and stats["numberOfTilesProcessing"] == 0, stats
 
     # 2. Where CesiumJS put it: the root transform as served, the sphere where pyproj puts the bounds' centre
