@@ -105,22 +105,29 @@ def test_globe_cesium_places_and_draws_a_georeferenced_map(
 
     # 2. Where CesiumJS put it: the root transform as served, the sphere where pyproj puts the bounds' centre
     # (RD New coordinates = local + origin, straight through pyproj to ECEF).
-    served = json.loads(server.get_bytes(f"/tiles/{map_id}/tileset.json"))["root"]["transform"]
+    root = json.loads(server.get_bytes(f"/tiles/{map_id}/tileset.json"))["root"]
+    served = root["transform"]
     assert served == pytest.approx(m["ecef_transform"], rel=1e-12, abs=1e-9)
     assert tiles["rootTransform"] == pytest.approx(served, rel=1e-12, abs=1e-9)
     lo, hi = np.asarray(m["bounds"]["min"]), np.asarray(m["bounds"]["max"])
     to_ecef = pyproj.Transformer.from_crs(CRS, "EPSG:4978", always_xy=True)
-    rd = np.array([(lo + hi) / 2, [0.0, 0.0, 0.0]]) + np.asarray(m["origin"])
-    want_centre, want_origin = np.stack(to_ecef.transform(rd[:, 0], rd[:, 1], rd[:, 2]), axis=1)
+    box_centre = np.asarray(root["boundingVolume"]["box"][:3])  # the root box: meshes and points, padded
+    rd = np.array([(lo + hi) / 2, [0.0, 0.0, 0.0], box_centre]) + np.asarray(m["origin"])
+    want_centre, want_origin, want_box = np.stack(to_ecef.transform(rd[:, 0], rd[:, 1], rd[:, 2]), axis=1)
     assert np.linalg.norm(georef.local_to_ecef([(lo + hi) / 2])[0] - want_centre) < 1e-3
     sphere = tiles["boundingSphere"]
     centre = np.asarray(sphere["center"])
     to_centre = float(np.linalg.norm(centre - want_centre))
     to_origin = float(np.linalg.norm(centre - want_origin))
-    print(f"\nglobe: sphere centre {to_centre:.4f} m from pyproj's bounds centre, {to_origin:.2f} m from the origin; "
+    to_box = float(np.linalg.norm(centre - want_box))
+    print(f"\nglobe: sphere centre {to_centre:.4f} m from pyproj's bounds centre ({to_box * 1000:.1f} mm from its "
+          f"root box centre, {np.linalg.norm(box_centre - (lo + hi) / 2):.4f} m from the bounds centre in the local "
+          f"frame), {to_origin:.2f} m from the origin; "
           f"radius {sphere['radius']:.2f} m; loaded in {tiles['load_s']:.1f} s "
           f"(allTilesLoaded at {tiles['firstAllTilesLoadedMs'] / 1000:.1f} s after the page started)")
     assert to_centre <= SPHERE_TOLERANCE_M, f"the bounding sphere centre is {to_centre:.3f} m from pyproj's"
+    # and CesiumJS put the root box's centre where pyproj does, to the transform's fit (mm over the map)
+    assert to_box <= 0.01 + m["ecef_residual_m"], (to_box, m["ecef_residual_m"])
     half_diagonal = float(np.linalg.norm(hi - lo)) / 2
     assert abs(to_origin - float(np.linalg.norm((lo + hi) / 2))) <= SPHERE_TOLERANCE_M
     assert half_diagonal <= sphere["radius"] <= half_diagonal + 2.0, (sphere["radius"], half_diagonal)
