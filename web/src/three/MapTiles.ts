@@ -434,9 +434,13 @@ export class MapTiles {
     if (Array.isArray(transform) && transform.length === 16) {
       const identity = new Matrix4().toArray();
       this.georef = transform.some((v, i) => Math.abs(v - identity[i]) > 1e-12);
-      const inv = new Matrix4().fromArray(transform).invert();
+      // The fitted transform is affine (the projection's scale, not a rotation alone): set the inverse
+      // as the group's matrix as it is; position/quaternion/scale cannot hold it exactly.
       const g = this.tiles.group;
-      inv.decompose(g.position, g.quaternion, g.scale);
+      g.matrixAutoUpdate = false;
+      g.matrix.fromArray(transform).invert();
+      g.matrix.decompose(g.position, g.quaternion, g.scale);
+      g.matrixWorldNeedsUpdate = true;
       g.updateMatrixWorld(true);
     }
     this.opts.onChange();
