@@ -27,9 +27,11 @@ import pytest
 
 from tests.conftest import (
     ARTIFACTS,
+    WEB,
     Server,
     assert_page_clean,
     assert_screenshots,
+    require,
     run_core_tests,
     run_e2e,
     shared_path,
@@ -78,6 +80,8 @@ def test_globe_core_units() -> None:
 @pytest.mark.slow
 def test_globe_cesium_places_and_draws_a_georeferenced_map(
         navtiles_server: Callable[..., Server], tmp_path: Path) -> None:
+    require((WEB / "dist" / "globe.html").exists() and (WEB / "dist" / "cesium" / "Workers").is_dir(),
+            "web/dist has no globe page: run `npm run build` in web/ (it builds the viewer, then the globe page)")
     server = navtiles_server("globe", env={"NAVTILES_NAV": "false", "NAVTILES_WORKERS": "1"})
     map_id = _upload(server, _delft_subset(tmp_path), "Delft AHN3 (globe)")
     m = server.wait_ready(map_id, MAP_TIMEOUT_S)
