@@ -99,7 +99,8 @@ class MapPublic(WireModel):
     planes: int | None = Field(None, description="planar features, once extracted")
     cells: int | None = Field(None, description="navigation cells, once decomposed")
     faces: FaceCounts = Field(default_factory=FaceCounts)
-    tileset_url: str | None = Field(None, description="the map's 3D Tiles 1.1 tileset, once built")
+    tileset_url: str | None = Field(None, description="the map's 3D Tiles 1.1 tileset, once built (a token URL "
+                                                      "when the server signs tile URLs: docs/scaling.md)")
     tileset_bytes: int | None = None
     report: MapReport | None = Field(None, description="what the build measured, once built")
     job: JobPublic | None = Field(None, description="the map's latest job")

@@ -74,6 +74,9 @@ class StreamTransition(WireModel):
                              description="with lookahead_s: the cells entered within lookahead_s after ``to`` "
                                          "that no earlier download covered, which this one covers too (the "
                                          "missing route's ahead; the others are held already)")
+    url: str | None = Field(None, description="with lod auto, the GLB to GET (delta, upgrade or cell): a token URL "
+                                              "when the server signs tile URLs, else a path fetched with a key; "
+                                              "null for missing (POST the missing route)")
 
     model_config = ConfigDict(populate_by_name=True)
 
@@ -126,3 +129,8 @@ class StreamPlan(WireModel):
     initial_ahead: list[int] = Field(default_factory=list,
                                      description="with lookahead_s: the cells entered within lookahead_s of "
                                                  "take-off, which the first download covers too")
+    initial_url: str | None = Field(None, description="with lod auto, the first cell's GLB to GET (a token URL when "
+                                                      "the server signs tile URLs); null when the first download "
+                                                      "is no tile (a forced lod, or initial_ahead)")
+    urls_expire_at: str | None = Field(None, description="when the token URLs stop being accepted (RFC 3339); null "
+                                                         "without token URLs")

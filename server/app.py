@@ -32,6 +32,7 @@ from server.routers import (
     sensors,
     stream,
     tiles,
+    tiletokens,
     tours,
 )
 from server.scratch import sweep
@@ -71,7 +72,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
-    for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, audio, tours, localize, routes):
+    for module in (health, maps, cells, stream, jobs, tiles, tiletokens, sensors, reports, events, audio, tours, localize, routes):
         app.include_router(module.router)
     # 405s with every method of the path in Allow (innermost: never on the tile fast path's way)
     app.add_middleware(AllowedMethods, routes=app.router.routes)

@@ -20,6 +20,7 @@ from server import auth
 from server.db import Database
 from server.mapstore import MapStore
 from server.settings import Settings
+from server.tileurls import TileUrls, check, token_args
 
 
 @dataclass
@@ -32,9 +33,12 @@ class AppState:
     rate_limits: Any = None
     #: the maps as the server reads them (made from settings.maps_dir and db)
     store: MapStore = field(init=False)
+    #: the tile URLs handed out (signed when settings.tile_url_secret is set)
+    tile_urls: TileUrls = field(init=False)
 
     def __post_init__(self) -> None:
         self.store = MapStore(self.settings.maps_dir, self.db)
+        self.tile_urls = TileUrls(self.settings)
 
     def bootstrap(self) -> str | None:
         """The bootstrap admin key, if one is set."""
@@ -125,12 +129,17 @@ MapRow = Annotated[sqlite3.Row, Depends(get_map_row)]
 
 async def get_tile_map_row(map_id: str, request: Request,
                            authorization: Annotated[str | None, Header()] = None) -> sqlite3.Row:
-    """The map of a tile request for an admin or operator key, as :data:`MapRow`, in two short reads on
-    the event loop instead of a chain of thread-pool dependencies (the tile routes are hot)."""
+    """The map of a tile request for an admin or operator key, or with a signed URL's token for the map
+    (server/tileurls.py), as :data:`MapRow`, in two short reads on the event loop instead of a chain of
+    thread-pool dependencies (the tile routes are hot)."""
     state: AppState = request.app.state.navtiles
     conn = state.store.reader()
-    bootstrap = state.bootstrap()
-    auth.require_role(auth.identify(conn, authorization, bootstrap), ("admin", "operator"))
+    secret = state.tile_urls.secret
+    token = None if secret is None else token_args(request.scope["query_string"].decode("latin-1"))
+    if token is not None:  # a signed URL (server/tileurls.py): the token decides, not a key
+        check(secret, map_id, *token)  # type: ignore[arg-type]
+    else:
+        auth.require_role(auth.identify(conn, authorization, state.bootstrap()), ("admin", "operator"))
     return state.store.row(conn, map_id)
 
 

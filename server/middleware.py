@@ -10,7 +10,8 @@ headers and bytes on the same requests (of a header sent twice, both read the fi
 
 What it keeps between requests, and when it drops it:
 
-- **Admission** of an ``(Authorization, map)`` pair: the key is valid with role admin or operator,
+- **Admission** of an ``(Authorization, map)`` pair (or of a signed URL's token for the map, checked on
+  every request: server/tileurls.py): the key is valid with role admin or operator,
   the map exists and is ready, no navigation job of it is queued or running, and its content index
   is loaded (the map store, :meth:`server.mapstore.MapStore.admitted_content`, says so by the rules
   the routes raise their 409s by). Kept until the database changes: every request
@@ -39,11 +40,15 @@ from server.db import ChangeWatch
 from server.dependencies import AppState
 from server.mapstore import MapContent
 from server.navcontent import MEDIA_TYPE, etag_of
+from server.tileurls import check, token_args
 from tiles.cells import CellContentIndex, ContentEntry
 
 #: the three routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
 _PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/(to|upgrade)/([0-9]{1,9}))?\.glb")
 _ADMITTED_MAX = 4096
+#: stands for the Authorization header of a request whose token checked out (no header can hold a NUL)
+_SIGNED = b"\x00signed"
+_SIGNED_STR = _SIGNED.decode("latin-1")
 
 _CACHE_CONTROL = CACHE_CONTROL.encode()
 _MEDIA = MEDIA_TYPE.encode()
@@ -103,6 +108,7 @@ class TileFastPath:
         self.state = state
         self.store = state.store
         self._bootstrap = state.bootstrap()
+        self._secret = state.tile_urls.secret
         self._version: bytes | int | None = None
         self._watch: ChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}
@@ -112,7 +118,7 @@ class TileFastPath:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
             return await self.app(scope, receive, send)
         authorization, accept, inm, _origin = tile_headers(scope["headers"])
-        found = self.entry(scope["path"], authorization)
+        found = self.entry(scope["path"], authorization, scope["query_string"])
         if found is None:
             return await self.app(scope, receive, send)
         index, entry = found
@@ -123,11 +129,21 @@ class TileFastPath:
         await send({"type": "http.response.start", "status": status, "headers": headers})
         await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
 
-    def entry(self, path: str, authorization: bytes | None) -> tuple[CellContentIndex, ContentEntry] | None:
-        """The index and entry a tile path names, when this key may read it now; None: the routes answer."""
+    def entry(self, path: str, authorization: bytes | None,
+              query: bytes = b"") -> tuple[CellContentIndex, ContentEntry] | None:
+        """The index and entry a tile path names, when this key (or the query's token, when the server signs
+        tile URLs: server/tileurls.py) may read it now; None: the routes answer."""
         m = _PATH.fullmatch(path)
         if m is None:
             return None
+        if query and self._secret is not None:
+            token = token_args(query.decode("latin-1"))
+            if token is not None:  # judged by the token alone; a bad or expired one: the routes' 403 or 410
+                try:
+                    check(self._secret, m[1], *token)
+                except NavtilesError:
+                    return None
+                authorization = _SIGNED
         content = self.admitted(authorization, m[1])
         if content is None:
             return None
@@ -173,8 +189,9 @@ class TileFastPath:
 
     def _admit(self, authorization: str, map_id: str) -> MapContent | None:
         conn = self.store.reader()
-        try:
-            auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
-        except NavtilesError:
-            return None
+        if authorization != _SIGNED_STR:  # a checked token admits without a key
+            try:
+                auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
+            except NavtilesError:
+                return None
         return self.store.admitted_content(conn, map_id)

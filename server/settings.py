@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
@@ -56,6 +57,37 @@ class Settings(BaseSettings):
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="origins whose browser pages may call the API and fetch tiles "
                                           "(comma-separated, * for any); none by default")
+
+    tile_url_secret: SecretStr | None = Field(
+        None, description="the secret signing tile URLs (docs/scaling.md): set, POST /api/maps/{id}/tile-token hands "
+                          "out tokens that nginx's secure_link (deploy/nginx.conf, the same secret) and the tile "
+                          "routes accept instead of a key, and map answers and stream plans name token URLs; "
+                          "unset: tiles need a key and the route answers 404")
+    tile_url_base: str | None = Field(
+        None, description="the public origin serving /tiles (nginx or a CDN), e.g. https://tiles.example.org: the "
+                          "token URLs the API hands out are absolute on it; unset: relative to the API (needs "
+                          "NAVTILES_TILE_URL_SECRET)")
+
+    @field_validator("tile_url_base", mode="before")
+    @classmethod
+    def _base(cls, value: object) -> object:
+        if isinstance(value, str):
+            value = value.strip().rstrip("/") or None
+            if value is not None and not re.fullmatch(r"https?://[^/?#\s]+(/[^?#\s]*)?", value):
+                raise ValueError(f"NAVTILES_TILE_URL_BASE must be an http(s) URL without query, got {value!r}")
+        return value
+
+    @model_validator(mode="after")
+    def _signed(self) -> Settings:
+        secret = self.tile_url_secret
+        # it is written into nginx's configuration too, inside a quoted string where $ starts a variable
+        if secret is not None and not re.fullmatch(r"[A-Za-z0-9._~+/=-]{16,}", secret.get_secret_value()):
+            raise ValueError("NAVTILES_TILE_URL_SECRET must be at least 16 letters, digits or ._~+/=- "
+                             "(e.g. openssl rand -hex 32)")
+        if self.tile_url_base is not None and secret is None:
+            raise ValueError("NAVTILES_TILE_URL_BASE needs NAVTILES_TILE_URL_SECRET: the tiles it serves are "
+                             "fetched with token URLs")
+        return self
 
     @field_validator("cors_origins", mode="before")
     @classmethod

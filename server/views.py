@@ -8,6 +8,8 @@ import sqlite3
 from schemas.errors import ErrorInfo
 from schemas.jobs import JobPublic
 from schemas.maps import FaceCounts, MapPublic, MapReport
+from server.tileurls import TileUrls
+from tiles.layout import TILESET_FILE
 
 
 def job_public(row: sqlite3.Row) -> JobPublic:
@@ -53,15 +55,20 @@ def latest_job(conn: sqlite3.Connection, map_id: str) -> JobPublic | None:
     return job_public(row) if row else None
 
 
-def map_public(conn: sqlite3.Connection, row: sqlite3.Row) -> MapPublic:
+def map_public(conn: sqlite3.Connection, row: sqlite3.Row, urls: TileUrls | None = None) -> MapPublic:
+    """A map as the API answers it; its ``tileset_url`` signed (server/tileurls.py) when ``urls`` signs."""
     ready = row["state"] == "ready"
+    tileset_url = None
+    if ready:
+        tileset_url = (f"/tiles/{row['id']}/{TILESET_FILE}" if urls is None
+                       else urls.url(row["id"], TILESET_FILE, urls.map_token(row["id"])))
     return MapPublic(
         id=row["id"], name=row["name"], state=row["state"], created_at=row["created_at"],
         source_format=row["source_format"], source_bytes=row["source_bytes"], units=row["units"],
         unit_scale=row["unit_scale"], origin=json.loads(row["origin"]), bounds=json.loads(row["bounds"]),
         points=row["points"], dropped_points=row["dropped_points"], planes=row["planes"], cells=row["cells"],
         faces=FaceCounts.model_validate(json.loads(row["faces"])),
-        tileset_url=f"/tiles/{row['id']}/tileset.json" if ready else None,
+        tileset_url=tileset_url,
         tileset_bytes=row["tileset_bytes"] if ready else None,
         report=MapReport.model_validate_json(row["report"]) if ready and row["report"] else None,
         job=latest_job(conn, row["id"]),

@@ -84,14 +84,15 @@ def _copy_limited(upload: UploadFile, dest: Path, limit: int) -> None:
 
 
 @router.get("", response_model=MapsPublic)
-def list_maps(db: DbDep, _who: Reader) -> MapsPublic:
+def list_maps(db: DbDep, state: StateDep, _who: Reader) -> MapsPublic:
     rows = db.execute("SELECT * FROM maps ORDER BY created_at, id").fetchall()
-    return MapsPublic(maps=[map_public(db, r) for r in rows])
+    return MapsPublic(maps=[map_public(db, r, state.tile_urls) for r in rows])
 
 
 @router.get("/{map_id}", response_model=MapPublic, responses={404: {"model": ErrorBody}})
-def get_map(row: MapRow, db: DbDep) -> MapPublic:
-    return map_public(db, row)
+def get_map(row: MapRow, db: DbDep, state: StateDep) -> MapPublic:
+    """The map; once built, ``tileset_url`` is a signed URL (a token of an hour) when the server signs tile URLs."""
+    return map_public(db, row, state.tile_urls)
 
 
 @router.delete("/{map_id}", status_code=204, response_class=Response, responses={404: {"model": ErrorBody}})

@@ -15,6 +15,7 @@ from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
 from server.conditional import negotiate
 from server.dependencies import MapRow, StateDep
 from server.navcontent import MEDIA_TYPE
+from server.tileurls import plan_urls
 from tiles.cells import LEVELS, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
 from workers.stream import IndexSizes, Sizes, plan_stream, split_path
@@ -37,6 +38,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     being the missing route's answer for what it holds then; with ``lookahead_s`` that answer also covers
     the cells entered within that many seconds (``ahead``, ``initial_ahead``). Stretches of the path in no cell are skipped
     and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
+    With ``lod: auto`` each GLB's URL comes along (``initial_url``, each transition's ``url``): token URLs on
+    the public tile base when the server signs tile URLs (``urls_expire_at``), else paths to fetch with a key.
     """
     content = state.store.content(row)
     split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
@@ -47,8 +50,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
         sizes = content.auto_sizes()
     else:
         sizes = IndexSizes(content.index)
-    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas,
-                                                 lookahead_s=body.lookahead_s))
+    plan = plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)
+    return StreamPlan.model_validate(plan_urls(state.tile_urls, row["id"], plan))
 
 
 def _set_key(items) -> bytes:

@@ -3,6 +3,9 @@
 Besides the tileset (gzip or identity), every navigation cell's GLB and the delta GLB between two
 neighbouring cells (docs/streaming.md): files with strong ETags, revalidated by every client (their URLs
 name a cell, not its bytes). One set of rules for both: server/conditional.py.
+
+Every route here takes an admin or operator key, or instead a signed URL's query for the map
+(``?md5=...&expires=...``, from ``POST /api/maps/{map_id}/tile-token``: server/tileurls.py).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from fastapi.responses import FileResponse
 
 from schemas.errors import ErrorBody, NotFoundError
 from server.conditional import select
-from server.dependencies import MapRow, StateDep, TileMapRow
+from server.dependencies import StateDep, TileMapRow
 from server.mapstore import MapContent
 from server.navcontent import MEDIA_TYPE, content_response
 
@@ -63,6 +66,7 @@ _CELL_RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"content": {MEDIA_TYPE: {}}, "description": "the GLB (Content-Encoding as negotiated)"},
     304: {"description": "the client's copy (If-None-Match) is current"},
     401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody}, 409: {"model": ErrorBody},
+    410: {"model": ErrorBody, "description": "a signed URL's token (server/tileurls.py) is past its expiry"},
 }
 
 
@@ -108,9 +112,10 @@ async def get_upgrade_tile(from_id: int, to_id: int, row: TileMapRow, request: R
 
 @router.get(
     "/{map_id}/{rel:path}",
-    responses={200: {"content": {"application/json": {}, "model/gltf-binary": {}}}, 304: {}, 404: {"model": ErrorBody}},
+    responses={200: {"content": {"application/json": {}, "model/gltf-binary": {}}}, 304: {}, 401: {"model": ErrorBody},
+               403: {"model": ErrorBody}, 404: {"model": ErrorBody}, 410: {"model": ErrorBody}},
 )
-def get_tile(rel: str, row: MapRow, state: StateDep, request: Request) -> Response:
+def get_tile(rel: str, row: TileMapRow, state: StateDep, request: Request) -> Response:
     """A file of the map's OGC 3D Tiles 1.1 tileset (tileset.json and its content)."""
     root = state.store.layout(row["id"]).tiles.resolve()
     try:

@@ -379,7 +379,7 @@ export interface MapPublic {
   /** navigation cells, once decomposed */
   cells: number | null;
   faces: FaceCounts;
-  /** the map's 3D Tiles 1.1 tileset, once built */
+  /** the map's 3D Tiles 1.1 tileset, once built (a token URL when the server signs tile URLs: docs/scaling.md) */
   tileset_url: string | null;
   tileset_bytes: number | null;
   /** what the build measured, once built */
@@ -734,6 +734,10 @@ export interface StreamPlan {
   lookahead_s: number;
   /** with lookahead_s: the cells entered within lookahead_s of take-off, which the first download covers too */
   initial_ahead: number[];
+  /** with lod auto, the first cell's GLB to GET (a token URL when the server signs tile URLs); null when the first download is no tile (a forced lod, or initial_ahead) */
+  initial_url: string | null;
+  /** when the token URLs stop being accepted (RFC 3339); null without token URLs */
+  urls_expire_at: string | null;
 }
 
 /** A flight path to price: which cells it crosses and what streaming their content costs. */
@@ -764,6 +768,27 @@ export interface StreamTransition {
   kind: TransitionKind;
   /** with lookahead_s: the cells entered within lookahead_s after ``to`` that no earlier download covered, which this one covers too (the missing route's ahead; the others are held already) */
   ahead: number[];
+  /** with lod auto, the GLB to GET (delta, upgrade or cell): a token URL when the server signs tile URLs, else a path fetched with a key; null for missing (POST the missing route) */
+  url: string | null;
+}
+
+/** Append ``?{query}`` to any ``/tiles/{map_id}/...`` URL to fetch it without a key until ``expires_at``. */
+export interface TileToken {
+  /** md5={hash}&expires={unix time}: what nginx's secure_link checks */
+  query: string;
+  /** when the token stops being accepted (RFC 3339, UTC) */
+  expires_at: string;
+  /** expires_at as Unix time (the query's expires) */
+  expires: number;
+  /** where the tiles are fetched with it: the public base serving /tiles (NAVTILES_TILE_URL_BASE), or '' for the API's own origin */
+  base_url: string;
+  /** the map's tileset.json with the token */
+  tileset_url: string;
+}
+
+export interface TileTokenRequest {
+  /** how long the token should be good for, s (its expiry is rounded up to the next minute) */
+  ttl_s?: number;
 }
 
 /** ``POST /api/tours``: plan a tour from ``start`` collecting all data of the sensors. */
