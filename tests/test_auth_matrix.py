@@ -142,7 +142,8 @@ def build_world(tmp_path_factory) -> Iterator[World]:
     web.mkdir()
     (web / "index.html").write_text("<!doctype html><title>navtiles</title>")
     settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
-                        nav_params=NAV_PARAMS, nav_processes=1, web_dist=web)
+                        nav_params=NAV_PARAMS, nav_processes=1, web_dist=web,
+                        tile_url_secret="auth-matrix-tile-secret-0123")
     admin = {"Authorization": f"Bearer {BOOTSTRAP}"}
     cloud = _cloud(tmp / "room.npy", 5000)
     with TestClient(create_app(settings)) as c:
@@ -327,6 +328,8 @@ CASES = [
         "json": {"start": {"cell": w.cell}, "goal": {"cell": w.neighbor}}}), READ),
     Case("GET", "/api/maps/{map_id}/visibility", lambda w, who: (f"/api/maps/{w.map_id}/visibility", {
         "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),
+    Case("POST", "/api/maps/{map_id}/tile-token", lambda w, who: (f"/api/maps/{w.map_id}/tile-token", {
+        "json": {"ttl_s": 60}}), READ),
     Case("POST", "/api/maps/{map_id}/cells/{cell_id}/missing", lambda w, who: (
         f"/api/maps/{w.map_id}/cells/{w.cell}/missing", {"json": {"features": [], "lods": []}}), READ),
     Case("GET", "/api/jobs/{job_id}", url("/api/jobs/{j}"), READ),
@@ -479,6 +482,7 @@ def test_keys_are_stored_hashed_and_revocation_is_listed(world, capsys):
 NOT_JSON = {
     "/api/maps/{map_id}/stream-plan": (401, 401, 403, 403, 422, 422),
     "/api/maps/{map_id}/cells/{cell_id}/missing": (401, 401, 403, 403, 422, 422),
+    "/api/maps/{map_id}/tile-token": (401, 401, 403, 403, 422, 422),
     "/api/sensors": (401, 401, 422, 422, 403, 422),
     "/api/reports": (401, 401, 422, 422, 403, 422),
     "/api/tours": (401, 401, 403, 403, 422, 422),
