@@ -5,8 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .stamps
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-SYSTEM_PACKAGES := libusb-1.0-0 chromium
-BENCH_PACKAGES := nginx wrk
+SYSTEM_PACKAGES := libusb-1.0-0 chromium nginx
+BENCH_PACKAGES := wrk
 
 .DEFAULT_GOAL := help
 
@@ -16,7 +16,7 @@ help: ## list the targets
 $(STAMPS):
 	@mkdir -p $(STAMPS)
 
-system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests)
+system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests, nginx for the signed-tile test)
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
 	  echo "installing $$missing"; \
@@ -55,7 +55,7 @@ test: setup ## run all tests (unit, API, tiles validation, browser)
 $(STAMPS)/bench: $(STAMPS)/venv | system
 	@missing=$$(for p in $(BENCH_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
-	  echo "installing $$missing (the tile-serving bench loads navtiles and nginx with wrk)"; \
+	  echo "installing $$missing (the tile-serving benches load navtiles and nginx with wrk)"; \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing \
 	  || { $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing; }; \
 	fi

@@ -1,4 +1,5 @@
-"""Project-level checks: migrations, generated files in sync, compose file, CLI wiring, README."""
+"""Project-level checks: migrations, generated files in sync, CLI wiring, README (the compose file:
+tests/test_deploy.py)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,6 @@ import json
 import subprocess
 import sys
 from pathlib import Path
-
-import yaml
 
 from server.cli import parser
 from server.db import Database, migrations
@@ -62,54 +61,6 @@ def _subcommands() -> dict[str, object]:
     p = parser()
     sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
     return sub.choices  # type: ignore[attr-defined]
-
-
-def test_compose_names_real_commands():
-    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
-    services = compose["services"]
-    assert set(services) == {"api", "worker", "tiles"}
-    choices = _subcommands()
-    for name, svc in services.items():
-        if name == "tiles":
-            continue
-        cmd = svc["command"]
-        assert cmd[0] == "navtiles" and cmd[1] in choices, (name, cmd)
-        parser().parse_args(cmd[1:])  # every flag exists
-        assert any(v.endswith(":/data") for v in svc["volumes"])
-    assert services["api"]["build"] == "." and (ROOT / "Dockerfile").is_file()
-    assert "navtiles serve" in " ".join(json.loads(
-        next(line for line in (ROOT / "Dockerfile").read_text().splitlines() if line.startswith("CMD"))[4:]))
-
-
-def test_compose_nginx_serves_the_cell_tiles_from_the_volume():
-    """The nginx service reads the API's data volume (read-only) with deploy/nginx.conf, which serves the
-    cell and delta GLBs from the layout the content stage writes and sends everything else to the API."""
-    import re
-
-    compose = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
-    tiles = compose["services"]["tiles"]
-    assert tiles["image"].startswith("nginx:") and tiles["depends_on"]["api"]["condition"] == "service_healthy"
-    volumes = tiles["volumes"]
-    assert "navtiles-data:/data:ro" in volumes
-    conf_mount = next(v for v in volumes if v.endswith(":/etc/nginx/conf.d/default.conf:ro"))
-    conf = (ROOT / conf_mount.split(":")[0]).read_text()
-    assert "server api:8000;" in conf and "auth_request /_navtiles_auth;" in conf and "gzip_static always;" in conf and "gunzip on;" in conf
-    assert 'add_header Cache-Control "private, max-age=0, must-revalidate"' in conf
-    assert "alias /data/maps/$tile_map/navtiles/cells/$tile_rel;" in conf
-    location = re.search(r'location ~ "(\^/tiles/[^"]+)"', conf).group(1)
-    pattern = re.compile(location.replace("(?<", "(?P<"))
-    for url in ("/tiles/map_0123456789abcdef/cells/12.glb", "/tiles/map_0123456789abcdef/cells/3/to/41.glb",
-                "/tiles/map_0123456789abcdef/cells/3/upgrade/41.glb"):
-        assert pattern.match(url), url
-    for url in ("/tiles/map_0123456789abcdef/tileset.json", "/tiles/map_0123456789abcdef/cells/3/to/x.glb",
-                "/tiles/map_0123456789abcdef/cells/3/missing", "/tiles/map_0123456789abcdef/cells/3/from/4.glb",
-                "/tiles/../cells/1.glb"):
-        assert not pattern.match(url), url
-    assert pattern.match("/tiles/map_0123456789abcdef/cells/3/to/41.glb").group("tile_rel") == "3/to/41.glb"
-    assert pattern.match("/tiles/map_0123456789abcdef/cells/3/upgrade/41.glb").group("tile_rel") == "3/upgrade/41.glb"
-    from workers.celltiles import CONTENT_DIR
-
-    assert CONTENT_DIR == "navtiles"
 
 
 def test_cli_subcommands_of_the_contract():

@@ -25,7 +25,17 @@ from pydantic import ValidationError
 from server import tileurls
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, ROOT, LiveServer, assert_error, free_port, make_key, require, wait_job, wait_nav
+from tests.conftest import (
+    BOOTSTRAP,
+    ROOT,
+    LiveServer,
+    assert_error,
+    free_port,
+    make_key,
+    require,
+    wait_job,
+    wait_nav,
+)
 from tests.test_auth_matrix import NAV_PARAMS, _cloud
 
 SECRET = "s3cret-for-the-tests-0123456789"
