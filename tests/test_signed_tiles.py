@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
@@ -32,7 +33,9 @@ from tests.conftest import (
     assert_error,
     free_port,
     make_key,
+    node,
     require,
+    run_core_tests,
     wait_job,
     wait_nav,
 )
@@ -405,3 +408,44 @@ def test_nginx_checks_the_tokens_the_api_hands_out(world, tmp_path):
         proc.terminate()
         proc.wait(10)
         api.stop()
+
+
+# --------------------------------------------------------------------------- the viewer
+
+
+def test_viewer_core_signs_tile_urls() -> None:
+    """web/src/core/tileAccess.ts: which URLs carry a token, the token put on every URL of the map, renewal."""
+    run_core_tests("tileaccess.test.mjs", 8)
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_the_viewer_fetches_every_tile_with_the_token(navtiles_server, tmp_path) -> None:
+    """The viewer on a server that signs tile URLs: it asks for a token and every tile request, the tileset's
+    relative content URIs (3d-tiles-renderer drops the tileset URL's query when it resolves them) and the
+    external point tileset's included, carries it and no key."""
+    server = navtiles_server("signed", env={"NAVTILES_TILE_URL_SECRET": SECRET})
+    cloud = _cloud(tmp_path / "room.npy", 5000)
+    r = httpx.post(f"{server.base}/api/maps", headers=server.auth, files={"file": (cloud.name, cloud.read_bytes())},
+                   data={"name": "room"}, timeout=60)
+    assert r.status_code == 202, r.text
+    map_id = r.json()["map_id"]
+    server.wait_for(lambda: server.get(f"/api/maps/{map_id}")["state"] == "ready" or None, 120, "the map built")
+    assert tileurls.token_args(server.get(f"/api/maps/{map_id}")["tileset_url"].split("?", 1)[1]) is not None
+    run = subprocess.run([node(), str(ROOT / "web" / "tests" / "signed-tiles.mjs"), "--url",
+                          f"{server.base}/?token={server.key}", "--map-id", map_id, "--chromium", "/usr/bin/chromium"],
+                         capture_output=True, text=True, timeout=240, cwd=ROOT / "web")
+    lines = [ln for ln in run.stdout.splitlines() if ln.startswith("{")]
+    assert lines, run.stderr[-3000:]
+    summary = json.loads(lines[-1])
+    assert run.returncode == 0 and summary["ok"], (summary.get("error"), run.stderr[-3000:], server.log_tail())
+    assert summary["pageErrors"] == [] and summary["loadErrors"] == [], summary
+    tiles = [q for q in summary["requests"] if f"/tiles/{map_id}/" in q["url"]]
+    tokens = [q for q in summary["requests"] if q["url"].endswith(f"/api/maps/{map_id}/tile-token")]
+    assert tokens and all(q["method"] == "POST" and q["status"] == 200 and q["auth"] for q in tokens)
+    assert len(tiles) >= 3 and summary["tilesLoaded"] > 0 and summary["pointsDrawn"] > 0, summary
+    for q in tiles:
+        path, _, query = q["url"].partition("?")
+        assert tileurls.token_args(query) is not None and not q["auth"] and q["status"] in (200, 304), q
+    # relative URIs of a tileset below the map's root (the point cloud's external tileset and its content)
+    assert any("/points/" in q["url"] for q in tiles), [q["url"] for q in tiles]

@@ -11,6 +11,7 @@ import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
 import { canUseOps, chooseMap, initialState, isViewable, tabFromHash, viewFor, type AppState, type Tab } from './core/state.js';
 import { Store } from './core/Store.js';
+import { isSignedUrl, TileAccess, unsignedUrl } from './core/tileAccess.js';
 import { takeTokenFromUrl, TokenStore } from './core/TokenStore.js';
 import type { MapPublic, PlanePublic, StreamLod } from './core/types.js';
 import { OpsDashboard } from './OpsDashboard.js';
@@ -77,6 +78,8 @@ export class App {
   private threeModule: typeof import('./three/index.js') | null = null;
   private tiles: MapTiles | null = null;
   private shownKey: string | null = null;
+  /** the shown map's signed tile URLs, when the server signs them */
+  private tileAccess: TileAccess | null = null;
   private loadErrors: string[] = [];
   private pointSize = DEFAULT_POINT_SIZE;
   private colorMode: ColorMode = 'source';
@@ -468,7 +471,8 @@ export class App {
       this.placeholder.hidden = msg === '';
       return;
     }
-    const key = `${selected.id}|${selected.tileset_url}`;
+    // a signed URL's token changes with every map answer: the same tileset whatever token it carries
+    const key = `${selected.id}|${unsignedUrl(selected.tileset_url)}`;
     if (key === this.shownKey) return;
     this.closeTiles();
     this.shownKey = key;
@@ -490,13 +494,33 @@ export class App {
       return;
     }
     if (this.shownKey !== key) return;
+    let access: TileAccess | null = null;
+    if (isSignedUrl(selected.tileset_url)) {
+      // the server signs tile URLs: a token of our own, renewed while the map is shown, on every tile URL
+      access = new TileAccess(this.api, selected.id);
+      try {
+        await access.refresh();
+      } catch (err) {
+        this.placeholder.textContent = `Could not get a tile token: ${messageOf(err)}`;
+        return;
+      }
+      if (this.shownKey !== key) return;
+      access.onError = (message) => {
+        this.loadErrors.push(message);
+        this.queueStats();
+      };
+      access.start();
+      this.tileAccess = access;
+      this.api.setTileAccess(access);
+    }
     const viewer = this.ensureViewer(three);
     if (!viewer) return;
     this.placeholder.hidden = true;
     this.loadErrors = [];
     this.tiles = new three.MapTiles({
-      url: this.api.resolve(selected.tileset_url),
+      url: this.api.resolve(access ? access.tilesetUrl : selected.tileset_url),
       headers: this.api.authHeaders(),
+      signUrl: access ? (url) => access.sign(url) : undefined,
       bounds: selected.bounds,
       camera: viewer.camera,
       renderer: viewer.renderer,
@@ -687,6 +711,11 @@ export class App {
       this.tiles.dispose();
       this.tiles = null;
       this.viewer?.requestRender();
+    }
+    if (this.tileAccess) {
+      this.tileAccess.stop();
+      this.tileAccess = null;
+      this.api.setTileAccess(null);
     }
     this.shownKey = null;
     this.queueStats();

@@ -1,6 +1,7 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
-import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, Route, RouteRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units, VisibilityPublic } from './types.js';
+import type { TileAccess } from './tileAccess.js';
+import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, Route, RouteRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TileToken, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units, VisibilityPublic } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -39,6 +40,7 @@ export class ApiClient {
   readonly baseUrl: string;
   private token: string | null;
   private readonly fetchFn: FetchLike;
+  private tileAccess: TileAccess | null = null;
 
   /**
    * @param baseUrl origin (and optional prefix) of the server, '' for same-origin.
@@ -53,6 +55,18 @@ export class ApiClient {
 
   setToken(token: string | null): void {
     this.token = token;
+  }
+
+  /** The signed tile URLs of the map shown (tileAccess.ts): its tiles are fetched with them; null: with the key. */
+  setTileAccess(access: TileAccess | null): void {
+    this.tileAccess = access;
+  }
+
+  /** A token for the map's tile URLs (`POST /api/maps/{id}/tile-token`); ApiError 404 `tile_urls_off` when the
+   * server does not sign tile URLs. */
+  tileToken(mapId: string, ttlS?: number): Promise<TileToken> {
+    const body = ttlS === undefined ? '{}' : JSON.stringify({ ttl_s: ttlS });
+    return this.request<TileToken>('POST', `/api/maps/${encodeURIComponent(mapId)}/tile-token`, body, 'application/json');
   }
 
   /** The headers a request for protected resources (API and tiles) needs. */
@@ -161,10 +175,12 @@ export class ApiClient {
    * transfer; throws ApiError on a non-2xx answer.
    */
   async fetchTile(path: string, signal?: AbortSignal, json?: unknown): Promise<Download> {
-    const url = this.resolve(path);
+    // a tile of the map whose token the viewer holds: its signed URL, without the key
+    const signed = json === undefined && this.tileAccess?.covers(path) && this.tileAccess.current !== null;
+    const url = this.resolve(signed && this.tileAccess ? this.tileAccess.url(path) : path);
     const init: RequestInit =
       json === undefined
-        ? { method: 'GET', headers: this.authHeaders(), cache: 'no-store', signal }
+        ? { method: 'GET', headers: signed ? {} : this.authHeaders(), cache: 'no-store', signal }
         : { method: 'POST', headers: { 'Content-Type': 'application/json', ...this.authHeaders() }, body: JSON.stringify(json), cache: 'no-store', signal };
     const res = await this.fetchOk(url, init, signal);
     const data = await res.arrayBuffer();

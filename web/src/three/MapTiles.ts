@@ -60,6 +60,12 @@ export interface FeaturePick {
 export interface MapTilesOptions {
   url: string;
   headers: Record<string, string>;
+  /**
+   * Signed tile URLs (core/tileAccess.ts): every URL the renderer fetches, the tileset's relative
+   * content URIs resolved (which lose the tileset URL's query), goes through it and is fetched without
+   * `headers`. Omitted: every request sends `headers` (the key).
+   */
+  signUrl?: (url: string) => string;
   bounds: Bounds;
   camera: PerspectiveCamera;
   renderer: WebGLRenderer;
@@ -92,7 +98,8 @@ function faceCount(mesh: Mesh): number {
 }
 
 /**
- * One map's 3D Tiles: a TilesRenderer that sends the API key with every tile request, draws
+ * One map's 3D Tiles: a TilesRenderer that sends the API key with every tile request (or puts a
+ * signed URL's token on it, `signUrl`), draws
  * points as fixed-size pixels coloured from COLOR_0 or by height, and the planar meshes in their
  * own materials or coloured by feature, at the LOD the renderer picks by distance or a forced one.
  * `group` is in the map-local frame (a georeferenced tileset's root transform is undone).
@@ -125,7 +132,13 @@ export class MapTiles {
 
     const tiles = new TilesRenderer(opts.url);
     this.tiles = tiles;
-    tiles.fetchOptions = { headers: { ...opts.headers } };
+    const signUrl = opts.signUrl;
+    if (signUrl) {
+      tiles.fetchOptions = { headers: {} };
+      tiles.registerPlugin({ name: 'NAVTILES_SIGNED_URLS', preprocessURL: (url: string | URL) => signUrl(String(url)) });
+    } else {
+      tiles.fetchOptions = { headers: { ...opts.headers } };
+    }
     tiles.registerPlugin(new GLTFExtensionsPlugin({ meshoptDecoder: MeshoptDecoder }));
     tiles.registerPlugin(this.lod);
     this.userLod = opts.lodMode;
