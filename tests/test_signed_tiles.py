@@ -16,13 +16,13 @@ import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import httpx
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
+from bench._nginx import deploy_conf, nginx_binary, start_nginx
 from server import tileurls
 from server.app import create_app
 from server.settings import Settings
@@ -292,32 +292,17 @@ def test_token_urls_in_map_answers_and_stream_plans(world):
 
 
 def _nginx() -> str | None:
-    found = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").is_file() else None)
+    """Debian's nginx; installed here when it is missing and this is root with apt-get (CI installs it with
+    `make system`)."""
+    found = nginx_binary()
     if found is None and os.geteuid() == 0 and shutil.which("apt-get"):
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-        for cmd in (["apt-get", "install", "-y", "--no-install-recommends", "nginx"], ["apt-get", "update"],
-                    ["apt-get", "install", "-y", "--no-install-recommends", "nginx"]):
-            if subprocess.run(cmd, env=env, capture_output=True, timeout=300).returncode == 0 and cmd[1] == "install":
-                break
-        found = shutil.which("nginx") or ("/usr/sbin/nginx" if Path("/usr/sbin/nginx").is_file() else None)
+        install = ["apt-get", "install", "-y", "--no-install-recommends", "nginx"]
+        if subprocess.run(install, env=env, capture_output=True, timeout=300).returncode != 0:
+            subprocess.run(["apt-get", "update"], env=env, capture_output=True, timeout=300)
+            subprocess.run(install, env=env, capture_output=True, timeout=300)
+        found = nginx_binary()
     return found
-
-
-def template_nginx_conf(tmp: Path, *, port: int, api_port: int, maps: Path, secret: str) -> str:
-    """deploy/nginx.conf as the deployment's nginx runs it (the secret written in, as the nginx image's
-    envsubst does), on loopback ports and the test's directories; checked: every anchor replaced is there."""
-    conf = (ROOT / "deploy" / "nginx.conf").read_text()
-    for old, new in (("${NAVTILES_TILE_URL_SECRET}", secret), ("listen 80;", f"listen 127.0.0.1:{port};"),
-                     ("server api:8000;", f"server 127.0.0.1:{api_port};"), ("/data/maps/", f"{maps}/"),
-                     ("/var/cache/nginx/", f"{tmp}/cache/")):
-        assert old in conf, old
-        conf = conf.replace(old, new)
-    assert "${" not in conf and " /data/" not in conf
-    user = "user root root;\n" if os.geteuid() == 0 else ""
-    return (f"{user}worker_processes 1;\npid {tmp}/nginx.pid;\nerror_log {tmp}/error.log;\n"
-            f"events {{ worker_connections 256; }}\nhttp {{\n    access_log {tmp}/access.log;\n"
-            f"    client_body_temp_path {tmp}/body; proxy_temp_path {tmp}/proxy; fastcgi_temp_path {tmp}/fastcgi;\n"
-            f"    uwsgi_temp_path {tmp}/uwsgi; scgi_temp_path {tmp}/scgi;\n{conf}\n}}\n")
 
 
 class _Counting:
@@ -354,15 +339,10 @@ def test_nginx_checks_the_tokens_the_api_hands_out(world, tmp_path):
     app = _Counting(create_app(world.settings.model_copy(update={"workers": 0, "audio_workers": 0})))
     api = LiveServer(app=app)
     port = free_port()
-    (tmp_path / "cache").mkdir()
-    conf = tmp_path / "nginx.conf"
-    conf.write_text(template_nginx_conf(tmp_path, port=port, api_port=api.port, maps=world.settings.maps_dir,
-                                        secret=SECRET))
-    test = subprocess.run([nginx, "-t", "-p", str(tmp_path), "-c", str(conf)], capture_output=True, text=True)
-    assert test.returncode == 0, test.stderr
-    proc = subprocess.Popen([nginx, "-p", str(tmp_path), "-c", str(conf), "-g", "daemon off;"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = None
     try:
+        proc = start_nginx(nginx, tmp_path, deploy_conf(tmp_path, port=port, api_port=api.port,
+                                                        maps=world.settings.maps_dir, secret=SECRET))
         t0 = time.monotonic()
         while True:
             assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
@@ -405,8 +385,9 @@ def test_nginx_checks_the_tokens_the_api_hands_out(world, tmp_path):
         s, _h, _b = _fetch(port, f"/_signed/tiles/{world.map_id}/tileset.json?{query}")
         assert s == 404
     finally:
-        proc.terminate()
-        proc.wait(10)
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
         api.stop()
 
 
