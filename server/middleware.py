@@ -151,6 +151,10 @@ class TileFastPath:
         entry = content.entry(m[3], int(m[2]), None if m[4] is None else int(m[4]))
         return None if entry is None else (content.index, entry)
 
+    def is_token(self, query: bytes) -> bool:
+        """True when a query string asks to be judged by a signed URL's token (and this server signs them)."""
+        return self._secret is not None and token_args(query.decode("latin-1")) is not None
+
     def response(self, index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
                  inm: bytes | None) -> tuple[int, Headers, bytes | None]:
         """(status, headers, body) of a GET of ``entry``; the body is None when its bytes are not cached

@@ -5,10 +5,10 @@ requests, but each still costs uvicorn's per-request machinery: a scope, an ``as
 task, the ASGI messages through every middleware. :class:`TileHttpProtocol` asks the same fast path
 (:meth:`~server.middleware.TileFastPath.entry`, :meth:`~server.middleware.TileFastPath.response`)
 when a request's headers are complete, and when it has the whole answer at hand (admitted key and
-map, bytes cached or a 304) writes it to the socket at once, with the same status line, uvicorn's
-``date`` and ``server`` headers and the route's headers in the same order. Everything else goes to
-uvicorn unchanged and so to the app: a request it does not answer here (any other path or method, a
-query string or escape in the path, an ``Origin`` (CORS) header, HTTP/1.0, ``Connection: close``, a
+map, or a signed URL's good token for the map; bytes cached or a 304) writes it to the socket at once,
+with the same status line, uvicorn's ``date`` and ``server`` headers and the route's headers in the same
+order. Everything else goes to uvicorn unchanged and so to the app: a request it does not answer here
+(any other path or method, a query other than a token, an escape in the path, an ``Origin`` (CORS) header, HTTP/1.0, ``Connection: close``, a
 request pipelined behind one still running, bytes not cached yet, access logging on) is a plain
 uvicorn request, and its answer comes from the middleware or the routes.
 
@@ -92,12 +92,15 @@ class TileHttpProtocol(HttpToolsProtocol):
                 or self.flow.write_paused or parser.should_upgrade():
             return False
         url = self.url
-        if b"?" in url or b"%" in url:
+        if b"%" in url:
+            return False
+        path, _, query = url.partition(b"?")  # a signed URL's token (server/tileurls.py) is the fast path's too
+        if query and not fast.is_token(query):
             return False
         authorization, accept, inm, origin = tile_headers(self.headers)
         if origin is not None:  # CORS is the app's
             return False
-        found = fast.entry(url.decode("latin-1"), authorization)
+        found = fast.entry(path.decode("latin-1"), authorization, query)
         if found is None:
             return False
         status, headers, data = fast.response(found[0], found[1], accept, inm)

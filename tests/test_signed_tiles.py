@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import logging
 import os
 import shutil
 import subprocess
@@ -25,6 +26,7 @@ from pydantic import ValidationError
 from bench._nginx import deploy_conf, nginx_binary, start_nginx
 from server import tileurls
 from server.app import create_app
+from server.protocol import TileHttpProtocol
 from server.settings import Settings
 from tests.conftest import (
     BOOTSTRAP,
@@ -40,6 +42,7 @@ from tests.conftest import (
     wait_nav,
 )
 from tests.test_auth_matrix import NAV_PARAMS, _cloud
+from tests.test_tile_protocol import _exchange, _request, _Server
 
 SECRET = "s3cret-for-the-tests-0123456789"
 ADMIN = {"Authorization": f"Bearer {BOOTSTRAP}"}
@@ -286,6 +289,31 @@ def test_token_urls_in_map_answers_and_stream_plans(world):
                         json={"path": path, "speed_mps": 5, "lod": "coarse"}).json()
         assert forced["initial_url"] is None and all(t["url"] is None for t in forced["transitions"])
         assert forced["urls_expire_at"] is None
+
+
+def test_the_raw_protocol_answers_good_tokens_as_the_app_does(world, monkeypatch):
+    """``navtiles serve``'s protocol (server/protocol.py) answers a good token in its parser callback with the
+    bytes the app's routes send; refused tokens go to the app (its 403 and 410)."""
+    monkeypatch.setattr(logging.getLogger("uvicorn.access"), "hasHandlers", lambda: False)
+    quiet = world.settings.model_copy(update={"workers": 0, "audio_workers": 0})
+    fast, plain = _Server(create_app(quiet), TileHttpProtocol), _Server(create_app(quiet), "httptools")
+    try:
+        query = _token(world)["query"]
+        for kind in ("cell", "delta", "upgrade"):
+            req = ("GET", _request("GET", f"{world.urls[kind]}?{query}", {"Accept-Encoding": "gzip"}))
+            _exchange(fast, [req])  # the map admitted, the bytes cached
+            before = fast.app.http
+            got = _exchange(fast, [req])
+            assert fast.app.http == before, f"{kind}: not answered in the parser callback"
+            assert got[0][9:12] == b"200" and got == _exchange(plain, [req]), kind
+        for name, (bad, status, code) in _bad_queries(world).items():
+            before = fast.app.http
+            got = _exchange(fast, [("GET", _request("GET", f"{world.urls['cell']}?{bad}"))])
+            assert int(got[0][9:12]) == status and code.encode() in got[0], (name, got[0][:300])
+            assert fast.app.http == before + 1, name
+    finally:
+        fast.stop()
+        plain.stop()
 
 
 # --------------------------------------------------------------------------- Debian's nginx with deploy/nginx.conf
