@@ -28,6 +28,7 @@ What it keeps between requests, and when it drops it:
 from __future__ import annotations
 
 import re
+import time
 from functools import lru_cache
 
 from starlette.concurrency import run_in_threadpool
@@ -61,6 +62,22 @@ def _coding(accept_encoding: bytes | None) -> str:
 
 
 Headers = tuple[tuple[bytes, bytes], ...]
+
+
+@lru_cache(maxsize=4096)
+def _token_of(query: bytes) -> tuple[str, str] | None:
+    """The (md5, expires) of a query string that is a token (server/tileurls.py), else None."""
+    return token_args(query.decode("latin-1"))
+
+
+@lru_cache(maxsize=4096)
+def _hash_ok(secret: str, map_id: str, md5: str, expires: str) -> bool:
+    """Whether a token's hash is right for the map (its expiry is checked on every request)."""
+    try:
+        check(secret, map_id, md5, expires, now=0)
+    except NavtilesError:
+        return False
+    return True
 
 
 @lru_cache(maxsize=65536)
@@ -137,11 +154,9 @@ class TileFastPath:
         if m is None:
             return None
         if query and self._secret is not None:
-            token = token_args(query.decode("latin-1"))
+            token = _token_of(query)
             if token is not None:  # judged by the token alone; a bad or expired one: the routes' 403 or 410
-                try:
-                    check(self._secret, m[1], *token)
-                except NavtilesError:
+                if not _hash_ok(self._secret, m[1], *token) or int(token[1]) < time.time():
                     return None
                 authorization = _SIGNED
         content = self.admitted(authorization, m[1])
@@ -153,7 +168,7 @@ class TileFastPath:
 
     def is_token(self, query: bytes) -> bool:
         """True when a query string asks to be judged by a signed URL's token (and this server signs them)."""
-        return self._secret is not None and token_args(query.decode("latin-1")) is not None
+        return self._secret is not None and _token_of(query) is not None
 
     def response(self, index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
                  inm: bytes | None) -> tuple[int, Headers, bytes | None]:
