@@ -25,6 +25,7 @@ from schemas.stream import StreamPlan
 from server.dependencies import DbDep, MapRow, StateDep
 from server.events.rows import COLUMNS, event_from_row
 from server.mapstore import MapContent
+from server.tileurls import TileUrls, plan_urls
 from workers.routes import Vehicle, plan_route
 from workers.stream import IndexSizes, plan_stream, split_path
 from workers.visibility import Seen
@@ -65,17 +66,19 @@ def _event_point(conn, map_id: str, event_id: str) -> np.ndarray:
     return np.array([pos.x, pos.y, pos.z], float)
 
 
-def _stream(content: MapContent, first: int, polyline: np.ndarray, speed_mps: float) -> StreamPlan:
-    """stream-plan's answer for the polyline (lod auto, deltas exact); for a route of no length (the start
-    already sees the goal point) the first cell's GLB alone."""
+def _stream(content: MapContent, first: int, polyline: np.ndarray, speed_mps: float, urls: TileUrls,
+            map_id: str) -> StreamPlan:
+    """stream-plan's answer for the polyline (lod auto, deltas exact, the GLBs' URLs); for a route of no
+    length (the start already sees the goal point) the first cell's GLB alone."""
     sizes = IndexSizes(content.index)
     if float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).sum()) <= 0:
         initial = int(sizes.cell(first))
-        return StreamPlan(cells=[first], initial_bytes=initial, transitions=[], total_bytes=initial, duration_s=0.0,
-                          mean_bandwidth_bps=0.0, lod="auto", speed_mps=float(speed_mps), length_m=0.0,
-                          outside_m=0.0, skipped_points=0)
-    split = split_path(content.lo, content.hi, polyline)
-    return StreamPlan.model_validate(plan_stream(split, sizes, speed_mps))
+        plan = {"cells": [first], "initial_bytes": initial, "transitions": [], "total_bytes": initial,
+                "duration_s": 0.0, "mean_bandwidth_bps": 0.0, "lod": "auto", "speed_mps": float(speed_mps),
+                "length_m": 0.0, "outside_m": 0.0, "skipped_points": 0}
+    else:
+        plan = plan_stream(split_path(content.lo, content.hi, polyline), sizes, speed_mps)
+    return StreamPlan.model_validate(plan_urls(urls, map_id, plan))
 
 
 @router.post("/routes", response_model=Route, responses=_ERRORS)
@@ -115,7 +118,7 @@ def plan(body: RouteRequest, row: MapRow, state: StateDep, db: DbDep) -> Route:
         goal = sorted(seen)
     r = plan_route(graph, nav.cells, start, goal, body.objective, vehicle)
     polyline = r.polyline.round(6)  # as answered: the stream is stream-plan's for exactly these points
-    stream = _stream(content, r.cells[0], polyline, vehicle.speed_mps)
+    stream = _stream(content, r.cells[0], polyline, vehicle.speed_mps, state.tile_urls, row["id"])
     f = r.figures
     figures = RouteFigures(length_m=f["length_m"], duration_s=f["duration_s"], bytes=stream.total_bytes,
                            worst_lambda_min=f["worst_min_eigen"], mean_lambda_min=f["mean_min_eigen"],
