@@ -181,11 +181,12 @@ def test_the_environment_names_the_settings(monkeypatch):
 
 
 def test_a_token_is_the_secure_link_hash_of_its_prefix(world):
+    before = time.time()
     t = _token(world, ttl_s=120)
     now = time.time()
     assert t["base_url"] == "" and t["tileset_url"] == f"/tiles/{world.map_id}/tileset.json?{t['query']}"
     expires = t["expires"]
-    assert expires % tileurls.EXPIRY_STEP_S == 0 and now + 120 <= expires <= now + 120 + tileurls.EXPIRY_STEP_S + 5
+    assert expires % tileurls.EXPIRY_STEP_S == 0 and before + 120 <= expires <= now + 120 + tileurls.EXPIRY_STEP_S
     assert t["expires_at"] == time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime(expires)).replace("+00:00", "Z")
     import base64
     import hashlib
@@ -197,7 +198,7 @@ def test_a_token_is_the_secure_link_hash_of_its_prefix(world):
     assert urls.token(world.map_id, 120, now=1000.0) == urls.token(world.map_id, 120, now=1019.5)
     assert urls.token(world.map_id, 120, now=1000.0).expires == 1140
     assert urls.token(world.map_id, 120, now=1021.0).expires == 1200
-    assert _token(world)["expires"] >= now + 3600
+    assert _token(world)["expires"] >= before + 3600
     for bad in ({"ttl_s": 0}, {"ttl_s": 7 * 86400 + 1}, {"ttl_s": "60"}, {"ttl": 60}):
         r = world.client.post(f"/api/maps/{world.map_id}/tile-token", headers=ADMIN, json=bad)
         assert r.status_code == 422, (bad, r.text)

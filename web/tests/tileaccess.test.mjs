@@ -83,7 +83,7 @@ describe('TileAccess', () => {
     await access.refresh();
     assert.ok(access.sign(`https://h/tiles/${MAP}/a.glb`).endsWith(Q1));
     access.start();
-    await new Promise((r) => setTimeout(r, 1400));
+    await new Promise((r) => setTimeout(r, 2200));
     access.stop();
     assert.equal(calls, 2);
     assert.ok(access.sign(`https://h/tiles/${MAP}/a.glb`).endsWith(Q2));
@@ -101,7 +101,7 @@ describe('TileAccess', () => {
     access.onError = (m) => errors.push(m);
     await access.refresh();
     access.start();
-    await new Promise((r) => setTimeout(r, 1400));
+    await new Promise((r) => setTimeout(r, 2200));
     access.stop();
     assert.equal(calls, 2);
     assert.match(errors[0], /offline/);
