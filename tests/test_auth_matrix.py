@@ -356,6 +356,8 @@ CASES = [
     Case("GET", "/api/events", url("/api/events"), READ),
     Case("GET", "/api/events.geojson", url("/api/events.geojson"), READ),
     Case("GET", "/api/events/stream", url("/api/events/stream"), READ, stream=True),
+    Case("GET", "/api/events.cot", url("/api/events.cot"), READ),
+    Case("GET", "/api/events/cot/stream", url("/api/events/cot/stream"), READ, stream=True),
     *[Case("POST", "/api/sensors/{sensor_id}/audio", lambda w, who, s=s: (
         f"/api/sensors/{s}/audio", {"files": {"file": ("clip.wav", w.wav)}}), own_sensor(s, 202), name=f"(of {s})",
         writes=True) for s in (SENSOR_A, SENSOR_B)],
