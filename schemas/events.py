@@ -8,7 +8,7 @@ from pydantic import Field
 
 from schemas.common import WireModel
 from schemas.reports import ReportType
-from schemas.sensors import Position, PositionFrame
+from schemas.sensors import GeoPosition, LocalPosition, Position, PositionFrame
 
 EventSource = Literal["report", "audio"]
 EventOrder = Literal["asc", "desc"]
@@ -42,6 +42,12 @@ class EventPublic(EventFields):
 
     position: Position | None = Field(description="where: the report's position, else the sensor's")
     map_id: str | None = Field(description="the map whose local frame an {x, y, z} position is in")
+    position_local: LocalPosition | None = Field(
+        None, description="the position in map_id's local frame: as given, or converted from WGS 84 when map_id "
+                          "is georeferenced; null otherwise")
+    position_wgs84: GeoPosition | None = Field(
+        None, description="the position in WGS 84: as given, or converted from the map-local frame when map_id "
+                          "is georeferenced; null otherwise")
 
 
 class EventsPage(WireModel):
@@ -53,15 +59,19 @@ class PointGeometry(WireModel):
     type: Literal["Point"]
     coordinates: list[float] = Field(
         min_length=3, max_length=3,
-        description="[lon, lat, alt] for wgs84, [x, y, z] in metres for map_local (see properties.frame)",
+        description="[lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) for wgs84, [x, y, z] in metres "
+                    "for map_local (see properties.frame)",
     )
 
 
 class EventProperties(EventFields):
     """An event's fields except its position, plus the frame the geometry is in."""
 
-    frame: PositionFrame | None = Field(description="wgs84 (RFC 7946 coordinates) or map_local (map_id's frame)")
+    frame: PositionFrame | None = Field(description="wgs84 (RFC 7946 coordinates) or map_local (map_id's frame). "
+                                                    "Every event of a georeferenced map is wgs84")
     map_id: str | None
+    position_local: LocalPosition | None = Field(
+        None, description="the position in map_id's local frame when known (given so, or converted)")
 
 
 class EventFeature(WireModel):

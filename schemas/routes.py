@@ -8,6 +8,7 @@ from pydantic import Field
 
 from schemas.cells import CellKind
 from schemas.common import Integer, LocalCoordinate, Number, Vec3, WireModel
+from schemas.sensors import GeoPosition
 from schemas.stream import StreamPlan
 
 RouteObjective = Literal["shortest", "least_data", "localizable", "safest"]
@@ -31,18 +32,22 @@ class RouteCell(WireModel):
 class SeePoint(WireModel):
     """Goal: the nearest cell, by the objective, from which the point is potentially visible."""
 
-    see: RoutePoint
+    see: RoutePoint | GeoPosition = Field(description="{x, y, z} map-local, or {lat, lon, alt} WGS 84 on a "
+                                                     "georeferenced map")
 
 
 class SeeEvent(WireModel):
     """Goal: the nearest cell, by the objective, that sees where an event of this map happened."""
 
     see_event: str = Field(min_length=1, max_length=200, description="an event id (GET /api/events) with a "
-                                                                     "map-local position in this map")
+                                                                     "map-local position in this map, or a WGS 84 "
+                                                                     "one when the map is georeferenced")
 
 
-RouteStart = RoutePoint | RouteCell
-RouteGoal = RoutePoint | RouteCell | SeePoint | SeeEvent
+RouteStart = RoutePoint | GeoPosition | RouteCell
+RouteGoal = RoutePoint | GeoPosition | RouteCell | SeePoint | SeeEvent
+"""A point is ``{x, y, z}`` in the map-local frame or ``{lat, lon, alt}`` in WGS 84 (degrees, metres above
+the ellipsoid; georeferenced maps only, else 422 ``map_not_georeferenced``), as sensor positions are."""
 
 
 class RouteVehicle(WireModel):
@@ -59,9 +64,9 @@ class RouteVehicle(WireModel):
 class RouteRequest(WireModel):
     """From a start to a goal by one objective."""
 
-    start: RouteStart = Field(description="a point {x, y, z} or a cell {cell}")
-    goal: RouteGoal = Field(description="a point {x, y, z}, a cell {cell}, a point to see {see: {x, y, z}} "
-                                        "or an event to see {see_event: id}")
+    start: RouteStart = Field(description="a point {x, y, z} (or {lat, lon, alt}) or a cell {cell}")
+    goal: RouteGoal = Field(description="a point {x, y, z} (or {lat, lon, alt}), a cell {cell}, a point to see "
+                                        "{see: {x, y, z} or {lat, lon, alt}} or an event to see {see_event: id}")
     vehicle: RouteVehicle = Field(default_factory=RouteVehicle)
     objective: RouteObjective = Field("shortest", description="the edge cost minimised (docs/routes.md)")
 
@@ -90,6 +95,8 @@ class RouteVantage(WireModel):
     l_value: float = Field(description="largest L = cos φ / d over the cell's seeing samples")
     samples: int = Field(description="how many of the cell's 27 samples see the point")
     event_id: str | None = Field(None, description="the event seen (see_event goals)")
+    point_wgs84: Vec3 | None = Field(None, description="the point seen as [lon, lat, alt] when the map is "
+                                                        "georeferenced")
 
 
 class Route(WireModel):
@@ -105,6 +112,9 @@ class Route(WireModel):
                                            "answer for it: lod auto, deltas exact)")
     figures: RouteFigures
     vantage: RouteVantage | None = Field(None, description="for see and see_event goals")
+    path_wgs84: list[Vec3] | None = Field(None, description="the polyline as [lon, lat, alt] (degrees, metres "
+                                                             "above the WGS 84 ellipsoid) when the map is "
+                                                             "georeferenced; null otherwise")
 
 
 class SeenCell(WireModel):

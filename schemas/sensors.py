@@ -34,7 +34,8 @@ class LocalPosition(WireModel):
 
 
 class GeoPosition(WireModel):
-    """A WGS 84 position: degrees, and metres above the ellipsoid."""
+    """A WGS 84 position: degrees, and ``alt`` in metres above the WGS 84 ellipsoid (ellipsoidal
+    height, as GNSS receivers give it before a geoid model; not height above mean sea level)."""
 
     lat: Number = Field(ge=-90.0, le=90.0)
     lon: Number = Field(ge=-180.0, le=180.0)
@@ -52,6 +53,7 @@ Position = Annotated[
     Discriminator(_position_frame),
 ]
 """``{x, y, z}`` in the map-local frame, or ``{lat, lon, alt}`` in WGS 84 (told apart by their keys)."""
+
 
 def position_frame(position: LocalPosition | GeoPosition) -> PositionFrame:
     return "wgs84" if isinstance(position, GeoPosition) else "map_local"
@@ -91,6 +93,12 @@ class SensorPublic(WireModel):
     position: Position
     frame: PositionFrame = Field(description="map_local for {x, y, z} (in map_id's frame), wgs84 for {lat, lon, alt}")
     map_id: str | None
+    position_local: LocalPosition | None = Field(
+        None, description="the position in map_id's local frame: as given, or converted from WGS 84 when map_id "
+                          "is georeferenced; null otherwise")
+    position_wgs84: GeoPosition | None = Field(
+        None, description="the position in WGS 84: as given, or converted from the map-local frame when map_id "
+                          "is georeferenced; null otherwise")
     comm_radius_m: float | None
     data_bytes: float | None = None
     rate_bps: float | None = None

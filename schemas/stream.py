@@ -7,7 +7,8 @@ from typing import Literal, get_args
 from pydantic import ConfigDict, Field, model_validator
 
 from schemas.cells import FeatureLod, LodLevel
-from schemas.common import Integer, LocalPoint, Number, WireModel
+from schemas.common import Integer, LocalPoint, Number, Vec3, WireModel
+from schemas.sensors import PositionFrame
 
 #: auto, or one of the levels of detail (forced)
 StreamLod = Literal["auto", LodLevel]
@@ -43,7 +44,12 @@ class StreamPlanRequest(WireModel):
     """A flight path to price: which cells it crosses and what streaming their content costs."""
 
     path: list[LocalPoint] = Field(min_length=2, max_length=MAX_PATH_POINTS,
-                             description="polyline in the map-local frame, metres; at least two points")
+                             description="polyline in the map-local frame, metres ([x, y, z]), or with frame "
+                                         "wgs84 [lon, lat, alt]; at least two points")
+    frame: PositionFrame = Field("map_local", description="map_local: path points are [x, y, z] map-local "
+                                                          "metres; wgs84: [lon, lat, alt] (degrees, metres "
+                                                          "above the WGS 84 ellipsoid), for a georeferenced "
+                                                          "map only (else 422 map_not_georeferenced)")
     speed_mps: Number = Field(20.0, gt=0, le=500, description="ground speed along the path, m/s")
     lod: StreamLod = Field("auto", description="auto: each cell's own levels (the served GLBs); fine, medium, "
                                                "coarse: every feature forced to that level")
@@ -57,6 +63,15 @@ class StreamPlanRequest(WireModel):
                                            "enters within this many seconds after it (the missing route's "
                                            "ahead), each feature at the finest level any of them wants; 0: "
                                            "only the cell entered")
+
+    @model_validator(mode="after")
+    def _wgs84_ranges(self) -> StreamPlanRequest:
+        if self.frame == "wgs84":
+            for i, (lon, lat, _alt) in enumerate(self.path):
+                if not (-180.0 <= lon <= 180.0 and -90.0 <= lat <= 90.0):
+                    raise ValueError(f"path[{i}] is not [lon, lat, alt]: lon must lie in [-180, 180] and "
+                                     "lat in [-90, 90]")
+        return self
 
 
 class StreamTransition(WireModel):
@@ -126,3 +141,6 @@ class StreamPlan(WireModel):
     initial_ahead: list[int] = Field(default_factory=list,
                                      description="with lookahead_s: the cells entered within lookahead_s of "
                                                  "take-off, which the first download covers too")
+    path_wgs84: list[Vec3] | None = Field(None, description="the request's path as [lon, lat, alt] (degrees, "
+                                                             "metres above the WGS 84 ellipsoid) when the map is "
+                                                             "georeferenced; null otherwise")

@@ -36,16 +36,54 @@ class TourStart(WireModel):
     heading: FiniteNumber = Field(ge=-100.0, le=100.0)
 
 
+def _one_frame(model: WireModel, where: str) -> None:
+    """x, y (map-local) or lat, lon (WGS 84): one pair, whole."""
+    local = (getattr(model, "x"), getattr(model, "y"))
+    wgs84 = (getattr(model, "lat"), getattr(model, "lon"))
+    local_given = any(v is not None for v in local)
+    if local_given == any(v is not None for v in wgs84) or None in (local if local_given else wgs84):
+        raise ValueError(f"give {where} as map-local x, y or as WGS 84 lat, lon (degrees, with a georeferenced "
+                         "map_id): one pair, both of its numbers")
+
+
+_Lat = Field(None, ge=-90.0, le=90.0, description="WGS 84 latitude, degrees (instead of x, y)")
+_Lon = Field(None, ge=-180.0, le=180.0, description="WGS 84 longitude, degrees (instead of x, y)")
+
+
+class TourStartGiven(WireModel):
+    """Where the vehicle starts: map-local ``x, y`` metres, or WGS 84 ``lat, lon`` (a georeferenced
+    ``map_id`` only), and its heading (radians in the map-local frame, 0 along +x, counter-clockwise)."""
+
+    x: FiniteNumber | None = Field(None, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)
+    y: FiniteNumber | None = Field(None, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)
+    lat: Number | None = _Lat
+    lon: Number | None = _Lon
+    heading: FiniteNumber = Field(ge=-100.0, le=100.0)
+
+    @model_validator(mode="after")
+    def _frame(self) -> TourStartGiven:
+        _one_frame(self, "the start")
+        return self
+
+
 class TourSensor(WireModel):
-    """A sensor to collect from, given in full."""
+    """A sensor to collect from, given in full: at map-local ``x, y`` or WGS 84 ``lat, lon`` (a
+    georeferenced ``map_id`` only)."""
 
     id: str | None = Field(None, pattern=SENSOR_ID_PATTERN,
                            description="its name in the answer; default: its index in ``sensors`` as a string")
-    x: FiniteNumber = _Coordinate
-    y: FiniteNumber = _Coordinate
+    x: FiniteNumber | None = Field(None, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)
+    y: FiniteNumber | None = Field(None, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)
+    lat: Number | None = _Lat
+    lon: Number | None = _Lon
     data_bytes: Number = Field(ge=0, le=1e9, description="bytes waiting to be collected")
     rate_bps: Number = Field(gt=0, le=1e9, description="the link's delivered rate, bits per second")
     comm_radius_m: Number = Field(gt=0, le=100_000, description="horizontal range within which the link works")
+
+    @model_validator(mode="after")
+    def _frame(self) -> TourSensor:
+        _one_frame(self, "a sensor's position")
+        return self
 
 
 class TourSensorPlanned(WireModel):
@@ -90,10 +128,14 @@ class TourCreate(WireModel):
     ``sensor_values[id]``, else its registration's ``data_bytes`` and ``rate_bps``, else ``sensor_defaults``,
     else DEFAULT_DATA_BYTES and DEFAULT_RATE_BPS."""
 
-    start: TourStart
+    start: TourStartGiven
     sensors: list[TourSensor] = Field(default_factory=list, max_length=MAX_TOUR_SENSORS)
     sensor_ids: list[str] = Field(default_factory=list, max_length=MAX_TOUR_SENSORS,
-                                  description="registered sensors (GET /api/sensors) with map-local positions")
+                                  description="registered sensors (GET /api/sensors) with map-local positions, "
+                                              "or WGS 84 ones when map_id is georeferenced")
+    map_id: str | None = Field(None, description="the map whose local frame x, y are in: needed for WGS 84 "
+                                                 "positions (start, sensors, registered sensors) and for the "
+                                                 "answer's path_wgs84, and must be georeferenced for them")
     sensor_defaults: TourSensorValues = Field(default_factory=TourSensorValues,
                                               description="values for registered sensors without their own")
     sensor_values: dict[str, TourSensorValues] = Field(default_factory=dict,
@@ -153,6 +195,9 @@ class TourPublic(WireModel):
     planning_s: float
     sensors: list[TourSensorPlanned] = Field(default_factory=list,
                                              description="the sensors as planned (registered ones resolved to their values)")
+    map_id: str | None = Field(None, description="as requested")
+    path_wgs84: list[list[float]] | None = Field(None, description="path as [lon, lat] points (degrees, WGS 84) "
+                                                                   "when map_id is georeferenced; null otherwise")
 
 
 class TourSummary(WireModel):

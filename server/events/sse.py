@@ -13,6 +13,8 @@ from starlette.concurrency import run_in_threadpool
 from schemas.events import EventPublic
 from server.events.hub import EventHub
 from server.events.query import EventFilter
+from server.geoframe import georefs, with_positions
+from workers.geo import Georef
 
 STREAM_PAGE = 500
 
@@ -46,6 +48,15 @@ async def event_stream(hub: EventHub, filt: EventFilter, after_seq: int | None, 
     started = time.monotonic()
     limit_s = min((v for v in (hub.max_stream_s, timeout_s) if v is not None), default=None)
     left = [max_events]
+    maps: dict[str, Georef | None] = {}  # the georeferences of the events' maps, read once per stream
+
+    def positioned(events: list[EventPublic]) -> list[EventPublic]:
+        new = {e.map_id for e in events if e.map_id is not None and e.map_id not in maps}
+        if new:
+            with hub.db.connect() as conn:
+                found = georefs(conn, new)
+            maps.update({m: found.get(m) for m in new})
+        return with_positions(events, {m: g for m, g in maps.items() if g is not None})
 
     def frames(events: Iterable[EventPublic]) -> bytes:
         """The SSE frames of the events passing the filter, at most the events still allowed."""
@@ -53,7 +64,7 @@ async def event_stream(hub: EventHub, filt: EventFilter, after_seq: int | None, 
         if left[0] is not None:
             chosen = chosen[:left[0]]
             left[0] -= len(chosen)
-        return b"".join(sse_frame(e) for e in chosen)
+        return b"".join(sse_frame(e) for e in positioned(chosen))
 
     def done() -> bool:
         return left[0] is not None and left[0] <= 0

@@ -29,6 +29,7 @@ from schemas.reports import ReportType, Rfc3339
 from schemas.sensors import GeoPosition
 from server.dependencies import DbDep, Reader
 from server.events import EventFilter, EventHub, event_stream, query_events, register_hub, to_us
+from server.geoframe import events_with_positions
 
 router = APIRouter(prefix="/api", tags=["events"])
 _ERRORS: dict[int | str, dict[str, Any]] = {400: {"model": ErrorBody}, 401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
@@ -73,24 +74,31 @@ def list_events(
     cursor: Annotated[str | None, Query(description="next_cursor of the previous page")] = None,
     order: Annotated[EventOrder, Query(description="by (time, id): asc (oldest first) or desc")] = "asc",
 ) -> EventsPage:
-    """Events matching every filter, a page at a time in (time, id) order; follow ``next_cursor``."""
+    """Events matching every filter, a page at a time in (time, id) order; follow ``next_cursor``.
+    An event of a georeferenced map has both ``position_local`` and ``position_wgs84``; of another map,
+    the side its position was given in."""
     filt = _filter(since, until, label, sensor_id, source, type, min_confidence)
     events, next_cursor = query_events(db, filt, limit=limit, cursor=cursor, order=order)
-    return EventsPage(events=events, next_cursor=next_cursor)
+    return EventsPage(events=events_with_positions(db, events), next_cursor=next_cursor)
 
 
 def feature(e: EventPublic) -> EventFeature:
-    """An event as a GeoJSON Point: [lon, lat, alt] for WGS 84, else [x, y, z] in ``map_id``'s local frame."""
+    """An event as a GeoJSON Point: [lon, lat, alt] when its position is (or, on a georeferenced map,
+    converts to) WGS 84 (``position_wgs84``), else [x, y, z] in ``map_id``'s local frame."""
     p = e.position
+    local = e.position_local
     if p is None:
         geometry, frame = None, None
-    elif isinstance(p, GeoPosition):
-        geometry, frame = PointGeometry(type="Point", coordinates=[p.lon, p.lat, p.alt]), "wgs84"
+    elif e.position_wgs84 is not None or isinstance(p, GeoPosition):
+        g = e.position_wgs84 if e.position_wgs84 is not None else p
+        assert isinstance(g, GeoPosition)
+        geometry, frame = PointGeometry(type="Point", coordinates=[g.lon, g.lat, g.alt]), "wgs84"
     else:
         geometry, frame = PointGeometry(type="Point", coordinates=[p.x, p.y, p.z]), "map_local"
-    props = e.model_dump(exclude={"position", "map_id"})
+        local = None  # the geometry is the local position already
+    props = e.model_dump(exclude={"position", "map_id", "position_local", "position_wgs84"})
     return EventFeature(type="Feature", id=e.id, geometry=geometry,
-                        properties=EventProperties(**props, frame=frame, map_id=e.map_id))
+                        properties=EventProperties(**props, frame=frame, map_id=e.map_id, position_local=local))
 
 
 @router.get(
@@ -107,9 +115,13 @@ def events_geojson(
     order: Annotated[EventOrder, Query()] = "asc",
 ) -> Response:
     """The same page as ``GET /api/events`` as a GeoJSON FeatureCollection (``application/geo+json``).
-    Each feature's ``properties.frame`` says whether its Point is WGS 84 or map-local metres."""
+    Each feature's ``properties.frame`` says whether its Point is WGS 84 (RFC 7946: [lon, lat, alt],
+    degrees and metres above the WGS 84 ellipsoid) or map-local metres. Every event of a georeferenced
+    map is WGS 84, its local position in ``properties.position_local``; events of other maps keep the
+    frame they were given in."""
     filt = _filter(since, until, label, sensor_id, source, type, min_confidence)
     events, next_cursor = query_events(db, filt, limit=limit, cursor=cursor, order=order)
+    events = events_with_positions(db, events)
     fc = EventFeatureCollection(type="FeatureCollection", features=[feature(e) for e in events],
                                 next_cursor=next_cursor)
     return Response(fc.model_dump_json(), media_type="application/geo+json")

@@ -24,7 +24,8 @@ from schemas.sensors import GeoPosition
 from schemas.stream import StreamPlan
 from server.dependencies import DbDep, MapRow, StateDep
 from server.events.rows import COLUMNS, event_from_row
-from server.mapstore import MapContent
+from server.geoframe import local_position, require_georef, to_wgs84
+from server.mapstore import MapContent, georef_of
 from workers.routes import Vehicle, plan_route
 from workers.stream import IndexSizes, plan_stream, split_path
 from workers.visibility import Seen
@@ -37,7 +38,11 @@ _ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"mo
 _BOUND = 1e7
 
 
-def _xyz(p: RoutePoint) -> np.ndarray:
+def _xyz(p: RoutePoint | GeoPosition, row, field: str) -> np.ndarray:
+    """A request's point in the map-local frame: {x, y, z} as is, {lat, lon, alt} converted (a georeferenced
+    map only, else 422 ``map_not_georeferenced``)."""
+    if isinstance(p, GeoPosition):
+        p = local_position(require_georef(row, field), p)
     return np.array([p.x, p.y, p.z], float)
 
 
@@ -45,8 +50,10 @@ def _seen(s: Seen) -> SeenCell:
     return SeenCell(cell=s.cell, distance_m=round(s.distance_m, 6), l_value=round(s.l_value, 6), samples=s.samples)
 
 
-def _event_point(conn, map_id: str, event_id: str) -> np.ndarray:
-    """The map-local position of an event of this map; 404 ``event_not_found``, 422 when it has none here."""
+def _event_point(conn, row, event_id: str) -> np.ndarray:
+    """The map-local position of an event of this map (a WGS 84 one converted when the map is georeferenced);
+    404 ``event_not_found``, 422 when it has none here."""
+    map_id = row["id"]
     r = conn.execute(f"SELECT {COLUMNS} FROM events WHERE id = ?", (event_id,)).fetchone()
     if r is None:
         raise NotFoundError(f"there is no event {event_id!r}; GET /api/events lists them", code="event_not_found",
@@ -56,9 +63,13 @@ def _event_point(conn, map_id: str, event_id: str) -> np.ndarray:
     if pos is None:
         raise UnprocessableError(f"event {event_id!r} has no position (neither its report's nor its sensor's)",
                                  code="event_without_position", details={"event_id": event_id})
+    georef = georef_of(row)
     if isinstance(pos, GeoPosition):
-        raise UnprocessableError(f"event {event_id!r} has a WGS 84 position, not one in the frame of map {map_id!r}",
-                                 code="event_not_map_local", details={"event_id": event_id})
+        if georef is None:
+            raise UnprocessableError(f"event {event_id!r} has a WGS 84 position, not one in the frame of map "
+                                     f"{map_id!r} (which is not georeferenced)",
+                                     code="event_not_map_local", details={"event_id": event_id})
+        return _xyz(pos, row, "goal.see_event")
     if e.map_id != map_id:
         raise UnprocessableError(f"event {event_id!r} is in the frame of map {e.map_id!r}, not {map_id!r}",
                                  code="event_other_map", details={"event_id": event_id, "map_id": e.map_id})
@@ -92,22 +103,23 @@ def plan(body: RouteRequest, row: MapRow, state: StateDep, db: DbDep) -> Route:
     """
     graph, nav, content = state.store.route_graph(row)
     vehicle = Vehicle(band=body.vehicle.band, speed_mps=body.vehicle.speed_mps, clearance_m=body.vehicle.clearance_m)
-    start: np.ndarray | int = _xyz(body.start) if isinstance(body.start, RoutePoint) else body.start.cell
+    start: np.ndarray | int = (_xyz(body.start, row, "start") if isinstance(body.start, RoutePoint | GeoPosition)
+                               else body.start.cell)
     goal: np.ndarray | int | list[int]
     seen: dict[int, Seen] = {}
     target: np.ndarray | None = None
     event_id: str | None = None
-    if isinstance(body.goal, RoutePoint):
-        goal = _xyz(body.goal)
+    if isinstance(body.goal, RoutePoint | GeoPosition):
+        goal = _xyz(body.goal, row, "goal")
     elif isinstance(body.goal, RouteCell):
         goal = body.goal.cell
     else:
         if isinstance(body.goal, SeePoint):
-            target = _xyz(body.goal.see)
+            target = _xyz(body.goal.see, row, "goal.see")
         else:
             assert isinstance(body.goal, SeeEvent)
             event_id = body.goal.see_event
-            target = _event_point(db, row["id"], event_id)
+            target = _event_point(db, row, event_id)
         seen = {s.cell: s for s in state.store.visibility(row).point(target)}
         if not seen:
             raise UnprocessableError("no cell of the map sees the point (inside geometry, or enclosed)",
@@ -120,14 +132,17 @@ def plan(body: RouteRequest, row: MapRow, state: StateDep, db: DbDep) -> Route:
     figures = RouteFigures(length_m=f["length_m"], duration_s=f["duration_s"], bytes=stream.total_bytes,
                            worst_lambda_min=f["worst_min_eigen"], mean_lambda_min=f["mean_min_eigen"],
                            unobservable_cells=f["unobservable_cells"], least_clearance_m=f.get("clearance_m"))
+    georef = georef_of(row)
     vantage = None
     if target is not None:
         s = seen[r.cells[-1]]
         vantage = RouteVantage(point=target.tolist(), cell=s.cell, distance_m=round(s.distance_m, 6),
-                               l_value=round(s.l_value, 6), samples=s.samples, event_id=event_id)
+                               l_value=round(s.l_value, 6), samples=s.samples, event_id=event_id,
+                               point_wgs84=to_wgs84(georef, target)[0] if georef is not None else None)
     return Route(objective=body.objective, cells=r.cells, polyline=polyline.tolist(),
                  length_m=round(r.length_m, 6), duration_s=round(r.duration_s, 6), cost=round(r.cost, 6),
-                 stream=stream, figures=figures, vantage=vantage)
+                 stream=stream, figures=figures, vantage=vantage,
+                 path_wgs84=to_wgs84(georef, polyline) if georef is not None else None)
 
 
 _Coordinate = Annotated[float | None, Query(ge=-_BOUND, le=_BOUND, description="map-local metres")]

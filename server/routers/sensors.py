@@ -11,6 +11,8 @@ from schemas.sensors import SensorCreate, SensorPublic, SensorsPublic, SensorSta
 from server.db import utcnow
 from server.dependencies import DbDep, Reader, StateDep, require
 from server.events import durable_transaction, format_us, position_columns, position_from_columns
+from server.geoframe import both_positions, georefs
+from workers.geo import Georef
 
 router = APIRouter(prefix="/api/sensors", tags=["sensors"])
 
@@ -18,13 +20,15 @@ Registrar = Annotated[Identity, Depends(require("admin", "ingest"))]
 _ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
 
 
-def sensor_public(row: sqlite3.Row) -> SensorPublic:
+def sensor_public(row: sqlite3.Row, georef: Georef | None = None) -> SensorPublic:
+    """A sensor's row as the API shows it; ``georef``, its map's, adds the other frame's position."""
     def t(us: int | None) -> str | None:
         return format_us(us) if us is not None else None
 
+    position = position_from_columns(row["frame"], row["px"], row["py"], row["pz"])
+    local, wgs84 = both_positions(position, georef)
     return SensorPublic(
-        id=row["id"], kind=row["kind"],
-        position=position_from_columns(row["frame"], row["px"], row["py"], row["pz"]),
+        id=row["id"], kind=row["kind"], position=position, position_local=local, position_wgs84=wgs84,
         frame=row["frame"], map_id=row["map_id"], comm_radius_m=row["comm_radius_m"],
         data_bytes=row["data_bytes"], rate_bps=row["rate_bps"],
         cpm_per_usv_h=row["cpm_per_usv_h"], created_at=row["created_at"],
@@ -66,7 +70,7 @@ def create_sensor(body: SensorCreate, response: Response, state: StateDep, who: 
                     f"sensor {body.id} is already registered with other fields; choose another id",
                     code="sensor_exists", details={"sensor": sensor_public(row).model_dump()})
             response.status_code = 200
-            return sensor_public(row)
+            return sensor_public(row, georefs(conn, [row["map_id"]]).get(row["map_id"]))
         conn.execute(
             "INSERT INTO sensors (id, kind, frame, px, py, pz, map_id, comm_radius_m, cpm_per_usv_h, data_bytes, rate_bps, "
             "created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -74,13 +78,16 @@ def create_sensor(body: SensorCreate, response: Response, state: StateDep, who: 
              body.rate_bps, utcnow()),
         )
         row = conn.execute("SELECT * FROM sensors WHERE id = ?", (body.id,)).fetchone()
-    return sensor_public(row)
+        geo = georefs(conn, [body.map_id]).get(row["map_id"])
+    return sensor_public(row, geo)
 
 
 @router.get("", response_model=SensorsPublic, responses=_ERRORS)
 def list_sensors(db: DbDep, _who: Reader) -> SensorsPublic:
     """Every sensor with its status: last report time, reports accepted, battery when reported."""
-    return SensorsPublic(sensors=[sensor_public(r) for r in db.execute("SELECT * FROM sensors ORDER BY id")])
+    rows = db.execute("SELECT * FROM sensors ORDER BY id").fetchall()
+    geo = georefs(db, [r["map_id"] for r in rows])
+    return SensorsPublic(sensors=[sensor_public(r, geo.get(r["map_id"])) for r in rows])
 
 
 @router.get("/{sensor_id}", response_model=SensorPublic, responses={**_ERRORS, 404: {"model": ErrorBody}})
@@ -88,4 +95,4 @@ def get_sensor(sensor_id: str, db: DbDep, _who: Reader) -> SensorPublic:
     row = db.execute("SELECT * FROM sensors WHERE id = ?", (sensor_id,)).fetchone()
     if row is None:
         raise NotFoundError(f"there is no sensor {sensor_id!r}; GET /api/sensors lists them", code="sensor_not_found")
-    return sensor_public(row)
+    return sensor_public(row, georefs(db, [row["map_id"]]).get(row["map_id"]))

@@ -14,6 +14,8 @@ from schemas.errors import ErrorBody, UnprocessableError
 from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
 from server.conditional import negotiate
 from server.dependencies import MapRow, StateDep
+from server.geoframe import require_georef, to_local, to_wgs84
+from server.mapstore import georef_of
 from server.navcontent import MEDIA_TYPE
 from tiles.cells import LEVELS, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
@@ -37,9 +39,21 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     being the missing route's answer for what it holds then; with ``lookahead_s`` that answer also covers
     the cells entered within that many seconds (``ahead``, ``initial_ahead``). Stretches of the path in no cell are skipped
     and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
+    With ``frame: wgs84`` the path is [lon, lat, alt] (a georeferenced map only, else 422
+    ``map_not_georeferenced``), converted to the map-local frame first; a georeferenced map's answer
+    adds the path in WGS 84 (``path_wgs84``).
     """
+    georef = require_georef(row, "frame") if body.frame == "wgs84" else georef_of(row)
+    path = np.asarray(body.path, dtype=np.float64)
+    path_wgs84 = None
+    if georef is not None:
+        if body.frame == "wgs84":
+            path_wgs84 = [[float(v) for v in p] for p in body.path]
+            path = to_local(georef, path)
+        else:
+            path_wgs84 = to_wgs84(georef, path)
     content = state.store.content(row)
-    split = split_path(content.lo, content.hi, np.asarray(body.path, dtype=np.float64))
+    split = split_path(content.lo, content.hi, path)
     sizes: Sizes
     if body.lod != "auto":
         sizes = content.forced_sizes(body.lod)
@@ -47,8 +61,10 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
         sizes = content.auto_sizes()
     else:
         sizes = IndexSizes(content.index)
-    return StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas,
+    plan = StreamPlan.model_validate(plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas,
                                                  lookahead_s=body.lookahead_s))
+    plan.path_wgs84 = path_wgs84
+    return plan
 
 
 def _set_key(items) -> bytes:

@@ -28,12 +28,16 @@ from schemas.tours import (
     TourSensorPlanned,
     TourSimulateRequest,
     TourSimulation,
+    TourStart,
     ToursPublic,
     TourSummary,
     TourVisit,
 )
 from server.db import utcnow
 from server.dependencies import DbDep, Reader, StateDep
+from server.geoframe import not_georeferenced, to_local, to_wgs84
+from server.mapstore import georef_of
+from workers.geo import Georef
 from workers.ferry.planners import PlanningError, plan_tour
 from workers.ferry.tour_link import fly_tour
 from workers.ferry.tours import Sensor, Tour, Vehicle
@@ -49,24 +53,70 @@ def _problem(field: str, problem: str, kind: str) -> dict:
     return {"field": field, "problem": problem, "type": kind}
 
 
-def _sensors(body: TourCreate, conn: sqlite3.Connection) -> list[Sensor]:
+def _map_georef(body: TourCreate, conn: sqlite3.Connection) -> Georef | None:
+    """The georeference of the tour's ``map_id`` (None without one); 422 ``unknown_map`` for a map not there,
+    ``map_not_georeferenced`` when WGS 84 is given without a georeferenced map."""
+    georef = None
+    if body.map_id is not None:
+        row = conn.execute("SELECT id, georef FROM maps WHERE id = ?", (body.map_id,)).fetchone()
+        if row is None:
+            raise UnprocessableError(
+                f"there is no map {body.map_id!r}; GET /api/maps lists the maps (or leave map_id out)",
+                code="unknown_map", details=[_problem("map_id", "no such map", "unknown_map")])
+        georef = georef_of(row)
+    if georef is None:
+        wgs84 = (["start"] if body.start.lat is not None else []) + [
+            f"sensors.{i}" for i, s in enumerate(body.sensors) if s.lat is not None]
+        if wgs84:
+            raise not_georeferenced(body.map_id, wgs84[0])
+    return georef
+
+
+def _xy(georef: Georef | None, lon: float, lat: float) -> tuple[float, float]:
+    """Map-local x, y of a WGS 84 lon, lat, taken at the height of the local frame's origin (tours are planar)."""
+    assert georef is not None  # _map_georef refused WGS 84 without one
+    x, y, _z = to_local(georef, [[lon, lat, georef.origin_wgs84()[2]]])[0]
+    return round(float(x), 6), round(float(y), 6)
+
+
+def _start(body: TourCreate, georef: Georef | None) -> TourStart:
+    s = body.start
+    if s.lat is not None and s.lon is not None:
+        x, y = _xy(georef, s.lon, s.lat)
+        return TourStart(x=x, y=y, heading=s.heading)
+    assert s.x is not None and s.y is not None  # the schema took one pair, whole
+    return TourStart(x=s.x, y=s.y, heading=s.heading)
+
+
+def _sensors(body: TourCreate, conn: sqlite3.Connection, georef: Georef | None = None) -> list[Sensor]:
     """The request's sensors, registered ones resolved; UnprocessableError listing every bad entry."""
     out: list[Sensor] = []
     problems: list[dict] = []
     for i, given in enumerate(body.sensors):
-        out.append(Sensor(given.id if given.id is not None else str(i), given.x, given.y, given.data_bytes,
+        if given.lat is not None and given.lon is not None:
+            x, y = _xy(georef, given.lon, given.lat)
+        else:
+            assert given.x is not None and given.y is not None  # the schema took one pair, whole
+            x, y = given.x, given.y
+        out.append(Sensor(given.id if given.id is not None else str(i), x, y, given.data_bytes,
                           given.rate_bps, given.comm_radius_m))
     d = body.sensor_defaults
     for i, sid in enumerate(body.sensor_ids):
-        row = conn.execute("SELECT frame, px, py, comm_radius_m, data_bytes, rate_bps FROM sensors WHERE id = ?", (sid,)).fetchone()
+        row = conn.execute("SELECT frame, px, py, pz, comm_radius_m, data_bytes, rate_bps FROM sensors WHERE id = ?",
+                           (sid,)).fetchone()
         if row is None:
             problems.append(_problem(f"sensor_ids.{i}", f"there is no sensor {sid!r}; GET /api/sensors lists them",
                                      "unknown_sensor"))
             continue
-        if row["frame"] != "map_local":
+        if row["frame"] != "map_local" and georef is None:
             problems.append(_problem(f"sensor_ids.{i}", f"sensor {sid!r} has a WGS 84 position; tours need "
-                                     "map-local x, y (give it in sensors instead)", "sensor_not_local"))
+                                     "map-local x, y, or a georeferenced map_id", "sensor_not_local"))
             continue
+        if row["frame"] == "wgs84":  # stored as (lat, lon, alt)
+            x, y, _z = to_local(georef, [[row["py"], row["px"], row["pz"]]])[0]
+            sx, sy = round(float(x), 6), round(float(y), 6)
+        else:
+            sx, sy = float(row["px"]), float(row["py"])
         v = body.sensor_values.get(sid)
         data = next(x for x in (v.data_bytes if v else None, row["data_bytes"], d.data_bytes, DEFAULT_DATA_BYTES)
                     if x is not None)
@@ -74,7 +124,7 @@ def _sensors(body: TourCreate, conn: sqlite3.Connection) -> list[Sensor]:
                     if x is not None)
         radius = next(x for x in (v.comm_radius_m if v else None, row["comm_radius_m"], d.comm_radius_m,
                                   DEFAULT_COMM_RADIUS_M) if x is not None)
-        out.append(Sensor(sid, float(row["px"]), float(row["py"]), float(data), float(rate), float(radius)))
+        out.append(Sensor(sid, sx, sy, float(data), float(rate), float(radius)))
     seen: set[str] = set()
     for s in out:
         if s.id in seen:
@@ -89,12 +139,16 @@ def _sensors(body: TourCreate, conn: sqlite3.Connection) -> list[Sensor]:
     return out
 
 
-def _public(tour: Tour, tour_id: str, created_at: str, body: TourCreate) -> TourPublic:
+def _public(tour: Tour, tour_id: str, created_at: str, body: TourCreate, georef: Georef | None = None) -> TourPublic:
     step = max(body.path_step_m, tour.length_m / MAX_PATH_POINTS)
     pts, times = tour.timed_polyline(step)
     path = [[round(float(x), 3), round(float(y), 3)] for x, y in pts]
+    path_wgs84 = None
+    if georef is not None:  # planar: at the height of the local frame's origin
+        path_wgs84 = [p[:2] for p in to_wgs84(georef, [[x, y, 0.0] for x, y in path])] if path else []
     return TourPublic(
-        id=tour_id, created_at=created_at, planner=body.planner, vehicle=body.vehicle, start=body.start,
+        id=tour_id, created_at=created_at, planner=body.planner, vehicle=body.vehicle, start=_start(body, georef),
+        map_id=body.map_id, path_wgs84=path_wgs84,
         order=tour.order, path=path, path_t_s=[round(float(t), 4) for t in times], length_m=tour.length_m, duration_s=tour.duration_s,
         visits=[TourVisit(sensor=v.sensor, arrive_s=v.arrive_s, depart_s=v.depart_s, bytes=v.bytes)
                 for v in tour.visits],
@@ -113,12 +167,13 @@ def create_tour(body: TourCreate, db: DbDep, state: StateDep, who: Reader) -> To
     The visits are measured by simulating the path: each sensor sends while the vehicle is within its
     ``comm_radius_m``, one sensor at a time in ``order``. A fixed-wing vehicle cannot stay in range of a
     sensor whose radius is below its turn radius (422 ``range_below_turn_radius``)."""
-    sensors = _sensors(body, db)
+    georef = _map_georef(body, db)
+    sensors = _sensors(body, db, georef)
+    start = _start(body, georef)
     v = body.vehicle
     vehicle = Vehicle(v.kind, v.speed_mps, v.turn_radius_m if v.kind == "fixed_wing" else 0.0)
     try:
-        tour = plan_tour((body.start.x, body.start.y, body.start.heading), sensors, vehicle, body.planner,
-                         body.seed)
+        tour = plan_tour((start.x, start.y, start.heading), sensors, vehicle, body.planner, body.seed)
     except PlanningError as exc:
         raise UnprocessableError(str(exc), code="range_below_turn_radius" if "turn radius" in str(exc)
                                  else "unplannable", details=[_problem("sensors", str(exc), "unplannable")]) from exc
@@ -126,7 +181,7 @@ def create_tour(body: TourCreate, db: DbDep, state: StateDep, who: Reader) -> To
         raise UnprocessableError("the tour could not be planned with finite length", code="unplannable")
     tour_id = "tour_" + secrets.token_hex(6)
     created_at = utcnow()
-    public = _public(tour, tour_id, created_at, body)
+    public = _public(tour, tour_id, created_at, body, georef)
     with state.db.transaction() as conn:
         conn.execute(
             "INSERT INTO tours (id, planner, vehicle_kind, sensors, length_m, duration_s, request, tour, "

@@ -186,9 +186,11 @@ export interface EventFields {
 
 /** An event's fields except its position, plus the frame the geometry is in. */
 export interface EventProperties extends EventFields {
-  /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame) */
+  /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame). Every event of a georeferenced map is wgs84 */
   frame: PositionFrame | null;
   map_id: string | null;
+  /** the position in map_id's local frame when known (given so, or converted) */
+  position_local: LocalPosition | null;
 }
 
 /** One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``. */
@@ -197,6 +199,10 @@ export interface EventPublic extends EventFields {
   position: LocalPosition | GeoPosition | null;
   /** the map whose local frame an {x, y, z} position is in */
   map_id: string | null;
+  /** the position in map_id's local frame: as given, or converted from WGS 84 when map_id is georeferenced; null otherwise */
+  position_local: LocalPosition | null;
+  /** the position in WGS 84: as given, or converted from the map-local frame when map_id is georeferenced; null otherwise */
+  position_wgs84: GeoPosition | null;
 }
 
 export interface EventsPage {
@@ -217,7 +223,7 @@ export interface FeatureLod {
   lod: LodLevel;
 }
 
-/** A WGS 84 position: degrees, and metres above the ellipsoid. */
+/** A WGS 84 position: degrees, and ``alt`` in metres above the WGS 84 ellipsoid (ellipsoidal */
 export interface GeoPosition {
   lat: number;
   lon: number;
@@ -459,7 +465,7 @@ export interface PlanesPublic {
 
 export interface PointGeometry {
   type: "Point";
-  /** [lon, lat, alt] for wgs84, [x, y, z] in metres for map_local (see properties.frame) */
+  /** [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) for wgs84, [x, y, z] in metres for map_local (see properties.frame) */
   coordinates: Vec3;
 }
 
@@ -546,6 +552,8 @@ export interface Route {
   figures: RouteFigures;
   /** for see and see_event goals */
   vantage: RouteVantage | null;
+  /** the polyline as [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) when the map is georeferenced; null otherwise */
+  path_wgs84: Vec3[] | null;
 }
 
 /** A navigation cell by its id: the route starts or ends at its centre. */
@@ -581,10 +589,10 @@ export interface RoutePoint {
 
 /** From a start to a goal by one objective. */
 export interface RouteRequest {
-  /** a point {x, y, z} or a cell {cell} */
-  start: RoutePoint | RouteCell;
-  /** a point {x, y, z}, a cell {cell}, a point to see {see: {x, y, z}} or an event to see {see_event: id} */
-  goal: RoutePoint | RouteCell | SeePoint | SeeEvent;
+  /** a point {x, y, z} (or {lat, lon, alt}) or a cell {cell} */
+  start: RoutePoint | GeoPosition | RouteCell;
+  /** a point {x, y, z} (or {lat, lon, alt}), a cell {cell}, a point to see {see: {x, y, z} or {lat, lon, alt}} or an event to see {see_event: id} */
+  goal: RoutePoint | GeoPosition | RouteCell | SeePoint | SeeEvent;
   vehicle?: RouteVehicle;
   /** the edge cost minimised (docs/routes.md) */
   objective?: RouteObjective;
@@ -604,6 +612,8 @@ export interface RouteVantage {
   samples: number;
   /** the event seen (see_event goals) */
   event_id: string | null;
+  /** the point seen as [lon, lat, alt] when the map is georeferenced */
+  point_wgs84: Vec3 | null;
 }
 
 /** What flies or drives the route. */
@@ -627,13 +637,14 @@ export interface ScanPlane {
 
 /** Goal: the nearest cell, by the objective, that sees where an event of this map happened. */
 export interface SeeEvent {
-  /** an event id (GET /api/events) with a map-local position in this map */
+  /** an event id (GET /api/events) with a map-local position in this map, or a WGS 84 one when the map is georeferenced */
   see_event: string;
 }
 
 /** Goal: the nearest cell, by the objective, from which the point is potentially visible. */
 export interface SeePoint {
-  see: RoutePoint;
+  /** {x, y, z} map-local, or {lat, lon, alt} WGS 84 on a georeferenced map */
+  see: RoutePoint | GeoPosition;
 }
 
 /** A cell from which the point is potentially visible. */
@@ -672,6 +683,10 @@ export interface SensorPublic {
   /** map_local for {x, y, z} (in map_id's frame), wgs84 for {lat, lon, alt} */
   frame: PositionFrame;
   map_id: string | null;
+  /** the position in map_id's local frame: as given, or converted from WGS 84 when map_id is georeferenced; null otherwise */
+  position_local: LocalPosition | null;
+  /** the position in WGS 84: as given, or converted from the map-local frame when map_id is georeferenced; null otherwise */
+  position_wgs84: GeoPosition | null;
   comm_radius_m: number | null;
   data_bytes: number | null;
   rate_bps: number | null;
@@ -734,12 +749,16 @@ export interface StreamPlan {
   lookahead_s: number;
   /** with lookahead_s: the cells entered within lookahead_s of take-off, which the first download covers too */
   initial_ahead: number[];
+  /** the request's path as [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) when the map is georeferenced; null otherwise */
+  path_wgs84: Vec3[] | null;
 }
 
 /** A flight path to price: which cells it crosses and what streaming their content costs. */
 export interface StreamPlanRequest {
-  /** polyline in the map-local frame, metres; at least two points */
+  /** polyline in the map-local frame, metres ([x, y, z]), or with frame wgs84 [lon, lat, alt]; at least two points */
   path: Vec3[];
+  /** map_local: path points are [x, y, z] map-local metres; wgs84: [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid), for a georeferenced map only (else 422 map_not_georeferenced) */
+  frame?: PositionFrame;
   /** ground speed along the path, m/s */
   speed_mps?: number;
   /** auto: each cell's own levels (the served GLBs); fine, medium, coarse: every feature forced to that level */
@@ -768,10 +787,12 @@ export interface StreamTransition {
 
 /** ``POST /api/tours``: plan a tour from ``start`` collecting all data of the sensors. */
 export interface TourCreate {
-  start: TourStart;
+  start: TourStartGiven;
   sensors?: TourSensor[];
-  /** registered sensors (GET /api/sensors) with map-local positions */
+  /** registered sensors (GET /api/sensors) with map-local positions, or WGS 84 ones when map_id is georeferenced */
   sensor_ids?: string[];
+  /** the map whose local frame x, y are in: needed for WGS 84 positions (start, sensors, registered sensors) and for the answer's path_wgs84, and must be georeferenced for them */
+  map_id?: string | null;
   /** values for registered sensors without their own */
   sensor_defaults?: TourSensorValues;
   /** per registered sensor id */
@@ -818,14 +839,22 @@ export interface TourPublic {
   planning_s: number;
   /** the sensors as planned (registered ones resolved to their values) */
   sensors: TourSensorPlanned[];
+  /** as requested */
+  map_id: string | null;
+  /** path as [lon, lat] points (degrees, WGS 84) when map_id is georeferenced; null otherwise */
+  path_wgs84: number[][] | null;
 }
 
-/** A sensor to collect from, given in full. */
+/** A sensor to collect from, given in full: at map-local ``x, y`` or WGS 84 ``lat, lon`` (a */
 export interface TourSensor {
   /** its name in the answer; default: its index in ``sensors`` as a string */
   id?: string | null;
-  x: number;
-  y: number;
+  x?: number | null;
+  y?: number | null;
+  /** WGS 84 latitude, degrees (instead of x, y) */
+  lat?: number | null;
+  /** WGS 84 longitude, degrees (instead of x, y) */
+  lon?: number | null;
   /** bytes waiting to be collected */
   data_bytes: number;
   /** the link's delivered rate, bits per second */
@@ -906,6 +935,17 @@ export interface TourSimulation {
 export interface TourStart {
   x: number;
   y: number;
+  heading: number;
+}
+
+/** Where the vehicle starts: map-local ``x, y`` metres, or WGS 84 ``lat, lon`` (a georeferenced */
+export interface TourStartGiven {
+  x?: number | null;
+  y?: number | null;
+  /** WGS 84 latitude, degrees (instead of x, y) */
+  lat?: number | null;
+  /** WGS 84 longitude, degrees (instead of x, y) */
+  lon?: number | null;
   heading: number;
 }
 
