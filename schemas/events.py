@@ -65,13 +65,16 @@ class PointGeometry(WireModel):
 
 
 class EventProperties(EventFields):
-    """An event's fields except its position, plus the frame the geometry is in."""
+    """An event's fields except its position (``position_local`` and ``position_wgs84`` included), plus the
+    frame the geometry is in."""
 
     frame: PositionFrame | None = Field(description="wgs84 (RFC 7946 coordinates) or map_local (map_id's frame). "
                                                     "Every event of a georeferenced map is wgs84")
     map_id: str | None
     position_local: LocalPosition | None = Field(
         None, description="the position in map_id's local frame when known (given so, or converted)")
+    position_wgs84: GeoPosition | None = Field(
+        None, description="the position in WGS 84 when known (given so, or converted): the geometry's")
 
 
 class EventFeature(WireModel):

@@ -36,10 +36,10 @@ class TourStart(WireModel):
     heading: FiniteNumber = Field(ge=-100.0, le=100.0)
 
 
-def _one_frame(model: WireModel, where: str) -> None:
+def _one_frame(model: TourStartGiven | TourSensor, where: str) -> None:
     """x, y (map-local) or lat, lon (WGS 84): one pair, whole."""
-    local = (getattr(model, "x"), getattr(model, "y"))
-    wgs84 = (getattr(model, "lat"), getattr(model, "lon"))
+    local = (model.x, model.y)
+    wgs84 = (model.lat, model.lon)
     local_given = any(v is not None for v in local)
     if local_given == any(v is not None for v in wgs84) or None in (local if local_given else wgs84):
         raise ValueError(f"give {where} as map-local x, y or as WGS 84 lat, lon (degrees, with a georeferenced "

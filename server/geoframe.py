@@ -70,10 +70,13 @@ def to_local(g: Georef, lonlatalt: np.ndarray | Sequence[Sequence[float]]) -> np
     where it was.
     """
     target = np.asarray(lonlatalt, dtype=np.float64).reshape(-1, 3)
-    first = g.wgs84_to_local(target)
-    x = first
-    for _ in range(INVERSE_STEPS):
-        x = x + (first - g.wgs84_to_local(g.local_to_wgs84(x)))
+    try:
+        first = g.wgs84_to_local(target)
+        x = first
+        for _ in range(INVERSE_STEPS):
+            x = x + (first - g.wgs84_to_local(g.local_to_wgs84(x)))
+    except InputError as e:  # a request's point pyproj cannot place (outside the CRS's reach)
+        raise UnprocessableError(f"{e.message}; give points near the map", code=e.code, details=e.details) from e
     return x
 
 
@@ -82,6 +85,17 @@ def to_wgs84(g: Georef, xyz: np.ndarray | Sequence[Sequence[float]]) -> list[lis
     p = g.local_to_wgs84(np.asarray(xyz, dtype=np.float64).reshape(-1, 3))
     return [[round(float(lon), DEG_DECIMALS), round(float(lat), DEG_DECIMALS), round(float(h), M_DECIMALS)]
             for lon, lat, h in p]
+
+
+def answer_wgs84(g: Georef | None, xyz: np.ndarray | Sequence[Sequence[float]]) -> list[list[float]] | None:
+    """:func:`to_wgs84` for an answer's ``path_wgs84``: None without a georeference, or where pyproj cannot
+    convert the points (a map-local request is never refused for its WGS 84 side)."""
+    if g is None:
+        return None
+    try:
+        return to_wgs84(g, xyz)
+    except InputError:
+        return None
 
 
 def local_position(g: Georef, p: GeoPosition) -> LocalPosition:
@@ -105,7 +119,7 @@ def both_positions(p: LocalPosition | GeoPosition | None, g: Georef | None
         if isinstance(p, GeoPosition):
             return (local_position(g, p) if g is not None else None), p
         return p, (wgs84_position(g, p) if g is not None else None)
-    except InputError:
+    except (InputError, UnprocessableError):
         return (None, p) if isinstance(p, GeoPosition) else (p, None)
 
 

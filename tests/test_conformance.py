@@ -40,17 +40,20 @@ SEMANTIC_REJECTIONS = {
     "GET /api/events.geojson": (400, "a cursor must be a next_cursor this server issued for the same filters"),
     "GET /api/maps/{map_id}/cells": (400, "a bbox's minimum must not exceed its maximum"),
     "POST /api/maps/{map_id}/cells/{cell_id}/missing": (422, "the held items come as items or as features and lods, which pair up (equal lengths); ahead names the map's cells"),
-    "POST /api/maps/{map_id}/stream-plan": (422, "the path must have a length and meet the map's cells"),
+    "POST /api/maps/{map_id}/stream-plan": (422, "the path must have a length and meet the map's cells, and be map-local "
+                                                "unless the map is georeferenced"),
     "POST /api/reports": (422, "each report's sensor must be registered, with the fields its type needs"),
     "POST /api/sensors": (422, "a map_id must name an existing map"),
     "POST /api/tours": (422, "sensor_ids name registered map-local sensors, a fixed wing's turn radius fits in every "
-                             "range, each sensor needs at most 3600 s of receiving, ids are distinct"),
+                             "range, each sensor needs at most 3600 s of receiving, ids are distinct, a map_id "
+                             "names a map, georeferenced for WGS 84 positions"),
     "POST /api/tours/{tour_id}/simulate": (422, "the tour is small enough to simulate (sensors, bytes, duration)"),
     "POST /api/maps/{map_id}/localize": (422, "exactly one of planes or points, enough of them to fix a pose"),
     "POST /api/maps/{map_id}/localize/replay": (422, "the path has two distinct consecutive waypoints and a replay "
                                                      "of at most 120 scans"),
     "POST /api/maps/{map_id}/routes": (422, "the start and goal lie in cells of the vehicle's band that connect, a seen "
-                                            "point is seen by some cell, a seen event has a position in this map"),
+                                            "point is seen by some cell, a seen event has a position in this map, "
+                                            "WGS 84 points need a georeferenced map"),
     "GET /api/maps/{map_id}/visibility": (422, "a point (x, y and z) or a cell, not both"),
 }
 

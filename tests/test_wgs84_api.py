@@ -18,9 +18,9 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.db import Database
+from server.geoframe import to_local
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, assert_error
-from server.geoframe import to_local
 from workers.geo import georef_for
 from workers.routes import components, load_graph
 
@@ -163,7 +163,8 @@ def test_a_map_without_georeference_keeps_todays_frames(worlds):
     fc = c.get("/api/events.geojson", headers=H, params={"since": "2026-03-03T00:00:00Z"}).json()
     local, gps = fc["features"]
     assert local["geometry"]["coordinates"] == [1.0, 2.0, 0.5] and local["properties"]["frame"] == "map_local"
-    assert local["properties"]["position_local"] is None
+    assert local["properties"]["position_local"] == {"x": 1.0, "y": 2.0, "z": 0.5}
+    assert local["properties"]["position_wgs84"] is None and gps["properties"]["position_local"] is None
     assert gps["geometry"]["coordinates"] == [4.37, 52.0, 40.0] and gps["properties"]["frame"] == "wgs84"
 
 

@@ -86,7 +86,6 @@ def feature(e: EventPublic) -> EventFeature:
     """An event as a GeoJSON Point: [lon, lat, alt] when its position is (or, on a georeferenced map,
     converts to) WGS 84 (``position_wgs84``), else [x, y, z] in ``map_id``'s local frame."""
     p = e.position
-    local = e.position_local
     if p is None:
         geometry, frame = None, None
     elif e.position_wgs84 is not None or isinstance(p, GeoPosition):
@@ -95,10 +94,11 @@ def feature(e: EventPublic) -> EventFeature:
         geometry, frame = PointGeometry(type="Point", coordinates=[g.lon, g.lat, g.alt]), "wgs84"
     else:
         geometry, frame = PointGeometry(type="Point", coordinates=[p.x, p.y, p.z]), "map_local"
-        local = None  # the geometry is the local position already
     props = e.model_dump(exclude={"position", "map_id", "position_local", "position_wgs84"})
     return EventFeature(type="Feature", id=e.id, geometry=geometry,
-                        properties=EventProperties(**props, frame=frame, map_id=e.map_id, position_local=local))
+                        properties=EventProperties(**props, frame=frame, map_id=e.map_id,
+                                                   position_local=e.position_local,
+                                                   position_wgs84=e.position_wgs84))
 
 
 @router.get(

@@ -24,7 +24,7 @@ from schemas.sensors import GeoPosition
 from schemas.stream import StreamPlan
 from server.dependencies import DbDep, MapRow, StateDep
 from server.events.rows import COLUMNS, event_from_row
-from server.geoframe import local_position, require_georef, to_wgs84
+from server.geoframe import answer_wgs84, local_position, require_georef
 from server.mapstore import MapContent, georef_of
 from workers.routes import Vehicle, plan_route
 from workers.stream import IndexSizes, plan_stream, split_path
@@ -41,9 +41,8 @@ _BOUND = 1e7
 def _xyz(p: RoutePoint | GeoPosition, row, field: str) -> np.ndarray:
     """A request's point in the map-local frame: {x, y, z} as is, {lat, lon, alt} converted (a georeferenced
     map only, else 422 ``map_not_georeferenced``)."""
-    if isinstance(p, GeoPosition):
-        p = local_position(require_georef(row, field), p)
-    return np.array([p.x, p.y, p.z], float)
+    q = local_position(require_georef(row, field), p) if isinstance(p, GeoPosition) else p
+    return np.array([q.x, q.y, q.z], float)
 
 
 def _seen(s: Seen) -> SeenCell:
@@ -138,11 +137,11 @@ def plan(body: RouteRequest, row: MapRow, state: StateDep, db: DbDep) -> Route:
         s = seen[r.cells[-1]]
         vantage = RouteVantage(point=target.tolist(), cell=s.cell, distance_m=round(s.distance_m, 6),
                                l_value=round(s.l_value, 6), samples=s.samples, event_id=event_id,
-                               point_wgs84=to_wgs84(georef, target)[0] if georef is not None else None)
+                               point_wgs84=seen_wgs84[0] if (seen_wgs84 := answer_wgs84(georef, target)) else None)
     return Route(objective=body.objective, cells=r.cells, polyline=polyline.tolist(),
                  length_m=round(r.length_m, 6), duration_s=round(r.duration_s, 6), cost=round(r.cost, 6),
                  stream=stream, figures=figures, vantage=vantage,
-                 path_wgs84=to_wgs84(georef, polyline) if georef is not None else None)
+                 path_wgs84=answer_wgs84(georef, polyline))
 
 
 _Coordinate = Annotated[float | None, Query(ge=-_BOUND, le=_BOUND, description="map-local metres")]

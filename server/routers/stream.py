@@ -14,7 +14,7 @@ from schemas.errors import ErrorBody, UnprocessableError
 from schemas.stream import MissingRequest, StreamPlan, StreamPlanRequest
 from server.conditional import negotiate
 from server.dependencies import MapRow, StateDep
-from server.geoframe import require_georef, to_local, to_wgs84
+from server.geoframe import answer_wgs84, require_georef, to_local
 from server.mapstore import georef_of
 from server.navcontent import MEDIA_TYPE
 from tiles.cells import LEVELS, finest_set, missing_set
@@ -51,7 +51,7 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
             path_wgs84 = [[float(v) for v in p] for p in body.path]
             path = to_local(georef, path)
         else:
-            path_wgs84 = to_wgs84(georef, path)
+            path_wgs84 = answer_wgs84(georef, path)
     content = state.store.content(row)
     split = split_path(content.lo, content.hi, path)
     sizes: Sizes

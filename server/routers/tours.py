@@ -28,19 +28,19 @@ from schemas.tours import (
     TourSensorPlanned,
     TourSimulateRequest,
     TourSimulation,
-    TourStart,
     ToursPublic,
+    TourStart,
     TourSummary,
     TourVisit,
 )
 from server.db import utcnow
 from server.dependencies import DbDep, Reader, StateDep
-from server.geoframe import not_georeferenced, to_local, to_wgs84
+from server.geoframe import answer_wgs84, not_georeferenced, to_local
 from server.mapstore import georef_of
-from workers.geo import Georef
 from workers.ferry.planners import PlanningError, plan_tour
 from workers.ferry.tour_link import fly_tour
 from workers.ferry.tours import Sensor, Tour, Vehicle
+from workers.geo import Georef
 
 router = APIRouter(prefix="/api/tours", tags=["tours"])
 _ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}}
@@ -112,7 +112,7 @@ def _sensors(body: TourCreate, conn: sqlite3.Connection, georef: Georef | None =
             problems.append(_problem(f"sensor_ids.{i}", f"sensor {sid!r} has a WGS 84 position; tours need "
                                      "map-local x, y, or a georeferenced map_id", "sensor_not_local"))
             continue
-        if row["frame"] == "wgs84":  # stored as (lat, lon, alt)
+        if row["frame"] == "wgs84" and georef is not None:  # stored as (lat, lon, alt)
             x, y, _z = to_local(georef, [[row["py"], row["px"], row["pz"]]])[0]
             sx, sy = round(float(x), 6), round(float(y), 6)
         else:
@@ -144,8 +144,9 @@ def _public(tour: Tour, tour_id: str, created_at: str, body: TourCreate, georef:
     pts, times = tour.timed_polyline(step)
     path = [[round(float(x), 3), round(float(y), 3)] for x, y in pts]
     path_wgs84 = None
-    if georef is not None:  # planar: at the height of the local frame's origin
-        path_wgs84 = [p[:2] for p in to_wgs84(georef, [[x, y, 0.0] for x, y in path])] if path else []
+    if georef is not None and path:  # planar: at the height of the local frame's origin
+        lla = answer_wgs84(georef, [[x, y, 0.0] for x, y in path])
+        path_wgs84 = [p[:2] for p in lla] if lla is not None else None
     return TourPublic(
         id=tour_id, created_at=created_at, planner=body.planner, vehicle=body.vehicle, start=_start(body, georef),
         map_id=body.map_id, path_wgs84=path_wgs84,

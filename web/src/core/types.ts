@@ -184,13 +184,15 @@ export interface EventFields {
   received_at: string;
 }
 
-/** An event's fields except its position, plus the frame the geometry is in. */
+/** An event's fields except its position (``position_local`` and ``position_wgs84`` included), plus the */
 export interface EventProperties extends EventFields {
   /** wgs84 (RFC 7946 coordinates) or map_local (map_id's frame). Every event of a georeferenced map is wgs84 */
   frame: PositionFrame | null;
   map_id: string | null;
   /** the position in map_id's local frame when known (given so, or converted) */
   position_local: LocalPosition | null;
+  /** the position in WGS 84 when known (given so, or converted): the geometry's */
+  position_wgs84: GeoPosition | null;
 }
 
 /** One event. Radiation readings carry ``cpm`` and ``usv_h``; acoustic events a ``label``. */
