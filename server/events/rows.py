@@ -40,11 +40,10 @@ def position_columns(p: LocalPosition | GeoPosition | None) -> tuple[str | None,
     return "map_local", p.x, p.y, p.z
 
 
-def given_sides(p: LocalPosition | GeoPosition | None) -> dict[str, LocalPosition | GeoPosition | None]:
-    """``position_local`` and ``position_wgs84`` as far as the position itself tells (the side it was given
-    in); the other side needs its map's georeference (:func:`server.geoframe.with_positions`)."""
-    return {"position_local": p if isinstance(p, LocalPosition) else None,
-            "position_wgs84": p if isinstance(p, GeoPosition) else None}
+def given_sides(p: LocalPosition | GeoPosition | None) -> tuple[LocalPosition | None, GeoPosition | None]:
+    """(position_local, position_wgs84) as far as the position itself tells (the side it was given in);
+    the other side needs its map's georeference (:func:`server.geoframe.with_positions`)."""
+    return (p if isinstance(p, LocalPosition) else None), (p if isinstance(p, GeoPosition) else None)
 
 
 def position_from_columns(frame: str | None, a: float | None, b: float | None, c: float | None
@@ -71,11 +70,12 @@ def events_from_rows(first_seq: int, rows: Sequence[tuple]) -> list[EventPublic]
 
 def _inserted(seq: int, r: tuple) -> EventPublic:
     position = position_from_columns(r[8], r[9], r[10], r[11])
+    local, wgs84 = given_sides(position)
     return EventPublic.model_construct(
         id=r[0], seq=seq, sensor_id=r[1], time=format_us(r[2]), type=r[3], label=r[4], confidence=r[5],
         cpm=r[6], usv_h=r[7], position=position, map_id=r[12],
         source=r[13], onset_s=r[14], offset_s=r[15], report_id=r[16], clip_id=r[18], received_at=r[19],
-        **given_sides(position),
+        position_local=local, position_wgs84=wgs84,
     )
 
 
@@ -83,9 +83,10 @@ def event_from_row(r: sqlite3.Row | tuple) -> EventPublic:
     """A row selected with :data:`COLUMNS` (in that order) as the API shows it (the position's other side,
     which needs the map's georeference, not yet: :func:`server.geoframe.with_positions`)."""
     position = position_from_columns(r[9], r[10], r[11], r[12])
+    local, wgs84 = given_sides(position)
     return EventPublic.model_construct(
         seq=r[0], id=r[1], sensor_id=r[2], time=format_us(r[3]), type=r[4], label=r[5], confidence=r[6],
         cpm=r[7], usv_h=r[8], position=position, map_id=r[13],
         source=r[14], onset_s=r[15], offset_s=r[16], report_id=r[17], clip_id=r[18], received_at=r[19],
-        **given_sides(position),
+        position_local=local, position_wgs84=wgs84,
     )
