@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.db import Database
-from server.geoframe import to_local
+from server.geoframe import to_local, to_wgs84
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, assert_error
 from workers.geo import georef_for
@@ -352,3 +352,22 @@ def test_a_tour_in_wgs84_is_the_tour_in_local_coordinates(worlds):
     half = [{**sensors[0], "lat": 52.0}]
     assert_error(geo.post("/api/tours", headers=H, json={**local, "map_id": map_id, "sensors": half}), 422,
                  "validation_error")
+
+
+@pytest.mark.parametrize("crs,origin,unit_scale", [
+    ("EPSG:28992", ORIGIN, 1.0),  # RD New, metres: pyproj's own inverse is off by up to 0.4 mm here
+    ("EPSG:2229", (6_500_000 * 1200 / 3937, 1_900_000 * 1200 / 3937, 0.0), 1200 / 3937),  # California 5, US ft
+])
+def test_the_conversions_round_trip_to_micrometres_and_agree_with_pyproj(crs, origin, unit_scale):
+    g = georef_for(crs, origin, unit_scale)
+    rng = np.random.default_rng(23)
+    local = rng.uniform([-300, -300, -10], [300, 300, 200], (500, 3))
+    answered = to_wgs84(g, local)
+    direct = pyproj.Transformer.from_crs(crs, "EPSG:4979", always_xy=True)
+    crs_xyz = (local + np.asarray(origin)) / unit_scale  # x, y, z in the CRS's unit
+    want = np.stack(direct.transform(crs_xyz[:, 0], crs_xyz[:, 1], crs_xyz[:, 2]), axis=1)
+    # a 2D projected CRS has no vertical datum: map heights (metres) pass through as ellipsoidal heights
+    assert np.allclose(np.asarray(answered)[:, 2], local[:, 2], atol=1e-6)
+    assert metres(np.asarray(answered) * [1, 1, 0], want * [1, 1, 0]) < 1e-4
+    assert np.max(np.abs(to_local(g, answered) - local)) < 2e-5
+    assert np.max(np.abs(g.wgs84_to_local(answered) - local)) < 1e-3  # pyproj's inverse alone: within 1 mm
