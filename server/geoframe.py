@@ -54,7 +54,15 @@ def georefs(conn: sqlite3.Connection, map_ids: Iterable[str | None]) -> dict[str
         return {}
     rows = conn.execute("SELECT id, georef FROM maps WHERE georef IS NOT NULL AND id IN "
                         "(SELECT value FROM json_each(?))", (json.dumps(ids),)).fetchall()
-    return {r[0]: g for r in rows if (g := georef_of({"georef": r[1]})) is not None}
+    out: dict[str, Georef] = {}
+    for map_id, raw in rows:
+        try:
+            g = georef_of({"georef": raw})
+        except (ValueError, KeyError, TypeError):  # a malformed column (JSONDecodeError is a ValueError)
+            continue
+        if g is not None:
+            out[map_id] = g
+    return out
 
 
 #: corrections of :func:`to_local` (each one forward and one inverse transformation)
