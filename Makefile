@@ -5,8 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .stamps
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-SYSTEM_PACKAGES := libusb-1.0-0 chromium
-BENCH_PACKAGES := nginx wrk
+SYSTEM_PACKAGES := libusb-1.0-0 chromium nginx
+BENCH_PACKAGES := wrk
 
 .DEFAULT_GOAL := help
 
@@ -16,7 +16,7 @@ help: ## list the targets
 $(STAMPS):
 	@mkdir -p $(STAMPS)
 
-system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests)
+system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests, nginx for the signed-tile test)
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
 	  echo "installing $$missing"; \
@@ -32,7 +32,7 @@ $(STAMPS)/venv: pyproject.toml | $(STAMPS)
 
 venv: $(STAMPS)/venv ## create .venv and install navtiles with its development tools
 
-WEB_SOURCES := $(shell find web/src web/index.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null)
+WEB_SOURCES := $(shell find web/src web/index.html web/globe.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null)
 
 web/node_modules/.package-lock.json: web/package.json web/package-lock.json
 	cd web && npm ci --no-audit --no-fund
@@ -55,7 +55,7 @@ test: setup ## run all tests (unit, API, tiles validation, browser)
 $(STAMPS)/bench: $(STAMPS)/venv | system
 	@missing=$$(for p in $(BENCH_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
-	  echo "installing $$missing (the tile-serving bench loads navtiles and nginx with wrk)"; \
+	  echo "installing $$missing (the tile-serving benches load navtiles and nginx with wrk)"; \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing \
 	  || { $(SUDO) apt-get update && $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends $$missing; }; \
 	fi

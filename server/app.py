@@ -23,6 +23,7 @@ from server.routers import (
     audio,
     cells,
     events,
+    exports,
     health,
     jobs,
     localize,
@@ -31,7 +32,9 @@ from server.routers import (
     routes,
     sensors,
     stream,
+    tak,
     tiles,
+    tiletokens,
     tours,
 )
 from server.scratch import sweep
@@ -57,9 +60,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool = WorkerPool(settings, db, settings.workers)
         pool.start()
         app.state.pool = pool
+        pusher = tak.start_tak_pusher(app)
         try:
             yield
         finally:
+            if pusher is not None:
+                pusher.stop()
             pool.stop()
 
     app = FastAPI(
@@ -71,7 +77,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
-    for module in (health, maps, cells, stream, jobs, tiles, sensors, reports, events, audio, tours, localize, routes):
+    for module in (health, maps, exports, cells, stream, jobs, tiles, tiletokens, sensors, reports, events, tak, audio,
+                   tours, localize, routes):
         app.include_router(module.router)
     # 405s with every method of the path in Allow (innermost: never on the tile fast path's way)
     app.add_middleware(AllowedMethods, routes=app.router.routes)

@@ -10,7 +10,8 @@ headers and bytes on the same requests (of a header sent twice, both read the fi
 
 What it keeps between requests, and when it drops it:
 
-- **Admission** of an ``(Authorization, map)`` pair: the key is valid with role admin or operator,
+- **Admission** of an ``(Authorization, map)`` pair (or of a signed URL's token for the map, checked on
+  every request: server/tileurls.py): the key is valid with role admin or operator,
   the map exists and is ready, no navigation job of it is queued or running, and its content index
   is loaded (the map store, :meth:`server.mapstore.MapStore.admitted_content`, says so by the rules
   the routes raise their 409s by). Kept until the database changes: every request
@@ -27,6 +28,7 @@ What it keeps between requests, and when it drops it:
 from __future__ import annotations
 
 import re
+import time
 from functools import lru_cache
 
 from starlette.concurrency import run_in_threadpool
@@ -39,11 +41,15 @@ from server.db import ChangeWatch
 from server.dependencies import AppState
 from server.mapstore import MapContent
 from server.navcontent import MEDIA_TYPE, etag_of
+from server.tileurls import check, token_args
 from tiles.cells import CellContentIndex, ContentEntry
 
 #: the three routes' paths; ids of other shapes (a sign, not digits) go to the routes and their errors
 _PATH = re.compile(r"/tiles/([^/]+)/cells/([0-9]{1,9})(?:/(to|upgrade)/([0-9]{1,9}))?\.glb")
 _ADMITTED_MAX = 4096
+#: stands for the Authorization header of a request whose token checked out (no header can hold a NUL)
+_SIGNED = b"\x00signed"
+_SIGNED_STR = _SIGNED.decode("latin-1")
 
 _CACHE_CONTROL = CACHE_CONTROL.encode()
 _MEDIA = MEDIA_TYPE.encode()
@@ -56,6 +62,22 @@ def _coding(accept_encoding: bytes | None) -> str:
 
 
 Headers = tuple[tuple[bytes, bytes], ...]
+
+
+@lru_cache(maxsize=4096)
+def _token_of(query: bytes) -> tuple[str, str] | None:
+    """The (md5, expires) of a query string that is a token (server/tileurls.py), else None."""
+    return token_args(query.decode("latin-1"))
+
+
+@lru_cache(maxsize=4096)
+def _hash_ok(secret: str, map_id: str, md5: str, expires: str) -> bool:
+    """Whether a token's hash is right for the map (its expiry is checked on every request)."""
+    try:
+        check(secret, map_id, md5, expires, now=0)
+    except NavtilesError:
+        return False
+    return True
 
 
 @lru_cache(maxsize=65536)
@@ -103,6 +125,7 @@ class TileFastPath:
         self.state = state
         self.store = state.store
         self._bootstrap = state.bootstrap()
+        self._secret = state.tile_urls.secret
         self._version: bytes | int | None = None
         self._watch: ChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}
@@ -112,7 +135,7 @@ class TileFastPath:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
             return await self.app(scope, receive, send)
         authorization, accept, inm, _origin = tile_headers(scope["headers"])
-        found = self.entry(scope["path"], authorization)
+        found = self.entry(scope["path"], authorization, scope["query_string"])
         if found is None:
             return await self.app(scope, receive, send)
         index, entry = found
@@ -123,17 +146,29 @@ class TileFastPath:
         await send({"type": "http.response.start", "status": status, "headers": headers})
         await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
 
-    def entry(self, path: str, authorization: bytes | None) -> tuple[CellContentIndex, ContentEntry] | None:
-        """The index and entry a tile path names, when this key may read it now; None: the routes answer."""
+    def entry(self, path: str, authorization: bytes | None,
+              query: bytes = b"") -> tuple[CellContentIndex, ContentEntry] | None:
+        """The index and entry a tile path names, when this key (or the query's token, when the server signs
+        tile URLs: server/tileurls.py) may read it now; None: the routes answer."""
         m = _PATH.fullmatch(path)
         if m is None:
             return None
+        if query and self._secret is not None:
+            token = _token_of(query)
+            if token is not None:  # judged by the token alone; a bad or expired one: the routes' 403 or 410
+                if not _hash_ok(self._secret, m[1], *token) or int(token[1]) < time.time():
+                    return None
+                authorization = _SIGNED
         content = self.admitted(authorization, m[1])
         if content is None:
             return None
         # content built before the upgrades has none: the route's 409
         entry = content.entry(m[3], int(m[2]), None if m[4] is None else int(m[4]))
         return None if entry is None else (content.index, entry)
+
+    def is_token(self, query: bytes) -> bool:
+        """True when a query string asks to be judged by a signed URL's token (and this server signs them)."""
+        return self._secret is not None and _token_of(query) is not None
 
     def response(self, index: CellContentIndex, entry: ContentEntry, accept: bytes | None,
                  inm: bytes | None) -> tuple[int, Headers, bytes | None]:
@@ -173,8 +208,9 @@ class TileFastPath:
 
     def _admit(self, authorization: str, map_id: str) -> MapContent | None:
         conn = self.store.reader()
-        try:
-            auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
-        except NavtilesError:
-            return None
+        if authorization != _SIGNED_STR:  # a checked token admits without a key
+            try:
+                auth.require_role(auth.identify(conn, authorization, self._bootstrap), ("admin", "operator"))
+            except NavtilesError:
+                return None
         return self.store.admitted_content(conn, map_id)

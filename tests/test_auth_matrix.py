@@ -142,7 +142,8 @@ def build_world(tmp_path_factory) -> Iterator[World]:
     web.mkdir()
     (web / "index.html").write_text("<!doctype html><title>navtiles</title>")
     settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
-                        nav_params=NAV_PARAMS, nav_processes=1, web_dist=web)
+                        nav_params=NAV_PARAMS, nav_processes=1, web_dist=web,
+                        tile_url_secret="auth-matrix-tile-secret-0123")
     admin = {"Authorization": f"Bearer {BOOTSTRAP}"}
     cloud = _cloud(tmp / "room.npy", 5000)
     with TestClient(create_app(settings)) as c:
@@ -312,6 +313,9 @@ CASES = [
     Case("DELETE", "/api/maps/{map_id}", lambda w, who: (f"/api/maps/{victim_map(w)}", {}), admin_only(204),
          writes=True),
     Case("GET", "/api/maps/{map_id}/planes", url("/api/maps/{m}/planes"), READ),
+    Case("GET", "/api/maps/{map_id}/mesh.glb", url("/api/maps/{m}/mesh.glb?lod=coarse"), READ),
+    Case("GET", "/api/maps/{map_id}/mesh.obj", url("/api/maps/{m}/mesh.obj?lod=coarse"), READ),
+    Case("GET", "/api/maps/{map_id}/tileset.zip", url("/api/maps/{m}/tileset.zip"), READ),
     Case("GET", "/api/maps/{map_id}/cells", url("/api/maps/{m}/cells"), READ),
     Case("GET", "/api/maps/{map_id}/cells/locate", lambda w, who: (f"/api/maps/{w.map_id}/cells/locate", {
         "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),
@@ -327,6 +331,8 @@ CASES = [
         "json": {"start": {"cell": w.cell}, "goal": {"cell": w.neighbor}}}), READ),
     Case("GET", "/api/maps/{map_id}/visibility", lambda w, who: (f"/api/maps/{w.map_id}/visibility", {
         "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),
+    Case("POST", "/api/maps/{map_id}/tile-token", lambda w, who: (f"/api/maps/{w.map_id}/tile-token", {
+        "json": {"ttl_s": 60}}), READ),
     Case("POST", "/api/maps/{map_id}/cells/{cell_id}/missing", lambda w, who: (
         f"/api/maps/{w.map_id}/cells/{w.cell}/missing", {"json": {"features": [], "lods": []}}), READ),
     Case("GET", "/api/jobs/{job_id}", url("/api/jobs/{j}"), READ),
@@ -350,6 +356,8 @@ CASES = [
     Case("GET", "/api/events", url("/api/events"), READ),
     Case("GET", "/api/events.geojson", url("/api/events.geojson"), READ),
     Case("GET", "/api/events/stream", url("/api/events/stream"), READ, stream=True),
+    Case("GET", "/api/events.cot", url("/api/events.cot"), READ),
+    Case("GET", "/api/events/cot/stream", url("/api/events/cot/stream"), READ, stream=True),
     *[Case("POST", "/api/sensors/{sensor_id}/audio", lambda w, who, s=s: (
         f"/api/sensors/{s}/audio", {"files": {"file": ("clip.wav", w.wav)}}), own_sensor(s, 202), name=f"(of {s})",
         writes=True) for s in (SENSOR_A, SENSOR_B)],
@@ -479,6 +487,7 @@ def test_keys_are_stored_hashed_and_revocation_is_listed(world, capsys):
 NOT_JSON = {
     "/api/maps/{map_id}/stream-plan": (401, 401, 403, 403, 422, 422),
     "/api/maps/{map_id}/cells/{cell_id}/missing": (401, 401, 403, 403, 422, 422),
+    "/api/maps/{map_id}/tile-token": (401, 401, 403, 403, 422, 422),
     "/api/sensors": (401, 401, 422, 422, 403, 422),
     "/api/reports": (401, 401, 422, 422, 403, 422),
     "/api/tours": (401, 401, 403, 403, 422, 422),
