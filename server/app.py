@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.bodylimit import BodyLimit
-from server.db import Database
+from server.db import open_database
 from server.dependencies import AppState
 from server.errors import install_error_handlers
 from server.jobs import WorkerPool
@@ -48,7 +48,7 @@ REPO_WEB_DIST = Path(__file__).resolve().parent.parent / "web" / "dist"
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    db = Database(settings.db_path)
+    db = open_database(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

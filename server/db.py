@@ -1,10 +1,21 @@
-"""sqlite in WAL mode with versioned migrations (``server/migrations/NNNN_name.sql``, tracked by ``user_version``)."""
+"""The metadata database: sqlite in WAL mode (the embedded default) or PostgreSQL, with versioned
+migrations (``server/migrations/NNNN_name.sql``).
+
+:func:`open_database` picks the engine from ``NAVTILES_DATABASE_URL``: ``sqlite:///path`` (default: the
+file under the data directory) or ``postgresql://user@host:port/db``. Both hand out connections with
+the sqlite3 API the code uses (``execute`` with ``?`` parameters, rows by index and by name,
+``executemany``, ``in_transaction``); on PostgreSQL :class:`PgConnection` translates the few dialect
+differences mechanically (:func:`pg_sql`, :func:`pg_ddl`). sqlite tracks the schema in
+``user_version``, PostgreSQL in a ``schema_version`` table.
+"""
 
 from __future__ import annotations
 
 import mmap
 import re
 import sqlite3
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -36,8 +47,21 @@ def migrations() -> list[tuple[int, str, str]]:
 class Database:
     """Opens short-lived connections to one sqlite file; safe to share between threads."""
 
+    dialect = "sqlite"
+    #: what a busy or unreachable database raises (a worker retries it at its next beat)
+    busy_errors: tuple[type[BaseException], ...] = (sqlite3.OperationalError,)
+
     def __init__(self, path: Path):
         self.path = path
+
+    @property
+    def key(self) -> str:
+        """This database in the process's registries (writer pool, event hubs): the resolved path."""
+        return str(Path(self.path).resolve())
+
+    def watch(self, conn: sqlite3.Connection) -> ChangeWatch:
+        """A :class:`ChangeWatch` of this database; ``conn`` stays open as long as the watch."""
+        return ChangeWatch(conn, self.path)
 
     def _open(self) -> sqlite3.Connection:
         conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None, check_same_thread=False)
@@ -139,3 +163,298 @@ class ChangeWatch:
         if self._map is not None:
             return self._map[:_WAL_INDEX_HEADER]
         return self._conn.execute("PRAGMA data_version").fetchone()[0]
+
+
+# ----------------------------------------------------------------------------------------- PostgreSQL
+
+def open_database(settings) -> Database | PgDatabase:
+    """The database ``settings.database_url`` names (:class:`~server.settings.Settings`)."""
+    return database_for(settings.database_url, settings.data_dir)
+
+
+def database_for(url: str | None, data_dir: Path) -> Database | PgDatabase:
+    """The database ``url`` names: ``sqlite:///path`` (a relative path is under the working directory),
+    ``postgresql://…``; None is the sqlite file under ``data_dir``. ValueError for anything else."""
+    if url is None or url == "":
+        return Database(data_dir / "navtiles.sqlite3")
+    if url.startswith("sqlite:///"):
+        rest = url[len("sqlite:///"):]
+        if not rest:
+            raise ValueError("NAVTILES_DATABASE_URL: sqlite:/// needs a file path, e.g. sqlite:////var/navtiles/db.sqlite3")
+        return Database(Path(rest) if rest.startswith("/") else Path(rest))
+    if url.startswith(("postgresql://", "postgres://")):
+        return PgDatabase(url)
+    raise ValueError(f"NAVTILES_DATABASE_URL must be sqlite:///path or postgresql://user@host:port/db, got "
+                     f"{redact(url)!r}")
+
+
+def redact(url: str) -> str:
+    """``url`` without its password (for logs and errors)."""
+    return re.sub(r"^([a-z]+://[^:/@]*):[^@]*@", r"\1:***@", url)
+
+
+def _psycopg():
+    try:
+        import psycopg
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise RuntimeError("NAVTILES_DATABASE_URL names PostgreSQL, but psycopg is not installed: "
+                           "pip install 'navtiles[postgres]'") from exc
+    return psycopg
+
+
+_ROW_CLASSES: dict[tuple[str, ...], type] = {}
+
+
+def _row_class(names: tuple[str, ...]) -> type:
+    """A tuple subclass whose items are also read by column name, like sqlite3.Row."""
+    cls = _ROW_CLASSES.get(names)
+    if cls is None:
+        index = {n: i for i, n in enumerate(names)}
+
+        def getitem(self, k, _get=tuple.__getitem__, _index=index):
+            if isinstance(k, str):
+                try:
+                    return _get(self, _index[k])
+                except KeyError:
+                    raise IndexError(f"no such column: {k}") from None
+            return _get(self, k)
+
+        cls = type("PgRow", (tuple,), {"__slots__": (), "__getitem__": getitem, "keys": lambda self: list(names)})
+        _ROW_CLASSES[names] = cls
+    return cls
+
+
+def _row_factory(cursor):
+    desc = cursor.description
+    if desc is None:
+        return tuple
+    cls = _row_class(tuple(d.name for d in desc))
+    return cls
+
+
+_QMARK = re.compile(r"'[^']*'|\?|%")
+_JSON_EACH = re.compile(r"SELECT value FROM json_each\(\?\)")
+_SQL_CACHE: dict[str, str] = {}
+
+
+def _scalar_minmax(sql: str) -> str:
+    """sqlite's two-argument scalar MAX(a, b) / MIN(a, b) as PostgreSQL's GREATEST / LEAST."""
+    out, i = [], 0
+    while True:
+        m = re.compile(r"\b(MAX|MIN)\(", re.I).search(sql, i)
+        if m is None:
+            out.append(sql[i:])
+            return "".join(out)
+        depth, j, comma = 1, m.end(), False
+        while j < len(sql) and depth:
+            c = sql[j]
+            if c == "(":
+                depth += 1
+            elif c == ")":
+                depth -= 1
+            elif c == "," and depth == 1:
+                comma = True
+            j += 1
+        out.append(sql[i:m.start()])
+        if comma:
+            out.append("GREATEST(" if m[1].upper() == "MAX" else "LEAST(")
+        else:
+            out.append(sql[m.start():m.end()])
+        i = m.end()
+
+
+def pg_sql(sql: str) -> str:
+    """A statement of the code's (sqlite) dialect in PostgreSQL's: ``?`` → ``%s`` (a literal ``%`` → ``%%``),
+    ``json_each(?)`` → ``jsonb_array_elements_text``, scalar MAX/MIN → GREATEST/LEAST,
+    ``last_insert_rowid()`` → ``lastval()``, ``BEGIN IMMEDIATE`` → ``BEGIN``."""
+    done = _SQL_CACHE.get(sql)
+    if done is not None:
+        return done
+    s = _JSON_EACH.sub("SELECT jsonb_array_elements_text(?::jsonb)", sql)
+    s = _scalar_minmax(s)
+    s = s.replace("last_insert_rowid()", "lastval()")
+    if s.strip().upper() == "BEGIN IMMEDIATE":
+        s = "BEGIN"
+    s = _QMARK.sub(lambda m: "%s" if m[0] == "?" else ("%%" if m[0] == "%" else m[0].replace("%", "%%")), s)
+    if len(_SQL_CACHE) < 4096:
+        _SQL_CACHE[sql] = s
+    return s
+
+
+_DDL_TYPES = [
+    (re.compile(r"\bINTEGER PRIMARY KEY AUTOINCREMENT\b"), "BIGSERIAL PRIMARY KEY"),
+    (re.compile(r"\bINTEGER\b"), "BIGINT"),  # sqlite integers are 64-bit (time_us needs it)
+    (re.compile(r"\bREAL\b"), "DOUBLE PRECISION"),
+    (re.compile(r"\bBLOB\b"), "BYTEA"),
+]
+
+
+def pg_ddl(statement: str) -> str:
+    """A migration statement in PostgreSQL's types (the migrations are written in the common subset)."""
+    for pattern, replacement in _DDL_TYPES:
+        statement = pattern.sub(replacement, statement)
+    return statement
+
+
+#: the notification channel every committed change to a navtiles table sends on (statement triggers)
+CHANNEL = "navtiles_changes"
+
+
+class PgConnection:
+    """A psycopg connection in autocommit mode with the sqlite3 API the code uses (see the module doc)."""
+
+    def __init__(self, raw):
+        self.raw = raw
+
+    def execute(self, sql: str, params=()):
+        head = sql.lstrip()[:6].upper()
+        if head == "PRAGMA":  # sqlite tuning (synchronous, foreign_keys): PostgreSQL's defaults already are
+            return self.raw.cursor()
+        return self.raw.execute(pg_sql(sql), tuple(params))
+
+    def executemany(self, sql: str, rows):
+        cur = self.raw.cursor()
+        cur.executemany(pg_sql(sql), [tuple(r) for r in rows])
+        return cur
+
+    @property
+    def in_transaction(self) -> bool:
+        return self.raw.info.transaction_status != self._idle
+
+    @property
+    def _idle(self):
+        return _psycopg().pq.TransactionStatus.IDLE
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+class PgDatabase:
+    """Connections to one PostgreSQL database, with the interface of :class:`Database`."""
+
+    dialect = "postgres"
+
+    def __init__(self, url: str):
+        psycopg = _psycopg()
+        self.url = url.replace("postgres://", "postgresql://", 1) if url.startswith("postgres://") else url
+        self.busy_errors = (psycopg.OperationalError,)
+        #: stands for a file path where code names the database (logs, registries)
+        self.path = redact(self.url)
+
+    @property
+    def key(self) -> str:
+        return self.path
+
+    def _open(self) -> PgConnection:
+        psycopg = _psycopg()
+        raw = psycopg.connect(self.url, autocommit=True, connect_timeout=30, row_factory=_row_factory)
+        return PgConnection(raw)
+
+    def open(self) -> PgConnection:
+        return self._open()
+
+    @contextmanager
+    def connect(self) -> Iterator[PgConnection]:
+        conn = self._open()
+        try:
+            yield conn
+        finally:
+            conn.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[PgConnection]:
+        """A write transaction: committed on success, rolled back on any exception."""
+        with self.connect() as conn:
+            conn.execute("BEGIN")
+            try:
+                yield conn
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            conn.execute("COMMIT")
+
+    def migrate(self) -> int:
+        """Bring the schema to the newest version (one transaction per migration, under an advisory lock
+        so processes starting together migrate once); installs the change notification triggers."""
+        with self.connect() as conn:
+            conn.execute("BEGIN")
+            try:
+                conn.execute("SELECT pg_advisory_xact_lock(7206140001)")
+                conn.execute("CREATE TABLE IF NOT EXISTS schema_version (version BIGINT NOT NULL)")
+                row = conn.execute("SELECT version FROM schema_version").fetchone()
+                if row is None:
+                    conn.execute("INSERT INTO schema_version (version) VALUES (0)")
+                current = 0 if row is None else row[0]
+                known = migrations()
+                if current > len(known):
+                    raise RuntimeError(
+                        f"database {self.path} is at schema version {current}, newer than this navtiles "
+                        f"({len(known)}); upgrade navtiles")
+                for version, _name, sql in known[current:]:
+                    for statement in _split_sql(sql):
+                        conn.execute(pg_ddl(statement))
+                    conn.execute("UPDATE schema_version SET version = ?", (version,))
+                self._install_triggers(conn)
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            return conn.execute("SELECT version FROM schema_version").fetchone()[0]
+
+    @staticmethod
+    def _install_triggers(conn: PgConnection) -> None:
+        conn.execute(
+            "CREATE OR REPLACE FUNCTION navtiles_notify() RETURNS trigger LANGUAGE plpgsql AS "
+            f"$$ BEGIN PERFORM pg_notify('{CHANNEL}', ''); RETURN NULL; END $$")
+        tables = [r[0] for r in conn.execute(
+            "SELECT tablename FROM pg_tables WHERE schemaname = current_schema() AND tablename <> 'schema_version'")]
+        for t in tables:
+            conn.execute(f"DROP TRIGGER IF EXISTS navtiles_notify ON {t}")
+            conn.execute(f"CREATE TRIGGER navtiles_notify AFTER INSERT OR UPDATE OR DELETE OR TRUNCATE ON {t} "
+                         "FOR EACH STATEMENT EXECUTE FUNCTION navtiles_notify()")
+
+    def watch(self, conn: PgConnection | None = None) -> PgChangeWatch:
+        return PgChangeWatch(self)
+
+
+class PgChangeWatch:
+    """:class:`ChangeWatch` on PostgreSQL: a listening connection counts the notifications every committed
+    statement on a navtiles table sends (``migrate`` installs the triggers). :meth:`token` reads the count
+    (a memory read); a commit moves it once its notification arrives, within milliseconds of the commit.
+    While the listener is disconnected every token differs, so nothing is cached on a stale view."""
+
+    def __init__(self, db: PgDatabase):
+        self._db = db
+        self._count = 0
+        self._up = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._listen, name="navtiles-pg-watch", daemon=True)
+        self._thread.start()
+        self._up.wait(10.0)
+
+    shared_memory = False
+
+    def _listen(self) -> None:
+        psycopg = _psycopg()
+        while not self._closed:
+            try:
+                with psycopg.connect(self._db.url, autocommit=True, connect_timeout=10) as conn:
+                    conn.execute(f"LISTEN {CHANNEL}")
+                    self._count += 1  # anything before the LISTEN is unseen: start from a new token
+                    self._up.set()
+                    while not self._closed:
+                        for _ in conn.notifies(timeout=1.0):
+                            self._count += 1
+            except Exception:  # the server went away: tokens stay fresh until the listener is back
+                self._up.clear()
+                if not self._closed:
+                    time.sleep(0.5)
+
+    def token(self) -> int:
+        if not self._up.is_set():
+            self._count += 1
+            return -self._count
+        return self._count
+
+    def close(self) -> None:
+        self._closed = True

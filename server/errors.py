@@ -74,6 +74,8 @@ def storage_full(exc: BaseException) -> bool:
         if isinstance(cause, sqlite3.Error) and (getattr(cause, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL
                                                or "disk is full" in str(cause)):
             return True
+        if getattr(cause, "sqlstate", None) == "53100":  # PostgreSQL's disk_full (psycopg.errors.DiskFull)
+            return True
         cause = cause.__cause__ or cause.__context__
     return False
 
@@ -101,10 +103,18 @@ async def _unhandled(_request: Request, exc: Exception) -> JSONResponse:
     return error_response(500, "internal_error", "the server failed unexpectedly; the log has the details")
 
 
+def _pg_errors() -> tuple[type[Exception], ...]:
+    try:
+        import psycopg
+    except ImportError:
+        return ()
+    return (psycopg.Error,)
+
+
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(NavtilesError, _navtiles_error)  # type: ignore[arg-type]
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
-    for kind in (OSError, sqlite3.Error):
+    for kind in (OSError, sqlite3.Error, *_pg_errors()):
         app.add_exception_handler(kind, _storage_error)
     app.add_exception_handler(Exception, _unhandled)

@@ -66,11 +66,14 @@ class JobQueue:
         failed instead of run again."""
         now = time.time()
         only = f" AND kind IN ({', '.join('?' * len(kinds))})" if kinds else ""
+        # sqlite: BEGIN IMMEDIATE makes claimers take turns; PostgreSQL: each claimer locks the row it
+        # takes and skips the rows others hold, so two workers never claim the same job
+        lock = " FOR UPDATE SKIP LOCKED" if self.db.dialect == "postgres" else ""
         with self.db.transaction() as conn:
             while True:
                 row = conn.execute(
                     "SELECT id, kind, map_id, clip_id, attempts FROM jobs WHERE (state = 'queued' "
-                    f"OR (state = 'running' AND lease_expires < ?)){only} ORDER BY created_at, id LIMIT 1",
+                    f"OR (state = 'running' AND lease_expires < ?)){only} ORDER BY created_at, id LIMIT 1{lock}",
                     (now, *(kinds or ())),
                 ).fetchone()
                 if row is None:
@@ -236,7 +239,7 @@ class Runner:
                 if not self.queue.renew(job.id, self.owner):
                     self._lost.set()
                     return
-            except sqlite3.OperationalError:  # busy: the next beat tries again, well inside the lease
+            except self.db.busy_errors:  # busy: the next beat tries again, well inside the lease
                 log.warning("job %s: lease renewal deferred (database busy)", job.id)
 
     def _check(self, job: Claimed) -> None:
@@ -387,7 +390,7 @@ class WorkerPool:
         while not self._stop.is_set():
             try:
                 busy = runner.run_once()
-            except sqlite3.OperationalError:
+            except runner.queue.db.busy_errors:
                 log.exception("worker %s: database busy", runner.owner)
                 busy = False
             if not busy:

@@ -16,9 +16,11 @@ What it keeps between requests, and when it drops it:
   is loaded (the map store, :meth:`server.mapstore.MapStore.admitted_content`, says so by the rules
   the routes raise their 409s by). Kept until the database changes: every request
   compares the WAL-index header that all sqlite connections share (:class:`server.db.ChangeWatch`,
-  a 48-byte memory compare; ``PRAGMA data_version`` on a database not in WAL mode), which moves
+  a 48-byte memory compare; ``PRAGMA data_version`` on a database not in WAL mode; on PostgreSQL a
+  count of the change notifications every commit sends, :class:`server.db.PgChangeWatch`), which moves
   whenever any other connection, in this process or another, commits. A deleted map, a revoked key
-  or a new navigation job therefore takes effect on the next request.
+  or a new navigation job therefore takes effect on the next request (on PostgreSQL, once the commit's
+  notification has arrived: milliseconds).
 - **Headers** of each representation (ETag from the content hash, Content-Length, Content-Encoding)
   and the negotiated coding of each ``Accept-Encoding`` value, in bounded LRU caches.
 - **Bytes** in the map store's ``bytes`` (bounded LRU, shared with the routes). A 304 needs
@@ -37,7 +39,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from schemas.errors import NavtilesError
 from server import auth
 from server.conditional import CACHE_CONTROL, etag_matches, negotiate
-from server.db import ChangeWatch
+from server.db import ChangeWatch, PgChangeWatch
 from server.dependencies import AppState
 from server.mapstore import MapContent
 from server.navcontent import MEDIA_TYPE, etag_of
@@ -127,7 +129,7 @@ class TileFastPath:
         self._bootstrap = state.bootstrap()
         self._secret = state.tile_urls.secret
         self._version: bytes | int | None = None
-        self._watch: ChangeWatch | None = None
+        self._watch: ChangeWatch | PgChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}
         state.tile_fast_path = self  # server/protocol.py answers through it before ASGI
 
@@ -190,7 +192,7 @@ class TileFastPath:
             return None
         watch = self._watch
         if watch is None:
-            watch = self._watch = ChangeWatch(self.store.reader(), self.state.db.path)
+            watch = self._watch = self.state.db.watch(self.store.reader())
         version = watch.token()
         if version != self._version:
             self._admitted.clear()

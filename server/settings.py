@@ -15,6 +15,8 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="NAVTILES_", extra="ignore")
 
     data_dir: Path = Field(Path("var"), description="sqlite database, uploads and built tiles live here")
+    database_url: str | None = Field(None, description="the metadata database: sqlite:///path or "
+                                     "postgresql://user@host:port/db (default: navtiles.sqlite3 in the data dir)")
     host: str = "127.0.0.1"
     port: int = 8000
     bootstrap_key: SecretStr | None = Field(None, description="an admin key accepted without being stored")
@@ -138,8 +140,24 @@ class Settings(BaseSettings):
                 raise ValueError(f"NAVTILES_TAK_TYPES: {cot_type!r} is not a CoT type such as a-u-G")
         return value
 
+    @field_validator("database_url")
+    @classmethod
+    def _database_url(cls, value: str | None) -> str | None:
+        if value in (None, ""):
+            return None
+        if value.startswith("sqlite:///") and len(value) > len("sqlite:///"):
+            return value
+        if value.startswith(("postgresql://", "postgres://")):
+            return value
+        shown = value.split("@", 1)[-1] if "@" in value else value
+        raise ValueError(f"NAVTILES_DATABASE_URL must be sqlite:///path or postgresql://user@host:port/db, "
+                         f"got {shown!r}")
+
     @property
     def db_path(self) -> Path:
+        """The sqlite file (on PostgreSQL: the file sqlite would use, which stays unused)."""
+        if self.database_url is not None and self.database_url.startswith("sqlite:///"):
+            return Path(self.database_url[len("sqlite:///"):])
         return self.data_dir / "navtiles.sqlite3"
 
     @property

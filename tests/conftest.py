@@ -22,8 +22,9 @@ from fastapi.testclient import TestClient
 
 from server.app import create_app
 from server.auth import create_key
-from server.db import Database
+from server.db import open_database
 from server.settings import Settings
+from tests import pg
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
@@ -62,6 +63,24 @@ def settings(tmp_path: Path) -> Settings:
                     max_points=2_000_000, max_upload_bytes=200 * 1024**2)
 
 
+@pytest.fixture(scope="session")
+def pg_cluster() -> Iterator[pg.TempCluster]:
+    """One PostgreSQL cluster (Debian's package) for the session; tests take a database each."""
+    require(pg.bin_dir() is not None, "PostgreSQL is not installed (Debian: apt-get install postgresql)")
+    cluster = pg.TempCluster()
+    yield cluster
+    cluster.stop()
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def database_url(request: pytest.FixtureRequest) -> str | None:
+    """NAVTILES_DATABASE_URL of a test run against both databases: None (sqlite in the data dir) or a
+    fresh PostgreSQL database."""
+    if request.param == "sqlite":
+        return None
+    return request.getfixturevalue("pg_cluster").database()
+
+
 @pytest.fixture
 def client(settings: Settings) -> Iterator[TestClient]:
     with TestClient(create_app(settings)) as c:
@@ -74,7 +93,7 @@ def admin() -> dict[str, str]:
 
 
 def make_key(settings: Settings, role: str, sensors: list[str] | None = None) -> dict[str, str]:
-    db = Database(settings.db_path)
+    db = open_database(settings)
     db.migrate()
     with db.transaction() as conn:
         key, _ = create_key(conn, role, sensor_ids=sensors)
@@ -106,7 +125,7 @@ def wait_nav(client: TestClient, map_id: str, headers: dict[str, str], timeout: 
 
 def leftovers(settings: Settings) -> dict[str, list]:
     """What a rejected upload must not leave: map and job rows, map directories, temporary files."""
-    db = Database(settings.db_path)
+    db = open_database(settings)
     with db.connect() as conn:
         maps = [r[0] for r in conn.execute("SELECT id FROM maps")]
         jobs = [r[0] for r in conn.execute("SELECT id FROM jobs")]

@@ -11,11 +11,19 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.db import open_database
 from server.settings import Settings
 from tests.conftest import assert_error, leftovers, make_key, shared_path, wait_job
 from workers.io.writers import write_point_cloud
 
 SCHEMA_DIR_REL = "spec/3d-tiles-1.1-schema"
+
+
+@pytest.fixture
+def settings(tmp_path: Path, database_url: str | None) -> Settings:
+    """The API on both databases: sqlite (the default) and PostgreSQL (NAVTILES_DATABASE_URL)."""
+    return Settings(data_dir=tmp_path / "data", bootstrap_key="nt_test_bootstrap_key_0123456789", workers=1,
+                    job_poll_s=0.05, max_points=2_000_000, max_upload_bytes=200 * 1024**2, database_url=database_url)
 
 
 def small_cloud(path: Path, n: int = 20_000, seed: int = 1) -> Path:
@@ -156,9 +164,10 @@ def test_bad_inputs_are_4xx_and_leave_nothing(tmp_path, admin):
             assert leftovers(s) == {"maps": [], "jobs": [], "files": []}, kind
 
 
-def test_job_survives_restart(tmp_path, admin):
+def test_job_survives_restart(tmp_path, admin, database_url):
     """Queued with no worker running, then a restarted server (with a worker) picks the job up."""
-    base = dict(data_dir=tmp_path / "d", bootstrap_key="nt_test_bootstrap_key_0123456789", job_poll_s=0.05)
+    base = dict(data_dir=tmp_path / "d", bootstrap_key="nt_test_bootstrap_key_0123456789", job_poll_s=0.05,
+                database_url=database_url)
     cloud = small_cloud(tmp_path / "c.ply", n=3000)
     with TestClient(create_app(Settings(workers=0, **base))) as c:
         ids = upload(c, admin, cloud).json()
@@ -169,16 +178,15 @@ def test_job_survives_restart(tmp_path, admin):
         assert c.get(f"/api/maps/{ids['map_id']}", headers=admin).json()["state"] == "ready"
 
 
-def test_running_job_of_a_dead_worker_is_claimed_again(tmp_path, admin):
+def test_running_job_of_a_dead_worker_is_claimed_again(tmp_path, admin, database_url):
     """A job left 'running' by a worker that died is taken over once its lease expires."""
-    from server.db import Database
     from server.jobs import JobQueue
 
     base = dict(data_dir=tmp_path / "d", bootstrap_key="nt_test_bootstrap_key_0123456789", job_poll_s=0.05,
-                job_lease_s=0.5)
+                job_lease_s=0.5, database_url=database_url)
     with TestClient(create_app(Settings(workers=0, **base))) as c:
         ids = upload(c, admin, small_cloud(tmp_path / "c.ply", n=3000)).json()
-    q = JobQueue(Database(Settings(**base).db_path), lease_s=0.5, max_attempts=3)
+    q = JobQueue(open_database(Settings(**base)), lease_s=0.5, max_attempts=3)
     claimed = q.claim("dead-worker")
     assert claimed is not None and claimed.id == ids["job_id"] and claimed.attempts == 1
     assert q.claim("other") is None  # the lease is still valid
@@ -187,6 +195,7 @@ def test_running_job_of_a_dead_worker_is_claimed_again(tmp_path, admin):
     assert job["state"] == "succeeded" and job["attempts"] == 2
 
 
+@pytest.mark.parametrize("database_url", [None], ids=["sqlite"])  # the database's part is tested above
 def test_real_clouds_upload_and_build(client, admin):
     """The README of ../shared/data/realworld states each file's point count and bounds."""
     cases = {

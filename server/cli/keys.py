@@ -11,10 +11,10 @@ from server.cli.base import settings_from
 
 def cmd_keys_create(args: argparse.Namespace) -> int:
     from server.auth import create_key
-    from server.db import Database
+    from server.db import open_database
 
     settings = settings_from(args)
-    db = Database(settings.db_path)
+    db = open_database(settings)
     db.migrate()
     with db.transaction() as conn:
         key, identity = create_key(conn, args.role, sensor_ids=args.sensor, label=args.label)
@@ -27,9 +27,9 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
 
 def cmd_keys_revoke(args: argparse.Namespace) -> int:
     from server.auth import revoke_key
-    from server.db import Database
+    from server.db import open_database
 
-    db = Database(settings_from(args).db_path)
+    db = open_database(settings_from(args))
     db.migrate()
     with db.transaction() as conn:
         key_id, was_active = revoke_key(conn, args.key)
@@ -42,9 +42,9 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
 
 def cmd_keys_list(args: argparse.Namespace) -> int:
     from server.auth import list_keys
-    from server.db import Database
+    from server.db import open_database
 
-    db = Database(settings_from(args).db_path)
+    db = open_database(settings_from(args))
     db.migrate()
     with db.connect() as conn:
         keys = list_keys(conn)

@@ -68,13 +68,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.app import create_app
-    from server.db import Database
+    from server.db import open_database
     from server.protocol import PROTOCOL
 
     settings = settings_from(args)
     http = PROTOCOL if args.http == "tiles" else "httptools"
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    db = Database(settings.db_path)
+    db = open_database(settings)
     db.migrate()
     base = f"http://{settings.host}:{settings.port}"
     if settings.demo:
@@ -112,16 +112,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from server.db import Database
+    from server.db import open_database
     from server.jobs import WorkerPool
 
     settings = settings_from(args)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    db = Database(settings.db_path)
+    db = open_database(settings)
     db.migrate()
     pool = WorkerPool(settings, db, max(1, settings.workers))
     signal.signal(signal.SIGTERM, lambda *_: pool.request_stop())
-    print(f"navtiles worker on {settings.db_path} with {len(pool.runners)} thread(s)", flush=True)
+    print(f"navtiles worker on {db.path} with {len(pool.runners)} thread(s)", flush=True)
     try:
         pool.run_forever()
     except KeyboardInterrupt:

@@ -121,6 +121,7 @@ def write_rows(conn: sqlite3.Connection, rows: Sequence[tuple]) -> int:
     conn.executemany(_INSERT, rows)
     last = conn.execute("SELECT last_insert_rowid()").fetchone()[0]
     return last - len(rows) + 1  # one writer at a time: the rows of one statement get consecutive seqs
+    # (on PostgreSQL too: durable_transaction's lock serialises the only callers of the seq sequence)
 
 
 def store_events(db: Database, events: Sequence[NewEvent]) -> list[EventPublic]:

@@ -28,10 +28,11 @@ _WRITERS_GUARD = threading.Lock()
 
 
 @functools.lru_cache(maxsize=1024)
-def db_key(path: Path) -> str:
+def db_key(path: Path | str) -> str:
     """The key of a database file in this process's registries (its writer here, its hubs in
-    :mod:`server.events.hub`): the resolved path, so two spellings of one file share them."""
-    return str(path.resolve())
+    :mod:`server.events.hub`): the resolved path, so two spellings of one file share them (a
+    PostgreSQL database: its URL without the password, :attr:`server.db.PgDatabase.path`)."""
+    return str(path.resolve()) if isinstance(path, Path) else path
 
 
 def _writer(path: Path) -> _Writer:
@@ -47,7 +48,16 @@ def durable_transaction(db: Database) -> Iterator[sqlite3.Connection]:
     busy-wait sleeps between them, and since it stays open, the per-request connections closing
     do not each checkpoint and delete the WAL. Other processes wait on sqlite's busy timeout.
     Rolled back on any exception.
+
+    On PostgreSQL (``synchronous_commit`` on: the commit is on disk when COMMIT returns) each
+    transaction first takes one advisory lock, so event writers of every process take turns there as
+    sqlite's do: events' ``seq`` order is commit order (a stream resuming after seq N misses nothing)
+    and a report id is looked up and inserted without a concurrent duplicate in between.
     """
+    if db.dialect == "postgres":
+        with _pg_transaction(db) as conn:
+            yield conn
+        return
     w = _writer(db.path)
     with w.lock:
         st = os.stat(db.path)
@@ -66,6 +76,38 @@ def durable_transaction(db: Database) -> Iterator[sqlite3.Connection]:
                 if conn.in_transaction:
                     conn.execute("ROLLBACK")
             except sqlite3.Error:  # unusable: the next transaction opens a fresh connection
+                w.stack.close()
+                w.conn = None
+            raise
+
+
+#: the advisory lock key event writers take on PostgreSQL (any constant unused by other locks)
+EVENTS_LOCK = 7206140002
+
+
+@contextmanager
+def _pg_transaction(db) -> Iterator:
+    w = _writer(db.path)
+    with w.lock:
+        if w.conn is None:
+            w.stack.close()
+            w.conn = w.stack.enter_context(db.connect())
+        conn = w.conn
+        try:
+            conn.execute("BEGIN")
+            conn.execute("SELECT pg_advisory_xact_lock(?)", (EVENTS_LOCK,))
+        except Exception:  # a connection the server dropped: a fresh one for the next transaction
+            w.stack.close()
+            w.conn = None
+            raise
+        try:
+            yield conn
+            conn.execute("COMMIT")
+        except BaseException:
+            try:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+            except Exception:
                 w.stack.close()
                 w.conn = None
             raise
