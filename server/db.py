@@ -300,21 +300,33 @@ def pg_ddl(statement: str) -> str:
 CHANNEL = "navtiles_changes"
 
 
+#: commits made through this process's connections, by database (:attr:`PgDatabase.key`): a
+#: :class:`PgChangeWatch` sees them at once, before their notification arrives
+_LOCAL_COMMITS: dict[str, int] = {}
+_WRITES = ("INSERT", "UPDATE", "DELETE")
+
+
 class PgConnection:
     """A psycopg connection in autocommit mode with the sqlite3 API the code uses (see the module doc)."""
 
-    def __init__(self, raw):
+    def __init__(self, raw, key: str):
         self.raw = raw
+        self.key = key
 
     def execute(self, sql: str, params=()):
         head = sql.lstrip()[:6].upper()
         if head == "PRAGMA":  # sqlite tuning (synchronous, foreign_keys): PostgreSQL's defaults already are
             return self.raw.cursor()
-        return self.raw.execute(pg_sql(sql), tuple(params))
+        cur = self.raw.execute(pg_sql(sql), tuple(params))
+        if head == "COMMIT" or (head in _WRITES and not self.in_transaction):
+            _LOCAL_COMMITS[self.key] = _LOCAL_COMMITS.get(self.key, 0) + 1
+        return cur
 
     def executemany(self, sql: str, rows):
         cur = self.raw.cursor()
         cur.executemany(pg_sql(sql), [tuple(r) for r in rows])
+        if not self.in_transaction:
+            _LOCAL_COMMITS[self.key] = _LOCAL_COMMITS.get(self.key, 0) + 1
         return cur
 
     @property
@@ -348,7 +360,7 @@ class PgDatabase:
     def _open(self) -> PgConnection:
         psycopg = _psycopg()
         raw = psycopg.connect(self.url, autocommit=True, connect_timeout=30, row_factory=_row_factory)
-        return PgConnection(raw)
+        return PgConnection(raw, self.key)
 
     def open(self) -> PgConnection:
         return self._open()
@@ -419,9 +431,10 @@ class PgDatabase:
 
 class PgChangeWatch:
     """:class:`ChangeWatch` on PostgreSQL: a listening connection counts the notifications every committed
-    statement on a navtiles table sends (``migrate`` installs the triggers). :meth:`token` reads the count
-    (a memory read); a commit moves it once its notification arrives, within milliseconds of the commit.
-    While the listener is disconnected every token differs, so nothing is cached on a stale view."""
+    statement on a navtiles table sends (``migrate`` installs the triggers). :meth:`token` reads that
+    count and the count of this process's own commits (memory reads): a commit here moves it at once,
+    one in another process once its notification arrives (milliseconds). While the listener is
+    disconnected every token differs, so nothing is cached on a stale view."""
 
     def __init__(self, db: PgDatabase):
         self._db = db
@@ -450,11 +463,11 @@ class PgChangeWatch:
                 if not self._closed:
                     time.sleep(0.5)
 
-    def token(self) -> int:
+    def token(self) -> tuple[int, int]:
         if not self._up.is_set():
             self._count += 1
-            return -self._count
-        return self._count
+            return -self._count, 0
+        return self._count, _LOCAL_COMMITS.get(self._db.key, 0)
 
     def close(self) -> None:
         self._closed = True

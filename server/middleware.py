@@ -128,7 +128,7 @@ class TileFastPath:
         self.store = state.store
         self._bootstrap = state.bootstrap()
         self._secret = state.tile_urls.secret
-        self._version: bytes | int | None = None
+        self._version: bytes | int | tuple[int, int] | None = None
         self._watch: ChangeWatch | PgChangeWatch | None = None
         self._admitted: dict[tuple[bytes, str], MapContent] = {}
         state.tile_fast_path = self  # server/protocol.py answers through it before ASGI

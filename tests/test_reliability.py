@@ -20,7 +20,7 @@ from fastapi.testclient import TestClient
 
 from server import jobs as jobs_module
 from server.app import create_app
-from server.db import Database, utcnow
+from server.db import Database, database_for, utcnow
 from server.events import EventFilter, query_events
 from server.jobs import JobQueue, Runner, WorkerPool, enqueue
 from server.routers.tiles import _gzipped
@@ -145,8 +145,9 @@ def _job(db: Database, job_id: str):
 
 
 @pytest.fixture
-def db(tmp_path):
-    d = Database(tmp_path / "j.sqlite3")
+def db(tmp_path, database_url):
+    """The job queue's tests run on both databases (PostgreSQL claims with FOR UPDATE SKIP LOCKED)."""
+    d = Database(tmp_path / "j.sqlite3") if database_url is None else database_for(database_url, tmp_path)
     d.migrate()
     return d
 

@@ -71,8 +71,9 @@ class Server:
 
 
 @pytest.fixture
-def server(tmp_path):
-    s = Server(tmp_path / "data")
+def server(tmp_path, database_url):
+    """``navtiles serve`` on sqlite (its data directory) and on PostgreSQL (NAVTILES_DATABASE_URL)."""
+    s = Server(tmp_path / "data", env={"NAVTILES_DATABASE_URL": database_url} if database_url else None)
     yield s
     s.stop()
 
