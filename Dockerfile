@@ -15,7 +15,7 @@ COPY server/ server/
 COPY workers/ workers/
 COPY tiles/ tiles/
 COPY schemas/ schemas/
-RUN pip install --no-cache-dir -e '.[dask]'
+RUN pip install --no-cache-dir -e '.[dask,postgres]'
 COPY --from=web /src/web/dist web/dist
 ENV NAVTILES_DATA_DIR=/data
 VOLUME /data

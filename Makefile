@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMPS := .stamps
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-SYSTEM_PACKAGES := libusb-1.0-0 chromium nginx
+SYSTEM_PACKAGES := libusb-1.0-0 chromium nginx postgresql
 BENCH_PACKAGES := wrk
 
 .DEFAULT_GOAL := help
@@ -16,7 +16,7 @@ help: ## list the targets
 $(STAMPS):
 	@mkdir -p $(STAMPS)
 
-system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests, nginx for the signed-tile test)
+system: | $(STAMPS) ## install the Debian packages navtiles needs (libusb for open3d, chromium for browser tests, nginx for the signed-tile test, postgresql for the tests on PostgreSQL)
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
 	if [ -n "$$missing" ]; then \
 	  echo "installing $$missing"; \

@@ -5,13 +5,15 @@
 #   NAVTILES_BOOTSTRAP_KEY     the first admin key
 #   NAVTILES_TILE_URL_SECRET   signs tile URLs (API) and checks them (nginx): e.g. `openssl rand -hex 32`
 #   NAVTILES_TILE_URL_BASE     where clients reach nginx's /tiles (default http://localhost:8080)
-# The metadata database is sqlite in WAL mode on the data volume, so every service that opens it (api,
-# worker) must run on the host that holds the volume; the Dask workers and nginx need only the files.
+#   POSTGRES_PASSWORD          the metadata database's password (default navtiles)
+# The metadata database is PostgreSQL (the postgres service, NAVTILES_DATABASE_URL); the api, worker, Dask
+# and nginx services share the files on the data volume.
 x-navtiles: &navtiles
   image: navtiles:latest
   volumes:
     - navtiles-data:/data
   restart: unless-stopped
+x-database: &database postgresql://navtiles:${POSTGRES_PASSWORD:-navtiles}@postgres:5432/navtiles
 
 services:
   api:
@@ -23,6 +25,10 @@ services:
       NAVTILES_BOOTSTRAP_KEY: ${NAVTILES_BOOTSTRAP_KEY:?set NAVTILES_BOOTSTRAP_KEY to an admin key}
       NAVTILES_TILE_URL_SECRET: ${NAVTILES_TILE_URL_SECRET:?set NAVTILES_TILE_URL_SECRET (openssl rand -hex 32)}
       NAVTILES_TILE_URL_BASE: ${NAVTILES_TILE_URL_BASE:-http://localhost:8080}
+      NAVTILES_DATABASE_URL: *database
+    depends_on:
+      postgres:
+        condition: service_healthy
     ports:
       - "8000:8000"
     healthcheck:
@@ -35,6 +41,7 @@ services:
     command: ["navtiles", "worker", "--data-dir", "/data", "--workers", "2"]
     environment:
       NAVTILES_DASK_SCHEDULER: tcp://dask-scheduler:8786
+      NAVTILES_DATABASE_URL: *database
     depends_on:
       api:
         condition: service_healthy
@@ -65,17 +72,21 @@ services:
       - navtiles-data:/data:ro
       - ./deploy/nginx.conf:/etc/nginx/templates/default.conf.template:ro
     restart: unless-stopped
-  # Not used by navtiles yet: it reads no database setting and keeps its metadata in sqlite on the data
-  # volume. PostgreSQL support is a later step; this service starts only with `--profile postgres`.
+  # the metadata database (maps, jobs, keys, sensors, events, ...): server/db.py migrates it at start
   postgres:
     image: postgres:16-bookworm
-    profiles: ["postgres"]
     environment:
       POSTGRES_DB: navtiles
       POSTGRES_USER: navtiles
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:-navtiles}
     volumes:
       - navtiles-pg:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "navtiles", "-d", "navtiles"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
 volumes:
   navtiles-data:
   navtiles-pg:

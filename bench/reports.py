@@ -12,6 +12,7 @@ acknowledged report was stored.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import http.client
 import json
 import os
@@ -22,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 NAVTILES = str(Path(sys.executable).parent / "navtiles")
@@ -155,8 +157,35 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=4)
     ap.add_argument("--batch", type=int, default=100)
     ap.add_argument("--max-rate", type=float, default=20_000, help="reports/s the pre-built bodies can sustain")
+    ap.add_argument("--database", choices=["sqlite", "postgres"], default="sqlite",
+                    help="the metadata database: sqlite in the data directory, or PostgreSQL in a temporary "
+                         "cluster of its own (Debian's postgresql, fsync on; tests/pg.py)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    with temp_database(args.database):
+        return run(args)
+
+
+@contextlib.contextmanager
+def temp_database(kind: str) -> Iterator[None]:
+    """For ``postgres``: a temporary cluster whose database NAVTILES_DATABASE_URL names while the block runs
+    (the servers started meanwhile inherit it)."""
+    if kind == "sqlite":
+        yield
+        return
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from tests.pg import TempCluster
+
+    cluster = TempCluster()
+    os.environ["NAVTILES_DATABASE_URL"] = cluster.database()
+    try:
+        yield
+    finally:
+        del os.environ["NAVTILES_DATABASE_URL"]
+        cluster.stop()
+
+
+def run(args: argparse.Namespace) -> int:
     per_thread = int(args.max_rate * args.seconds / args.threads / args.batch) + 1
     bodies = [[make_batch(t, k, args.batch) for k in range(per_thread)] for t in range(args.threads)]
     with tempfile.TemporaryDirectory() as tmp:
@@ -183,8 +212,9 @@ def main() -> int:
         "batch": args.batch,
         "client_threads": args.threads,
         "cpus": os.cpu_count(),
-        "sqlite": sqlite3.sqlite_version,
-        "synchronous": "FULL",
+        "database": args.database,
+        "sqlite": sqlite3.sqlite_version if args.database == "sqlite" else None,
+        "synchronous": "FULL" if args.database == "sqlite" else "synchronous_commit on, fsync on",
         "seconds": fresh["seconds"],
         "reports": fresh["reports"],
         "reports_per_s": fresh["reports_per_s"],

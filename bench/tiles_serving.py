@@ -90,11 +90,11 @@ def build_small_map(map_dir: Path) -> dict:
 def register_map(data_dir: Path, map_dir: Path) -> tuple[str, str]:
     """(map id, operator key): a ready map in a fresh data directory whose files are ``map_dir`` (linked)."""
     from server.auth import create_key
-    from server.db import Database, utcnow
+    from server.db import database_for, utcnow
     from server.jobs import new_id
 
     meta = json.loads((map_dir / "cloud" / "meta.json").read_text())
-    db = Database(data_dir / "navtiles.sqlite3")
+    db = database_for(os.environ.get("NAVTILES_DATABASE_URL"), data_dir)  # bench/reports.py's temp_database
     db.migrate()
     map_id = new_id("map")
     (data_dir / "maps").mkdir(parents=True, exist_ok=True)
@@ -444,6 +444,9 @@ def main() -> int:
     ap.add_argument("--no-plain", dest="plain", action="store_false",
                     help="skip the baseline: one process with uvicorn's own httptools protocol (serve --http httptools)")
     ap.add_argument("--sample", type=int, default=2000, help="distinct cells (and deltas) requested")
+    ap.add_argument("--database", choices=["sqlite", "postgres"], default="sqlite",
+                    help="the metadata database: sqlite in the data directory, or PostgreSQL in a temporary "
+                         "cluster of its own (Debian's postgresql, fsync on; tests/pg.py)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     result: dict = {"bench": "tiles_serving", "cpus": os.cpu_count(), "nice": os.nice(0),
@@ -455,7 +458,11 @@ def main() -> int:
         result["map"] = {"cells": len(index.cells), "deltas": len(index.deltas),
                          "cell_gzip_bytes_mean": t.get("cell_gzip_bytes_mean"),
                          "delta_gzip_bytes_mean": t.get("delta_gzip_bytes_mean")}
-        result["serving"] = serving(map_dir, args)
+        from bench.reports import temp_database
+
+        result["database"] = args.database
+        with temp_database(args.database):
+            result["serving"] = serving(map_dir, args)
     result["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(result) if args.json else json.dumps(result, indent=1))
     return 0

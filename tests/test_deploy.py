@@ -16,8 +16,8 @@ from tests.conftest import ROOT
 COMPOSE = ROOT / "docker-compose.yml"
 #: what the deployment needs set in each service (signed tile URLs on, the first admin key, Dask)
 REQUIRED = {
-    "api": {"NAVTILES_BOOTSTRAP_KEY", "NAVTILES_TILE_URL_SECRET", "NAVTILES_TILE_URL_BASE"},
-    "worker": {"NAVTILES_DASK_SCHEDULER"},
+    "api": {"NAVTILES_BOOTSTRAP_KEY", "NAVTILES_TILE_URL_SECRET", "NAVTILES_TILE_URL_BASE", "NAVTILES_DATABASE_URL"},
+    "worker": {"NAVTILES_DASK_SCHEDULER", "NAVTILES_DATABASE_URL"},
     "tiles": {"NAVTILES_TILE_URL_SECRET"},
 }
 
@@ -68,7 +68,7 @@ def test_every_service_names_a_real_command():
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert "navtiles serve" in " ".join(json.loads(
         next(line for line in dockerfile.splitlines() if line.startswith("CMD"))[4:]))
-    assert "'.[dask]'" in dockerfile  # the image runs the Dask scheduler and workers too
+    assert "'.[dask,postgres]'" in dockerfile  # the image runs the Dask scheduler and workers, and speaks PostgreSQL
     api = [_interpolated(c) for c in services["api"]["command"]]
     args = parser().parse_args(api[1:])
     assert args.processes >= 2 and args.workers == 0  # N API processes; jobs to the worker service
@@ -93,10 +93,16 @@ def test_the_settings_compose_sets_are_the_ones_the_code_reads():
     assert api["NAVTILES_TILE_URL_SECRET"].startswith("${NAVTILES_TILE_URL_SECRET:?")
     # what compose sets parses as the settings (the sample secret included)
     Settings(**{k.removeprefix("NAVTILES_").lower(): _interpolated(v) for k, v in api.items()})
-    # PostgreSQL is not read by the code yet: its service is off by default and nothing points at it
-    assert "NAVTILES_DATABASE_URL" not in known
-    assert services["postgres"]["profiles"] == ["postgres"]
-    assert all("DATABASE" not in k for svc in services.values() for k in svc.get("environment", {}))
+    # api and worker share one PostgreSQL database: the postgres service's, started (healthy) before them
+    pg = services["postgres"]
+    assert "profiles" not in pg and pg["healthcheck"]["test"][1] == "pg_isready"
+    url = _interpolated(api["NAVTILES_DATABASE_URL"])
+    assert url == _interpolated(services["worker"]["environment"]["NAVTILES_DATABASE_URL"])
+    env = pg["environment"]
+    assert url == (f"postgresql://{env['POSTGRES_USER']}:{_interpolated(env['POSTGRES_PASSWORD'])}@postgres:5432/"
+                   f"{env['POSTGRES_DB']}")
+    assert services["api"]["depends_on"]["postgres"]["condition"] == "service_healthy"
+    assert Settings(database_url=url).database_url == url
 
 
 def test_compose_nginx_serves_the_tiles_from_the_volume():
