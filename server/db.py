@@ -12,6 +12,7 @@ differences mechanically (:func:`pg_sql`, :func:`pg_ddl`). sqlite tracks the sch
 from __future__ import annotations
 
 import mmap
+import os
 import re
 import sqlite3
 import threading
@@ -341,6 +342,10 @@ class PgConnection:
         self.raw.close()
 
 
+#: idle connections each process keeps per database
+POOL_SIZE = 16
+
+
 class PgDatabase:
     """Connections to one PostgreSQL database, with the interface of :class:`Database`."""
 
@@ -352,6 +357,8 @@ class PgDatabase:
         self.busy_errors = (psycopg.OperationalError,)
         #: stands for a file path where code names the database (logs, registries)
         self.path = redact(self.url)
+        self._idle: dict[int, list[PgConnection]] = {}
+        self._pool_lock = threading.Lock()
 
     @property
     def key(self) -> str:
@@ -363,15 +370,33 @@ class PgDatabase:
         return PgConnection(raw, self.key)
 
     def open(self) -> PgConnection:
+        """A new connection of the caller's own (who closes it)."""
         return self._open()
 
     @contextmanager
     def connect(self) -> Iterator[PgConnection]:
-        conn = self._open()
+        """A connection from this process's pool (opening one costs a server process: milliseconds),
+        back to the pool when the block ends idle, closed when it ends broken or mid-transaction."""
+        idle = self._idle.setdefault(os.getpid(), [])  # a forked child never uses its parent's sockets
+        with self._pool_lock:
+            conn = idle.pop() if idle else None
+        if conn is None:
+            conn = self._open()
         try:
             yield conn
         finally:
-            conn.close()
+            keep = False
+            try:
+                keep = not conn.raw.closed and conn.raw.info.transaction_status == _psycopg().pq.TransactionStatus.IDLE
+            except Exception:
+                pass
+            if keep:
+                with self._pool_lock:
+                    keep = len(idle) < POOL_SIZE
+                    if keep:
+                        idle.append(conn)
+            if not keep:
+                conn.close()
 
     @contextmanager
     def transaction(self) -> Iterator[PgConnection]:
