@@ -22,6 +22,7 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
+from typing import cast
 
 _MIGRATION = re.compile(r"^(\d{4})_[a-z0-9_]+\.sql$")
 
@@ -168,12 +169,12 @@ class ChangeWatch:
 
 # ----------------------------------------------------------------------------------------- PostgreSQL
 
-def open_database(settings) -> Database | PgDatabase:
+def open_database(settings) -> Database:
     """The database ``settings.database_url`` names (:class:`~server.settings.Settings`)."""
     return database_for(settings.database_url, settings.data_dir)
 
 
-def database_for(url: str | None, data_dir: Path) -> Database | PgDatabase:
+def database_for(url: str | None, data_dir: Path) -> Database:
     """The database ``url`` names: ``sqlite:///path`` (a relative path is under the working directory),
     ``postgresql://…``; None is the sqlite file under ``data_dir``. ValueError for anything else."""
     if url is None or url == "":
@@ -184,7 +185,8 @@ def database_for(url: str | None, data_dir: Path) -> Database | PgDatabase:
             raise ValueError("NAVTILES_DATABASE_URL: sqlite:/// needs a file path, e.g. sqlite:////var/navtiles/db.sqlite3")
         return Database(Path(rest) if rest.startswith("/") else Path(rest))
     if url.startswith(("postgresql://", "postgres://")):
-        return PgDatabase(url)
+        # the same interface as Database; its connections (PgConnection) stand in for sqlite3's
+        return cast(Database, PgDatabase(url))
     raise ValueError(f"NAVTILES_DATABASE_URL must be sqlite:///path or postgresql://user@host:port/db, got "
                      f"{redact(url)!r}")
 

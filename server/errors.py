@@ -115,6 +115,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(NavtilesError, _navtiles_error)  # type: ignore[arg-type]
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
-    for kind in (OSError, sqlite3.Error, *_pg_errors()):
+    kinds: tuple[type[Exception], ...] = (OSError, sqlite3.Error, *_pg_errors())
+    for kind in kinds:
         app.add_exception_handler(kind, _storage_error)
     app.add_exception_handler(Exception, _unhandled)
