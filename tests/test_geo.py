@@ -7,7 +7,7 @@ import pyproj
 import pytest
 
 from schemas.errors import InputError
-from workers.geo import crs_unit_scales, georef_for, parse_crs, tileset_transform
+from workers.geo import crs_fits, crs_unit_scales, georef_for, parse_crs, tileset_transform
 
 DELFT_ORIGIN = (84904.0, 447527.0, -1.0)
 
@@ -56,3 +56,15 @@ def test_bad_crs_is_an_input_error_naming_the_problem(text, code):
     with pytest.raises(InputError) as e:
         parse_crs(text)
     assert e.value.code == code
+
+
+def test_a_crs_without_projection_parameters_fits_nothing_and_places_nothing():
+    # a WKT pyproj parses but cannot make a transformation of (its projection has no parameters)
+    wkt = ('PROJCS["NAD83 / Oregon GIC Lambert (ft)",GEOGCS["NAD83",DATUM["NAD83",SPHEROID["GRS 1980",6378137,'
+           '298.257222101]],UNIT["degree",0.0174532925199433]],PROJECTION["Lambert_Conformal_Conic_2SP"],'
+           'UNIT["foot",0.3048,AUTHORITY["EPSG","9002"]]]')
+    crs = parse_crs(wkt)
+    assert crs_fits(crs, (0.0, 0.0), (100.0, 100.0)) is False
+    with pytest.raises(InputError) as e:
+        georef_for(wkt, (0.0, 0.0, 0.0), 0.3048).origin_wgs84()
+    assert e.value.code == "crs_transform_failed"

@@ -64,9 +64,10 @@ def _with(case: Case, url: str, param: str, value: str) -> str:
     pattern = re.escape(case.route)
     for n in names:
         pattern = re.sub(r"\\\{" + n + r"(?::path)?\\\}", f"(?P<{n}>.+)" if n == "rel" else f"(?P<{n}>[^/]+)", pattern)
-    m = re.fullmatch(pattern, url)
+    path, sep, query = url.partition("?")
+    m = re.fullmatch(pattern, path)
     assert m is not None, (case.route, url)
-    return url[:m.start(param)] + value + url[m.end(param):]
+    return path[:m.start(param)] + value + path[m.end(param):] + sep + query
 
 
 def _expected(param: str, str_status: int, int_status: int) -> int:

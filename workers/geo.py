@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pyproj
-from pyproj.exceptions import CRSError
+from pyproj.exceptions import CRSError, ProjError
 
 from schemas.errors import InputError
 from schemas.maps import UNIT_SCALES
@@ -121,8 +121,11 @@ def crs_fits(crs: pyproj.CRS, lo: Sequence[float] | np.ndarray, hi: Sequence[flo
         return False
     xs = [lo[0], hi[0], lo[0], hi[0], (lo[0] + hi[0]) / 2]
     ys = [lo[1], lo[1], hi[1], hi[1], (lo[1] + hi[1]) / 2]
-    transformer = pyproj.Transformer.from_crs(horizontal, horizontal.geodetic_crs, always_xy=True)
-    lon, lat = (np.asarray(v, dtype=np.float64) for v in transformer.transform(xs, ys, errcheck=False))
+    try:  # a CRS pyproj parses may still not make a transformation (a WKT with broken parameters)
+        transformer = pyproj.Transformer.from_crs(horizontal, horizontal.geodetic_crs, always_xy=True)
+        lon, lat = (np.asarray(v, dtype=np.float64) for v in transformer.transform(xs, ys, errcheck=False))
+    except ProjError:
+        return False
     if not (np.all(np.isfinite(lon)) and np.all(np.isfinite(lat)) and np.all(np.abs(lat) <= 90.0)):
         return False
     area = crs.area_of_use or horizontal.area_of_use
@@ -274,7 +277,10 @@ def _height_unit(text: str) -> float:
 
 @functools.lru_cache(maxsize=64)
 def _transformer(src: str, dst: str) -> pyproj.Transformer:
-    return pyproj.Transformer.from_crs(_crs(src), _crs(dst), always_xy=True)
+    try:
+        return pyproj.Transformer.from_crs(_crs(src), _crs(dst), always_xy=True)
+    except (ProjError, CRSError) as e:
+        raise InputError(f"pyproj cannot transform from this CRS ({e})", code="crs_transform_failed") from e
 
 
 def _apply(transformer: pyproj.Transformer, p: np.ndarray) -> np.ndarray:
