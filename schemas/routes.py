@@ -86,6 +86,16 @@ class RouteFigures(WireModel):
                                                         "0.25 m) to a triangle of the map; null without triangles")
 
 
+class RouteMetrics(WireModel):
+    """The figures CONTRACT.md names for a route (a subset of ``figures``, under the contract's names)."""
+
+    length_m: float = Field(description="path length, m")
+    bytes: int = Field(description="what a client streams along it (gzip)")
+    min_localizability: float = Field(description="figures.worst_lambda_min: the least plane information "
+                                                  "eigenvalue over the route's cells")
+    min_clearance_m: float | None = Field(description="figures.least_clearance_m")
+
+
 class RouteVantage(WireModel):
     """For a see goal: the point seen and the route's last cell, which sees it."""
 
@@ -111,6 +121,9 @@ class Route(WireModel):
     stream: StreamPlan = Field(description="what streaming the map along the polyline costs (stream-plan's "
                                            "answer for it: lod auto, deltas exact)")
     figures: RouteFigures
+    path: list[Vec3] = Field(description="the same points as ``polyline`` (CONTRACT.md's name)")
+    bytes: int = Field(description="figures.bytes: what a client streams along the route (gzip)")
+    metrics: RouteMetrics = Field(description="CONTRACT.md's figures of the route")
     vantage: RouteVantage | None = Field(None, description="for see and see_event goals")
     path_wgs84: list[Vec3] | None = Field(None, description="the polyline as [lon, lat, alt] (degrees, metres "
                                                              "above the WGS 84 ellipsoid) when the map is "
@@ -121,10 +134,12 @@ class SeenCell(WireModel):
     """A cell from which the point is potentially visible."""
 
     cell: int
+    id: int = Field(description="the same as ``cell`` (CONTRACT.md's name)")
     distance_m: float = Field(description="least distance from a seeing sample of the cell, m")
     l_value: float = Field(description="largest L = cos φ / d over its seeing samples (φ against the normal of "
                                        "the triangle the point lies on; φ = 0 for a point in the air)")
     samples: int = Field(description="how many of the cell's 27 samples (3 × 3 × 3 at 10, 50, 90 %) see it")
+    l: float = Field(description="the same as ``l_value`` (CONTRACT.md's name)")  # noqa: E741
 
 
 class VisibilityPublic(WireModel):

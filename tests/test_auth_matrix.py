@@ -166,7 +166,7 @@ def build_world(tmp_path_factory) -> Iterator[World]:
         clip = r.json()
         assert wait_job(c, clip["job_id"], admin)["state"] == "succeeded"
         r = c.post("/api/tours", headers=admin, json=tour_body())
-        assert r.status_code == 201, r.text
+        assert r.status_code == 200, r.text
         tour_id = r.json()["id"]
         keys = {"none": {}, "admin": admin, "operator": make_key(settings, "operator"),
                 "ingest_a": make_key(settings, "ingest", [SENSOR_A]),
@@ -363,7 +363,7 @@ CASES = [
         writes=True) for s in (SENSOR_A, SENSOR_B)],
     Case("GET", "/api/clips/{clip_id}", url("/api/clips/{c}"), READ),
     Case("GET", "/api/clips/{clip_id}/audio", url("/api/clips/{c}/audio"), READ),
-    Case("POST", "/api/tours", lambda w, who: ("/api/tours", {"json": tour_body()}), READ[:4] + (201, 201),
+    Case("POST", "/api/tours", lambda w, who: ("/api/tours", {"json": tour_body()}), READ[:4] + (200, 200),
          writes=True),
     Case("GET", "/api/tours", url("/api/tours"), READ),
     Case("GET", "/api/tours/{tour_id}", url("/api/tours/{t}"), READ),

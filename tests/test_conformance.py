@@ -107,7 +107,7 @@ def populated(tmp_path_factory, nav_city_data):
                                            "sensors": [{"id": "t2", "x": 300.0, "y": 100.0, "data_bytes": 20_000.0,
                                                         "rate_bps": 10_000.0, "comm_radius_m": 60.0}],
                                            "vehicle": {"kind": "fixed_wing", "speed_mps": 15.0, "turn_radius_m": 30.0}})
-            assert r.status_code == 201, r.text
+            assert r.status_code == 200, r.text
             tour_id = r.json()["id"]
         yield server, {"map_id": created["map_id"], "cell_id": pair[0], "from_id": pair[0], "to_id": pair[1],
                        "sensor_id": "s_ac", "clip_id": audio["clip_id"], "job_id": created["job_id"],

@@ -75,6 +75,10 @@ def test_routes_between_points_and_between_cells_are_the_workers_plan(world):
         assert f["length_m"] == want.figures["length_m"] and f["duration_s"] == want.figures["duration_s"]
         assert f["worst_lambda_min"] == want.figures["worst_min_eigen"]
         assert f["least_clearance_m"] == want.figures["clearance_m"] >= 1.0 - 1e-6  # the map's clearance
+        # CONTRACT.md's names for the same figures
+        assert got["path"] == got["polyline"] and got["bytes"] == f["bytes"]
+        assert got["metrics"] == {"length_m": f["length_m"], "bytes": f["bytes"],
+                                  "min_localizability": f["worst_lambda_min"], "min_clearance_m": f["least_clearance_m"]}
         # the stream is stream-plan's answer for the same polyline and speed, and crosses the route's cells
         sp = c.post(f"/api/maps/{map_id}/stream-plan", headers=H,
                     json={"path": got["polyline"], "speed_mps": vehicle.speed_mps})
@@ -239,6 +243,7 @@ def test_visibility_by_point_and_by_cell(world):
         assert [s["samples"] for s in got["cells"]] == [s.samples for s in want]
         assert np.allclose([s["distance_m"] for s in got["cells"]], [s.distance_m for s in want], atol=1e-6)
         assert np.allclose([s["l_value"] for s in got["cells"]], [s.l_value for s in want], atol=1e-6)
+        assert all(s["id"] == s["cell"] and s["l"] == s["l_value"] for s in got["cells"])  # CONTRACT.md's names
     cell = int(rng.integers(len(g)))
     r = c.get(f"/api/maps/{map_id}/visibility", headers=H, params={"cell": cell})
     assert r.status_code == 200, r.text

@@ -86,7 +86,7 @@ def test_bad_tracks_are_refused():
 @pytest.mark.slow
 def test_simulate_endpoint(client, admin, settings):
     r = client.post("/api/tours", json=body(), headers=admin)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     tour = r.json()
     url = f"/api/tours/{tour['id']}/simulate"
     sim = client.post(url, json={"link": "open", "seed": 4}, headers=admin)

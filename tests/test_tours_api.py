@@ -39,7 +39,7 @@ def assert_error(r, status: int, code: str) -> dict:
 def test_plan_store_and_read_back(client, admin, settings):
     operator = make_key(settings, "operator")
     r = client.post("/api/tours", json=body(), headers=operator)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     tour = r.json()
     sensors = {s["id"]: s for s in body()["sensors"]}
     assert sorted(tour["order"]) == sorted(sensors)
@@ -75,7 +75,7 @@ def test_plan_store_and_read_back(client, admin, settings):
     assert again.status_code == 200 and again.json() == tour
     r2 = client.post("/api/tours", json=body(planner="greedy", vehicle={**VEHICLE, "kind": "quadrotor"}),
                      headers=admin)
-    assert r2.status_code == 201, r2.text
+    assert r2.status_code == 200, r2.text
     quad = r2.json()
     qt, qp = np.array(quad["path_t_s"]), np.array(quad["path"])
     assert len(qt) == len(qp) and np.all(np.diff(qt) >= 0) and qt[-1] == pytest.approx(quad["duration_s"], abs=1e-3)
@@ -128,7 +128,7 @@ def test_unplannable_sensors_are_422(client, admin):
     assert_error(client.post("/api/tours", json=body(sensors=small), headers=admin), 422, "range_below_turn_radius")
     # a quadrotor can collect from it
     r = client.post("/api/tours", json=body(sensors=small, vehicle={**VEHICLE, "kind": "quadrotor"}), headers=admin)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     slow = [{**field_sensors(1, 0)[0], "data_bytes": 1e9, "rate_bps": 1.0}]
     assert_error(client.post("/api/tours", json=body(sensors=slow), headers=admin), 422, "receive_time_too_long")
     twice = field_sensors(2, 0)
@@ -162,7 +162,7 @@ def test_registered_sensors_by_id(client, admin):
                sensor_defaults={"data_bytes": 40_000.0, "rate_bps": 10_000.0, "comm_radius_m": 90.0},
                sensor_values={"aaus-03": {"data_bytes": 80_000.0, "rate_bps": 5_000.0}})
     r = client.post("/api/tours", json=req, headers=admin)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     tour = r.json()
     visits = {v["sensor"]: v for v in tour["visits"]}
     assert set(visits) == {"extra", "aaus-01", "aaus-02", "aaus-03", "aaus-04"}
@@ -215,5 +215,5 @@ def test_demo_sensors_on_the_demo_map(client, admin, settings, tmp_path):
         assert (s["comm_radius_m"], s["data_bytes"], s["rate_bps"]) == (radius, data, rate)
         assert radius - 0.25 >= 30.0
     r = client.post("/api/tours", json=body(sensors=[], sensor_ids=[s[0] for s in DEMO_SENSORS]), headers=admin)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     assert {v["sensor"]: v["bytes"] for v in r.json()["visits"]} == pytest.approx({s[0]: s[4] for s in DEMO_SENSORS})

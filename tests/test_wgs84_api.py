@@ -308,7 +308,7 @@ def test_a_tour_in_wgs84_is_the_tour_in_local_coordinates(worlds):
     local = {"start": {"x": 0.0, "y": 0.0, "heading": 0.0}, "sensors": sensors, "vehicle": VEHICLE,
              "planner": "greedy"}
     r = geo.post("/api/tours", headers=H, json=local)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     bare = r.json()
     assert bare["map_id"] is None and bare["path_wgs84"] is None  # no map: today's answer
     a = geo.post("/api/tours", headers=H, json={**local, "map_id": map_id}).json()
@@ -320,7 +320,7 @@ def test_a_tour_in_wgs84_is_the_tour_in_local_coordinates(worlds):
     wgs = {**local, "map_id": map_id, "start": {"lat": start_wgs["lat"], "lon": start_wgs["lon"], "heading": 0.0},
            "sensors": [_as_lat_lon(s) for s in sensors]}
     r = geo.post("/api/tours", headers=H, json=wgs)
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     b = r.json()
     assert b["order"] == a["order"] and math.isclose(b["length_m"], a["length_m"], abs_tol=1e-3)
     assert abs(b["start"]["x"]) < 1e-3 and abs(b["start"]["y"]) < 1e-3
@@ -334,7 +334,7 @@ def test_a_tour_in_wgs84_is_the_tour_in_local_coordinates(worlds):
     reg = {"start": local["start"], "sensor_ids": ["reg-t0", "reg-t1"], "vehicle": VEHICLE, "planner": "greedy"}
     err = assert_error(geo.post("/api/tours", headers=H, json=reg), 422, "sensor_not_local")
     r = geo.post("/api/tours", headers=H, json={**reg, "map_id": map_id})
-    assert r.status_code == 201, r.text
+    assert r.status_code == 200, r.text
     got = {s["id"]: s for s in r.json()["sensors"]}
     for s in sensors[:2]:
         assert abs(got[f"reg-{s['id']}"]["x"] - s["x"]) < 1e-3 and abs(got[f"reg-{s['id']}"]["y"] - s["y"]) < 1e-3

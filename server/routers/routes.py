@@ -12,6 +12,7 @@ from schemas.routes import (
     Route,
     RouteCell,
     RouteFigures,
+    RouteMetrics,
     RoutePoint,
     RouteRequest,
     RouteVantage,
@@ -47,7 +48,9 @@ def _xyz(p: RoutePoint | GeoPosition, row, field: str) -> np.ndarray:
 
 
 def _seen(s: Seen) -> SeenCell:
-    return SeenCell(cell=s.cell, distance_m=round(s.distance_m, 6), l_value=round(s.l_value, 6), samples=s.samples)
+    l_value = round(s.l_value, 6)
+    return SeenCell(cell=s.cell, id=s.cell, distance_m=round(s.distance_m, 6), l_value=l_value, samples=s.samples,
+                    l=l_value)
 
 
 def _event_point(conn, row, event_id: str) -> np.ndarray:
@@ -141,9 +144,12 @@ def plan(body: RouteRequest, row: MapRow, state: StateDep, db: DbDep) -> Route:
         vantage = RouteVantage(point=target.tolist(), cell=s.cell, distance_m=round(s.distance_m, 6),
                                l_value=round(s.l_value, 6), samples=s.samples, event_id=event_id,
                                point_wgs84=seen_wgs84[0] if (seen_wgs84 := answer_wgs84(georef, target)) else None)
+    metrics = RouteMetrics(length_m=figures.length_m, bytes=figures.bytes, min_localizability=figures.worst_lambda_min,
+                           min_clearance_m=figures.least_clearance_m)
     return Route(objective=body.objective, cells=r.cells, polyline=polyline.tolist(),
                  length_m=round(r.length_m, 6), duration_s=round(r.duration_s, 6), cost=round(r.cost, 6),
-                 stream=stream, figures=figures, vantage=vantage,
+                 stream=stream, figures=figures, path=polyline.tolist(), bytes=figures.bytes, metrics=metrics,
+                 vantage=vantage,
                  path_wgs84=answer_wgs84(georef, polyline))
 
 

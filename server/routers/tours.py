@@ -161,7 +161,7 @@ def _public(tour: Tour, tour_id: str, created_at: str, body: TourCreate, georef:
     )
 
 
-@router.post("", status_code=201, response_model=TourPublic, responses={**_ERRORS, 422: {"model": ErrorBody}})
+@router.post("", response_model=TourPublic, responses={**_ERRORS, 422: {"model": ErrorBody}})
 def create_tour(body: TourCreate, db: DbDep, state: StateDep, who: Reader) -> TourPublic:
     """Plan a tour collecting the data of every sensor and store it (``GET /api/tours/{id}`` returns it).
 

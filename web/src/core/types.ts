@@ -564,6 +564,12 @@ export interface Route {
   /** what streaming the map along the polyline costs (stream-plan's answer for it: lod auto, deltas exact) */
   stream: StreamPlan;
   figures: RouteFigures;
+  /** the same points as ``polyline`` (CONTRACT.md's name) */
+  path: Vec3[];
+  /** figures.bytes: what a client streams along the route (gzip) */
+  bytes: number;
+  /** CONTRACT.md's figures of the route */
+  metrics: RouteMetrics;
   /** for see and see_event goals */
   vantage: RouteVantage | null;
   /** the polyline as [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) when the map is georeferenced; null otherwise */
@@ -592,6 +598,18 @@ export interface RouteFigures {
   unobservable_cells: number;
   /** the least distance from the polyline (sampled every 0.25 m) to a triangle of the map; null without triangles */
   least_clearance_m: number | null;
+}
+
+/** The figures CONTRACT.md names for a route (a subset of ``figures``, under the contract's names). */
+export interface RouteMetrics {
+  /** path length, m */
+  length_m: number;
+  /** what a client streams along it (gzip) */
+  bytes: number;
+  /** figures.worst_lambda_min: the least plane information eigenvalue over the route's cells */
+  min_localizability: number;
+  /** figures.least_clearance_m */
+  min_clearance_m: number | null;
 }
 
 /** A point in the map-local frame, metres (z up). */
@@ -664,12 +682,16 @@ export interface SeePoint {
 /** A cell from which the point is potentially visible. */
 export interface SeenCell {
   cell: number;
+  /** the same as ``cell`` (CONTRACT.md's name) */
+  id: number;
   /** least distance from a seeing sample of the cell, m */
   distance_m: number;
   /** largest L = cos φ / d over its seeing samples (φ against the normal of the triangle the point lies on; φ = 0 for a point in the air) */
   l_value: number;
   /** how many of the cell's 27 samples (3 × 3 × 3 at 10, 50, 90 %) see it */
   samples: number;
+  /** the same as ``l_value`` (CONTRACT.md's name) */
+  l: number;
 }
 
 /** ``POST /api/sensors``: register a sensor once; reports and audio name it by ``id``. */
