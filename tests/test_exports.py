@@ -291,9 +291,9 @@ def test_the_tileset_zip_is_a_servable_tileset(world, tmp_path):
         info = zf.getinfo(name)
         assert info.compress_type == (zipfile.ZIP_DEFLATED if name.endswith(".json") else zipfile.ZIP_STORED)
     # every content URI of the tileset and of its external tilesets is relative and is a file of the zip
-    todo, seen = ["tileset.json"], set()
-    while todo:
-        rel = todo.pop()
+    unread, seen = ["tileset.json"], set()
+    while unread:
+        rel = unread.pop()
         seen.add(rel)
         doc = json.loads((out / rel).read_text())
         assert validate_tileset(out / rel, schema_dir) == [], rel
@@ -304,7 +304,7 @@ def test_the_tileset_zip_is_a_servable_tileset(world, tmp_path):
             resolved = target.resolve().relative_to(out.resolve()).as_posix()
             assert resolved in names
             if uri.endswith(".json"):
-                todo.append(resolved)
+                unread.append(resolved)
     assert "points/tileset.json" in seen
     n_glb = sum(n.endswith(".glb") for n in names)
     assert n_glb >= 4 and len(seen) == 2
