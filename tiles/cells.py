@@ -323,6 +323,8 @@ def write_cell_content(
     progress: Callable[[float], None] | None = None,
     mapper: Mapper | None = None,
     chunk_cells: int = 64,
+    base: CellContentIndex | None = None,
+    reuse: Sequence[int | None] | None = None,
 ) -> dict[str, Any]:
     """Write every cell GLB and every delta GLB between neighbours (both directions) into ``out_dir``.
 
@@ -332,6 +334,12 @@ def write_cell_content(
     The directory is written as ``out_dir.partial`` and renamed over ``out_dir`` when complete.
     Writes the upgrade deltas (:func:`upgrade_set`) beside the deltas, for the same pairs.
     Returns the totals stored in the index (counts, unique files, bytes).
+
+    base, reuse: the content of an earlier version of the map (same encoder centre and coding) and,
+    per cell, the id of the cell of ``base`` whose set and meshes it has unchanged (None: changed).
+    A cell whose own entry and whose neighbours' entries are all reusable (and whose pairs exist in
+    ``base``) takes its cell, delta and upgrade entries from ``base`` without encoding; every file
+    ``base`` already holds is hard-linked from it (byte-identical), only new files are written.
     """
     out_dir = Path(out_dir)
     if len(sets) != len(neighbors):
@@ -360,35 +368,78 @@ def write_cell_content(
         return (encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize,
                 [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids])
 
-    chunks = [range(a, min(a + chunk_cells, n)) for a in range(0, n, chunk_cells)]
+    def reusable(c: int) -> bool:
+        if base is None or reuse is None or reuse[c] is None:
+            return False
+        b = reuse[c]
+        for j in neighbors[c]:
+            bj = reuse[j]
+            if bj is None or (b, bj) not in base.deltas or base.upgrades is None or (b, bj) not in base.upgrades:
+                return False
+        return True
+
+    if base is not None and (reuse is None or len(reuse) != n):
+        raise InputError("reuse needs one entry per cell", code="invalid_parameter")
+    kept = [c for c in range(n) if reusable(c)]
+    held = set(kept)
+    todo = [c for c in range(n) if c not in held]
+    chunks = [todo[a:a + chunk_cells] for a in range(0, len(todo), chunk_cells)]
     per_round = 4
+    per_cell_entries: dict[int, list[ContentEntry]] = {}
+
+    def place(c: int, entries: list[ContentEntry]) -> None:
+        per_cell_entries[c] = entries
+        k = len(neighbors[c])
+        links = [(entries[0].file, cell_link(partial, c))]
+        links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
+                  for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
+        links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
+                  for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
+        for name, link in links:
+            _link(partial / CONTENT_FILES / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
+
+    def store(name: str, raw_bytes: int, gz: bytes | None, gz_bytes: int) -> None:
+        if name in written:
+            return
+        target = partial / CONTENT_FILES / f"{name}.glb.gz"
+        held = None if base is None else base.path(ContentEntry(name, 0, 0, 0), "gzip")
+        if held is not None and held.is_file():
+            os.link(held, target)
+        elif gz is not None:
+            target.write_bytes(gz)
+        else:
+            raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
+        written[name] = (raw_bytes, gz_bytes)
+
     cells: list[ContentEntry] = []
     deltas: list[tuple[int, int, ContentEntry]] = []
     upgrades: list[tuple[int, int, ContentEntry]] = []
     try:
         report(0.0)
+        for c in kept:
+            b = reuse[c]  # type: ignore[index]
+            entries = [base.cells[b]]  # type: ignore[union-attr,index]
+            entries += [base.deltas[(b, reuse[j])] for j in neighbors[c]]  # type: ignore[union-attr,index]
+            entries += [base.upgrades[(b, reuse[j])] for j in neighbors[c]]  # type: ignore[union-attr,index]
+            for e in entries:
+                store(e.file, e.bytes, None, e.gzip_bytes)
+            place(c, entries)
         for r in range(0, len(chunks), per_round):
             batch = chunks[r:r + per_round]
             for ids, results in zip(batch, mapper(encode_chunk, [job(ids) for ids in batch]), strict=True):
                 for c, per_cell in zip(ids, results, strict=True):
                     entries = []
                     for name, data, gz, count in per_cell:
-                        if name not in written:
-                            (partial / CONTENT_FILES / f"{name}.glb.gz").write_bytes(gz)
-                            written[name] = (len(data), len(gz))
+                        store(name, len(data), gz, len(gz))
                         entries.append(ContentEntry(name, len(data), len(gz), count))
-                    k = len(neighbors[c])
-                    cells.append(entries[0])
-                    deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
-                    upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
-                    links = [(entries[0].file, cell_link(partial, c))]
-                    links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
-                              for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
-                    links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
-                              for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
-                    for name, link in links:
-                        _link(partial / CONTENT_FILES / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
-            report(0.98 * min(n, (r + per_round) * chunk_cells) / max(n, 1))
+                    place(c, entries)
+            report(0.98 * min(len(todo), (r + per_round) * chunk_cells) / max(len(todo), 1))
+        for c in range(n):
+            entries = per_cell_entries[c]
+            k = len(neighbors[c])
+            cells.append(entries[0])
+            deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
+            upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
         totals = {
             "cells": n, "deltas": len(deltas), "files": len(written),
             "bytes": int(sum(b for b, _ in written.values())), "gzip_bytes": int(sum(g for _, g in written.values())),

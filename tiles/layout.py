@@ -13,9 +13,15 @@ checked against these names by a test (it cannot import them).
     ├── tiles/tileset.json, tiles/...    the OGC 3D Tiles 1.1 tileset (points/: the cloud's, external)
     ├── nav/cells.json, triangles.npz,   the navigation cells, their PVS and per-cell LOD
     │   pvs.npz, lod.npz
-    └── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
-        ├── content/{hash}.glb.gz        cells/{id}.glb.gz, cells/{from}/to/{to}.glb.gz,
-        └── cells/...                    cells/{from}/upgrade/{to}.glb.gz onto them
+    ├── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
+    │   ├── content/{hash}.glb.gz        cells/{id}.glb.gz, cells/{from}/to/{to}.glb.gz,
+    │   └── cells/...                    cells/{from}/upgrade/{to}.glb.gz onto them
+    └── versions/{n}/                    version n >= 2 of the map (workers/mapupdate/build.py): a
+        └── update.json                  whole map directory of this layout, files identical to its
+                                         base version's hard-linked, and its change report
+
+Version 1 of a map is the map directory itself (:func:`version_dir`). A version is written as
+``versions/{n}.partial`` and renamed when complete; it is never changed afterwards.
 
 A stage writes ``{name}.partial`` (:func:`partial`) and renames it into place when it is whole.
 Pure path names: nothing here reads or writes a file.
@@ -50,11 +56,24 @@ CONTENT_CELLS = "cells"
 CONTENT_TO = "to"
 CONTENT_UPGRADE = "upgrade"
 PARTIAL_SUFFIX = ".partial"
+#: the map's later versions (n >= 2), each a map directory of this layout
+VERSIONS_DIR = "versions"
+#: inside a version n >= 2: its change report against the version it was built from
+UPDATE_FILE = "update.json"
 
 
 def partial(final: Path) -> Path:
     """The directory a stage writes before it renames it to ``final``."""
     return final.with_name(final.name + PARTIAL_SUFFIX)
+
+
+def version_dir(map_dir: Path, version: int) -> Path:
+    """The directory of version ``version`` of the map at ``map_dir``: the map directory itself for
+    version 1, ``versions/{n}`` for n >= 2."""
+    if isinstance(version, bool) or int(version) != version or version < 1:
+        raise ValueError(f"map versions are integers from 1, not {version!r}")
+    map_dir = Path(map_dir)
+    return map_dir if version == 1 else map_dir / VERSIONS_DIR / str(int(version))
 
 
 def cell_link(root: Path, cell: int) -> Path:
@@ -135,4 +154,9 @@ class MapLayout:
     @property
     def content_index(self) -> Path:
         return self.content / CONTENT_INDEX
+
+    @property
+    def update_report(self) -> Path:
+        """The change report of a version n >= 2 (absent in version 1)."""
+        return self.root / UPDATE_FILE
 

@@ -277,12 +277,14 @@ def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.n
     return np.concatenate(tris), np.concatenate(feats)
 
 
-def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path) -> None:
+def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path, residual_ids: list[int] | None = None) -> None:
     """Every feature's mesh at each LOD in ``map_dir/meshes/meshes.npz`` (features as in workers.navmap:
-    plane ids, ``-1 - i`` for residual piece i). Per LOD: ``{lod}_feature`` (M,), ``{lod}_voff`` and
+    plane ids, ``-1 - i`` for residual piece i, or ``residual_ids[i]`` when given: a map version's
+    pieces keep their ids, workers/mapupdate/build.py). Per LOD: ``{lod}_feature`` (M,), ``{lod}_voff`` and
     ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local)."""
     arrays: dict[str, Any] = {}  # np.savez(**arrays): numpy types its keyword allow_pickle as bool
-    items = [(fid, meshes[fid]) for fid in sorted(meshes)] + [(-1 - i, p) for i, p in enumerate(residual_pieces)]
+    rids = [-1 - i for i in range(len(residual_pieces))] if residual_ids is None else [int(r) for r in residual_ids]
+    items = [(fid, meshes[fid]) for fid in sorted(meshes)] + list(zip(rids, residual_pieces, strict=True))
     for lod in LOD_LEVELS:
         ms = [(fid, lods[lod]) for fid, lods in items if lod in lods]
         arrays[f"{lod}_feature"] = np.array([fid for fid, _ in ms], dtype=np.int32)

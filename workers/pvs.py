@@ -591,9 +591,12 @@ def _map_in_waves(ex: Executor, tasks: list[Any], progress: Callable[[float], No
 
 def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
                        executor: Executor | None = None, *, one_sided: np.ndarray | None = None,
-                       progress: Callable[[float], None] | None = None) -> PvsResult:
+                       progress: Callable[[float], None] | None = None,
+                       stream_index: Sequence[int] | None = None) -> PvsResult:
     """:func:`compute_pvs` with its ray counts (see :class:`PvsResult`); ``progress(fraction)`` is
-    called as chunks finish (the first pass is reported as 0..0.85, coherence passes after it)."""
+    called as chunks finish (the first pass is reported as 0..0.85, coherence passes after it).
+    ``stream_index``: per cell, the index seeding its random streams (default: its position in
+    ``cells``), so a subset of a decomposition's cells samples as the whole decomposition would."""
     _check(params)
     tri = as_triangles(triangles)
     front = _one_sided(one_sided, len(tri))
@@ -602,6 +605,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
         return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
     lo, hi = _boxes(cells)
     lo, hi = lo - params.guard_m, hi + params.guard_m
+    streams = np.arange(n) if stream_index is None else np.asarray(stream_index, dtype=np.int64).reshape(n)
     pos = {int(c.id): i for i, c in enumerate(cells)}
     nbrs = [[pos[j] for j in c.neighbors if j in pos] for c in cells]
     owned = None  # an executor made here is closed here, one passed in is not
@@ -612,7 +616,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
         ex = executor
     try:
         chunks = [np.arange(s, min(s + params.chunk_cells, n)) for s in range(0, n, params.chunk_cells)]
-        res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, None, None, params, 0) for c in chunks],
+        res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], streams[c], None, None, params, 0) for c in chunks],
                             progress, 0.0, 0.85)
         pvs = [ids for r in res for ids in r[0]]
         rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
@@ -628,7 +632,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
                 break
             wchunks = [np.array(work[s:s + params.chunk_cells]) for s in range(0, len(work), params.chunk_cells)]
             base = 0.85 + 0.15 * (pass_no - 1) / params.coherence_passes
-            res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, [cand[i] for i in c],
+            res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], streams[c], [cand[i] for i in c],
                                            [pvs[i] for i in c], params, pass_no) for c in wchunks],
                                 progress, base, base + 0.15 / params.coherence_passes)
             fresh = [np.zeros(0, np.int32)] * n
