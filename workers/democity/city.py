@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workers.democity.layout import GRASS, make_layout, site_planes
+from workers.democity.layout import GRASS, Layout, make_layout, site_planes
 from workers.democity.model import (
     FRAME_ORIGIN,
     LABEL_CLUTTER,
@@ -60,11 +60,20 @@ def generate_city(params: CityParams = CityParams(), progress: Callable[[float],
     Raises InputError (``invalid_points``, ``invalid_sigma``, ...) for parameters out of range.
     """
     check_params(params)
-    report = _Progress(progress)
     rng = np.random.default_rng(int(params.seed))
+    layout = make_layout(rng, (float(params.size_m[0]), float(params.size_m[1])))
+    return sample_layout(params, rng, layout, progress)
+
+
+def sample_layout(params: CityParams, rng: np.random.Generator, layout: Layout,
+                  progress: Callable[[float], None] | None = None) -> DemoCity:
+    """The survey of ``layout`` (points, colours, labels, truth), drawing from ``rng`` after the layout.
+
+    :func:`generate_city` is this on the layout of ``params``; workers/democity/edits.py calls it on an
+    edited layout. Building ids must be their indices in ``layout.buildings``.
+    """
+    report = _Progress(progress)
     n_total, sigma, wd = int(params.points), float(params.sigma_m), float(params.wall_density)
-    size = (float(params.size_m[0]), float(params.size_m[1]))
-    layout = make_layout(rng, size)
     planes = site_planes(layout, wd)
     report(0.02)
 
