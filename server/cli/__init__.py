@@ -1,10 +1,10 @@
-"""The ``navtiles`` command: serve, worker, build, demo-city, export, keys, bench."""
+"""The ``navtiles`` command: serve, worker, build, update, demo-city, export, keys, bench."""
 
 from __future__ import annotations
 
 import argparse
 
-from server.cli import bench, build, export, inspect, keys, report, serve
+from server.cli import bench, build, export, inspect, keys, report, serve, update
 from server.version import VERSION
 from workers.cli import run
 
@@ -23,6 +23,7 @@ def parser() -> argparse.ArgumentParser:
     inspect.add_parsers(sub)
     report.add_parsers(sub)
     bench.add_parsers(sub)
+    update.add_parsers(sub)
     return p
 
 

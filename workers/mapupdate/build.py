@@ -449,7 +449,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             lod_l_max=np.concatenate([x[1] for x in lod_list]).astype(np.float32) if lod_list else np.zeros(0, np.float32),
             lod_level=np.concatenate([x[2] for x in lod_list]).astype(np.uint8) if lod_list else np.zeros(0, np.uint8),
             params=nav_params.to_json(),
-            stats={"rays": int(res.rays.sum()), "pvs_recomputed": int(len(todo))},
+            stats={"rays": int(res.rays.sum()), "pvs_recomputed": [int(c) for c in todo]},
         )
         save_nav(nav, part)
         timings["lod"] = time.perf_counter() - t1

@@ -1,0 +1,305 @@
+"""Incremental map versions (workers/mapupdate/build.py): a small demo city built with its navigation
+stages, then versions built from plane diffs made of real data: a wall moved 1 m, a roof removed, a
+building added (its planes extracted from the edited village's cloud)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiles.cells import load_cell_content
+from tiles.layout import UPDATE_FILE, MapLayout, partial, version_dir
+from workers.democity import CityParams, generate_city
+from workers.democity.edits import generate_edited_city
+from workers.io.formats import PointCloud
+from workers.ingest import prepare_cloud
+from workers.mapupdate.build import BuildParams, build_version, stable_ids, versions
+from workers.mapupdate.register import Registration
+from workers.navmap import NavParams, build_nav, load_nav
+from workers.pipeline import BuildParams as PipelineParams
+from workers.pipeline import build_map, build_nav_stage, load_cloud, load_meshes, save_cloud, triangles_of
+from workers.planes import PlaneParams, PlaneSet, extract_planes
+from workers.planes.model import Plane
+
+CITY = CityParams(seed=5, points=100_000, size_m=(100.0, 80.0))
+#: cheap navigation parameters (as the other navigation tests), no coherence pass: a cell's PVS then
+#: depends on its box, the triangles and its random stream alone
+NAV = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
+       "pvs": {"uniform_rays": 256, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 1,
+               "coherence_passes": 0, "sample_edge_m": 8.0}}
+
+
+@dataclass(frozen=True)
+class FeatureChange:
+    id: int
+    change: str
+    moved_m: float | None = None
+
+    def to_json(self) -> dict:
+        out = {"id": self.id, "change": self.change}
+        if self.moved_m is not None:
+            out["moved_m"] = self.moved_m
+        return out
+
+
+@dataclass
+class PlaneDiff:
+    registration: Registration
+    changes: list
+    planes: PlaneSet
+    xyz: np.ndarray
+    rgb: np.ndarray | None
+    region_xy: np.ndarray
+
+    def changed_ids(self) -> set[int]:
+        return {c.id for c in self.changes if c.change != "kept"}
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and "versions" not in p.relative_to(root).parts}
+
+
+def _plane_copy(p, pid: int | None = None, shift: np.ndarray | None = None) -> Plane:
+    d = np.zeros(3) if shift is None else np.asarray(shift, np.float64)
+    normal = np.asarray(p.normal, np.float64)
+    return Plane(id=int(p.id if pid is None else pid), normal=normal, offset=float(p.offset) - float(normal @ d),
+                 inliers=int(p.inliers), area=float(p.area), boundary=np.asarray(p.boundary, np.float64) + d,
+                 holes=[np.asarray(h, np.float64) + d for h in p.holes], rms=float(p.rms),
+                 point_indices=np.zeros(0, np.int64))
+
+
+def _labels(xyz: np.ndarray, planes: list[Plane], tol_m: float = 0.15) -> np.ndarray:
+    """Per point the id of the nearest plane within ``tol_m`` whose outline's XY box holds it, else -1."""
+    out = np.full(len(xyz), -1, np.int32)
+    best = np.full(len(xyz), tol_m)
+    for p in planes:
+        lo, hi = p.boundary[:, :2].min(axis=0) - 0.2, p.boundary[:, :2].max(axis=0) + 0.2
+        inside = ((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1)
+        d = np.abs(xyz @ p.normal + p.offset)
+        hit = inside & (d < best)
+        out[hit], best[hit] = p.id, d[hit]
+    return out
+
+
+def make_diff(map_dir: Path, kind: str) -> PlaneDiff:
+    """A diff of real data against the map: ``move`` (the largest wall moved 1 m along its normal),
+    ``remove`` (the largest flat roof dropped), ``add`` (the planes of the building the edited village
+    adds, extracted from its cloud, as new features). The cloud: the map's points outside the region,
+    the moved/edited points inside it."""
+    from workers.pipeline import load_planes
+
+    xyz, rgb, meta = load_cloud(map_dir)
+    xyz = np.asarray(xyz, np.float64)
+    rgb = None if rgb is None else np.asarray(rgb)
+    base = [_plane_copy(p) for p in load_planes(map_dir).planes]
+    origin = np.asarray(meta.origin)
+    changes = {p.id: FeatureChange(p.id, "kept") for p in base}
+    planes = list(base)
+    walls = [p for p in base if abs(p.normal[2]) < 0.1]
+    roofs = [p for p in base if p.normal[2] > 0.99 and p.boundary[:, 2].mean() > xyz[:, 2].min() + 3 and p.area < 500]
+    if kind == "move":
+        w = min((p for p in walls if p.area > 10), key=lambda p: p.area)
+        d = w.normal * 1.0
+        planes = [_plane_copy(p, shift=d) if p.id == w.id else p for p in planes]
+        changes[w.id] = FeatureChange(w.id, "moved", 1.0)
+        focus = w.boundary
+        region_pts = xyz.copy()
+        on = np.abs(xyz @ w.normal + w.offset) < 0.2
+        region_pts[on] += d
+        new_pts, new_rgb = region_pts, rgb
+    elif kind == "remove":
+        r = min((p for p in roofs if p.area > 20), key=lambda p: p.area)
+        planes = [p for p in planes if p.id != r.id]
+        changes[r.id] = FeatureChange(r.id, "removed")
+        focus = r.boundary
+        keep = ~(np.abs(xyz @ r.normal + r.offset) < 0.2)
+        new_pts, new_rgb = xyz[keep], None if rgb is None else rgb[keep]
+    else:
+        edited = generate_edited_city(CITY, edits=("add",))
+        exyz = np.asarray(edited.city.xyz, np.float64) - origin
+        new_ids = set(edited.changes["new"])
+        mine = np.isin(edited.city.labels, list(new_ids))
+        lo, hi = exyz[mine, :2].min(axis=0) - 1.0, exyz[mine, :2].max(axis=0) + 1.0
+        found = extract_planes(exyz[mine], PlaneParams(sigma_m=0.03))
+        top = max(p.id for p in base)
+        added = [_plane_copy(p, pid=top + 1 + i) for i, p in enumerate(found.planes)]
+        planes = planes + added
+        for p in added:
+            changes[p.id] = FeatureChange(p.id, "new")
+        focus = np.concatenate([p.boundary for p in added])
+        out = ~((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1)
+        inn = ((exyz[:, :2] >= lo) & (exyz[:, :2] <= hi)).all(axis=1)
+        new_pts = np.concatenate([xyz[out], exyz[inn]])
+        new_rgb = None if rgb is None else np.concatenate([rgb[out], np.asarray(edited.city.rgb)[inn]])
+    lo, hi = focus[:, :2].min(axis=0) - 1.0, focus[:, :2].max(axis=0) + 1.0
+    region = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    planes.sort(key=lambda p: p.id)
+    labels = _labels(new_pts, planes)
+    return PlaneDiff(registration=Registration(np.eye(4), 0.0, 0, 0), changes=sorted(changes.values(), key=lambda c: c.id),
+                     planes=PlaneSet(planes=planes, labels=labels), xyz=new_pts.astype(np.float32), rgb=new_rgb,
+                     region_xy=region)
+
+
+def make_base(out: Path) -> Path:
+    city = generate_city(CITY)
+    local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
+                                     source_format="npy"), "m")
+    save_cloud(local, out)
+    params = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
+    build_map(out, params=params)
+    build_nav_stage(out, params=params)
+    return out
+
+
+@pytest.fixture(scope="module")
+def updated(tmp_path_factory):
+    root = make_base(tmp_path_factory.mktemp("upd") / "map")
+    before = _hashes(root)
+    reports = {}
+    for version, kind in ((2, "move"), (3, "remove"), (4, "add")):
+        reports[kind] = (version, build_version(root, 1, version, make_diff(root, kind), BuildParams()))
+    return root, before, reports
+
+
+def _sets(map_dir: Path) -> list[tuple[list[int], list[int]]]:
+    nav = load_nav(map_dir)
+    return [(nav.lod(c.id)[0].tolist(), nav.lod(c.id)[2].tolist()) for c in nav.cells]
+
+
+@pytest.mark.slow
+def test_base_version_untouched_and_versions_complete(updated):
+    root, before, reports = updated
+    assert _hashes(root) == before
+    assert versions(root) == [1, 2, 3, 4]
+    assert not list((root / "versions").glob("*.partial"))
+    for kind, (v, rep) in reports.items():
+        assert json.loads((version_dir(root, v) / UPDATE_FILE).read_text()) == rep
+        assert rep["from"] == 1 and rep["to"] == v and rep["cells"]["total"] == len(load_nav(version_dir(root, v)).cells)
+        assert set(rep["timings_s"]) >= {"meshes", "tiles", "cells", "pvs", "lod", "content"}
+
+
+@pytest.mark.slow
+def test_unchanged_cells_are_byte_identical_hard_links(updated):
+    root, _before, reports = updated
+    base = load_cell_content(MapLayout(root).content)
+    base_sets = _sets(root)
+    for kind, (v, rep) in reports.items():
+        vd = version_dir(root, v)
+        index = load_cell_content(MapLayout(vd).content)
+        sets = _sets(vd)
+        changed = set(rep["cells_changed"])
+        assert len(changed) < len(index.cells), kind
+        same_set = 0
+        for c, entry in enumerate(index.cells):
+            if c in changed:
+                assert c >= len(base.cells) or entry.file != base.cells[c].file
+                continue
+            a, b = index.path(entry), base.path(base.cells[c])
+            assert a.read_bytes() == b.read_bytes() and a.stat().st_ino == b.stat().st_ino
+            assert sets[c] == base_sets[c]
+            same_set += 1
+        assert same_set > 0 and rep["cells"]["changed"] == len(changed)
+        # every cell whose set changed is reported
+        for c in range(len(sets)):
+            if c >= len(base_sets) or sets[c] != base_sets[c]:
+                assert c in changed
+
+
+@pytest.mark.slow
+def test_removed_feature_is_gone_and_new_features_are_seen(updated):
+    root, _before, reports = updated
+    base_nav = load_nav(root)
+    _v, rep = reports["remove"]
+    gone = [f["id"] for f in rep["features"] if f["change"] == "removed"]
+    assert len(gone) == 1
+    held_before = [c.id for c in base_nav.cells if gone[0] in base_nav.lod(c.id)[0]]
+    assert held_before
+    nav = load_nav(version_dir(root, reports["remove"][0]))
+    assert not any(gone[0] in nav.lod(c.id)[0] for c in nav.cells)
+    assert set(held_before) <= set(rep["cells_changed"])
+    v, rep = reports["add"]
+    new = {f["id"] for f in rep["features"] if f["change"] == "new"}
+    assert new and all(f > max(base_nav.feature) for f in new)
+    nav = load_nav(version_dir(root, v))
+    seeing = [c.id for c in nav.cells if new & set(nav.lod(c.id)[0].tolist())]
+    assert len(seeing) > 10 and set(seeing) <= set(rep["cells_changed"])
+    assert rep["free_space"]["lost_m3"] > 0
+
+
+@pytest.mark.slow
+def test_equals_a_full_rebuild_of_the_same_meshes(updated):
+    """Cells: the same boxes, kinds and neighbour graph as a full rebuild of the version's meshes and
+    cloud. Cells whose PVS was recomputed: the same PVS triangles and LOD rows as the full rebuild's
+    cell of that box (their random streams are the full rebuild's). Kept cells hold their base PVS; the
+    full rebuild samples them afresh, so there the predicate is the sampling's: feature sets equal in
+    at least 90 % of them, and each differing set within 3 features."""
+    root, _before, reports = updated
+    v, rep = reports["add"]
+    vd = version_dir(root, v)
+    nav = load_nav(vd)
+    base_nav = load_nav(root)
+    tri, feature = triangles_of(load_meshes(vd)["fine"])
+    xyz, _rgb, _meta = load_cloud(vd)
+    full = build_nav(tri, feature, np.asarray(xyz), NavParams.from_json(NAV))
+    ids, matched = stable_ids(base_nav.cells, full.cells)
+    assert len(full.cells) == len(nav.cells)
+    from workers.navmap import load_cells_json
+
+    fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
+    recomputed = 0
+    agree = differ = 0
+    for r, c in enumerate(full.cells):
+        mine = nav.cells[ids[r]]
+        assert mine.kind == c.kind and np.array_equal(mine.min, c.min) and np.array_equal(mine.max, c.max)
+        assert sorted(mine.neighbors) == sorted(int(ids[j]) for j in c.neighbors)
+        assert (matched[r] < 0) <= (ids[r] in fresh)
+        if ids[r] in fresh:
+            recomputed += 1
+            assert np.array_equal(nav.pvs(ids[r]), full.pvs(r))
+            for a, b in zip(nav.lod(ids[r]), full.lod(r), strict=True):
+                assert np.array_equal(a, b)
+        else:
+            fa, fb = set(nav.lod(ids[r])[0].tolist()), set(full.lod(r)[0].tolist())
+            agree += fa == fb
+            differ += fa != fb
+            assert len(fa ^ fb) <= 3
+    assert recomputed == rep["cells"]["pvs_recomputed"]
+    assert agree >= 0.9 * (agree + differ)
+
+
+@pytest.mark.slow
+def test_failures_leave_nothing_and_versions_are_immutable(updated):
+    root, before, reports = updated
+    diff = make_diff(root, "move")
+    diff.planes = PlaneSet(planes=diff.planes.planes, labels=diff.planes.labels[:10])  # labels of another cloud
+    with pytest.raises(Exception):
+        build_version(root, 1, 5, diff, BuildParams())
+    assert not partial(version_dir(root, 5)).exists() and not version_dir(root, 5).exists()
+    from schemas.errors import ConflictError
+
+    with pytest.raises(ConflictError) as err:
+        build_version(root, 1, 2, make_diff(root, "move"), BuildParams())
+    assert err.value.code == "version_exists"
+    assert _hashes(root) == before
+
+
+def test_stable_ids_keep_matched_cells_and_stay_contiguous():
+    from workers.navcells import Cell
+
+    def cell(i, x):
+        return Cell(id=i, kind="aerial", min=np.array([x, 0.0, 0.0]), max=np.array([x + 1.0, 1.0, 1.0]))
+
+    base = [cell(i, float(i)) for i in range(6)]
+    # boxes 1 and 4 vanish, one new box appears: 5 cells
+    new = [cell(0, 0.0), cell(1, 2.0), cell(2, 3.0), cell(3, 5.0), cell(4, 10.0)]
+    ids, matched = stable_ids(base, new)
+    assert matched.tolist() == [0, 2, 3, 5, -1]
+    assert sorted(ids.tolist()) == list(range(5))
+    assert ids[:3].tolist() == [0, 2, 3] and ids[4] == 1 and ids[3] == 4  # cell 5 moves into the freed id 4
