@@ -21,8 +21,8 @@ builds"):
   moved/reshaped and the new meshes hold no identical triangle (same three vertices) of that
   feature; the *changed zone* is the XY box of each changed base triangle and each new triangle with
   no identical base twin, dilated by ``margin_m``. PVS and LOD are recomputed for cells that are new
-  and for kept cells whose base PVS holds a changed triangle or a triangle whose XY box meets the
-  zone; every other cell keeps its base PVS bit for bit (triangle ids remapped to the identical
+  and for kept cells whose base PVS holds a changed triangle or a triangle lying in the zone (every
+  vertex in it); every other cell keeps its base PVS bit for bit (triangle ids remapped to the identical
   triangles of the new list) and its LOD rows. Recomputed cells seed their rays with their index in
   the new decomposition's own order, so they sample exactly as a full rebuild of the same meshes.
 - ``content``: a cell whose set (features and canonical levels) equals its base cell's and holds no
@@ -144,14 +144,15 @@ def _xy_boxes(tri: np.ndarray) -> np.ndarray:
     return np.concatenate([tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)], axis=1)
 
 
-def _meets(boxes: np.ndarray, zone: np.ndarray) -> np.ndarray:
-    """(T,) whether each box meets any box of ``zone`` (Z, 4)."""
-    hit = np.zeros(len(boxes), bool)
+def _within(tri: np.ndarray, zone: np.ndarray) -> np.ndarray:
+    """(T,) whether every vertex of each triangle lies in some box of ``zone`` (Z, 4) in XY: the
+    triangles *in* the changed zone (a large ground triangle merely crossing it is not)."""
+    inside = np.zeros(tri.shape[:2], bool)
     for s in range(0, len(zone), 256):
         z = zone[s:s + 256]
-        hit |= ((boxes[:, None, 0] <= z[None, :, 2]) & (boxes[:, None, 2] >= z[None, :, 0])
-                & (boxes[:, None, 1] <= z[None, :, 3]) & (boxes[:, None, 3] >= z[None, :, 1])).any(axis=1)
-    return hit
+        x, y = tri[:, :, 0, None], tri[:, :, 1, None]
+        inside |= ((x >= z[:, 0]) & (x <= z[:, 2]) & (y >= z[:, 1]) & (y <= z[:, 3])).any(axis=2)
+    return inside.all(axis=1)
 
 
 def _triangle_keys(tri: np.ndarray, feature: np.ndarray) -> list[bytes]:
@@ -413,7 +414,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     zone = np.concatenate([_xy_boxes(np.asarray(base_nav.tri, np.float64)[changed_tri]),
                            _xy_boxes(np.asarray(tri, np.float64)[~has_twin])])
     zone = zone + np.array([-1, -1, 1, 1]) * params.margin_m
-    watch = changed_tri | _meets(_xy_boxes(np.asarray(base_nav.tri, np.float64)), zone)
+    watch = changed_tri | _within(np.asarray(base_nav.tri, np.float64), zone)
     recompute = np.zeros(n, bool)
     for c in range(n):
         b = base_of[c]
