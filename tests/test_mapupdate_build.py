@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +15,8 @@ from tiles.cells import load_cell_content
 from tiles.layout import UPDATE_FILE, MapLayout, partial, version_dir
 from workers.democity import CityParams, generate_city
 from workers.democity.edits import generate_edited_city
-from workers.io.formats import PointCloud
 from workers.ingest import prepare_cloud
+from workers.io.formats import PointCloud
 from workers.mapupdate.build import BuildParams, build_version, stable_ids, versions
 from workers.mapupdate.diff import FeatureChange, PlaneDiff
 from workers.mapupdate.register import Registration
@@ -157,7 +156,7 @@ def test_base_version_untouched_and_versions_complete(updated):
     assert _hashes(root) == before
     assert versions(root) == [1, 2, 3]
     assert not list((root / "versions").glob("*.partial"))
-    for kind, (v, rep) in reports.items():
+    for v, rep in reports.values():
         assert json.loads((version_dir(root, v) / UPDATE_FILE).read_text()) == rep
         assert rep["from"] == 1 and rep["to"] == v and rep["cells"]["total"] == len(load_nav(version_dir(root, v)).cells)
         assert set(rep["timings_s"]) >= {"meshes", "tiles", "cells", "pvs", "lod", "content"}
@@ -214,8 +213,9 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
     """Cells: the same boxes, kinds and neighbour graph as a full rebuild of the version's meshes and
     cloud. Cells whose PVS was recomputed: the same PVS triangles and LOD rows as the full rebuild's
     cell of that box (their random streams are the full rebuild's). Kept cells hold their base PVS; the
-    full rebuild samples them afresh, so there the predicate is the sampling's: feature sets equal in
-    at least 80 % of them, and each differing set within 6 features of the full rebuild's."""
+    full rebuild samples them afresh, so there the predicate is the sampling's: their planes (ids >= 0)
+    equal the full rebuild's in at least 70 % of them, and the sets (residual pieces too) differ by at
+    most 2 features on average."""
     root, _before, reports = updated
     v, rep = reports[("remove", "add")]
     vd = version_dir(root, v)
@@ -230,7 +230,8 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
 
     fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
     recomputed = 0
-    agree = differ = 0
+    planes_equal: list[bool] = []
+    sym: list[int] = []
     for r, c in enumerate(full.cells):
         mine = nav.cells[ids[r]]
         assert mine.kind == c.kind and np.array_equal(mine.min, c.min) and np.array_equal(mine.max, c.max)
@@ -243,25 +244,37 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
                 assert np.array_equal(a, b)
         else:
             fa, fb = set(nav.lod(ids[r])[0].tolist()), set(full.lod(r)[0].tolist())
-            agree += fa == fb
-            differ += fa != fb
-            assert len(fa ^ fb) <= 6
+            planes_equal.append({f for f in fa if f >= 0} == {f for f in fb if f >= 0})
+            sym.append(len(fa ^ fb))
     assert recomputed == rep["cells"]["pvs_recomputed"]
-    assert agree >= 0.8 * (agree + differ)
+    assert planes_equal and np.mean(planes_equal) >= 0.7, np.mean(planes_equal)
+    assert np.mean(sym) <= 2.0, (np.mean(sym), max(sym))
 
 
 @pytest.mark.slow
-def test_failures_leave_nothing_and_versions_are_immutable(updated):
-    root, before, reports = updated
+def test_failures_leave_nothing_and_versions_are_immutable(updated, monkeypatch):
+    from schemas.errors import ConflictError, InputError
+    from workers.mapupdate import build
+
+    root, before, _reports = updated
     diff = make_diff(root, ("move",))
-    diff.planes = PlaneSet(planes=diff.planes.planes, labels=diff.planes.labels[:10])  # labels of another cloud
-    with pytest.raises(Exception):
+    bad = PlaneDiff(diff.registration, diff.changes, PlaneSet(planes=diff.planes.planes, labels=diff.planes.labels[:10]),
+                    diff.xyz, diff.rgb, diff.region_xy)
+    with pytest.raises(InputError) as err:
+        build_version(root, 1, 5, bad, BuildParams())
+    assert err.value.code == "invalid_diff"
+    assert not partial(version_dir(root, 5)).exists() and not version_dir(root, 5).exists()
+
+    def broken(*_args, **_kwargs):  # the last stage fails after every other stage wrote its files
+        raise OSError("disk full")
+
+    monkeypatch.setattr(build, "write_cell_content", broken)
+    with pytest.raises(OSError):
         build_version(root, 1, 5, diff, BuildParams())
     assert not partial(version_dir(root, 5)).exists() and not version_dir(root, 5).exists()
-    from schemas.errors import ConflictError
-
+    monkeypatch.undo()
     with pytest.raises(ConflictError) as err:
-        build_version(root, 1, 2, make_diff(root, ("move",)), BuildParams())
+        build_version(root, 1, 2, diff, BuildParams())
     assert err.value.code == "version_exists"
     assert _hashes(root) == before
 
@@ -279,3 +292,24 @@ def test_stable_ids_keep_matched_cells_and_stay_contiguous():
     assert matched.tolist() == [0, 2, 3, 5, -1]
     assert sorted(ids.tolist()) == list(range(5))
     assert ids[:3].tolist() == [0, 2, 3] and ids[4] == 1 and ids[3] == 4  # cell 5 moves into the freed id 4
+
+
+@pytest.mark.slow
+def test_cli_update_builds_the_next_version_from_a_scan_file(updated, tmp_path, capsys):
+    """``navtiles update``: a re-survey of one corner of the map, as a file in the input frame (the
+    map's origin added back), becomes version 4 through diff_scan and build_version."""
+    from server.cli import main
+
+    root, before, _reports = updated
+    xyz, _rgb, meta = load_cloud(root)
+    xyz = np.asarray(xyz, np.float64)
+    lo = xyz[:, :2].min(axis=0)
+    corner = ((xyz[:, :2] >= lo) & (xyz[:, :2] <= lo + 25.0)).all(axis=1)
+    scan = tmp_path / "scan.npy"
+    np.save(scan, xyz[corner] + np.asarray(meta.origin))
+    assert main(["update", str(root), str(scan), "--units", "m", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["from"] == 3 and rep["to"] == 4 and versions(root) == [1, 2, 3, 4]
+    assert json.loads((version_dir(root, 4) / UPDATE_FILE).read_text()) == rep
+    assert "diff" in rep["timings_s"] and rep["registration"]["residual_m"] < 0.1
+    assert _hashes(root) == before

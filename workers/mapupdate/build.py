@@ -55,16 +55,15 @@ from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress
+from workers.celltiles import cell_sets, content_sets
 from workers.executor import default_executor
 from workers.geo import Georef
 from workers.ingest import LocalCloud
-from workers.meshes import FeatureMesh, MeshParams, feature_meshes, plane_meshes, residual_meshes
+from workers.lod import l_max_cells
+from workers.meshes import MeshParams, feature_meshes, plane_meshes, residual_meshes
 from workers.meshes.metrics import nested_hausdorff
 from workers.navcells import Cell, decompose
 from workers.navmap import NavMap, NavParams, _ragged, cell_lod, load_nav, save_nav
-from workers.lod import l_max_cells
-from workers.pvs import compute_pvs_result
-from workers.celltiles import cell_sets, content_sets
 from workers.pipeline import (
     load_cloud,
     load_meshes,
@@ -74,6 +73,7 @@ from workers.pipeline import (
     save_planes,
     triangles_of,
 )
+from workers.pvs import compute_pvs_result
 
 #: inside meshes/: every feature's geometric errors per LOD (what the tileset needs besides the arrays)
 MESH_ERRORS = "errors.json"
@@ -283,6 +283,9 @@ def build_version(map_dir: Path, base: int, version: int, diff: Any, params: Bui
 def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: Any, params: BuildParams,
            progress: Progress) -> dict:
     timings: dict[str, float] = {}
+    if len(diff.planes.labels) != len(diff.xyz):
+        raise InputError(f"the diff's plane labels ({len(diff.planes.labels)}) and cloud ({len(diff.xyz)}) differ "
+                         "in length", code="invalid_diff")
     changes = {int(c.id): c for c in diff.changes}
     changed_planes = {i for i, c in changes.items() if c.change in ("moved", "reshaped", "new")}
     removed_planes = {i for i, c in changes.items() if c.change == "removed"}
@@ -393,7 +396,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     ids, matched = stable_ids(base_nav.cells, dec)
     n = len(dec)
     cells = [Cell(id=0, kind="ground", min=np.zeros(3), max=np.zeros(3)) for _ in range(n)]
-    rank_of = np.empty(n, np.int64)
+    rank_of = np.zeros(n, np.int64)
     for r, c in enumerate(dec):
         cells[ids[r]] = Cell(id=int(ids[r]), kind=c.kind, min=c.min, max=c.max,
                              neighbors=sorted(int(ids[j]) for j in c.neighbors))
