@@ -298,7 +298,38 @@ def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
     then of the upgrade to each neighbour. A module-level function of plain data, so an executor can
     run it in another process."""
     meshes, center, double_sided, quantize, work = job
-    encoder = SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize)
+    return _encode_work(SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize), work)
+
+
+def mesh_token(meshes: MeshStore, center: np.ndarray, double_sided: bool, quantize: bool) -> str:
+    """A content hash of an encoder's inputs (names the encoder a worker keeps between chunks)."""
+    h = hashlib.sha1(repr((np.asarray(center, np.float64).tolist(), bool(double_sided), bool(quantize))).encode())
+    for lod in sorted(meshes):
+        for feature in sorted(meshes[lod]):
+            v, f = meshes[lod][feature]
+            h.update(f"{lod}/{feature}/{np.shape(v)}/{np.shape(f)}".encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+            h.update(np.ascontiguousarray(f).tobytes())
+    return h.hexdigest()
+
+
+_ENCODERS: dict[str, SetEncoder] = {}
+
+
+def encode_cells(shared: tuple, work: list) -> list[list[tuple[str, bytes, bytes, int]]]:
+    """:func:`encode_chunk` with the encoder's inputs apart: ``shared = (token, meshes, center, double_sided,
+    quantize)`` (sent once per worker, ``token`` from :func:`mesh_token`), ``work`` the chunk's
+    ``[(set, [neighbour sets])]``. The encoder (and every mesh it encoded) is kept for the next chunk."""
+    token, meshes, center, double_sided, quantize = shared
+    encoder = _ENCODERS.get(token)
+    if encoder is None:
+        encoder = SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize)
+        _ENCODERS.clear()
+        _ENCODERS[token] = encoder
+    return _encode_work(encoder, work)
+
+
+def _encode_work(encoder: SetEncoder, work: list) -> list[list[tuple[str, bytes, bytes, int]]]:
     out = []
     for own, others in work:
         deltas = [delta_set(own, other) for other in others]
@@ -312,6 +343,10 @@ def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
 
 
 Mapper = Callable[[Callable[[Any], Any], list], list]
+#: ``map_shared(fn, items, shared, progress)``: ``[fn(shared, item) for item in items]`` in order, with
+#: ``shared`` sent once per worker and ``progress(fraction)`` as items finish (e.g.
+#: ``workers.executor.map_items`` on an executor)
+SharedMapper = Callable[[Callable[[Any, Any], Any], list, Any, Callable[[float], None]], list]
 
 
 def write_cell_content(
@@ -322,6 +357,7 @@ def write_cell_content(
     *,
     progress: Callable[[float], None] | None = None,
     mapper: Mapper | None = None,
+    map_shared: SharedMapper | None = None,
     chunk_cells: int = 64,
 ) -> dict[str, Any]:
     """Write every cell GLB and every delta GLB between neighbours (both directions) into ``out_dir``.
@@ -329,6 +365,8 @@ def write_cell_content(
     sets: per cell id (list index), its set; neighbors: per cell id, the ids of its neighbours.
     mapper: an order-preserving ``map(fn, items)`` to encode chunks of ``chunk_cells`` cells with
     (e.g. ``workers.executor.LocalExecutor(2).map``: processes); default: two threads here.
+    map_shared: instead of ``mapper``, a :data:`SharedMapper` (the mesh store then travels once per
+    worker, not with every chunk, and each worker keeps its encoded meshes between chunks).
     The directory is written as ``out_dir.partial`` and renamed over ``out_dir`` when complete.
     Writes the upgrade deltas (:func:`upgrade_set`) beside the deltas, for the same pairs.
     Returns the totals stored in the index (counts, unique files, bytes).
@@ -342,7 +380,7 @@ def write_cell_content(
         bad = [j for j in nb if not 0 <= j < n or j == c]
         if bad:
             raise InputError(f"cell {c} has neighbours {bad} that are not other cells", code="invalid_parameter")
-    if mapper is None:
+    if mapper is None and map_shared is None:
         pool = ThreadPoolExecutor(max_workers=2)
         mapper = lambda fn, items: list(pool.map(fn, items))  # noqa: E731
     else:
@@ -362,6 +400,22 @@ def write_cell_content(
 
     chunks = [range(a, min(a + chunk_cells, n)) for a in range(0, n, chunk_cells)]
     per_round = 4
+    shared = None
+    if map_shared is not None:
+        per_round = 64  # rounds only bound the results held at once: no barrier every few chunks
+        shared = (mesh_token(encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize),
+                  encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize)
+
+    def encode_batch(batch: list[range], r: int) -> list:
+        if map_shared is None:
+            assert mapper is not None  # set above when map_shared is not
+            return mapper(encode_chunk, [job(ids) for ids in batch])
+        done = r * chunk_cells
+
+        def step(f: float) -> None:
+            report(0.98 * min(n, done + f * sum(len(ids) for ids in batch)) / max(n, 1))
+
+        return map_shared(encode_cells, [job(ids)[4] for ids in batch], shared, step)
     cells: list[ContentEntry] = []
     deltas: list[tuple[int, int, ContentEntry]] = []
     upgrades: list[tuple[int, int, ContentEntry]] = []
@@ -369,7 +423,7 @@ def write_cell_content(
         report(0.0)
         for r in range(0, len(chunks), per_round):
             batch = chunks[r:r + per_round]
-            for ids, results in zip(batch, mapper(encode_chunk, [job(ids) for ids in batch]), strict=True):
+            for ids, results in zip(batch, encode_batch(batch, r), strict=True):
                 for c, per_cell in zip(ids, results, strict=True):
                     entries = []
                     for name, data, gz, count in per_cell:

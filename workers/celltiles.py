@@ -12,13 +12,14 @@ one group per cell) and returns its totals for the map's nav report.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from tiles.cells import LEVELS, CellSet, SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
 from tiles.layout import CONTENT_DIR, MapLayout
-from workers.executor import Executor
+from workers.executor import Executor, map_items
 from workers.navmap import NavMap
 
 
@@ -64,19 +65,25 @@ def has_cell_tiles(map_dir: Path) -> bool:
     return MapLayout(map_dir).content_index.is_file()
 
 
+def _map_shared(executor: Executor, fn: Callable, items: list, shared: object,
+                progress: Callable[[float], None]) -> list:
+    return map_items(executor, fn, items, shared=shared, progress=progress)
+
+
 def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
                      progress: Callable[[float], None] | None = None, executor: Executor | None = None,
                      quantize: bool = False) -> dict:
     """Write every cell GLB and every neighbour delta of ``nav`` into ``map_dir/navtiles``.
 
     meshes: the map's mesh store (``workers.pipeline.load_meshes``). progress(fraction) in [0, 1].
-    executor: encodes chunks of cells (e.g. the PVS stage's process pool); default: two threads.
+    executor: encodes chunks of cells (e.g. the PVS stage's process pool or Dask cluster; the mesh store
+    travels once per worker); default: two threads.
     quantize: the meshes as KHR_mesh_quantization (``NavParams.content.quantize``).
     """
     encoder = SetEncoder(meshes, quantize=quantize)
     totals = write_cell_content(content_dir(map_dir), encoder, content_sets(cell_sets(nav), encoder),
                                 [c.neighbors for c in nav.cells],
-                                progress=progress, mapper=None if executor is None else executor.map)
+                                progress=progress, map_shared=None if executor is None else partial(_map_shared, executor))
     tileset = MapLayout(map_dir).tileset
     if tileset.is_file():
         add_cell_metadata(tileset, [c.to_json() for c in nav.cells], load_cell_content(content_dir(map_dir)).cells)

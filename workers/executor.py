@@ -1,15 +1,25 @@
-"""One interface for running per-cell work in parallel: a local process pool or a Dask cluster.
+"""One interface for running per-cell and per-tile work in parallel: a local process pool or a Dask cluster.
 
 ``Executor.map(fn, items)`` returns ``[fn(item) for item in items]`` in order. ``fn`` must be a
 module-level function and items picklable (they travel to other processes). Work is chunked by
-the caller (e.g. 64 cells per item), so one item is worth a process hop.
+the caller (e.g. 32 cells per item), so one item is worth a process hop. Two optional keywords:
+
+- ``shared``: one big input every item needs (a triangle scene, a mesh store); ``fn`` is then
+  called as ``fn(shared, item)``. A Dask executor sends it once to every worker
+  (``client.scatter(..., broadcast=True)``, keyed by its content hash, so the same input given to
+  several maps travels once), not once per task; a local pool pickles it with each item.
+- ``progress``: ``progress(fraction)`` is called as items finish (fraction of items done, in
+  completion order), so a distributed stage reports progress without waiting in waves.
 
 - :class:`LocalExecutor`: a ``concurrent.futures`` process pool (``spawn`` start method, so
   libraries with their own thread pools are never forked); ``processes=1`` runs in this process.
   Its processes ignore SIGINT and SIGTERM: a Ctrl-C or a stop sent to the whole process group reaches
   the parent, which stops its work in order (the pool ends with it), instead of killing the pool
   under a running stage.
-- :class:`DaskExecutor`: a ``distributed.Client`` connected to a scheduler address.
+- :class:`DaskExecutor`: a ``distributed.Client`` connected to a scheduler address. A worker that dies
+  mid-map has its tasks run again elsewhere (Dask reschedules them; results do not depend on where an
+  item runs); a scheduler that cannot be reached, or goes away, raises :class:`ClusterUnavailableError`
+  (code ``dask_unreachable``).
 - :func:`default_executor`: Dask when ``NAVTILES_DASK_SCHEDULER`` is set, else a local pool.
 """
 
@@ -18,19 +28,66 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+from collections import OrderedDict
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol
 
-from schemas.errors import InputError
+from schemas.errors import InputError, NavtilesError
 
 DASK_ENV = "NAVTILES_DASK_SCHEDULER"
+#: seconds a DaskExecutor waits for its scheduler before giving up (``NAVTILES_DASK_TIMEOUT_S``)
+DASK_TIMEOUT_ENV = "NAVTILES_DASK_TIMEOUT_S"
+DASK_TIMEOUT_S = 10.0
+
+Fraction = Callable[[float], None]
+
+
+class ClusterUnavailableError(NavtilesError, status=503, code="dask_unreachable"):
+    """The Dask scheduler named by ``NAVTILES_DASK_SCHEDULER`` cannot be reached (or went away mid-build)."""
 
 
 class Executor(Protocol):
-    """Anything with an order-preserving ``map``."""
+    """Anything with an order-preserving ``map``. The executors here also take the ``shared`` and
+    ``progress`` keywords (module docstring); :func:`map_items` passes them to any executor."""
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]: ...
+
+
+_UNSET: Any = object()
+
+
+def map_items(ex: Any, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
+              progress: Fraction | None = None) -> list[Any]:
+    """``ex.map(fn, items, shared=..., progress=...)`` on any executor: one whose ``map`` takes only
+    ``(fn, items)`` (a plain mapper) gets ``fn`` bound to ``shared`` and progress after the whole map."""
+    items = list(items)
+    if getattr(ex, "takes_shared", False):
+        kw: dict[str, Any] = {"progress": progress}
+        if shared is not _UNSET:
+            kw["shared"] = shared
+        return ex.map(fn, items, **kw)
+    if shared is not _UNSET:
+        out = ex.map(_Bound(fn, shared), items)
+    else:
+        out = ex.map(fn, items)
+    if progress is not None:
+        progress(1.0)
+    return list(out)
+
+
+class _Bound:
+    """``fn`` with its shared input bound (picklable when both are)."""
+
+    def __init__(self, fn: Callable[..., Any], shared: Any):
+        self.fn, self.shared = fn, shared
+
+    def __call__(self, item: Any) -> Any:
+        return self.fn(self.shared, item)
+
+
+def _call_shared(item: Any, fn: Callable[..., Any], shared: Any) -> Any:
+    return fn(shared, item)
 
 
 def _ignore_stop_signals() -> None:
@@ -52,15 +109,39 @@ class LocalExecutor:
         self.processes = processes
         self._pool: ProcessPoolExecutor | None = None
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+    takes_shared = True
+
+    @property
+    def parallelism(self) -> int:
+        """How many items run at once."""
+        return self.processes
+
+    def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
+            progress: Fraction | None = None) -> list[Any]:
         items = list(items)
+        call = fn if shared is _UNSET else _Bound(fn, shared)
         if self.processes == 1 or len(items) <= 1:
-            return [fn(item) for item in items]
+            out = []
+            for i, item in enumerate(items):
+                out.append(call(item))
+                if progress is not None:
+                    progress((i + 1) / len(items))
+            return out
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.processes,
                                              mp_context=multiprocessing.get_context("spawn"),
                                              initializer=_ignore_stop_signals)
-        return list(self._pool.map(fn, items))
+        if progress is None:
+            return list(self._pool.map(call, items))
+        futures = [self._pool.submit(call, item) for item in items]
+        try:
+            for done, _f in enumerate(as_completed(futures), 1):
+                progress(done / len(items))
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+        return [f.result() for f in futures]
 
     def close(self) -> None:
         if self._pool is not None:
@@ -74,10 +155,25 @@ class LocalExecutor:
         self.close()
 
 
-class DaskExecutor:
-    """Maps through a Dask distributed scheduler at ``address`` (``tcp://host:port``) or an existing client."""
+def _unreachable(address: str, exc: BaseException) -> ClusterUnavailableError:
+    return ClusterUnavailableError(
+        f"the Dask scheduler at {address} cannot be reached ({type(exc).__name__}: {exc}): start it "
+        f"(`dask scheduler`) and its workers, or unset {DASK_ENV} to build on this machine",
+        code="dask_unreachable", details={"scheduler": address})
 
-    def __init__(self, address: str | None = None, *, client: Any = None):
+
+class DaskExecutor:
+    """Maps through a Dask distributed scheduler at ``address`` (``tcp://host:port``) or an existing client.
+
+    timeout_s: how long to wait for the scheduler (default ``$NAVTILES_DASK_TIMEOUT_S`` or 10 s).
+    Shared inputs stay scattered on the workers until :meth:`close` (the last ``keep_shared`` of them),
+    so a second map over the same scene sends nothing again.
+    """
+
+    keep_shared = 4
+    takes_shared = True
+
+    def __init__(self, address: str | None = None, *, client: Any = None, timeout_s: float | None = None):
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover - depends on the installation
@@ -85,25 +181,100 @@ class DaskExecutor:
                              code="dask_missing") from exc
         if client is None and not address:
             raise InputError("a Dask scheduler address is needed (tcp://host:port)", code="invalid_dask_address")
+        if timeout_s is None:
+            try:
+                timeout_s = float(os.environ.get(DASK_TIMEOUT_ENV, "") or DASK_TIMEOUT_S)
+            except ValueError:
+                raise InputError(f"{DASK_TIMEOUT_ENV} must be a number of seconds", code="invalid_dask_timeout") from None
+        self.address = address or str(client.scheduler.address)
+        self.timeout_s = timeout_s
         self._own = client is None
-        self.client = client if client is not None else Client(address)
+        self._shared: OrderedDict[str, Any] = OrderedDict()
+        if client is None:
+            try:
+                client = Client(address, timeout=timeout_s, set_as_default=False)
+            except (OSError, TimeoutError) as exc:
+                raise _unreachable(self.address, exc) from exc
+        self.client = client
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
+    @property
+    def parallelism(self) -> int:
+        """Threads of the cluster's workers now (at least 1)."""
+        try:
+            return max(1, sum(self.client.nthreads().values()))
+        except Exception as exc:  # noqa: BLE001 - any comm failure means the scheduler is gone
+            raise _unreachable(self.address, exc) from exc
+
+    def _scatter(self, shared: Any) -> Any:
+        from dask.base import tokenize
+
+        key = "navtiles-shared-" + tokenize(shared)
+        fut = self._shared.get(key)
+        if fut is None:
+            [fut] = self.client.scatter([shared], broadcast=True, hash=False, timeout=self.timeout_s * 6)
+            self._shared[key] = fut
+            while len(self._shared) > self.keep_shared:
+                self._shared.popitem(last=False)
+        else:
+            self._shared.move_to_end(key)
+        return fut
+
+    def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
+            progress: Fraction | None = None) -> list[Any]:
+        from distributed import as_completed as dask_completed
+
         items = list(items)
         if not items:
             return []
-        futures = self.client.map(fn, items, pure=False)
-        return list(self.client.gather(futures))
+        futures: list[Any] = []
+        try:
+            if shared is _UNSET:
+                futures = self.client.map(fn, items, pure=False)
+            else:
+                futures = self.client.map(_call_shared, items, fn=fn, shared=self._scatter(shared), pure=False)
+            if progress is not None:
+                for done, _f in enumerate(dask_completed(futures, loop=self.client.loop), 1):
+                    progress(done / len(items))
+            return list(self.client.gather(futures))
+        except NavtilesError:
+            raise
+        except Exception as exc:
+            if _lost_scheduler(exc) or self.client.status != "running":
+                raise _unreachable(self.address, exc) from exc
+            raise
+        finally:
+            for f in futures:
+                f.release()
 
     def close(self) -> None:
+        self._shared.clear()
         if self._own:
-            self.client.close()
+            try:
+                self.client.close(timeout=self.timeout_s)
+            except Exception:  # noqa: BLE001 - closing a client whose scheduler is gone
+                pass
 
     def __enter__(self) -> DaskExecutor:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _lost_scheduler(exc: BaseException) -> bool:
+    """The exception says the client lost its scheduler (not that a task raised)."""
+    from concurrent.futures import CancelledError
+
+    try:
+        from distributed.comm.core import CommClosedError
+    except ImportError:  # pragma: no cover
+        CommClosedError = OSError  # type: ignore[misc,assignment]  # noqa: N806
+    return isinstance(exc, CommClosedError | CancelledError)
+
+
+def parallelism(ex: Any) -> int:
+    """How many items ``ex`` runs at once (1 when it does not say)."""
+    return int(getattr(ex, "parallelism", 1) or 1)
 
 
 def default_executor(processes: int = 2) -> LocalExecutor | DaskExecutor:

@@ -42,7 +42,7 @@ from scipy import sparse
 
 from schemas.errors import InputError
 from tiles.tolerance import tol
-from workers.executor import Executor, default_executor
+from workers.executor import Executor, default_executor, map_items, parallelism
 
 _INVALID = np.uint32(0xFFFFFFFF)
 _SCENES: dict[str, Scene] = {}
@@ -68,7 +68,8 @@ class PvsParams:
         sharing a vertex).
     dilate_budget: after sampling, triangles sharing a vertex with the cell's PVS join it, smallest
         first, while their total area stays within this share of the sampled PVS area (0: none).
-    chunk_cells: cells per executor item; ray_threads: Embree threads per worker (0 = all cores).
+    chunk_cells: most cells per executor item (fewer when that keeps every worker busy:
+        :func:`chunk_size`); ray_threads: Embree threads per worker (0 = all cores).
     seed: seeds every cell's random stream.
     """
 
@@ -544,8 +545,8 @@ def _sample_cell(sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, r
 
 @dataclass(frozen=True)
 class _Task:
-    tri: np.ndarray
-    one_sided: np.ndarray
+    """One chunk of cells; the triangles travel beside it, once per worker (``Executor.map``'s ``shared``)."""
+
     lo: np.ndarray  # (n, 3) guarded boxes
     hi: np.ndarray
     index: np.ndarray  # (n,) cell positions (seed the random streams)
@@ -555,8 +556,11 @@ class _Task:
     pass_no: int
 
 
-def _run_task(task: _Task) -> tuple[list[np.ndarray], list[int]]:
-    sc = scene_for(task.tri, task.one_sided, task.params.sample_edge_m, task.params.adjacency_m)
+def _run_task(shared: tuple[np.ndarray, np.ndarray], task: _Task) -> tuple[list[np.ndarray], list[int]]:
+    """Sample the cells of ``task`` in the scene of ``shared = (triangles, one_sided)`` (built once per
+    process and kept: :func:`scene_for`)."""
+    tri, one_sided = shared
+    sc = scene_for(tri, one_sided, task.params.sample_edge_m, task.params.adjacency_m)
     out: list[np.ndarray] = []
     rays: list[int] = []
     for j in range(len(task.index)):
@@ -577,16 +581,18 @@ def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _map_in_waves(ex: Executor, tasks: list[Any], progress: Callable[[float], None] | None, start: float,
-                  end: float, wave: int = 4) -> list[Any]:
-    """``ex.map(_run_task, tasks)`` in waves of ``wave`` items, reporting progress after each."""
-    if progress is None:
-        return ex.map(_run_task, tasks)
-    out: list[Any] = []
-    for s in range(0, len(tasks), wave):
-        out.extend(ex.map(_run_task, tasks[s:s + wave]))
-        progress(start + (end - start) * min(1.0, (s + wave) / max(len(tasks), 1)))
-    return out
+def _map_tasks(ex: Executor, shared: tuple[np.ndarray, np.ndarray], tasks: list[_Task],
+               progress: Callable[[float], None] | None, start: float, end: float) -> list[Any]:
+    """``_run_task(shared, task)`` for every task through ``ex``, progress from ``start`` to ``end`` as they finish."""
+    report = None if progress is None else (lambda f: progress(start + (end - start) * f))
+    return map_items(ex, _run_task, tasks, shared=shared, progress=report)
+
+
+def chunk_size(n: int, chunk_cells: int, workers: int, per_worker: int = 4) -> int:
+    """Cells per task: at most ``chunk_cells``, and small enough that ``n`` cells make at least
+    ``per_worker`` tasks per worker (so every worker stays busy to the end and a lost worker's share is
+    small). The PVS does not depend on it (each cell has its own random stream)."""
+    return max(1, min(chunk_cells, math.ceil(n / max(1, per_worker * workers))))
 
 
 def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
@@ -611,9 +617,11 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     else:
         ex = executor
     try:
-        chunks = [np.arange(s, min(s + params.chunk_cells, n)) for s in range(0, n, params.chunk_cells)]
-        res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, None, None, params, 0) for c in chunks],
-                            progress, 0.0, 0.85)
+        shared = (tri, front)
+        size = chunk_size(n, params.chunk_cells, parallelism(ex))
+        chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
+        res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], c, None, None, params, 0) for c in chunks],
+                         progress, 0.0, 0.85)
         pvs = [ids for r in res for ids in r[0]]
         rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
         found_by_pass = [int(sum(len(p) for p in pvs))]
@@ -626,11 +634,12 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             work = [i for i in range(n) if len(cand[i])]
             if not work:
                 break
-            wchunks = [np.array(work[s:s + params.chunk_cells]) for s in range(0, len(work), params.chunk_cells)]
+            size = chunk_size(len(work), params.chunk_cells, parallelism(ex))
+            wchunks = [np.array(work[s:s + size]) for s in range(0, len(work), size)]
             base = 0.85 + 0.15 * (pass_no - 1) / params.coherence_passes
-            res = _map_in_waves(ex, [_Task(tri, front, lo[c], hi[c], c, [cand[i] for i in c],
-                                           [pvs[i] for i in c], params, pass_no) for c in wchunks],
-                                progress, base, base + 0.15 / params.coherence_passes)
+            res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], c, [cand[i] for i in c], [pvs[i] for i in c], params,
+                                                pass_no) for c in wchunks],
+                             progress, base, base + 0.15 / params.coherence_passes)
             fresh = [np.zeros(0, np.int32)] * n
             added = 0
             for c, r in zip(wchunks, res, strict=True):
