@@ -116,8 +116,8 @@ def cluster(tmp_path) -> Iterator[Cluster]:
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory) -> tuple[Path, dict[str, str]]:
-    """A small demo city's built map (no navigation) and the digest of its local navigation build."""
+def base_map(tmp_path_factory) -> Path:
+    """The demo city's built map (no navigation)."""
     from workers.democity import CityParams, generate_city
     from workers.ingest import prepare_cloud
     from workers.io import read_point_cloud
@@ -131,10 +131,16 @@ def built(tmp_path_factory) -> tuple[Path, dict[str, str]]:
     base = tmp / "base"
     save_cloud(prepare_cloud(read_point_cloud(path), None), base)
     build_map(base, params=BuildParams(sigma_m=city.truth["sigma_m"]))
-    local = tmp / "local"
-    shutil.copytree(base, local, symlinks=True)
+    return base
+
+
+@pytest.fixture(scope="module")
+def built(base_map, tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """The built map and the digest of its local navigation build (two processes)."""
+    local = tmp_path_factory.mktemp("dask-local") / "local"
+    shutil.copytree(base_map, local, symlinks=True)
     _nav(local)
-    return base, _digest(local)
+    return base_map, _digest(local)
 
 
 def _nav(map_dir: Path, progress=lambda stage, f: None) -> dict:
@@ -144,7 +150,7 @@ def _nav(map_dir: Path, progress=lambda stage, f: None) -> dict:
     return build_nav_stage(map_dir, progress=progress, params=BuildParams(nav_params=NavParams.from_json(NAV)))
 
 
-def _copy(built, tmp: Path, name: str) -> Path:
+def _copy(built: tuple, tmp: Path, name: str) -> Path:
     out = tmp / name
     shutil.copytree(built[0], out, symlinks=True)
     return out
@@ -184,13 +190,13 @@ def test_a_worker_killed_mid_pvs_changes_nothing(built, cluster, tmp_path, monke
     assert _digest(out) == built[1]
 
 
-def test_an_unreachable_scheduler_is_an_actionable_error(built, tmp_path, monkeypatch):
+def test_an_unreachable_scheduler_is_an_actionable_error(base_map, tmp_path, monkeypatch):
     from schemas.errors import NavtilesError
 
     address = f"tcp://127.0.0.1:{free_port()}"
     monkeypatch.setenv("NAVTILES_DASK_SCHEDULER", address)
     monkeypatch.setenv("NAVTILES_DASK_TIMEOUT_S", "2")
-    out = _copy(built, tmp_path, "none")
+    out = _copy((base_map,), tmp_path, "none")
     t0 = time.monotonic()
     with pytest.raises(NavtilesError) as err:
         _nav(out)
@@ -200,7 +206,7 @@ def test_an_unreachable_scheduler_is_an_actionable_error(built, tmp_path, monkey
     assert not (out / "nav").exists() and not (out / "navtiles").exists()
 
 
-def test_a_scheduler_lost_mid_build_is_an_actionable_error(built, cluster, tmp_path, monkeypatch):
+def test_a_scheduler_lost_mid_build_is_an_actionable_error(base_map, cluster, tmp_path, monkeypatch):
     from schemas.errors import NavtilesError
 
     monkeypatch.setenv("NAVTILES_DASK_SCHEDULER", cluster.address)
@@ -212,7 +218,7 @@ def test_a_scheduler_lost_mid_build_is_an_actionable_error(built, cluster, tmp_p
             stopped.append(f)
             cluster.kill(cluster.scheduler)
 
-    out = _copy(built, tmp_path, "lost")
+    out = _copy((base_map,), tmp_path, "lost")
     t0 = time.monotonic()
     with pytest.raises(NavtilesError) as err:
         _nav(out, progress)

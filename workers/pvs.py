@@ -573,6 +573,33 @@ def _run_task(shared: tuple[np.ndarray, np.ndarray], task: _Task) -> tuple[list[
     return out, rays
 
 
+_DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray]] = {}
+
+
+def _dilate_chunk(shared: tuple[np.ndarray, np.ndarray],
+                  item: tuple[list[np.ndarray], np.ndarray, np.ndarray, float]) -> list[np.ndarray]:
+    """:func:`dilate` of a chunk of cells' PVS (``item = (pvs, lo, hi, budget)``, guarded boxes) in the scene
+    ``shared = (triangles, one_sided)``; its vertex incidence, areas and normals are kept per process."""
+    tri, front = shared
+    key = _key(tri) + _key(front)
+    hit = _DILATION.get(key)
+    if hit is None:
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
+        hit = (vertex_incidence(tri), triangle_areas(tri), normal)
+        _DILATION.clear()
+        _DILATION[key] = hit
+    vinc, areas, normal = hit
+    pvs, lo, hi, budget = item
+    out = []
+    for i, ids in enumerate(pvs):
+        allowed = None
+        if front.any():  # a one-sided triangle joins only if the box reaches its front
+            corner = np.where(normal > 0, hi[i], lo[i])
+            allowed = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
+        out.append(dilate(ids, vinc, areas, budget, allowed))
+    return out
+
+
 def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
     lo = np.array([np.asarray(c.min, dtype=np.float64) for c in cells]).reshape(-1, 3)
     hi = np.array([np.asarray(c.max, dtype=np.float64) for c in cells]).reshape(-1, 3)
@@ -652,21 +679,17 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             found_by_pass.append(added)
             if not added:
                 break
+        dilated = [np.zeros(0, np.int32)] * n
+        if params.dilate_budget > 0:
+            size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
+            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], params.dilate_budget) for a in range(0, n, size)]
+            grown_all = [g for part in map_items(ex, _dilate_chunk, items, shared=shared) for g in part]
+            for i, grown in enumerate(grown_all):
+                dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
+                pvs[i] = grown
     finally:
         if owned is not None:
             owned.close()
-    dilated = [np.zeros(0, np.int32)] * n
-    if params.dilate_budget > 0:
-        vinc, areas = vertex_incidence(tri), triangle_areas(tri)
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
-        for i in range(n):
-            allowed = None
-            if front.any():  # a one-sided triangle joins only if the box reaches its front
-                corner = np.where(normal > 0, hi[i], lo[i])
-                allowed = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
-            grown = dilate(pvs[i], vinc, areas, params.dilate_budget, allowed)
-            dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
-            pvs[i] = grown
     return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated)
 
 
