@@ -1,6 +1,6 @@
 # The navtiles deployment (docs/scaling.md): nginx in front (port 8080) serving /tiles straight from the
 # shared data volume with signed tile URLs (deploy/nginx.conf) and proxying the rest to the API; the API in
-# NAVTILES_API_PROCESSES processes; job workers; a Dask scheduler and Dask workers running the PVS stage
+# NAVTILES_API_PROCESSES processes; job workers; a Dask scheduler and Dask workers running the navigation stages
 # of the builds. One .env file (or the environment) gives:
 #   NAVTILES_BOOTSTRAP_KEY     the first admin key
 #   NAVTILES_TILE_URL_SECRET   signs tile URLs (API) and checks them (nginx): e.g. `openssl rand -hex 32`

@@ -144,6 +144,34 @@ def test_executors_give_identical_results(city_cells):
         assert a.tolist() == b.tolist() == c.tolist()
 
 
+def _scaled(shared: tuple[int, int], item: int) -> int:
+    return shared[0] * item + shared[1]
+
+
+class _PlainMapper:
+    """An executor of the original protocol: ``map(fn, items)`` only."""
+
+    def map(self, fn, items):
+        return [fn(x) for x in items]
+
+
+def test_every_executor_takes_a_shared_input_and_reports_progress():
+    from distributed import Client, LocalCluster
+
+    from workers.executor import map_items
+
+    want = [3 * x + 1 for x in range(7)]
+    with LocalExecutor(2) as two, LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                               dashboard_address=None) as cluster, Client(cluster) as client:
+        for ex in (LocalExecutor(1), two, _PlainMapper(), DaskExecutor(client=client)):
+            seen: list[float] = []
+            assert map_items(ex, _scaled, list(range(7)), shared=(3, 1), progress=seen.append) == want, ex
+            assert seen == sorted(seen) and seen[-1] == 1.0, (ex, seen)
+            if not isinstance(ex, _PlainMapper):
+                assert len(seen) == 7, (ex, seen)
+        assert two.map(abs, [-1, 2]) == [1, 2]  # the original protocol still holds
+
+
 def test_default_executor_follows_the_dask_variable(monkeypatch):
     monkeypatch.delenv("NAVTILES_DASK_SCHEDULER", raising=False)
     assert isinstance(default_executor(), LocalExecutor)
