@@ -51,11 +51,12 @@ import shapely
 from scipy import ndimage
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 from tiles.layout import MapLayout
 from workers.base import Progress, no_progress
-from workers.mapupdate.register import Registration, RegisterParams, register_scan
+from workers.mapupdate.register import RegisterParams, Registration, register_scan
 from workers.planes import LABEL_NONE, Plane, PlaneParams, PlaneSet, extract_planes
 
 CHANGES = ("kept", "moved", "reshaped", "removed", "new")
@@ -172,14 +173,14 @@ class _Frame:
         n = self.normal
         return math.hypot(n[0], n[1]) if self.steep else abs(n[2])
 
-    def polygon(self, boundary, holes) -> Polygon | MultiPolygon:
+    def polygon(self, boundary, holes) -> BaseGeometry:
         ring = self.to2d(np.asarray(boundary, float))
         if len(ring) < 3:
             return Polygon()
         poly = Polygon(ring, [self.to2d(np.asarray(h, float)) for h in holes if len(h) >= 3])
         return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
 
-    def region(self, region) -> Polygon | MultiPolygon:
+    def region(self, region) -> BaseGeometry:
         """The part of this plane's 2D frame whose points lie over ``region`` (an XY polygon)."""
         if not self.steep:
             return region
@@ -230,7 +231,8 @@ def region_polygon(xy: np.ndarray, cell: float) -> Polygon:
     ii, jj = np.nonzero(grid)
     cells = shapely.box(lo[0] + ii * cell, lo[1] + jj * cell, lo[0] + (ii + 1) * cell, lo[1] + (jj + 1) * cell)
     poly = _largest(shapely.union_all(cells))
-    return Polygon(poly.exterior).simplify(0.0)
+    out = Polygon(poly.exterior).simplify(0.0)
+    return out if isinstance(out, Polygon) else Polygon(poly.exterior)
 
 
 def _transform_plane(p: Plane, m: np.ndarray) -> Plane:
@@ -317,7 +319,7 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     doff = np.abs(sd[:, None] - sign * bd[None, :])
     near_ang = cos_ang >= math.cos(math.radians(p.angle_deg))
 
-    def proj(k: int, j: int) -> Polygon | MultiPolygon:
+    def proj(k: int, j: int) -> BaseGeometry:
         """Scan plane j's outline in base plane k's frame."""
         q = splanes[j]
         return frames[k].polygon(q.boundary, q.holes)
@@ -345,12 +347,12 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
         for j in js:
             sharing.setdefault(j, set()).add(k)
     for k, js in joined.items():
-        a = bin_[k]
-        b = shapely.union_all([proj(k, j) for j in js]).intersection(bregion[k])
+        was = bin_[k]
+        now = shapely.union_all([proj(k, j) for j in js]).intersection(bregion[k])
         others = {o for j in js for o in sharing[j]} - {k}
         if others:  # the parts of the scan plane that are other base planes' (same plane, split in the base)
-            b = b.difference(shapely.union_all([frames[k].polygon(base[o].boundary, base[o].holes) for o in others]))
-        extra = a.difference(b.buffer(p.outline_m)).area + b.difference(a.buffer(p.outline_m)).area
+            now = now.difference(shapely.union_all([frames[k].polygon(base[o].boundary, base[o].holes) for o in others]))
+        extra = was.difference(now.buffer(p.outline_m)).area + now.difference(was.buffer(p.outline_m)).area
         change[k] = "reshaped" if extra / frames[k].area_scale() > p.outline_area_m2 else "kept"
 
     # moved: base and scan planes left over, parallel, offset apart, outlines overlapping
