@@ -10,16 +10,16 @@ import pytest
 import shapely
 from scipy.spatial import cKDTree
 
+from schemas.errors import InputError
 from workers.democity import CityParams, generate_city
 from workers.democity.edits import generate_edited_city, survey_offset
 from workers.ingest import LocalCloud
-from workers.mapupdate.diff import CHANGES, diff_scan
+from workers.mapupdate.diff import CHANGES, FeatureChange, _Frame, diff_scan, region_polygon
 from workers.pipeline import load_planes, save_cloud, save_planes
 from workers.planes import PlaneParams, extract_planes
 
 PARAMS = CityParams(seed=7, points=300_000, size_m=(120.0, 100.0))
 
-pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +120,7 @@ def _check_version(diff, base_map):
     return status
 
 
+@pytest.mark.slow
 def test_four_edits_and_a_survey_offset(base_map):
     ed, scan, offset = _scan(base_map, ("remove", "add", "move_wall", "gable_roof"), survey=1)
     diff = diff_scan(base_map["dir"], scan, ed.city.rgb)
@@ -160,6 +161,7 @@ def test_four_edits_and_a_survey_offset(base_map):
     assert set(diff.timings_s) >= {"register", "match", "total"}
 
 
+@pytest.mark.slow
 def test_an_unedited_resurvey_reports_nothing_and_recovers_the_offset(base_map):
     ed, scan, offset = _scan(base_map, (), survey=2)
     diff = diff_scan(base_map["dir"], scan, ed.city.rgb)
@@ -172,6 +174,7 @@ def test_an_unedited_resurvey_reports_nothing_and_recovers_the_offset(base_map):
     assert len(diff.planes.planes) == len(base_map["planes"].planes)
 
 
+@pytest.mark.slow
 def test_a_partial_scan_reports_only_what_is_inside_it(base_map):
     ed, scan, offset = _scan(base_map, ("remove", "add", "move_wall", "gable_roof"), survey=3)
     truth = ed.city.truth
@@ -214,3 +217,43 @@ def test_a_partial_scan_reports_only_what_is_inside_it(base_map):
     assert {i: status[i] for i in want} == want
     assert sorted(want.values()).count("removed") == 5 and sorted(want.values()).count("moved") == 1
     assert part.by_change()["new"] == []
+
+
+def test_the_region_is_the_scans_grid_squares_closed_and_filled():
+    rng = np.random.default_rng(5)
+    # an L of two rectangles, with an empty courtyard inside the long arm that is filled
+    a = rng.uniform([0, 0], [40, 10], (20_000, 2))
+    b = rng.uniform([0, 10], [10, 30], (8_000, 2))
+    a = a[~((a[:, 0] > 20) & (a[:, 0] < 26) & (a[:, 1] > 3) & (a[:, 1] < 7))]
+    far = rng.uniform([100, 100], [104, 104], (200, 2))  # a separate patch: not the largest part
+    poly = region_polygon(np.concatenate([a, b, far]), 2.0)
+    assert poly.is_valid and len(poly.interiors) == 0
+    assert poly.area == pytest.approx(40 * 10 + 10 * 20, abs=2.0 * (40 + 30) * 2)
+    assert poly.contains(shapely.Point(23, 5)) and not poly.contains(shapely.Point(30, 20))
+    assert not poly.contains(shapely.Point(102, 102))
+
+
+def test_plane_frames_round_trip():
+    rng = np.random.default_rng(2)
+    for normal in ([0.6, 0.8, 0.0], [0.0, -0.5, 0.8660254037844386], [0.02, 0.999, 0.0447]):
+        n = np.asarray(normal) / np.linalg.norm(normal)
+        f = _Frame.of(n, -3.5)
+        pts = rng.uniform(-20, 20, (50, 3))
+        pts -= (pts @ n - 3.5)[:, None] * n  # onto the plane n·p - 3.5 = 0
+        np.testing.assert_allclose(f.to3d(f.to2d(pts)), pts, atol=1e-9)
+    assert FeatureChange(3, "moved", 1.0).to_json() == {"id": 3, "change": "moved", "moved_m": 1.0}
+    assert FeatureChange(4, "kept").to_json() == {"id": 4, "change": "kept"}
+
+
+def test_a_malformed_scan_is_refused_before_the_map_is_read(tmp_path):
+    with pytest.raises(InputError) as e:
+        diff_scan(tmp_path, np.zeros((10, 3)), None)
+    assert e.value.code == "invalid_scan"
+    bad = np.zeros((500, 3))
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError) as e:
+        diff_scan(tmp_path, bad, None)
+    assert e.value.code == "non_finite_points"
+    with pytest.raises(InputError) as e:
+        diff_scan(tmp_path, np.zeros((500, 3)), np.zeros((499, 3), np.uint8))
+    assert e.value.code == "invalid_scan_rgb"

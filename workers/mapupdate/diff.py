@@ -54,6 +54,7 @@ from shapely.geometry import LineString, MultiPolygon, Polygon, box
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from schemas.errors import InputError
 from tiles.layout import MapLayout
 from workers.base import Progress, no_progress
 from workers.mapupdate.register import RegisterParams, Registration, register_scan
@@ -62,6 +63,8 @@ from workers.planes import LABEL_NONE, Plane, PlaneParams, PlaneSet, extract_pla
 CHANGES = ("kept", "moved", "reshaped", "removed", "new")
 #: a plane is steep (a wall: compared in its own (horizontal, z) frame) when |n_z| is below this
 STEEP_NZ = 0.5
+#: fewest points a scan may have
+MIN_SCAN_POINTS = 100
 _FAR_M = 1.0e4
 
 
@@ -279,13 +282,22 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
 
     p = params
     map_dir = Path(map_dir)
+    scan = np.asarray(scan_xyz)
+    if scan.ndim != 2 or scan.shape[1] != 3 or len(scan) < MIN_SCAN_POINTS:
+        raise InputError(f"the scan must be an (N, 3) array of at least {MIN_SCAN_POINTS} points",
+                         code="invalid_scan", details={"shape": list(scan.shape)})
+    if not np.isfinite(scan).all():
+        raise InputError("the scan has NaN or infinite coordinates", code="non_finite_points")
+    if scan_rgb is not None and np.asarray(scan_rgb).shape != scan.shape:
+        raise InputError("the scan's colours must be (N, 3), one per point", code="invalid_scan_rgb",
+                         details={"shape": list(np.asarray(scan_rgb).shape)})
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     bxyz, brgb, _meta = load_cloud(map_dir)
     bxyz = np.asarray(bxyz)
     blabels = np.load(MapLayout(map_dir).planes / "labels.npy")
     base = load_planes(map_dir).planes
-    scan = np.asarray(scan_xyz, dtype=np.float64)
+    scan = scan.astype(np.float64)
     pparams = PlaneParams(sigma_m=p.sigma_m)
     progress("diff", 0.0)
     splanes_raw = extract_planes(scan, pparams)
