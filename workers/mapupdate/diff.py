@@ -88,7 +88,7 @@ class DiffParams:
     offset_m: float = 0.15
     overlap: float = 0.3
     outline_m: float = 0.5
-    outline_area_m2: float = 2.0
+    outline_area_m2: float = 1.2
     move_max_m: float = 3.0
     move_overlap: float = 0.5
     present_m: float = 0.3
