@@ -217,6 +217,23 @@ def _ring3d(frame: _Frame, poly: Polygon) -> tuple[np.ndarray, list[np.ndarray]]
     return ext, holes
 
 
+def _unsupported(geom: BaseGeometry, frame: _Frame, own: np.ndarray, other: np.ndarray, fraction: float) -> float:
+    """2D area of the parts of ``geom`` where the points ``other`` (on the plane) number fewer than
+    ``fraction`` of the points ``own`` (on the plane): where one cloud has the surface and the other not."""
+    if geom.is_empty:
+        return 0.0
+    own2, other2 = frame.to2d(own), frame.to2d(other)
+    total = 0.0
+    for g in getattr(geom, "geoms", [geom]):
+        if g.area <= 0:
+            continue
+        n_own = int(shapely.contains_xy(g, own2[:, 0], own2[:, 1]).sum())
+        n_other = int(shapely.contains_xy(g, other2[:, 0], other2[:, 1]).sum())
+        if n_own > 0 and n_other < fraction * n_own:
+            total += g.area
+    return total
+
+
 def region_polygon(xy: np.ndarray, cell: float) -> Polygon:
     """The union of the ``cell`` grid squares holding points of ``xy`` (N, 2), closed by one square,
     holes filled, its largest connected part."""
@@ -364,8 +381,16 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
         others = {o for j in js for o in sharing[j]} - {k}
         if others:  # the parts of the scan plane that are other base planes' (same plane, split in the base)
             now = now.difference(shapely.union_all([frames[k].polygon(base[o].boundary, base[o].holes) for o in others]))
-        extra = was.difference(now.buffer(p.outline_m)).area + now.difference(was.buffer(p.outline_m)).area
-        change[k] = "reshaped" if extra / frames[k].area_scale() > p.outline_area_m2 else "kept"
+        lost, gained = was.difference(now.buffer(p.outline_m)), now.difference(was.buffer(p.outline_m))
+        extra = (lost.area + gained.area) / frames[k].area_scale()
+        if extra > p.outline_area_m2:
+            # only the parts the clouds bear out: the other cloud has (almost) no points on the plane there
+            thr = 4.0 * p.sigma_m
+            on_b = bxyz[np.abs(bxyz @ bn[k] + bd[k]) <= thr]
+            on_s = sxyz[np.abs(sxyz @ bn[k] + bd[k]) <= thr]
+            extra = (_unsupported(lost, frames[k], on_b, on_s, p.present_fraction)
+                     + _unsupported(gained, frames[k], on_s, on_b, p.present_fraction)) / frames[k].area_scale()
+        change[k] = "reshaped" if extra > p.outline_area_m2 else "kept"
 
     # moved: base and scan planes left over, parallel, offset apart, outlines overlapping
     free_s = [j for j in range(len(splanes)) if j not in sharing]
