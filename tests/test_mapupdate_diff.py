@@ -257,3 +257,18 @@ def test_a_malformed_scan_is_refused_before_the_map_is_read(tmp_path):
     with pytest.raises(InputError) as e:
         diff_scan(tmp_path, np.zeros((500, 3)), np.zeros((499, 3), np.uint8))
     assert e.value.code == "invalid_scan_rgb"
+
+
+def test_new_ids_stay_above_every_id_the_map_used(tmp_path):
+    import json
+
+    from workers.mapupdate.diff import _used_ids
+
+    root = tmp_path / "m"
+    (root / "versions" / "2").mkdir(parents=True)
+    (root / "versions" / "3").mkdir(parents=True)
+    assert _used_ids(root, [0, 4, 9]) == 10
+    (root / "versions" / "2" / "update.json").write_text(json.dumps({"features": [{"id": 41, "change": "removed"}]}))
+    (root / "versions" / "3" / "update.json").write_text(json.dumps({"features": [{"id": 12, "change": "new"}]}))
+    assert _used_ids(root, [0, 4, 9]) == 42  # 41 was removed in version 2: never reused
+    assert _used_ids(root / "versions" / "3", [0, 12]) == 42  # from a later version's directory too
