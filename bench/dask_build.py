@@ -260,15 +260,20 @@ def model(costs: dict, workers: list[int]) -> dict:
         rows.append({"workers": n, "total_h": round(total / 3600, 2),
                      **{f"{k2}_h": round(v / 3600, 3) for k2, v in {**parallel, **serial}.items()},
                      "scatter_h": round(transfer / 3600, 4)})
-    serial_total = rows[0]["total_h"] - sum(rows[0][f"{s}_h"] for s in ("planes_meshes", "pvs", "lod", "content"))
+    parallel_1 = sum(rows[0][f"{s}_h"] for s in ("planes_meshes", "pvs", "lod", "content"))
+    serial_total = rows[0]["total_h"] - parallel_1
+    for r in rows:
+        r["speedup"] = round(rows[0]["total_h"] / r["total_h"], 1)
+    # Amdahl: past parallel/serial workers the serial part (and the N-fold scatter) is most of the time
     return {"district": {"area_m2": 1e6, "points": points, "cells": round(cells), "tiles": round(tiles),
                          "triangles": round(costs["triangles"] * k)},
-            "rows": rows, "serial_h": round(serial_total, 3)}
+            "rows": rows, "serial_h": round(serial_total, 3), "parallel_h_on_1": round(parallel_1, 2),
+            "half_efficiency_workers": round(parallel_1 / max(serial_total, 1e-9))}
 
 
 def _fmt_table(m: dict) -> str:
     cols = ["workers", "planes_meshes_h", "pvs_h", "lod_h", "content_h", "ingest_h", "merge_index_h",
-            "content_write_h", "tasks_h", "scatter_h", "total_h"]
+            "content_write_h", "tasks_h", "scatter_h", "total_h", "speedup"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in m["rows"]:
         lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
