@@ -283,7 +283,7 @@ def _fmt_table(m: dict) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=1, help="runs of each build (medians reported); more on a busy machine")
     args = ap.parse_args()
 
     from workers.executor import DaskExecutor, LocalExecutor
