@@ -51,16 +51,20 @@ import shapely
 from scipy import ndimage
 from scipy.spatial import cKDTree
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from schemas.errors import InputError
 from tiles.layout import MapLayout
 from workers.base import Progress, no_progress
-from workers.mapupdate.register import Registration, RegisterParams, register_scan
+from workers.mapupdate.register import RegisterParams, Registration, register_scan
 from workers.planes import LABEL_NONE, Plane, PlaneParams, PlaneSet, extract_planes
 
 CHANGES = ("kept", "moved", "reshaped", "removed", "new")
 #: a plane is steep (a wall: compared in its own (horizontal, z) frame) when |n_z| is below this
 STEEP_NZ = 0.5
+#: fewest points a scan may have
+MIN_SCAN_POINTS = 100
 _FAR_M = 1.0e4
 
 
@@ -84,7 +88,7 @@ class DiffParams:
     offset_m: float = 0.15
     overlap: float = 0.3
     outline_m: float = 0.5
-    outline_area_m2: float = 2.0
+    outline_area_m2: float = 1.2
     move_max_m: float = 3.0
     move_overlap: float = 0.5
     present_m: float = 0.3
@@ -172,14 +176,14 @@ class _Frame:
         n = self.normal
         return math.hypot(n[0], n[1]) if self.steep else abs(n[2])
 
-    def polygon(self, boundary, holes) -> Polygon | MultiPolygon:
+    def polygon(self, boundary, holes) -> BaseGeometry:
         ring = self.to2d(np.asarray(boundary, float))
         if len(ring) < 3:
             return Polygon()
         poly = Polygon(ring, [self.to2d(np.asarray(h, float)) for h in holes if len(h) >= 3])
         return poly if poly.is_valid else shapely.make_valid(poly).buffer(0)
 
-    def region(self, region) -> Polygon | MultiPolygon:
+    def region(self, region) -> BaseGeometry:
         """The part of this plane's 2D frame whose points lie over ``region`` (an XY polygon)."""
         if not self.steep:
             return region
@@ -213,6 +217,23 @@ def _ring3d(frame: _Frame, poly: Polygon) -> tuple[np.ndarray, list[np.ndarray]]
     return ext, holes
 
 
+def _unsupported(geom: BaseGeometry, frame: _Frame, own: np.ndarray, other: np.ndarray, fraction: float) -> float:
+    """2D area of the parts of ``geom`` where the points ``other`` (on the plane) number fewer than
+    ``fraction`` of the points ``own`` (on the plane): where one cloud has the surface and the other not."""
+    if geom.is_empty:
+        return 0.0
+    own2, other2 = frame.to2d(own), frame.to2d(other)
+    total = 0.0
+    for g in getattr(geom, "geoms", [geom]):
+        if g.area <= 0:
+            continue
+        n_own = int(shapely.contains_xy(g, own2[:, 0], own2[:, 1]).sum())
+        n_other = int(shapely.contains_xy(g, other2[:, 0], other2[:, 1]).sum())
+        if n_own > 0 and n_other < fraction * n_own:
+            total += g.area
+    return total
+
+
 def region_polygon(xy: np.ndarray, cell: float) -> Polygon:
     """The union of the ``cell`` grid squares holding points of ``xy`` (N, 2), closed by one square,
     holes filled, its largest connected part."""
@@ -230,7 +251,8 @@ def region_polygon(xy: np.ndarray, cell: float) -> Polygon:
     ii, jj = np.nonzero(grid)
     cells = shapely.box(lo[0] + ii * cell, lo[1] + jj * cell, lo[0] + (ii + 1) * cell, lo[1] + (jj + 1) * cell)
     poly = _largest(shapely.union_all(cells))
-    return Polygon(poly.exterior).simplify(0.0)
+    out = Polygon(poly.exterior).simplify(0.0)
+    return out if isinstance(out, Polygon) else Polygon(poly.exterior)
 
 
 def _transform_plane(p: Plane, m: np.ndarray) -> Plane:
@@ -277,13 +299,22 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
 
     p = params
     map_dir = Path(map_dir)
+    scan = np.asarray(scan_xyz)
+    if scan.ndim != 2 or scan.shape[1] != 3 or len(scan) < MIN_SCAN_POINTS:
+        raise InputError(f"the scan must be an (N, 3) array of at least {MIN_SCAN_POINTS} points",
+                         code="invalid_scan", details={"shape": list(scan.shape)})
+    if not np.isfinite(scan).all():
+        raise InputError("the scan has NaN or infinite coordinates", code="non_finite_points")
+    if scan_rgb is not None and np.asarray(scan_rgb).shape != scan.shape:
+        raise InputError("the scan's colours must be (N, 3), one per point", code="invalid_scan_rgb",
+                         details={"shape": list(np.asarray(scan_rgb).shape)})
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     bxyz, brgb, _meta = load_cloud(map_dir)
     bxyz = np.asarray(bxyz)
     blabels = np.load(MapLayout(map_dir).planes / "labels.npy")
     base = load_planes(map_dir).planes
-    scan = np.asarray(scan_xyz, dtype=np.float64)
+    scan = scan.astype(np.float64)
     pparams = PlaneParams(sigma_m=p.sigma_m)
     progress("diff", 0.0)
     splanes_raw = extract_planes(scan, pparams)
@@ -317,7 +348,7 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     doff = np.abs(sd[:, None] - sign * bd[None, :])
     near_ang = cos_ang >= math.cos(math.radians(p.angle_deg))
 
-    def proj(k: int, j: int) -> Polygon | MultiPolygon:
+    def proj(k: int, j: int) -> BaseGeometry:
         """Scan plane j's outline in base plane k's frame."""
         q = splanes[j]
         return frames[k].polygon(q.boundary, q.holes)
@@ -345,13 +376,21 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
         for j in js:
             sharing.setdefault(j, set()).add(k)
     for k, js in joined.items():
-        a = bin_[k]
-        b = shapely.union_all([proj(k, j) for j in js]).intersection(bregion[k])
+        was = bin_[k]
+        now = shapely.union_all([proj(k, j) for j in js]).intersection(bregion[k])
         others = {o for j in js for o in sharing[j]} - {k}
         if others:  # the parts of the scan plane that are other base planes' (same plane, split in the base)
-            b = b.difference(shapely.union_all([frames[k].polygon(base[o].boundary, base[o].holes) for o in others]))
-        extra = a.difference(b.buffer(p.outline_m)).area + b.difference(a.buffer(p.outline_m)).area
-        change[k] = "reshaped" if extra / frames[k].area_scale() > p.outline_area_m2 else "kept"
+            now = now.difference(shapely.union_all([frames[k].polygon(base[o].boundary, base[o].holes) for o in others]))
+        lost, gained = was.difference(now.buffer(p.outline_m)), now.difference(was.buffer(p.outline_m))
+        extra = (lost.area + gained.area) / frames[k].area_scale()
+        if extra > p.outline_area_m2:
+            # only the parts the clouds bear out: the other cloud has (almost) no points on the plane there
+            thr = 4.0 * p.sigma_m
+            on_b = bxyz[np.abs(bxyz @ bn[k] + bd[k]) <= thr]
+            on_s = sxyz[np.abs(sxyz @ bn[k] + bd[k]) <= thr]
+            extra = (_unsupported(lost, frames[k], on_b, on_s, p.present_fraction)
+                     + _unsupported(gained, frames[k], on_s, on_b, p.present_fraction)) / frames[k].area_scale()
+        change[k] = "reshaped" if extra > p.outline_area_m2 else "kept"
 
     # moved: base and scan planes left over, parallel, offset apart, outlines overlapping
     free_s = [j for j in range(len(splanes)) if j not in sharing]
