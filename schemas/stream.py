@@ -15,6 +15,9 @@ StreamLod = Literal["auto", LodLevel]
 STREAM_LODS: tuple[StreamLod, ...] = get_args(StreamLod)
 TransitionKind = Literal["delta", "upgrade", "missing", "cell"]
 StreamDeltas = Literal["exact", "upgrade", "cached"]
+#: stream: the plan itself; path_union: the union of the path's cells' sets before take-off (the lower
+#: bound); whole_map: every feature of the map before take-off
+StreamStrategy = Literal["stream", "path_union", "whole_map"]
 
 MAX_PATH_POINTS = 20_000
 #: held (feature, level) items a missing request may list: far above three levels of any map's features
@@ -152,3 +155,11 @@ class StreamPlan(WireModel):
     path_wgs84: list[Vec3] | None = Field(None, description="the request's path as [lon, lat, alt] (degrees, "
                                                              "metres above the WGS 84 ellipsoid) when the map is "
                                                              "georeferenced; null otherwise")
+    strategies: dict[StreamStrategy, int] | None = Field(
+        None, description="bytes (gzip) of three ways of serving this path at the plan's lod: stream (this plan, "
+                          "total_bytes), path_union (one GLB of the union of the visited cells' sets, each feature "
+                          "at the finest level any of them wants, fetched before take-off: the lower bound of any "
+                          "strategy up to per-file overhead) and whole_map (one GLB of every feature of the map, at "
+                          "fine for lod auto, else at the forced lod); null where not priced")
+    cheapest: StreamStrategy | None = Field(None, description="the strategy of fewest bytes (ties: stream, then "
+                                                              "path_union, then whole_map); null where not priced")

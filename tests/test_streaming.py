@@ -664,10 +664,10 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
     table = json.loads((out / "table_5_2.json").read_text())
     rows = {(r["path"], r["strategy"]): r for r in table["rows"]}
     strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto",
-                  "upgrade_auto", "cached_fine", "cached_auto", "lookahead_auto"}
+                  "upgrade_auto", "cached_fine", "cached_auto", "lookahead_auto", "path_union"}
     assert set(rows) == {(p, s) for p in ("roof", "ground") for s in strategies}
     md = (out / "table_5_2.md").read_text()
-    assert md.count("\n| roof |") == 10 and md.count("\n| ground |") == 10
+    assert md.count("\n| roof |") == 11 and md.count("\n| ground |") == 11
     nav = store["nav"]
     paths = json.loads((out / "paths.json").read_text())
     for name, kind in (("roof", "aerial"), ("ground", "ground")):
@@ -693,4 +693,67 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
         ahead = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
                        json={"path": p["points"], "deltas": "cached", "lookahead_s": 2.0}).json()
         assert rows[(name, "lookahead_auto")]["total_bytes"] == ahead["total_bytes"]
+        # the path's union and the whole map are the plan's prices; the union is the automatic rows' bound
+        union = rows[(name, "path_union")]
+        assert union["total_bytes"] == ahead["strategies"]["path_union"] == union["initial_bytes"]
+        assert rows[(name, "whole_map")]["total_bytes"] == ahead["strategies"]["whole_map"]
+        for s in ("full_pvs", "delta_auto", "upgrade_auto", "cached_auto", "lookahead_auto", "whole_map"):
+            assert union["total_bytes"] <= rows[(name, s)]["total_bytes"], (name, s)
         assert table["lookahead_s"] == 2.0
+
+
+def test_stream_plans_price_the_whole_map_and_the_paths_union(city, store):
+    """Every plan also prices its path two more ways, at its own LOD, fetched before take-off:
+    whole_map is one GLB of every feature of the map (fine for lod auto, else the forced level),
+    path_union one GLB of the union of the visited cells' sets as sent, each feature at the finest
+    level any of them wants. The union is at most every strategy's bytes on the same path and LOD
+    (exact, upgrade, cached, lookahead; and at most the whole map), and cheapest is the argmin."""
+    from workers.celltiles import content_sets
+    from workers.stream import auto_paths
+
+    c, m, _ = city
+    nav, meshes, index = store["nav"], store["meshes"], store["index"]
+    encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
+    lo = np.array([cell.min for cell in nav.cells], np.float64)
+    hi = np.array([cell.max for cell in nav.cells], np.float64)
+    paths = {"walk": _through(store, _chain(store)),
+             **auto_paths(lo, hi, [cell.kind for cell in nav.cells])}
+    everything = np.array(sorted(meshes["fine"]), np.int32)
+    sets_by_lod = {"auto": content_sets(store["sets"], encoder), "fine": force_level(store["sets"], "fine"),
+                   "coarse": force_level(store["sets"], "coarse")}
+    whole = {lod: len(gzip_bytes(encoder.glb((everything, np.full(len(everything), LEVELS.index(level), np.uint8)))))
+             for lod, level in (("auto", "fine"), ("fine", "fine"), ("coarse", "coarse"))}
+    assert whole["coarse"] < whole["fine"]
+    modes = [("exact", 0.0), ("upgrade", 0.0), ("cached", 0.0), ("cached", 2.0)]
+    for name, path in paths.items():
+        for lod in ("auto", "fine", "coarse"):
+            union = None
+            for deltas, ahead in modes:
+                if deltas == "upgrade" and lod != "auto":
+                    continue
+                plan = c.post(f"/api/maps/{m['id']}/stream-plan", headers=ADMIN,
+                              json={"path": np.asarray(path).tolist(), "lod": lod, "deltas": deltas,
+                                    "lookahead_s": ahead}).json()
+                s = plan["strategies"]
+                assert set(s) == {"stream", "path_union", "whole_map"}, plan
+                assert s["stream"] == plan["total_bytes"]
+                assert s["whole_map"] == whole[lod]
+                want = _finest({(f, lev) for cell in set(plan["cells"])
+                                for f, lev in zip(*(x.tolist() for x in sets_by_lod[lod][cell]), strict=True)})
+                assert s["path_union"] == len(gzip_bytes(encoder.glb(want))), (name, lod, deltas)
+                assert union is None or s["path_union"] == union  # the same path, the same union
+                union = s["path_union"]
+                assert s["path_union"] <= s["stream"], (name, lod, deltas, ahead, s)
+                assert s["path_union"] <= s["whole_map"], (name, lod, s)
+                best = min(s.values())
+                assert s[plan["cheapest"]] == best
+                assert plan["cheapest"] == next(k for k in ("stream", "path_union", "whole_map") if s[k] == best)
+
+
+def _finest(items: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Each feature of ``items`` once, at its finest (smallest) level, in ascending features."""
+    best: dict[int, int] = {}
+    for f, lev in items:
+        best[f] = min(lev, best.get(f, lev))
+    f = np.array(sorted(best), np.int32)
+    return f, np.array([best[x] for x in f.tolist()], np.uint8)

@@ -24,6 +24,9 @@ Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served fi
 the content index (LOD ``auto``), :class:`EncodedSizes` encodes the GLBs of any sets (a forced LOD,
 or the missing items of a held set) with the same encoder and gzip settings and caches the sizes.
 
+:func:`price_strategies` adds what two ways of sending before take-off would cost for the same path:
+the whole map, and the path's union (the lower bound), and names the cheapest.
+
 :func:`auto_paths` derives the two reference paths of the streaming report (docs/streaming.md).
 """
 
@@ -182,6 +185,7 @@ class EncodedSizes:
         self.sets = sets
         self.neighbors = [set(n) for n in neighbors]
         self._cache: dict[tuple[int, int], int] = {}
+        self._whole: dict[tuple[str, int], int] = {}
 
     def _size(self, items: CellSet) -> int:
         return len(gzip_bytes(self.encoder.glb(items)))
@@ -189,6 +193,15 @@ class EncodedSizes:
     def items(self, items: CellSet) -> int:
         """The gzip size of the GLB of any set (not cached)."""
         return self._size(items)
+
+    def whole(self, level: int) -> int:
+        """The gzip size of one GLB of every feature of the encoder's store at ``level`` (a LEVELS
+        index), cached: the whole map sent at once."""
+        key = ("whole", int(level))
+        if key not in self._whole:
+            everything = np.array(sorted(self.encoder.meshes[LEVELS[int(level)]]), np.int32)
+            self._whole[key] = self._size((everything, np.full(len(everything), int(level), np.uint8)))
+        return self._whole[key]
 
     def cell(self, cell: int) -> int:
         key = (cell, cell)
@@ -301,6 +314,36 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
             "length_m": round(split.length_m, 6), "outside_m": round(split.outside_m, 6),
             "skipped_points": split.skipped_points, "encoding": "gzip",
             "lookahead_s": float(lookahead_s), "initial_ahead": initial_ahead}
+    return plan
+
+
+# --------------------------------------------------------------------------- strategies
+
+#: the strategies a plan prices besides itself, in the order ties are broken (``stream`` first)
+STRATEGIES = ("stream", "path_union", "whole_map")
+
+
+def path_union(split: PathSplit, sets: Sequence[CellSet]) -> CellSet:
+    """The union of the sets of the cells the path visits, each feature once at the finest level any
+    of them wants (``tiles.cells.finest_set``): what any client flying the path must hold by its end."""
+    return finest_set([sets[c] for c in dict.fromkeys(v.cell for v in split.visits)])
+
+
+def price_strategies(plan: dict, split: PathSplit, sizes: EncodedSizes, whole_level: int) -> dict:
+    """Add to ``plan`` (from :func:`plan_stream`) ``strategies``, the bytes of three ways of serving its
+    path, and ``cheapest``, the one of fewest bytes (ties to the earlier in :data:`STRATEGIES`):
+
+    - ``stream``: the plan itself (``total_bytes``);
+    - ``path_union``: one GLB of :func:`path_union` (the sets of ``sizes``: the plan's LOD), fetched
+      before take-off. Every strategy must deliver each of its features at that level or finer, so
+      it is the lower bound of the path's bytes up to per-file overhead (one file here);
+    - ``whole_map``: one GLB of every feature of the map at ``whole_level`` (fine for LOD auto, else the
+      forced level), fetched before take-off.
+    """
+    prices = {"stream": int(plan["total_bytes"]), "path_union": int(sizes.items(path_union(split, sizes.sets))),
+              "whole_map": int(sizes.whole(whole_level))}
+    plan["strategies"] = prices
+    plan["cheapest"] = min(STRATEGIES, key=lambda k: (prices[k], STRATEGIES.index(k)))
     return plan
 
 
@@ -431,5 +474,5 @@ def auto_paths(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str]) -> dict[str
     return {"roof": roof_path(lo, hi, kinds), "ground": ground_path(lo, hi, kinds)}
 
 
-__all__ = ["DELTA_MODES", "LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths", "ground_path",
-           "plan_stream", "roof_path", "split_path"]
+__all__ = ["DELTA_MODES", "LEVELS", "STRATEGIES", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths",
+           "ground_path", "path_union", "plan_stream", "price_strategies", "roof_path", "split_path"]

@@ -17,7 +17,10 @@ flown at ``speed_mps``, six strategies are priced, all in gzip bytes as served:
   feature at fine / at the cells' own levels;
 - ``lookahead_auto``: the same client, each download also covering the cells the path enters within
   ``lookahead_s`` (2 s) after it, each feature at the finest level any of them wants (the missing
-  route's ``ahead``).
+  route's ``ahead``);
+- ``path_union``: one GLB of the union of the visited cells' sets, each feature at the finest level
+  any of them wants, fetched before take-off: what every strategy above at automatic LOD must
+  deliver at least (``workers.stream.path_union``; the stream plan's ``strategies.path_union``).
 
 :func:`stream_report` computes the numbers; :func:`write_stream_report` writes
 ``figure_5_9_<path>.png``, ``table_5_2.json``, ``table_5_2.md``, ``paths.json`` and ``plans.json`` into a folder.
@@ -35,7 +38,7 @@ from tiles.cells import SetEncoder
 from tiles.compress import gzip_bytes
 from workers.celltiles import content_dir, content_sets, force_level, load_cell_content, load_cell_sets
 from workers.navmap import LEVELS, load_cells_json
-from workers.stream import EncodedSizes, IndexSizes, Sizes, auto_paths, plan_stream, split_path
+from workers.stream import EncodedSizes, IndexSizes, Sizes, auto_paths, path_union, plan_stream, split_path
 
 STRATEGIES: dict[str, str] = {
     "whole_map": "whole map up front (fine)",
@@ -48,6 +51,7 @@ STRATEGIES: dict[str, str] = {
     "cached_fine": "client cache, fine LOD",
     "cached_auto": "client cache, automatic LOD",
     "lookahead_auto": "client cache with lookahead, automatic LOD",
+    "path_union": "the path's union up front (lower bound), automatic LOD",
 }
 LOOKAHEAD_S = 2.0
 PATH_LABELS = {"roof": "roof-top path (aerial cells just above the roofs)",
@@ -72,9 +76,19 @@ def _peak_bandwidth(plan: dict, window_s: float = 1.0) -> float:
     return float((cum[end] - cum[np.arange(len(t))]).max() / window_s)
 
 
+def _up_front(split, size: int, duration: float, lod: str) -> dict:
+    """The plan of sending ``size`` bytes before take-off and nothing in flight."""
+    return {"cells": [v.cell for v in split.visits], "initial_bytes": int(size), "transitions": [],
+            "total_bytes": int(size), "duration_s": duration, "mean_bandwidth_bps": round(size / duration, 3),
+            "lod": lod}
+
+
 def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[float], None] | None = None,
-                  lookahead_s: float = LOOKAHEAD_S) -> dict:
-    """Table 5.2 as data, with every plan (``plans[path][strategy]``) and the paths used."""
+                  lookahead_s: float = LOOKAHEAD_S, paths: dict[str, np.ndarray] | None = None,
+                  labels: dict[str, str] | None = None) -> dict:
+    """Table 5.2 as data, with every plan (``plans[path][strategy]``) and the paths used: the two
+    reference paths of :func:`workers.stream.auto_paths`, or ``paths`` ({name: (N, 3) polyline},
+    described by ``labels``)."""
     from workers.pipeline import load_meshes
 
     def report(f: float) -> None:
@@ -98,15 +112,18 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
                                "auto_encoded": EncodedSizes(encoder, content_sets(sets, encoder), neighbors),
                                "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
                                "coarse": EncodedSizes(encoder, force_level(sets, "coarse"), neighbors)}
-    paths = auto_paths(lo, hi, kinds)
+    if paths is None:
+        paths, labels = auto_paths(lo, hi, kinds), PATH_LABELS
+    labels = labels or {}
     rows, plans = [], {}
     for k, (name, path) in enumerate(paths.items()):
         split = split_path(lo, hi, path)
         duration = round(split.length_m / speed_mps, 6)
+        auto_encoded = sizes["auto_encoded"]
+        assert isinstance(auto_encoded, EncodedSizes)
+        union = auto_encoded.items(path_union(split, auto_encoded.sets))
         p = {
-            "whole_map": {"cells": [v.cell for v in split.visits], "initial_bytes": whole, "transitions": [],
-                          "total_bytes": whole, "duration_s": duration,
-                          "mean_bandwidth_bps": round(whole / duration, 3), "lod": "fine"},
+            "whole_map": _up_front(split, whole, duration, "fine"),
             "full_pvs": plan_stream(split, sizes["auto"], speed_mps, full_cells=True),
             "full_pvs_fine": plan_stream(split, sizes["fine"], speed_mps, lod="fine", full_cells=True),
             "delta_fine": plan_stream(split, sizes["fine"], speed_mps, lod="fine"),
@@ -117,6 +134,7 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             "cached_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached"),
             "lookahead_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached",
                                           lookahead_s=lookahead_s),
+            "path_union": _up_front(split, union, duration, "auto"),
         }
         plans[name] = p
         for strategy, plan in p.items():
@@ -132,7 +150,7 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     return {
         "speed_mps": speed_mps, "lookahead_s": lookahead_s, "encoding": "gzip", "cells": len(cells),
         "strategies": list(STRATEGIES),
-        "paths": {name: {"label": PATH_LABELS[name], "points": np.round(path, 4).tolist(),
+        "paths": {name: {"label": labels.get(name, name), "points": np.round(path, 4).tolist(),
                          "length_m": round(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()), 3),
                          "outside_m": plans[name]["delta_auto"]["outside_m"],
                          "cells": len(plans[name]["delta_auto"]["cells"])}

@@ -20,7 +20,7 @@ from server.navcontent import MEDIA_TYPE
 from server.tileurls import plan_urls
 from tiles.cells import LEVELS, finest_set, missing_set
 from tiles.compress import ENCODERS, gzip_bytes
-from workers.stream import IndexSizes, Sizes, plan_stream, split_path
+from workers.stream import IndexSizes, Sizes, plan_stream, price_strategies, split_path
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["stream"])
 _ERRORS: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody}, 403: {"model": ErrorBody}, 404: {"model": ErrorBody},
@@ -44,7 +44,10 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     the public tile base when the server signs tile URLs (``urls_expire_at``), else paths to fetch with a key.
     With ``frame: wgs84`` the path is [lon, lat, alt] (a georeferenced map only, else 422
     ``map_not_georeferenced``), converted to the map-local frame first; a georeferenced map's answer
-    adds the path in WGS 84 (``path_wgs84``).
+    adds the path in WGS 84 (``path_wgs84``). ``strategies`` prices the same path two more ways, at the
+    plan's lod, both fetched before take-off: ``whole_map`` (every feature of the map; fine for lod auto)
+    and ``path_union`` (the union of the visited cells' sets, each feature at the finest level the path
+    wants: the lower bound); ``cheapest`` names the one of fewest bytes.
     """
     georef = require_georef(row, "frame") if body.frame == "wgs84" else georef_of(row)
     path = np.asarray(body.path, dtype=np.float64)
@@ -58,14 +61,11 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     content = state.store.content(row)
     split = split_path(content.lo, content.hi, path)
     sizes: Sizes
-    if body.lod != "auto":
-        sizes = content.forced_sizes(body.lod)
-    elif body.deltas == "cached":
-        sizes = content.auto_sizes()
-    else:
-        sizes = IndexSizes(content.index)
-    plan = StreamPlan.model_validate(plan_urls(state.tile_urls, row["id"], plan_stream(
-        split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)))
+    encoded = content.auto_sizes() if body.lod == "auto" else content.forced_sizes(body.lod)
+    sizes = IndexSizes(content.index) if body.lod == "auto" and body.deltas != "cached" else encoded
+    raw = plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)
+    price_strategies(raw, split, encoded, LEVELS.index("fine" if body.lod == "auto" else body.lod))
+    plan = StreamPlan.model_validate(plan_urls(state.tile_urls, row["id"], raw))
     plan.path_wgs84 = path_wgs84
     return plan
 

@@ -19,6 +19,7 @@ export type RouteObjective = "shortest" | "least_data" | "localizable" | "safest
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
 export type StreamDeltas = "exact" | "upgrade" | "cached";
 export type StreamLod = "auto" | "fine" | "medium" | "coarse";
+export type StreamStrategy = "stream" | "path_union" | "whole_map";
 export type TourLinkModel = "open" | "forest" | "open_shannon" | "forest_shannon";
 export type TourPlanner = "random" | "greedy" | "data_driven" | "optimized";
 export type TransitionKind = "delta" | "upgrade" | "missing" | "cell";
@@ -791,6 +792,10 @@ export interface StreamPlan {
   urls_expire_at: string | null;
   /** the request's path as [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) when the map is georeferenced; null otherwise */
   path_wgs84: Vec3[] | null;
+  /** bytes (gzip) of three ways of serving this path at the plan's lod: stream (this plan, total_bytes), path_union (one GLB of the union of the visited cells' sets, each feature at the finest level any of them wants, fetched before take-off: the lower bound of any strategy up to per-file overhead) and whole_map (one GLB of every feature of the map, at fine for lod auto, else at the forced lod); null where not priced */
+  strategies: Record<string, number> | null;
+  /** the strategy of fewest bytes (ties: stream, then path_union, then whole_map); null where not priced */
+  cheapest: StreamStrategy | null;
 }
 
 /** A flight path to price: which cells it crosses and what streaming their content costs. */
