@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from workers.democity.layout import GRASS, make_layout, site_planes
+from workers.democity.layout import GRASS, Layout, SitePlane, make_layout, site_planes
 from workers.democity.model import (
     FRAME_ORIGIN,
     LABEL_CLUTTER,
@@ -62,12 +62,19 @@ def generate_city(params: CityParams = CityParams(), progress: Callable[[float],
     check_params(params)
     report = _Progress(progress)
     rng = np.random.default_rng(int(params.seed))
-    n_total, sigma, wd = int(params.points), float(params.sigma_m), float(params.wall_density)
+    wd = float(params.wall_density)
     size = (float(params.size_m[0]), float(params.size_m[1]))
     layout = make_layout(rng, size)
     planes = site_planes(layout, wd)
     report(0.02)
+    return sample_site(params, rng, layout, planes, report)
 
+
+def sample_site(params, rng: np.random.Generator, layout: Layout, planes: list[SitePlane],
+                report: Callable[[float], None]) -> DemoCity:
+    """The survey of a laid-out site: points on its planes, vehicles and trees, outliers, colours,
+    labels and the truth (``params``: a CityParams or DistrictParams; ``report`` from 0.02 to 1)."""
+    n_total, sigma, wd = int(params.points), float(params.sigma_m), float(params.wall_density)
     n_out = round(params.outlier_fraction * n_total)
     weights = [p.area * p.density for p in planes]
     weights += [vehicle_weight(v, wd) for v in layout.vehicles]
