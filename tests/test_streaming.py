@@ -757,3 +757,22 @@ def _finest(items: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
         best[f] = min(lev, best.get(f, lev))
     f = np.array(sorted(best), np.int32)
     return f, np.array([best[x] for x in f.tolist()], np.uint8)
+
+
+def test_on_demand_encoding_prices_the_served_files_byte_for_byte(city, store):
+    """What the district bench prices a map without a content stage with: the content stage's encoder
+    (no index), encoding cell, delta and upgrade GLBs on demand, gives the served files' gzip sizes."""
+    from workers.celltiles import content_sets
+    from workers.stream import EncodedSizes, IndexSizes
+
+    nav, index = store["nav"], store["index"]
+    encoder = SetEncoder(store["meshes"], quantize=index.quantized)  # the centre as the content stage takes it
+    assert np.allclose(encoder.center, index.center, atol=0.0005)
+    encoded = EncodedSizes(encoder, content_sets(store["sets"], encoder), [c.neighbors for c in nav.cells])
+    served = IndexSizes(index)
+    assert [encoded.cell(c) for c in range(len(nav.cells))] == [served.cell(c) for c in range(len(nav.cells))]
+    pairs = sorted(index.deltas)
+    rng = np.random.default_rng(11)
+    for k in rng.choice(len(pairs), size=min(300, len(pairs)), replace=False):
+        a, b = pairs[int(k)]
+        assert encoded.delta(a, b) == served.delta(a, b) and encoded.upgrade(a, b) == served.upgrade(a, b), (a, b)

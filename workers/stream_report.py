@@ -37,7 +37,7 @@ import numpy as np
 from tiles.cells import SetEncoder
 from tiles.compress import gzip_bytes
 from workers.celltiles import content_dir, content_sets, force_level, load_cell_content, load_cell_sets
-from workers.navmap import LEVELS, load_cells_json
+from workers.navmap import LEVELS, NavParams, load_cells_json
 from workers.stream import EncodedSizes, IndexSizes, Sizes, auto_paths, path_union, plan_stream, split_path
 
 STRATEGIES: dict[str, str] = {
@@ -85,10 +85,16 @@ def _up_front(split, size: int, duration: float, lod: str) -> dict:
 
 def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[float], None] | None = None,
                   lookahead_s: float = LOOKAHEAD_S, paths: dict[str, np.ndarray] | None = None,
-                  labels: dict[str, str] | None = None) -> dict:
+                  labels: dict[str, str] | None = None, sizes_from: str = "index") -> dict:
     """Table 5.2 as data, with every plan (``plans[path][strategy]``) and the paths used: the two
     reference paths of :func:`workers.stream.auto_paths`, or ``paths`` ({name: (N, 3) polyline},
-    described by ``labels``)."""
+    described by ``labels``).
+
+    sizes_from: ``index``, the automatic-LOD files' sizes from the content index (the files served);
+    ``encoded``, the same GLBs encoded on demand with the content stage's encoder (its centre and
+    quantization, the map's navigation parameters), for a map whose content stage has not run: only
+    the files the paths need are encoded, byte for byte what the content stage writes (tested).
+    """
     from workers.pipeline import load_meshes
 
     def report(f: float) -> None:
@@ -101,15 +107,22 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     hi = np.array([c["max"] for c in cells], np.float64)
     kinds = [c["kind"] for c in cells]
     neighbors = [c["neighbors"] for c in cells]
-    index = load_cell_content(content_dir(map_dir))
     meshes = load_meshes(map_dir)
-    encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
+    if sizes_from == "index":
+        index = load_cell_content(content_dir(map_dir))
+        encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
+    elif sizes_from == "encoded":
+        quantize = NavParams.from_json(load_cells_json(map_dir).get("params")).content.quantize
+        encoder = SetEncoder(meshes, quantize=quantize)  # the content stage's encoder
+    else:
+        raise ValueError("sizes_from is index or encoded")
     sets = load_cell_sets(map_dir)
     fine = LEVELS.index("fine")
     everything = np.array(sorted(meshes["fine"]), np.int32)
     whole = len(gzip_bytes(encoder.glb((everything, np.full(len(everything), fine, np.uint8)))))
-    sizes: dict[str, Sizes] = {"auto": IndexSizes(index),
-                               "auto_encoded": EncodedSizes(encoder, content_sets(sets, encoder), neighbors),
+    auto_encoded = EncodedSizes(encoder, content_sets(sets, encoder), neighbors)
+    sizes: dict[str, Sizes] = {"auto": IndexSizes(index) if sizes_from == "index" else auto_encoded,
+                               "auto_encoded": auto_encoded,
                                "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
                                "coarse": EncodedSizes(encoder, force_level(sets, "coarse"), neighbors)}
     if paths is None:
@@ -119,8 +132,6 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     for k, (name, path) in enumerate(paths.items()):
         split = split_path(lo, hi, path)
         duration = round(split.length_m / speed_mps, 6)
-        auto_encoded = sizes["auto_encoded"]
-        assert isinstance(auto_encoded, EncodedSizes)
         union = auto_encoded.items(path_union(split, auto_encoded.sets))
         p = {
             "whole_map": _up_front(split, whole, duration, "fine"),
