@@ -7,7 +7,7 @@ moved to its place. The district's ground is one level plane (z = 0), so every b
 vehicles and trees stand on it; the block's own slope is not used. Neighbouring blocks' main
 streets line up to within the villages' jitter (±3 % of the block depth), so a main street runs
 across the whole district, and the site margins of two blocks make an 8 m lane between them.
-Points are then sampled exactly as for the village (:func:`workers.democity.city.sample_site`),
+Points are then sampled exactly as for the village (:func:`workers.democity.city.sample_layout`),
 with the truth in the same schema. Deterministic for a given ``params``.
 """
 
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas.errors import InputError
-from workers.democity.city import _Progress, sample_site
-from workers.democity.layout import Layout, Rect, make_layout, site_planes
+from workers.democity.city import sample_layout
+from workers.democity.layout import Layout, Rect, make_layout
 from workers.democity.model import MAX_OUTLIER_FRACTION, MAX_SIGMA_M, SIZE_LIMITS_M, DemoCity
 
 DISTRICT_SIZE_LIMITS_M = ((200.0, 5000.0), (200.0, 5000.0))
@@ -121,8 +121,5 @@ def generate_district(params: DistrictParams = DistrictParams(),
     """The district of ``params`` as a labelled, coloured point cloud with its ground truth (the
     village's schema: planes, buildings, streets, clutter). Raises InputError for bad parameters."""
     check_district(params)
-    report = _Progress(progress)
-    layout = make_district_layout(params)
-    planes = site_planes(layout, float(params.wall_density))
-    report(0.02)
-    return sample_site(params, np.random.default_rng(int(params.seed)), layout, planes, report)
+    return sample_layout(params, np.random.default_rng(int(params.seed)), make_district_layout(params),  # type: ignore[arg-type]
+                         progress)
