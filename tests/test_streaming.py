@@ -738,7 +738,7 @@ def test_stream_plans_price_the_whole_map_and_the_paths_union(city, store):
                 assert set(s) == {"stream", "path_union", "whole_map"}, plan
                 assert s["stream"] == plan["total_bytes"]
                 assert s["whole_map"] == whole[lod]
-                want = _finest({(f, lev) for cell in set(plan["cells"])
+                want = _finest_items({(f, lev) for cell in set(plan["cells"])
                                 for f, lev in zip(*(x.tolist() for x in sets_by_lod[lod][cell]), strict=True)})
                 assert s["path_union"] == len(gzip_bytes(encoder.glb(want))), (name, lod, deltas)
                 assert union is None or s["path_union"] == union  # the same path, the same union
@@ -750,8 +750,8 @@ def test_stream_plans_price_the_whole_map_and_the_paths_union(city, store):
                 assert plan["cheapest"] == next(k for k in ("stream", "path_union", "whole_map") if s[k] == best)
 
 
-def _finest(items: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Each feature of ``items`` once, at its finest (smallest) level, in ascending features."""
+def _finest_items(items: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Each feature of ``items`` (level indices) once, at its finest (smallest) level, in ascending features."""
     best: dict[int, int] = {}
     for f, lev in items:
         best[f] = min(lev, best.get(f, lev))
