@@ -23,7 +23,7 @@ import numpy as np
 
 from schemas.errors import InputError
 from workers.democity.city import sample_layout
-from workers.democity.layout import Layout, Rect, make_layout
+from workers.democity.layout import Building, Layout, Rect, Street, Tree, Vehicle, make_layout
 from workers.democity.model import MAX_OUTLIER_FRACTION, MAX_SIGMA_M, SIZE_LIMITS_M, DemoCity
 
 DISTRICT_SIZE_LIMITS_M = ((200.0, 5000.0), (200.0, 5000.0))
@@ -96,7 +96,10 @@ def make_district_layout(params: DistrictParams) -> Layout:
     """Every block's village layout moved to its place in one level layout (buildings renumbered)."""
     nbx, nby = params.blocks()
     bx, by = params.size_m[0] / nbx, params.size_m[1] / nby
-    streets, buildings, vehicles, trees = [], [], [], []
+    streets: list[Street] = []
+    buildings: list[Building] = []
+    vehicles: list[Vehicle] = []
+    trees: list[Tree] = []
     for j in range(nby):
         for i in range(nbx):
             block = make_layout(np.random.default_rng([int(params.seed), i, j]), (bx, by))
