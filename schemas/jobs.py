@@ -8,7 +8,7 @@ from schemas.common import WireModel
 from schemas.errors import ErrorInfo
 
 JobState = Literal["queued", "running", "succeeded", "failed"]
-JobKind = Literal["build_map", "build_nav", "analyze_audio"]
+JobKind = Literal["build_map", "build_nav", "analyze_audio", "update_map"]
 
 
 class JobPublic(WireModel):

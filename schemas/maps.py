@@ -83,6 +83,17 @@ class MapCreated(WireModel):
     job_id: str
 
 
+class MapVersion(WireModel):
+    """One version of a map (docs/updates.md): version 1 is its build, each later one an update."""
+
+    version: int
+    created_at: str
+    job_id: str | None = Field(None, description="the job that built it")
+    base: int | None = Field(None, description="the version the update started from (null for version 1)")
+    totals: dict[str, int] | None = Field(None, description="features kept, moved, reshaped, removed, new against base")
+    cells_changed: int | None = Field(None, description="cells whose content differs from base's")
+
+
 class MapPublic(WireModel):
     id: str
     name: str
@@ -119,6 +130,9 @@ class MapPublic(WireModel):
                     "metres to ECEF (EPSG:4978), fitted to pyproj over the map's bounds")
     ecef_residual_m: float | None = Field(
         None, description="the largest distance between ecef_transform and pyproj over the map's bounds, m")
+    version: int = Field(1, description="the version the map serves now (docs/updates.md)")
+    versions: list[MapVersion] = Field(default_factory=list,
+                                       description="every version of the map, oldest first (version 1: its build)")
 
 
 class MapsPublic(WireModel):

@@ -13,7 +13,7 @@ from schemas.sensors import PositionFrame
 #: auto, or one of the levels of detail (forced)
 StreamLod = Literal["auto", LodLevel]
 STREAM_LODS: tuple[StreamLod, ...] = get_args(StreamLod)
-TransitionKind = Literal["delta", "upgrade", "missing", "cell"]
+TransitionKind = Literal["delta", "upgrade", "missing", "cell", "since"]
 StreamDeltas = Literal["exact", "upgrade", "cached"]
 
 MAX_PATH_POINTS = 20_000
@@ -63,6 +63,11 @@ class StreamPlanRequest(WireModel):
                                            "enters within this many seconds after it (the missing route's "
                                            "ahead), each feature at the finest level any of them wants; 0: "
                                            "only the cell entered")
+    since_version: Integer | None = Field(
+        None, ge=1, description="price a client that holds this earlier version's content of every cell of the "
+                                "path (docs/updates.md): each cell's first entry costs its ?since= GLB (what that "
+                                "content lacks for the current version), re-entries nothing; deltas and "
+                                "lookahead_s do not apply. 404 version_not_found for a version the map lacks")
 
     @model_validator(mode="after")
     def _wgs84_ranges(self) -> StreamPlanRequest:
@@ -84,7 +89,7 @@ class StreamTransition(WireModel):
     kind: TransitionKind = Field(description="delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; "
                                              "missing: the items of ``to`` the client does not cover yet; cell: the "
                                              "whole cell GLB of ``to`` (the two cells are not neighbours, so no "
-                                             "delta exists)")
+                                             "delta exists); since: the ?since= GLB of ``to`` (since_version)")
     ahead: list[int] = Field(default_factory=list,
                              description="with lookahead_s: the cells entered within lookahead_s after ``to`` "
                                          "that no earlier download covered, which this one covers too (the "
@@ -149,6 +154,11 @@ class StreamPlan(WireModel):
                                                       "is no tile (a forced lod, or initial_ahead)")
     urls_expire_at: str | None = Field(None, description="when the token URLs stop being accepted (RFC 3339); null "
                                                          "without token URLs")
+    since_version: int | None = Field(None, description="as requested: the version whose content the client "
+                                                        "holds along the path")
+    fresh_total_bytes: int | None = Field(None, description="with since_version: the same flight's total_bytes for "
+                                                            "a client holding nothing (the plan without "
+                                                            "since_version), to compare with")
     path_wgs84: list[Vec3] | None = Field(None, description="the request's path as [lon, lat, alt] (degrees, "
                                                              "metres above the WGS 84 ellipsoid) when the map is "
                                                              "georeferenced; null otherwise")

@@ -36,9 +36,11 @@ from server.routers import (
     tiles,
     tiletokens,
     tours,
+    updates,
 )
 from server.scratch import sweep
 from server.settings import Settings
+from server.updates import sync_links
 from server.version import VERSION
 
 log = logging.getLogger("navtiles")
@@ -57,6 +59,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         db.migrate()
         with db.connect() as conn:
             sweep(settings, conn)
+            sync_links(conn, settings.maps_dir)
         pool = WorkerPool(settings, db, settings.workers)
         pool.start()
         app.state.pool = pool
@@ -78,7 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.navtiles = AppState(settings=settings, db=db)
     install_error_handlers(app)
     for module in (health, maps, exports, cells, stream, jobs, tiles, tiletokens, sensors, reports, events, tak, audio,
-                   tours, localize, routes):
+                   tours, localize, routes, updates):
         app.include_router(module.router)
     # 405s with every method of the path in Allow (innermost: never on the tile fast path's way)
     app.add_middleware(AllowedMethods, routes=app.router.routes)

@@ -22,7 +22,9 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from schemas.errors import ErrorInfo, NavtilesError
+import numpy as np
+
+from schemas.errors import ConflictError, ErrorInfo, NavtilesError
 from server.db import Database, utcnow
 from server.errors import STORAGE_FULL_MESSAGE, storage_full
 from server.settings import Settings
@@ -195,6 +197,8 @@ class Runner:
                 self._build_nav(job)
             elif job.kind == "analyze_audio":
                 self._analyze_audio(job)
+            elif job.kind == "update_map":
+                self._update_map(job)
             else:
                 self.queue.fail(job.id, job.map_id, ErrorInfo(code="unknown_job_kind", message=f"no handler for {job.kind!r}"))
         except Cancelled:
@@ -309,6 +313,64 @@ class Runner:
                 raise Cancelled(job.id)
             conn.execute("UPDATE maps SET cells = ?, report = ? WHERE id = ?",
                          (nav["cells"], json.dumps(report), job.map_id))
+
+    def _update_map(self, job: Claimed) -> None:
+        """Build the version an update names from its staged scan (``workers.mapupdate.build.update_map``),
+        then record it and switch the map to it in one transaction. The map serves its version meanwhile.
+        Run again after a stop, it starts the build afresh, or, when the version's directory is already
+        complete (stopped after the build), only records and switches. A failure removes what the build
+        left half-written (``versions/{n}.partial``)."""
+        from server import updates
+        from workers.pipeline import load_cloud
+
+        map_dir = self.settings.maps_dir / str(job.map_id)
+        with self.db.connect() as conn:
+            upd = conn.execute("SELECT * FROM map_updates WHERE job_id = ?", (job.id,)).fetchone()
+            row = conn.execute("SELECT * FROM maps WHERE id = ?", (job.map_id,)).fetchone()
+            done = None if upd is None else conn.execute(
+                "SELECT 1 FROM map_versions WHERE map_id = ? AND version = ?", (job.map_id, upd["version"])).fetchone()
+        if upd is None or row is None:
+            raise Cancelled(job.id)
+        base, version = int(upd["base"]), int(upd["version"])
+        if done is not None or int(row["version"]) != base:
+            raise ConflictError(
+                f"map {job.map_id!r} serves version {row['version']} now, not the version {base} this update "
+                f"started from: send the update again", code="update_superseded",
+                details={"base": base, "version": version, "current": int(row["version"])})
+        target = updates.version_dir(map_dir, version)
+        progress = self._heartbeat(job, updates.update_progress())
+        try:
+            if (target / updates.UPDATE_FILE).is_file():
+                report = updates.read_report(map_dir, version)  # built before a stop: record it
+            else:
+                shutil.rmtree(target, ignore_errors=True)  # no update.json: not complete
+                updates.remove_partial(map_dir, version)
+                scan = updates.staged_scan(map_dir, job.id)
+                if not (scan / "cloud").is_dir():
+                    raise ConflictError("the update's scan is no longer on the server; send the update again",
+                                        code="update_scan_missing", details={"job_id": job.id})
+                try:
+                    from workers.mapupdate.build import update_map
+                except ImportError as exc:  # pragma: no cover - depends on the install
+                    raise ConflictError(f"this server cannot build map updates ({exc})",
+                                        code="updates_unavailable") from exc
+                xyz, rgb, _meta = load_cloud(scan / "cloud")
+                params = json.loads(row["params"] or "{}")
+                report = update_map(map_dir, base, version, np.asarray(xyz), None if rgb is None else np.asarray(rgb),
+                                    params, progress)
+            self._check(job)
+            planes, cells = updates.count_planes(target), updates.count_cells(target)
+            with self.db.transaction() as conn:
+                if not self.queue.succeed(conn, job.id, self.owner):
+                    raise Cancelled(job.id)
+                updates.record_version(conn, str(job.map_id), base, version, job.id, report, planes, cells)
+        except BaseException as exc:
+            updates.remove_partial(map_dir, version)
+            if not isinstance(exc, Interrupted | Cancelled) and not self.stopping.is_set():
+                shutil.rmtree(target, ignore_errors=True)  # never recorded: nothing names it
+            raise
+        updates.switch_link(map_dir, version)
+        shutil.rmtree(updates.staged_scan(map_dir, job.id), ignore_errors=True)
 
     def _analyze_audio(self, job: Claimed) -> None:
         """Detect and classify the clip's events and store them (ids derived from the clip: a rerun adds none)."""

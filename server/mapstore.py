@@ -9,6 +9,12 @@ dependencies ``MapRow`` and ``TileMapRow`` (server/dependencies.py) take a map's
 routes its parts (:meth:`MapStore.content`, :meth:`MapStore.tile_content`, :meth:`MapStore.nav`,
 :meth:`MapStore.planes`), the tile fast path (server/middleware.py) :meth:`MapStore.admitted_content`
 by the same rules, and the desktop inspector a map directory from :func:`resolve_map_dir`.
+
+Versions (docs/updates.md): a map row's ``version`` names the version it serves, and every read of
+its files goes through that version's directory (:func:`tiles.layout.version_dir`: version 1 is the
+map directory, version n ``versions/{n}``). What is kept in memory is keyed by map *and* version, so
+the switch (one UPDATE of ``maps.version``, made once ``versions/{n}`` is complete) is seen on the next
+request, and the previous version serves until then.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from schemas.errors import ConflictError, InputError, NotFoundError
 from server.db import Database
 from server.lru import LRU
 from tiles.cells import CellContentIndex, ContentEntry, SetEncoder
-from tiles.layout import MapLayout
+from tiles.layout import MapLayout, version_dir
 from workers.geo import Georef
 
 if TYPE_CHECKING:
@@ -131,6 +137,7 @@ class MapContent:
 
 
 def _load_content(layout: MapLayout, mtime: int) -> MapContent:
+    # version names the directory (a version's hard-linked index shares its inode and mtime with the base's)
     from workers.celltiles import load_cell_content
     from workers.navmap import load_cells_json
 
@@ -161,6 +168,15 @@ def _georef(raw: str) -> Georef:
     return Georef.from_json(json.loads(raw))
 
 
+def row_version(row) -> int:
+    """The version a map row serves (1 for a row read before versions existed, or without the column)."""
+    try:
+        v = row["version"]
+    except (IndexError, KeyError):
+        return 1
+    return 1 if v is None else int(v)
+
+
 def not_ready(row, what: str) -> ConflictError | None:
     """409 ``map_not_ready`` while the map builds; ``what`` says what exists once it is built."""
     if row["state"] == "ready":
@@ -175,11 +191,14 @@ class MapStore:
     def __init__(self, maps_dir: Path, db: Database):
         self.maps_dir = Path(maps_dir)
         self.db = db
-        self._contents: LRU[tuple[str, int], MapContent] = LRU(max_entries=CONTENT_MAPS)
-        self._navs: LRU[tuple[str, int], NavMap] = LRU(max_entries=NAV_MAPS)
-        self._planes: LRU[tuple[str, int], MapPlanes] = LRU(max_entries=PLANES_MAPS)
-        self._graphs: LRU[tuple[str, int, int], CellGraph] = LRU(max_entries=ROUTE_MAPS)
-        self._visibility: LRU[tuple[str, int], Visibility] = LRU(max_entries=ROUTE_MAPS)
+        # keyed by (map, version, marker mtime...): a switch of version is a new key
+        self._contents: LRU[tuple[str, int, int], MapContent] = LRU(max_entries=CONTENT_MAPS)
+        self._navs: LRU[tuple[str, int, int], NavMap] = LRU(max_entries=NAV_MAPS)
+        self._planes: LRU[tuple[str, int, int], MapPlanes] = LRU(max_entries=PLANES_MAPS)
+        self._graphs: LRU[tuple[str, int, int, int], CellGraph] = LRU(max_entries=ROUTE_MAPS)
+        self._visibility: LRU[tuple[str, int, int], Visibility] = LRU(max_entries=ROUTE_MAPS)
+        #: per (map, held version, current version): what the since= tiles need (server/routers/tiles.py)
+        self.since: LRU[tuple[str, int, int], object] = LRU(max_entries=CONTENT_MAPS)
         #: the cell, delta and upgrade GLBs' bytes by (content, file, coding): shared by the routes and
         #: the fast path
         self.bytes: LRU[tuple[str, str, str], bytes] = LRU(max_bytes=BYTES_LIMIT)
@@ -189,10 +208,16 @@ class MapStore:
 
     # ----------------------------------------------------------------------------- where and which
 
-    def layout(self, map_id: str) -> MapLayout:
-        return MapLayout(self.maps_dir / map_id)
+    def layout(self, row, version: int | None = None) -> MapLayout:
+        """The layout of the map's current version (``row``: its row), or of ``version``."""
+        return MapLayout(self.version_dir(row, version))
+
+    def version_dir(self, row, version: int | None = None) -> Path:
+        """The directory of the map's current version (its row's ``version``), or of ``version``."""
+        return version_dir(self.maps_dir / row["id"], row_version(row) if version is None else version)
 
     def map_dir(self, map_id: str) -> Path:
+        """The map's directory (version 1, and the ``versions/`` of the others)."""
         return self.maps_dir / map_id
 
     def reader(self) -> sqlite3.Connection:
@@ -221,9 +246,9 @@ class MapStore:
         with self.db.connect() as conn:
             return self.nav_job_state(conn, map_id)
 
-    def _by_mtime(self, cache: LRU[tuple[str, int], T], map_id: str, marker: Path, load) -> T:
-        """What ``load()`` makes of the map, kept while ``marker`` keeps its modification time."""
-        return cache.get_or_load((map_id, marker.stat().st_mtime_ns), load)
+    def _by_mtime(self, cache: LRU[tuple[str, int, int], T], row, marker: Path, load) -> T:
+        """What ``load()`` makes of the map's current version, kept while ``marker`` keeps its modification time."""
+        return cache.get_or_load((row["id"], row_version(row), marker.stat().st_mtime_ns), load)
 
     # ----------------------------------------------------------------------------- cell content
 
@@ -236,10 +261,10 @@ class MapStore:
                                     "follow its job", code="cells_not_ready", details={"job_state": job_state})
         return refused
 
-    def cached_content(self, map_id: str) -> MapContent | None:
-        """The map's content if it is loaded for the current version of its index, else None."""
-        mtime = _mtime(self.layout(map_id).content_index)
-        return None if mtime is None else self._contents.get((map_id, mtime))
+    def cached_content(self, row) -> MapContent | None:
+        """The map's content if it is loaded for its current version and that version's index, else None."""
+        mtime = _mtime(self.layout(row).content_index)
+        return None if mtime is None else self._contents.get((row["id"], row_version(row), mtime))
 
     def content(self, row) -> MapContent:
         """The map's cell content (loaded on a miss); ConflictError (409) while it cannot be served."""
@@ -248,7 +273,7 @@ class MapStore:
         refused = self.content_refusal(row, job_state)
         if refused is not None:
             raise refused
-        layout = self.layout(map_id)
+        layout = self.layout(row)
         mtime = _mtime(layout.content_index)
         if mtime is None:
             if layout.nav_lod.is_file():
@@ -257,12 +282,22 @@ class MapStore:
                                     details={"job_state": job_state})
             raise ConflictError(f"map {map_id!r} has no navigation cells (built without them, or their job failed)",
                                 code="cells_not_built", details={"job_state": job_state})
-        return self._contents.get_or_load((map_id, mtime), lambda: _load_content(layout, mtime))
+        return self._contents.get_or_load((map_id, row_version(row), mtime), lambda: _load_content(layout, mtime))
+
+    def version_content(self, row, version: int) -> MapContent:
+        """The cell content of an earlier (immutable) version of the map; ConflictError (409)
+        ``cell_tiles_not_built`` when that version has none."""
+        layout = self.layout(row, version)
+        mtime = _mtime(layout.content_index)
+        if mtime is None:
+            raise ConflictError(f"version {version} of map {row['id']!r} has no cell tiles",
+                                code="cell_tiles_not_built", details={"version": version})
+        return self._contents.get_or_load((row["id"], int(version), mtime), lambda: _load_content(layout, mtime))
 
     async def tile_content(self, row) -> MapContent:
         """:meth:`content` for the async tile routes: the cached case on the event loop, a load in a thread."""
         if row["state"] == "ready":
-            hit = self.cached_content(row["id"])
+            hit = self.cached_content(row)
             if hit is not None and self.nav_job_state(self.reader(), row["id"]) not in BUILDING:
                 return hit
         return await run_in_threadpool(self.content, row)
@@ -270,10 +305,10 @@ class MapStore:
     def admitted_content(self, conn: sqlite3.Connection, map_id: str) -> MapContent | None:
         """The map's loaded content when :meth:`content` would serve it without loading, else None (the
         fast path then hands the request to the routes, which load it or say why not)."""
-        row = conn.execute("SELECT id, state FROM maps WHERE id = ?", (map_id,)).fetchone()
+        row = conn.execute("SELECT id, state, version FROM maps WHERE id = ?", (map_id,)).fetchone()
         if row is None or self.content_refusal(row, self.nav_job_state(conn, map_id)) is not None:
             return None
-        return self.cached_content(map_id)
+        return self.cached_content(row)
 
     def content_bytes(self, index: CellContentIndex, entry: ContentEntry, coding: str) -> bytes:
         """The bytes of ``entry`` in ``coding`` (read or encoded on a miss, then kept in :attr:`bytes`)."""
@@ -299,7 +334,7 @@ class MapStore:
         refused = not_ready(row, "its cells exist once its job has succeeded")
         if refused is not None:
             raise refused
-        layout = self.layout(row["id"])
+        layout = self.layout(row)
         if not layout.nav_lod.is_file():
             job_state = self._job_state(row["id"])
             if job_state in BUILDING:
@@ -309,7 +344,7 @@ class MapStore:
                                 code="cells_not_built", details={"job_state": job_state})
         from workers.navmap import load_nav
 
-        return self._by_mtime(self._navs, row["id"], layout.nav_lod, lambda: load_nav(layout.root))
+        return self._by_mtime(self._navs, row, layout.nav_lod, lambda: load_nav(layout.root))
 
     def route_graph(self, row) -> tuple[CellGraph, NavMap, MapContent]:
         """The map's cell graph with every objective's cell figures and the served content's sizes (kept
@@ -317,8 +352,8 @@ class MapStore:
         the 409s of :meth:`nav` and :meth:`content`."""
         nav = self.nav(row)
         content = self.content(row)
-        layout = self.layout(row["id"])
-        key = (row["id"], layout.nav_lod.stat().st_mtime_ns, layout.content_index.stat().st_mtime_ns)
+        layout = self.layout(row)
+        key = (row["id"], row_version(row), layout.nav_lod.stat().st_mtime_ns, layout.content_index.stat().st_mtime_ns)
 
         def load() -> CellGraph:
             from workers.routes import nav_graph
@@ -338,21 +373,21 @@ class MapStore:
 
             return Visibility.of_nav(nav)
 
-        return self._by_mtime(self._visibility, row["id"], self.layout(row["id"]).nav_lod, load)
+        return self._by_mtime(self._visibility, row, self.layout(row).nav_lod, load)
 
     def planes_file(self, row) -> Path:
         """The map's planes.json; ConflictError (409) while the map builds."""
         refused = not_ready(row, "its planes exist once its job has succeeded")
         if refused is not None:
             raise refused
-        return self.layout(row["id"]).planes_file
+        return self.layout(row).planes_file
 
     def planes(self, row) -> MapPlanes:
         """The map's planes as the localiser matches them; ConflictError (409) while the map builds."""
         refused = not_ready(row, "it can localise once its job has succeeded")
         if refused is not None:
             raise refused
-        layout = self.layout(row["id"])
+        layout = self.layout(row)
 
         def load() -> MapPlanes:
             from workers.localize.match import MapPlanes
@@ -360,7 +395,7 @@ class MapStore:
 
             return MapPlanes.from_planes(load_planes(layout.root).planes)
 
-        return self._by_mtime(self._planes, row["id"], layout.planes_file, load)
+        return self._by_mtime(self._planes, row, layout.planes_file, load)
 
     def resolve_map_dir(self, target: str | Path) -> Path:
         """:func:`resolve_map_dir` below this store's maps."""

@@ -58,6 +58,12 @@ _MEDIA = MEDIA_TYPE.encode()
 _VARY = b"Accept-Encoding"
 
 
+@lru_cache(maxsize=1024)
+def _asks_since(query: bytes) -> bool:
+    """Whether a query string has a ``since`` parameter (the cell route's, docs/updates.md)."""
+    return bool(query) and any(p.split(b"=", 1)[0] == b"since" for p in query.split(b"&"))
+
+
 @lru_cache(maxsize=256)
 def _coding(accept_encoding: bytes | None) -> str:
     return negotiate(None if accept_encoding is None else accept_encoding.decode("latin-1"))
@@ -135,6 +141,8 @@ class TileFastPath:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD"):
+            return await self.app(scope, receive, send)
+        if _asks_since(scope["query_string"]):  # ?since=: what a held version lacks, the route's
             return await self.app(scope, receive, send)
         authorization, accept, inm, _origin = tile_headers(scope["headers"])
         found = self.entry(scope["path"], authorization, scope["query_string"])

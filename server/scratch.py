@@ -85,6 +85,8 @@ def _named_by_a_row(conn: sqlite3.Connection, settings: Settings, output: Path) 
     maps, clips = settings.maps_dir.resolve(), (settings.data_dir / "clips").resolve()
     if output.parent == maps:
         return conn.execute("SELECT 1 FROM maps WHERE id = ?", (output.name,)).fetchone() is not None
+    if output.parent.name == "updates" and output.parent.parent.parent == maps:  # an update's staged scan
+        return conn.execute("SELECT 1 FROM map_updates WHERE job_id = ?", (output.name,)).fetchone() is not None
     if output.parent == clips:
         return conn.execute("SELECT 1 FROM clips WHERE id = ?", (output.name.split(".")[0],)).fetchone() is not None
     return True  # not an output this module knows: leave it

@@ -9,8 +9,8 @@ from typing import Any
 
 from schemas.errors import ErrorInfo
 from schemas.jobs import JobPublic
-from schemas.maps import FaceCounts, MapPublic, MapReport
-from server.mapstore import georef_of
+from schemas.maps import FaceCounts, MapPublic, MapReport, MapVersion
+from server.mapstore import georef_of, row_version
 from server.tileurls import TileUrls
 from tiles.layout import TILESET_FILE
 from workers.geo import tileset_transform
@@ -76,8 +76,26 @@ def map_public(conn: sqlite3.Connection, row: sqlite3.Row, urls: TileUrls | None
         tileset_bytes=row["tileset_bytes"] if ready else None,
         report=MapReport.model_validate_json(row["report"]) if ready and row["report"] else None,
         job=latest_job(conn, row["id"]),
+        version=row_version(row),
+        versions=map_versions(conn, row),
         **placement(row),
     )
+
+
+def map_versions(conn: sqlite3.Connection, row: sqlite3.Row) -> list[MapVersion]:
+    """Every version of the map, oldest first: 1 (its build), then each update's row of map_versions."""
+    first = conn.execute("SELECT id FROM jobs WHERE map_id = ? AND kind = 'build_map' ORDER BY created_at, id LIMIT 1",
+                         (row["id"],)).fetchone()
+    out = [MapVersion(version=1, created_at=row["created_at"], job_id=first[0] if first else None)]
+    for v in conn.execute("SELECT version, created_at, job_id, report FROM map_versions WHERE map_id = ? "
+                          "ORDER BY version", (row["id"],)):
+        report = json.loads(v["report"]) if v["report"] else {}
+        totals = report.get("totals")
+        out.append(MapVersion(version=v["version"], created_at=v["created_at"], job_id=v["job_id"],
+                              base=report.get("from"),
+                              totals={k: int(n) for k, n in totals.items()} if isinstance(totals, dict) else None,
+                              cells_changed=len(report["cells_changed"]) if "cells_changed" in report else None))
+    return out
 
 
 def placement(row: sqlite3.Row) -> dict[str, Any]:

@@ -13,9 +13,11 @@ checked against these names by a test (it cannot import them).
     ├── tiles/tileset.json, tiles/...    the OGC 3D Tiles 1.1 tileset (points/: the cloud's, external)
     ├── nav/cells.json, triangles.npz,   the navigation cells, their PVS and per-cell LOD
     │   pvs.npz, lod.npz
-    └── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
-        ├── content/{hash}.glb.gz        cells/{id}.glb.gz, cells/{from}/to/{to}.glb.gz,
-        └── cells/...                    cells/{from}/upgrade/{to}.glb.gz onto them
+    ├── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
+    │   ├── content/{hash}.glb.gz        cells/{id}.glb.gz, cells/{from}/to/{to}.glb.gz,
+    │   └── cells/...                    cells/{from}/upgrade/{to}.glb.gz onto them
+    └── versions/{n}/                    version n >= 2 (:func:`version_dir`): the same layout plus
+                                         update.json, the change report against its base version
 
 A stage writes ``{name}.partial`` (:func:`partial`) and renames it into place when it is whole.
 Pure path names: nothing here reads or writes a file.
@@ -50,11 +52,19 @@ CONTENT_CELLS = "cells"
 CONTENT_TO = "to"
 CONTENT_UPGRADE = "upgrade"
 PARTIAL_SUFFIX = ".partial"
+#: version n >= 2 of a map: ``{map_dir}/versions/{n}/``, a whole map directory with its change report
+VERSIONS_DIR = "versions"
+UPDATE_FILE = "update.json"
 
 
 def partial(final: Path) -> Path:
     """The directory a stage writes before it renames it to ``final``."""
     return final.with_name(final.name + PARTIAL_SUFFIX)
+
+
+def version_dir(map_dir: Path, version: int) -> Path:
+    """The directory of version ``version`` of the map in ``map_dir`` (version 1 is ``map_dir`` itself)."""
+    return Path(map_dir) if int(version) == 1 else Path(map_dir) / VERSIONS_DIR / str(int(version))
 
 
 def cell_link(root: Path, cell: int) -> Path:

@@ -213,12 +213,83 @@ class EncodedSizes:
         return self._cache[key]
 
 
+# --------------------------------------------------------------------------- across map versions
+
+
+def stale_features(held: Any, current: Any) -> set[int]:
+    """The features whose geometry a client holding an earlier version's meshes (``held``, a mesh store
+    ``{lod: {feature: (vertices, faces)}}``) must drop for ``current``'s: a mesh of the feature at some
+    level that ``current`` lacks (the feature was removed) or has with other vertices or faces (it moved
+    or changed shape). Features whose meshes are the same at every level stay valid."""
+    out: set[int] = set()
+    for lod in LEVELS:
+        now = current.get(lod, {})
+        for feature, (v, f) in held.get(lod, {}).items():
+            other = now.get(feature)
+            if other is None or not (np.array_equal(v, other[0]) and np.array_equal(f, other[1])):
+                out.add(int(feature))
+    return out
+
+
+def since_items(held: CellSet, dst: CellSet, stale: set[int]) -> tuple[CellSet, list[int]]:
+    """What a client holding ``held`` (a cell's set in an earlier version) lacks for ``dst`` (the cell's set
+    now) when the features ``stale`` changed geometry in between (:func:`stale_features`): (the items to
+    send, ascending features; the held features to drop, ascending). Dropped are the held features that
+    are stale (removed, or replaced by the new geometry sent); sent are the items of ``dst`` that the rest
+    of ``held`` does not cover (``tiles.cells.missing_set``: new features, a finer level, and every stale
+    feature ``dst`` has)."""
+    f, lev = np.asarray(held[0], np.int64), np.asarray(held[1], np.uint8)
+    bad = np.isin(f, np.fromiter(stale, np.int64, len(stale))) if stale else np.zeros(len(f), bool)
+    removed = sorted({int(x) for x in f[bad]})
+    need = missing_set((f[~bad], lev[~bad]), dst)
+    return need, removed
+
+
+def since_glb(encoder: SetEncoder, need: CellSet, removed: Sequence[int], since: int, version: int) -> bytes:
+    """The ``?since=`` GLB: the items ``need`` as any cell GLB encodes them, and in the glTF's root
+    ``extras`` ``{"removed": [feature ids to drop], "since": held version, "version": current}``."""
+    from tiles.glb import assemble_glb, read_glb
+
+    doc, binary = read_glb(encoder.glb(need))
+    doc["extras"] = {"removed": [int(f) for f in removed], "since": int(since), "version": int(version)}
+    return assemble_glb(doc, binary)
+
+
+class SinceSizes:
+    """Bytes of moving a client's cells from an earlier version's content to the current one (the
+    ``?since=`` cell GLBs, gzip), encoded on demand with the current content's encoder and cached.
+
+    held: per cell id, its set in the earlier version (cells that version lacks: nothing held);
+    current: the current version's :class:`EncodedSizes`; stale: :func:`stale_features`."""
+
+    def __init__(self, held: Sequence[CellSet], current: EncodedSizes, stale: set[int], since: int, version: int):
+        self.held = held
+        self.current = current
+        self.stale = stale
+        self.since = since
+        self.version = version
+        self._cache: dict[int, int] = {}
+
+    def items(self, cell: int) -> tuple[CellSet, list[int]]:
+        empty: CellSet = (np.zeros(0, np.int32), np.zeros(0, np.uint8))
+        held = self.held[cell] if cell < len(self.held) else empty
+        return since_items(held, self.current.sets[cell], self.stale)
+
+    def cell(self, cell: int) -> int:
+        if cell not in self._cache:
+            need, removed = self.items(cell)
+            data = since_glb(self.current.encoder, need, removed, self.since, self.version)
+            self._cache[cell] = len(gzip_bytes(data))
+        return self._cache[cell]
+
+
 def _union(a: CellSet, b: CellSet) -> CellSet:
     return np.concatenate([a[0], b[0]]).astype(np.int32), np.concatenate([a[1], b[1]]).astype(np.uint8)
 
 
 def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
-                full_cells: bool = False, deltas: str = "exact", lookahead_s: float = 0.0) -> dict:
+                full_cells: bool = False, deltas: str = "exact", lookahead_s: float = 0.0,
+                since: SinceSizes | None = None) -> dict:
     """The stream plan of a split path (the wire form of ``schemas.stream.StreamPlan``).
 
     full_cells: every transition downloads the whole cell GLB of ``to`` (no deltas), the baseline.
@@ -229,6 +300,11 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     those that no earlier download covered: the rest are held already, so the missing route with
     that ``ahead`` answers exactly what the whole window lacks, and the lists add up to one entry per
     visit.
+    since: a client that holds an earlier version's content of every cell of the path (it flew or
+    cached them before the current version was published): each cell, on its first entry (the first
+    one before take-off), costs its ``?since=`` GLB (:class:`SinceSizes`: what that content lacks for
+    the current version), a cell entered again nothing (kind ``since`` either way). ``deltas`` and
+    ``lookahead_s`` do not apply then.
     """
     if not (np.isfinite(speed_mps) and speed_mps > 0):
         raise UnprocessableError("speed_mps must be a positive number", code="invalid_speed")
@@ -256,6 +332,22 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
         return [visits[j].cell for j in range(start, end)]
 
     transitions: list[dict[str, Any]] = []
+    if since is not None:
+        upgraded = {visits[0].cell}
+        initial = since.cell(visits[0].cell)
+        for k, (a, b) in enumerate(zip(visits, visits[1:], strict=False), start=1):
+            first = b.cell not in upgraded
+            upgraded.add(b.cell)
+            transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
+                                "bytes": int(since.cell(b.cell)) if first else 0, "kind": "since", "ahead": []})
+        total = initial + sum(t["bytes"] for t in transitions)
+        duration = round(split.length_m / speed_mps, 6)
+        return {"cells": [v.cell for v in visits], "initial_bytes": int(initial), "transitions": transitions,
+                "total_bytes": int(total), "duration_s": duration,
+                "mean_bandwidth_bps": round(total / duration, 3), "lod": lod, "deltas": deltas,
+                "speed_mps": float(speed_mps), "length_m": round(split.length_m, 6),
+                "outside_m": round(split.outside_m, 6), "skipped_points": split.skipped_points, "encoding": "gzip",
+                "lookahead_s": 0.0, "initial_ahead": [], "since_version": since.since}
     held: CellSet | None = None
     initial_ahead: list[int] = []
     if deltas == "cached" and not full_cells:
@@ -431,5 +523,5 @@ def auto_paths(lo: np.ndarray, hi: np.ndarray, kinds: Sequence[str]) -> dict[str
     return {"roof": roof_path(lo, hi, kinds), "ground": ground_path(lo, hi, kinds)}
 
 
-__all__ = ["DELTA_MODES", "LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "Sizes", "Visit", "auto_paths", "ground_path",
-           "plan_stream", "roof_path", "split_path"]
+__all__ = ["DELTA_MODES", "LEVELS", "EncodedSizes", "IndexSizes", "PathSplit", "SinceSizes", "Sizes", "Visit", "auto_paths",
+           "ground_path", "plan_stream", "roof_path", "since_glb", "since_items", "split_path", "stale_features"]

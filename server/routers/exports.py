@@ -49,7 +49,7 @@ def _ready_layout(row, state) -> MapLayout:
     refused = not_ready(row, "it can be exported once its job has succeeded")
     if refused is not None:
         raise refused
-    layout = state.store.layout(row["id"])
+    layout = state.store.layout(row)
     if not layout.meshes_file.is_file() or not layout.tileset.is_file():
         raise ConflictError(f"map {row['id']!r} has no stored meshes or tileset; build it again",
                             code="map_not_built")

@@ -93,4 +93,4 @@ async def localize_replay(body: ReplayRequest, row: MapRow, state: StateDep) -> 
     120 scans, ``invalid_path`` for a path without two distinct consecutive waypoints.
     """
     mp = state.store.planes(row)
-    return await run_in_threadpool(_replay, body, mp, state.store.map_dir(row["id"]))
+    return await run_in_threadpool(_replay, body, mp, state.store.version_dir(row))

@@ -50,24 +50,12 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
     limit = state.settings.max_upload_bytes  # the whole body's limit is enforced as it streams in (server/bodylimit.py)
     form = await request.form(max_files=1, max_fields=10)
     try:
-        upload = form.get("file")
-        if not isinstance(upload, UploadFile):
-            raise InputError("send the point cloud as the multipart field 'file'", code="missing_file")
+        upload, units, crs = cloud_fields(form)
         name = form.get("name")
-        units = form.get("units")
-        if units is not None and (not isinstance(units, str) or units not in UNIT_SCALES):
-            raise InputError(f"unknown units {units!r}; use one of {', '.join(UNIT_SCALES)}",
-                             code="unknown_units", details={"allowed": list(UNIT_SCALES)})
-        crs = form.get("crs")
-        crs = crs if isinstance(crs, str) and crs.strip() else None
-        given_crs(crs, units)  # a bad CRS is refused before the file is stored
         sigma_m = parse_sigma(form.get("sigma_m"))  # type: ignore[arg-type]
         filename = upload.filename or ""
         settings = state.settings
-        suffix = Path(filename).suffix.lower()[:8]
-        # the client's suffix names the staged file only if it is plain (a NUL byte in it made open() fail)
-        suffix = suffix if re.fullmatch(r"\.[a-z0-9]{1,7}", suffix) else ""
-        tmp = scratch_dir(settings) / f"upload_{uuid.uuid4().hex}{suffix}"
+        tmp = staged_upload_path(settings, filename)
         try:
             await run_in_threadpool(_copy_limited, upload, tmp, limit)
             return await run_in_threadpool(
@@ -78,6 +66,35 @@ async def create_map(request: Request, state: StateDep, _who: Admin) -> MapCreat
             tmp.unlink(missing_ok=True)
     finally:
         await form.close()
+
+
+def cloud_fields(form) -> tuple[UploadFile, str | None, str | None]:
+    """(file, units, crs) of a point-cloud upload's form (POST /api/maps and its updates), checked:
+    InputError ``missing_file``, ``unknown_units`` and the CRS's codes, before the file is stored."""
+    upload = form.get("file")
+    if not isinstance(upload, UploadFile):
+        raise InputError("send the point cloud as the multipart field 'file'", code="missing_file")
+    units = form.get("units")
+    if units is not None and (not isinstance(units, str) or units not in UNIT_SCALES):
+        raise InputError(f"unknown units {units!r}; use one of {', '.join(UNIT_SCALES)}",
+                         code="unknown_units", details={"allowed": list(UNIT_SCALES)})
+    crs = form.get("crs")
+    crs = crs if isinstance(crs, str) and crs.strip() else None
+    given_crs(crs, units)  # a bad CRS is refused before the file is stored
+    return upload, units or None, crs
+
+
+def staged_upload_path(settings, filename: str) -> Path:
+    """Where an upload's file is written in this process's scratch space, named by its suffix when plain."""
+    suffix = Path(filename).suffix.lower()[:8]
+    # the client's suffix names the staged file only if it is plain (a NUL byte in it made open() fail)
+    suffix = suffix if re.fullmatch(r"\.[a-z0-9]{1,7}", suffix) else ""
+    return scratch_dir(settings) / f"upload_{uuid.uuid4().hex}{suffix}"
+
+
+def copy_limited(upload: UploadFile, dest: Path, limit: int) -> None:
+    """Stream an upload's file to ``dest``; TooLargeError ``file_too_large`` past ``limit`` bytes."""
+    _copy_limited(upload, dest, limit)
 
 
 def _copy_limited(upload: UploadFile, dest: Path, limit: int) -> None:

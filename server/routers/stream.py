@@ -57,6 +57,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
             path_wgs84 = answer_wgs84(georef, path)
     content = state.store.content(row)
     split = split_path(content.lo, content.hi, path)
+    if body.since_version is not None:
+        return _since_plan(body, row, state, content, split, path_wgs84)
     sizes: Sizes
     if body.lod != "auto":
         sizes = content.forced_sizes(body.lod)
@@ -68,6 +70,37 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
         split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)))
     plan.path_wgs84 = path_wgs84
     return plan
+
+
+def _since_plan(body: StreamPlanRequest, row, state, content, split, path_wgs84) -> StreamPlan:
+    """The plan of a client holding ``since_version``'s content of every cell of the path (docs/updates.md),
+    with the same flight's plan for a client holding nothing (``fresh_total_bytes``) beside it."""
+    from server.updates import require_since, since_sizes
+
+    since = int(body.since_version)  # type: ignore[arg-type]
+    with state.db.connect() as conn:
+        require_since(conn, row, since)
+    fresh = plan_stream(split, IndexSizes(content.index), body.speed_mps, lod="auto")
+    plan = plan_stream(split, IndexSizes(content.index), body.speed_mps, lod="auto",
+                       since=since_sizes(state.store, row, content, since))
+    plan["fresh_total_bytes"] = fresh["total_bytes"]
+    plan = plan_urls(state.tile_urls, row["id"], plan)
+    token = state.tile_urls.map_token(row["id"])
+
+    def url(cell: int) -> str:
+        base = state.tile_urls.url(row["id"], f"cells/{cell}.glb", token)
+        return f"{base}{'&' if '?' in base else '?'}since={since}"
+
+    plan["initial_url"] = url(plan["cells"][0])
+    for t in plan["transitions"]:
+        t["url"] = url(t["to"]) if t["bytes"] else None
+    if token is not None:
+        from server.tileurls import expires_at
+
+        plan["urls_expire_at"] = expires_at(token.expires)
+    out = StreamPlan.model_validate(plan)
+    out.path_wgs84 = path_wgs84
+    return out
 
 
 def _set_key(items) -> bytes:

@@ -15,16 +15,16 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
 
 from schemas.errors import ErrorBody, NotFoundError
 from server.conditional import select
 from server.dependencies import StateDep, TileMapRow
 from server.mapstore import MapContent
-from server.navcontent import MEDIA_TYPE, content_response
+from server.navcontent import MEDIA_TYPE, content_response, etag_of
 
 router = APIRouter(prefix="/tiles", tags=["tiles"])
 
@@ -81,12 +81,72 @@ async def _respond(content: MapContent, entry, request: Request) -> Response:
 
 @router.get("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
 @router.head("/{map_id}/cells/{cell_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
-async def get_cell_tile(cell_id: int, row: TileMapRow, request: Request) -> Response:
+async def get_cell_tile(cell_id: int, row: TileMapRow, request: Request,
+                        since: Annotated[int | None, Query(ge=1, description=(
+                            "a version of the map whose content of this cell the client holds: the answer is "
+                            "only what that content lacks for the current version, its root extras.removed "
+                            "the feature ids to drop (docs/updates.md)"))] = None) -> Response:
     """Everything potentially visible from anywhere in the cell, each feature at the cell's LOD: one glTF
     node per feature with ``extras: {"feature", "lod"}``. 404 ``cell_not_found``; 409 while the map's
-    navigation job runs."""
+    navigation job runs.
+
+    With ``since=v``: what a client holding version v's content of the cell lacks for the current
+    version, in one GLB: the items new to the cell's set and the items of features whose geometry
+    changed since v; the glTF's root ``extras`` is ``{"removed": [feature ids], "since": v, "version":
+    current}``, ``removed`` naming the held features to drop (removed, or replaced by the geometry
+    sent). Its ETag names both versions and the content. 404 ``version_not_found``."""
     content = await tile_content(row, request)
+    if since is not None:
+        return await _since_response(content, cell_id, since, row, request)
     return await _respond(content, content.cell(cell_id), request)
+
+
+async def _since_response(content: MapContent, cell_id: int, since: int, row, request: Request) -> Response:
+    from starlette.concurrency import run_in_threadpool
+
+    from server.mapstore import row_version
+    from server.updates import require_since, since_sizes
+    from tiles.cells import item_keys
+    from tiles.compress import ENCODERS, gzip_bytes
+    from workers.stream import since_glb
+
+    store = request.app.state.navtiles.store
+    content.cell(cell_id)
+    require_since(store.reader(), row, since)
+    sizes = await run_in_threadpool(since_sizes, store, row, content, since)
+    need, removed = sizes.items(cell_id)
+    current = row_version(row)
+    h = hashlib.blake2b(digest_size=10)
+    h.update(item_keys(*need).astype("<i8").tobytes())
+    h.update(b"|" + ",".join(map(str, removed)).encode())
+    h.update(f"|{content.version}".encode())
+    tag = f"since-{since}-{current}-{h.hexdigest()}"
+    chosen = select(request.headers.get("accept-encoding"), request.headers.get("if-none-match"),
+                    lambda coding: etag_of(tag, coding))
+    headers = chosen.headers()
+    if chosen.not_modified:
+        return Response(status_code=304, headers=headers)
+    coding = chosen.coding
+    key = (content.version, coding, tag.encode())
+
+    def encode() -> bytes:
+        hit = store.answers.get(key)
+        if hit is not None:
+            return hit
+        data = since_glb(sizes.current.encoder, need, removed, since, current)
+        if coding == "gzip":
+            data = gzip_bytes(data)
+        elif coding != "identity":
+            data = ENCODERS[coding](data)
+        return store.answers.put(key, data)
+
+    data = await run_in_threadpool(encode)
+    if coding != "identity":
+        headers["Content-Encoding"] = coding
+    if request.method == "HEAD":
+        headers["Content-Length"] = str(len(data))
+        return Response(b"", media_type=MEDIA_TYPE, headers=headers)
+    return Response(data, media_type=MEDIA_TYPE, headers=headers)
 
 
 @router.get("/{map_id}/cells/{from_id}/to/{to_id}.glb", response_class=Response, responses=_CELL_RESPONSES)
@@ -117,7 +177,7 @@ async def get_upgrade_tile(from_id: int, to_id: int, row: TileMapRow, request: R
 )
 def get_tile(rel: str, row: TileMapRow, state: StateDep, request: Request) -> Response:
     """A file of the map's OGC 3D Tiles 1.1 tileset (tileset.json and its content)."""
-    root = state.store.layout(row["id"]).tiles.resolve()
+    root = state.store.layout(row).tiles.resolve()
     try:
         path = (root / rel).resolve()
         found = row["state"] == "ready" and root in path.parents and path.suffix in _TYPES and path.is_file()
