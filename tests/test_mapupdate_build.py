@@ -1,0 +1,315 @@
+"""Incremental map versions (workers/mapupdate/build.py): a small demo city built with its navigation
+stages, then versions built from plane diffs made of real data: a wall moved 1 m; a roof removed with a
+building added (its planes extracted from the edited village's cloud)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiles.cells import load_cell_content
+from tiles.layout import UPDATE_FILE, MapLayout, partial, version_dir
+from workers.democity import CityParams, generate_city
+from workers.democity.edits import generate_edited_city
+from workers.ingest import prepare_cloud
+from workers.io.formats import PointCloud
+from workers.mapupdate.build import BuildParams, build_version, stable_ids, versions
+from workers.mapupdate.diff import FeatureChange, PlaneDiff
+from workers.mapupdate.register import Registration
+from workers.navmap import NavParams, build_nav, load_nav
+from workers.pipeline import BuildParams as PipelineParams
+from workers.pipeline import build_map, build_nav_stage, load_cloud, load_meshes, save_cloud, triangles_of
+from workers.planes import PlaneParams, PlaneSet, extract_planes
+from workers.planes.model import Plane
+
+CITY = CityParams(seed=5, points=100_000, size_m=(100.0, 80.0))
+#: cheap navigation parameters (as the other navigation tests), no coherence pass: a cell's PVS then
+#: depends on its box, the triangles and its random stream alone
+NAV = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [24.0, 24.0, 24.0],
+                 "max_ground_cell_m": [12.0, 12.0, 3.0]},
+       "pvs": {"uniform_rays": 128, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 1,
+               "coherence_passes": 0, "sample_edge_m": 8.0}}
+
+
+def _hashes(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and "versions" not in p.relative_to(root).parts}
+
+
+def _plane_copy(p, pid: int | None = None, shift: np.ndarray | None = None) -> Plane:
+    d = np.zeros(3) if shift is None else np.asarray(shift, np.float64)
+    normal = np.asarray(p.normal, np.float64)
+    return Plane(id=int(p.id if pid is None else pid), normal=normal, offset=float(p.offset) - float(normal @ d),
+                 inliers=int(p.inliers), area=float(p.area), boundary=np.asarray(p.boundary, np.float64) + d,
+                 holes=[np.asarray(h, np.float64) + d for h in p.holes], rms=float(p.rms),
+                 point_indices=np.zeros(0, np.int64))
+
+
+def _labels(xyz: np.ndarray, planes: list[Plane], tol_m: float = 0.15) -> np.ndarray:
+    """Per point the id of the nearest plane within ``tol_m`` whose outline's XY box holds it, else -1."""
+    out = np.full(len(xyz), -1, np.int32)
+    best = np.full(len(xyz), tol_m)
+    for p in planes:
+        lo, hi = p.boundary[:, :2].min(axis=0) - 0.2, p.boundary[:, :2].max(axis=0) + 0.2
+        inside = ((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1)
+        d = np.abs(xyz @ p.normal + p.offset)
+        hit = inside & (d < best)
+        out[hit], best[hit] = p.id, d[hit]
+    return out
+
+
+def make_diff(map_dir: Path, kinds: tuple[str, ...]) -> PlaneDiff:
+    """A diff of real data against the map, of one or more of: ``move`` (the smallest wall of over
+    10 m² moved 1 m along its normal, its points with it), ``remove`` (the smallest flat roof of over
+    20 m² dropped, its points too), ``add`` (the planes of the building the edited village adds,
+    extracted from its cloud, as new features, with that cloud around it). The region: the XY box of
+    everything changed, 1 m wider."""
+    from workers.pipeline import load_planes
+
+    xyz, rgb, meta = load_cloud(map_dir)
+    xyz = np.asarray(xyz, np.float64)
+    rgb = None if rgb is None else np.asarray(rgb)
+    base = [_plane_copy(p) for p in load_planes(map_dir).planes]
+    origin = np.asarray(meta.origin)
+    changes = {p.id: FeatureChange(p.id, "kept") for p in base}
+    planes = list(base)
+    foci = []
+    if "move" in kinds:
+        w = min((p for p in base if abs(p.normal[2]) < 0.1 and p.area > 10), key=lambda p: p.area)
+        d = w.normal * 1.0
+        planes = [_plane_copy(p, shift=d) if p.id == w.id else p for p in planes]
+        changes[w.id] = FeatureChange(w.id, "moved", 1.0)
+        foci += [w.boundary, w.boundary + d]
+        xyz = xyz.copy()
+        xyz[np.abs(xyz @ w.normal + w.offset) < 0.2] += d
+    if "remove" in kinds:
+        r = min((p for p in base if p.normal[2] > 0.99 and p.area > 20
+                 and p.boundary[:, 2].mean() > xyz[:, 2].min() + 3), key=lambda p: p.area)
+        planes = [p for p in planes if p.id != r.id]
+        changes[r.id] = FeatureChange(r.id, "removed")
+        foci.append(r.boundary)
+        keep = ~(np.abs(xyz @ r.normal + r.offset) < 0.2)
+        xyz, rgb = xyz[keep], None if rgb is None else rgb[keep]
+    if "add" in kinds:
+        edited = generate_edited_city(CITY, edits=("add",))
+        exyz = np.asarray(edited.city.xyz, np.float64) - origin
+        mine = np.isin(edited.city.labels, list(edited.changes["new"]))
+        lo, hi = exyz[mine, :2].min(axis=0) - 1.0, exyz[mine, :2].max(axis=0) + 1.0
+        found = extract_planes(exyz[mine], PlaneParams(sigma_m=0.03))
+        top = max(p.id for p in base)
+        added = [_plane_copy(p, pid=top + 1 + i) for i, p in enumerate(found.planes)]
+        planes = planes + added
+        for p in added:
+            changes[p.id] = FeatureChange(p.id, "new")
+        foci += [p.boundary for p in added]
+        out = ~((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1)
+        inn = ((exyz[:, :2] >= lo) & (exyz[:, :2] <= hi)).all(axis=1)
+        rgb = None if rgb is None else np.concatenate([rgb[out], np.asarray(edited.city.rgb)[inn]])
+        xyz = np.concatenate([xyz[out], exyz[inn]])
+    focus = np.concatenate(foci)
+    lo, hi = focus[:, :2].min(axis=0) - 1.0, focus[:, :2].max(axis=0) + 1.0
+    region = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    planes.sort(key=lambda p: p.id)
+    return PlaneDiff(registration=Registration(np.eye(4), 0.0, 0, 0), changes=sorted(changes.values(), key=lambda c: c.id),
+                     planes=PlaneSet(planes=planes, labels=_labels(xyz, planes)), xyz=xyz.astype(np.float32), rgb=rgb,
+                     region_xy=region)
+
+
+def make_base(out: Path) -> Path:
+    city = generate_city(CITY)
+    local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
+                                     source_format="npy"), "m")
+    save_cloud(local, out)
+    params = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
+    build_map(out, params=params)
+    build_nav_stage(out, params=params)
+    return out
+
+
+@pytest.fixture(scope="module")
+def updated(tmp_path_factory):
+    root = make_base(tmp_path_factory.mktemp("upd") / "map")
+    before = _hashes(root)
+    reports = {}
+    for version, kinds in ((2, ("move",)), (3, ("remove", "add"))):
+        reports[kinds] = (version, build_version(root, 1, version, make_diff(root, kinds), BuildParams(processes=2)))
+    return root, before, reports
+
+
+def _sets(map_dir: Path) -> list[tuple[list[int], list[int]]]:
+    """Per cell, the set its content holds: (features, canonical levels)."""
+    from tiles.cells import SetEncoder
+    from workers.celltiles import cell_sets, content_sets
+
+    center = np.asarray(load_cell_content(MapLayout(map_dir).content).center)
+    sets = content_sets(cell_sets(load_nav(map_dir)), SetEncoder(load_meshes(map_dir), center=center))
+    return [(f.tolist(), lev.tolist()) for f, lev in sets]
+
+
+@pytest.mark.slow
+def test_base_version_untouched_and_versions_complete(updated):
+    root, before, reports = updated
+    assert _hashes(root) == before
+    assert versions(root) == [1, 2, 3]
+    assert not list((root / "versions").glob("*.partial"))
+    for v, rep in reports.values():
+        assert json.loads((version_dir(root, v) / UPDATE_FILE).read_text()) == rep
+        assert rep["from"] == 1 and rep["to"] == v and rep["cells"]["total"] == len(load_nav(version_dir(root, v)).cells)
+        assert set(rep["timings_s"]) >= {"meshes", "tiles", "cells", "pvs", "lod", "content"}
+
+
+@pytest.mark.slow
+def test_unchanged_cells_are_byte_identical_hard_links(updated):
+    root, _before, reports = updated
+    base = load_cell_content(MapLayout(root).content)
+    base_sets = _sets(root)
+    for kind, (v, rep) in reports.items():
+        vd = version_dir(root, v)
+        index = load_cell_content(MapLayout(vd).content)
+        sets = _sets(vd)
+        changed = set(rep["cells_changed"])
+        assert len(changed) < len(index.cells), kind
+        same_set = 0
+        for c, entry in enumerate(index.cells):
+            if c in changed:
+                assert c >= len(base.cells) or entry.file != base.cells[c].file
+                continue
+            a, b = index.path(entry), base.path(base.cells[c])
+            assert a.read_bytes() == b.read_bytes() and a.stat().st_ino == b.stat().st_ino
+            assert sets[c] == base_sets[c]
+            same_set += 1
+        assert same_set > 0 and rep["cells"]["changed"] == len(changed)
+        # every cell whose set changed is reported
+        for c in range(len(sets)):
+            if c >= len(base_sets) or sets[c] != base_sets[c]:
+                assert c in changed
+
+
+@pytest.mark.slow
+def test_removed_feature_is_gone_and_new_features_are_seen(updated):
+    root, _before, reports = updated
+    base_nav = load_nav(root)
+    v, rep = reports[("remove", "add")]
+    gone = [f["id"] for f in rep["features"] if f["change"] == "removed"]
+    assert len(gone) == 1
+    held_before = [c.id for c in base_nav.cells if gone[0] in base_nav.lod(c.id)[0]]
+    assert held_before
+    nav = load_nav(version_dir(root, v))
+    assert not any(gone[0] in nav.lod(c.id)[0] for c in nav.cells)
+    assert set(held_before) <= set(rep["cells_changed"])
+    new = {f["id"] for f in rep["features"] if f["change"] == "new"}
+    assert new and all(f > max(base_nav.feature) for f in new)
+    seeing = [c.id for c in nav.cells if new & set(nav.lod(c.id)[0].tolist())]
+    assert len(seeing) > 10 and set(seeing) <= set(rep["cells_changed"])
+    assert rep["free_space"]["lost_m3"] > 0
+
+
+@pytest.mark.slow
+def test_equals_a_full_rebuild_of_the_same_meshes(updated):
+    """Cells: the same boxes, kinds and neighbour graph as a full rebuild of the version's meshes and
+    cloud. Cells whose PVS was recomputed: the same PVS triangles and LOD rows as the full rebuild's
+    cell of that box (their random streams are the full rebuild's). Kept cells hold their base PVS; the
+    full rebuild samples them afresh, so there the predicate is the sampling's: their planes (ids >= 0)
+    equal the full rebuild's in at least 70 % of them, and the sets (residual pieces too) differ by at
+    most 2 features on average."""
+    root, _before, reports = updated
+    v, rep = reports[("remove", "add")]
+    vd = version_dir(root, v)
+    nav = load_nav(vd)
+    base_nav = load_nav(root)
+    tri, feature = triangles_of(load_meshes(vd)["fine"])
+    xyz, _rgb, _meta = load_cloud(vd)
+    full = build_nav(tri, feature, np.asarray(xyz), NavParams.from_json(NAV))
+    ids, matched = stable_ids(base_nav.cells, full.cells)
+    assert len(full.cells) == len(nav.cells)
+    from workers.navmap import load_cells_json
+
+    fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
+    recomputed = 0
+    planes_equal: list[bool] = []
+    sym: list[int] = []
+    for r, c in enumerate(full.cells):
+        mine = nav.cells[ids[r]]
+        assert mine.kind == c.kind and np.array_equal(mine.min, c.min) and np.array_equal(mine.max, c.max)
+        assert sorted(mine.neighbors) == sorted(int(ids[j]) for j in c.neighbors)
+        assert (matched[r] < 0) <= (ids[r] in fresh)
+        if ids[r] in fresh:
+            recomputed += 1
+            assert np.array_equal(nav.pvs(ids[r]), full.pvs(r))
+            for a, b in zip(nav.lod(ids[r]), full.lod(r), strict=True):
+                assert np.array_equal(a, b)
+        else:
+            fa, fb = set(nav.lod(ids[r])[0].tolist()), set(full.lod(r)[0].tolist())
+            planes_equal.append({f for f in fa if f >= 0} == {f for f in fb if f >= 0})
+            sym.append(len(fa ^ fb))
+    assert recomputed == rep["cells"]["pvs_recomputed"]
+    assert planes_equal and np.mean(planes_equal) >= 0.7, np.mean(planes_equal)
+    assert np.mean(sym) <= 2.0, (np.mean(sym), max(sym))
+
+
+@pytest.mark.slow
+def test_failures_leave_nothing_and_versions_are_immutable(updated, monkeypatch):
+    from schemas.errors import ConflictError, InputError
+    from workers.mapupdate import build
+
+    root, before, _reports = updated
+    diff = make_diff(root, ("move",))
+    bad = PlaneDiff(diff.registration, diff.changes, PlaneSet(planes=diff.planes.planes, labels=diff.planes.labels[:10]),
+                    diff.xyz, diff.rgb, diff.region_xy)
+    with pytest.raises(InputError) as err:
+        build_version(root, 1, 5, bad, BuildParams())
+    assert err.value.code == "invalid_diff"
+    assert not partial(version_dir(root, 5)).exists() and not version_dir(root, 5).exists()
+
+    def broken(*_args, **_kwargs):  # the last stage fails after every other stage wrote its files
+        raise OSError("disk full")
+
+    monkeypatch.setattr(build, "write_cell_content", broken)
+    with pytest.raises(OSError):
+        build_version(root, 1, 5, diff, BuildParams())
+    assert not partial(version_dir(root, 5)).exists() and not version_dir(root, 5).exists()
+    monkeypatch.undo()
+    with pytest.raises(ConflictError) as err:
+        build_version(root, 1, 2, diff, BuildParams())
+    assert err.value.code == "version_exists"
+    assert _hashes(root) == before
+
+
+def test_stable_ids_keep_matched_cells_and_stay_contiguous():
+    from workers.navcells import Cell
+
+    def cell(i, x):
+        return Cell(id=i, kind="aerial", min=np.array([x, 0.0, 0.0]), max=np.array([x + 1.0, 1.0, 1.0]))
+
+    base = [cell(i, float(i)) for i in range(6)]
+    # boxes 1 and 4 vanish, one new box appears: 5 cells
+    new = [cell(0, 0.0), cell(1, 2.0), cell(2, 3.0), cell(3, 5.0), cell(4, 10.0)]
+    ids, matched = stable_ids(base, new)
+    assert matched.tolist() == [0, 2, 3, 5, -1]
+    assert sorted(ids.tolist()) == list(range(5))
+    assert ids[:3].tolist() == [0, 2, 3] and ids[4] == 1 and ids[3] == 4  # cell 5 moves into the freed id 4
+
+
+@pytest.mark.slow
+def test_cli_update_builds_the_next_version_from_a_scan_file(updated, tmp_path, capsys):
+    """``navtiles update``: a re-survey of one corner of the map, as a file in the input frame (the
+    map's origin added back), becomes version 4 through diff_scan and build_version."""
+    from server.cli import main
+
+    root, before, _reports = updated
+    xyz, _rgb, meta = load_cloud(root)
+    xyz = np.asarray(xyz, np.float64)
+    lo = xyz[:, :2].min(axis=0)
+    corner = ((xyz[:, :2] >= lo) & (xyz[:, :2] <= lo + 25.0)).all(axis=1)
+    scan = tmp_path / "scan.npy"
+    np.save(scan, xyz[corner] + np.asarray(meta.origin))
+    assert main(["update", str(root), str(scan), "--units", "m", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["from"] == 3 and rep["to"] == 4 and versions(root) == [1, 2, 3, 4]
+    assert json.loads((version_dir(root, 4) / UPDATE_FILE).read_text()) == rep
+    assert "diff" in rep["timings_s"] and rep["registration"]["residual_m"] < 0.1
+    assert _hashes(root) == before
