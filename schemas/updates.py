@@ -43,6 +43,8 @@ class CellCounts(WireModel):
     added: int = Field(0, description="cells ``to`` has beyond ``from``'s count")
     removed: int = Field(0, description="cells ``from`` has beyond ``to``'s count")
 
+    model_config = ConfigDict(extra="allow")
+
 
 class ChangeTotals(WireModel):
     kept: int = 0
@@ -51,10 +53,14 @@ class ChangeTotals(WireModel):
     removed: int = 0
     new: int = 0
 
+    model_config = ConfigDict(extra="allow")
+
 
 class FreeSpace(WireModel):
     gained_m3: float = Field(0.0, description="free space the change opened (e.g. a building removed)")
     lost_m3: float = Field(0.0, description="free space the change closed (e.g. a building added)")
+
+    model_config = ConfigDict(extra="allow")
 
 
 class ChangeStep(WireModel):

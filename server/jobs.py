@@ -349,15 +349,12 @@ class Runner:
                 if not (scan / "cloud").is_dir():
                     raise ConflictError("the update's scan is no longer on the server; send the update again",
                                         code="update_scan_missing", details={"job_id": job.id})
-                try:
-                    from workers.mapupdate.build import update_map
-                except ImportError as exc:  # pragma: no cover - depends on the install
-                    raise ConflictError(f"this server cannot build map updates ({exc})",
-                                        code="updates_unavailable") from exc
-                xyz, rgb, _meta = load_cloud(scan / "cloud")
-                params = json.loads(row["params"] or "{}")
+                from workers.mapupdate.build import BuildParams as UpdateParams
+                from workers.mapupdate.build import update_map
+
+                xyz, rgb, _meta = load_cloud(scan)
                 report = update_map(map_dir, base, version, np.asarray(xyz), None if rgb is None else np.asarray(rgb),
-                                    params, progress)
+                                    UpdateParams(processes=self.settings.nav_processes), progress)
             self._check(job)
             planes, cells = updates.count_planes(target), updates.count_cells(target)
             with self.db.transaction() as conn:

@@ -213,8 +213,17 @@ class MapStore:
         return MapLayout(self.version_dir(row, version))
 
     def version_dir(self, row, version: int | None = None) -> Path:
-        """The directory of the map's current version (its row's ``version``), or of ``version``."""
+        """The directory of the map's current version (its row's ``version``), or of ``version``; ``row``
+        may be a map id (its row is read)."""
+        row = self._versioned(row)
         return version_dir(self.maps_dir / row["id"], row_version(row) if version is None else version)
+
+    def _versioned(self, row):
+        """``row``, or for a map id the map's row (its id and version; version 1 for a map not in the database)."""
+        if isinstance(row, str):
+            found = self.reader().execute("SELECT id, version FROM maps WHERE id = ?", (row,)).fetchone()
+            return found if found is not None else {"id": row, "version": 1}
+        return row
 
     def map_dir(self, map_id: str) -> Path:
         """The map's directory (version 1, and the ``versions/`` of the others)."""
@@ -263,6 +272,7 @@ class MapStore:
 
     def cached_content(self, row) -> MapContent | None:
         """The map's content if it is loaded for its current version and that version's index, else None."""
+        row = self._versioned(row)
         mtime = _mtime(self.layout(row).content_index)
         return None if mtime is None else self._contents.get((row["id"], row_version(row), mtime))
 

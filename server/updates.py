@@ -303,6 +303,9 @@ def compose(map_dir: Path, from_: int, to: int) -> dict:
     k = to
     while k > from_:
         rep = read_report(map_dir, k)
+        if not int(rep["from"]) < k:
+            raise ConflictError(f"the report of version {k} says it was built from version {rep['from']}",
+                                code="invalid_change_report", details={"version": k, "from": rep["from"]})
         chain.append(rep)
         k = int(rep["from"])
     if k != from_:

@@ -121,8 +121,11 @@ def test_compose_nginx_serves_the_tiles_from_the_volume():
     conf = (ROOT / conf_mount.split(":")[0]).read_text()
     assert "server api:8000;" in conf and "auth_request /_navtiles_auth;" in conf and "gzip_static always;" in conf
     assert "gunzip on;" in conf and 'add_header Cache-Control "private, max-age=0, must-revalidate"' in conf
-    assert "alias /data/maps/$tile_map/navtiles/cells/$tile_rel;" in conf
-    assert "alias /data/maps/$tile_map/tiles/$tile_rel;" in conf
+    # through the map's current version (server/updates.py swaps the link `current` at a switch)
+    assert conf.count("if (-d /data/maps/$tile_map/current) { set $tile_root /data/maps/$tile_map/current; }") == 3
+    assert "alias $tile_root/navtiles/cells/$tile_rel;" in conf
+    assert "alias $tile_root/tiles/$tile_rel;" in conf
+    assert conf.count("if ($arg_since) { return 418; }") == 2
     # the only ${...} the template has is the secret: envsubst leaves nginx's own variables alone
     assert set(re.findall(r"\$\{([A-Za-z_]+)\}", conf)) == {"NAVTILES_TILE_URL_SECRET"}
     assert conf.count('secure_link_md5 "$secure_link_expires$tile_prefix ${NAVTILES_TILE_URL_SECRET}";') == 2

@@ -24,7 +24,7 @@ from server.app import create_app
 from server.db import open_database
 from server.settings import Settings
 from server.updates import record_version, switch_link
-from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, assert_error, make_key, wait_nav
+from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, assert_error, make_key, wait_job, wait_nav
 from tiles.cells import LEVELS, SetEncoder, covers, load_cell_content, write_cell_content
 from tiles.glb import read_glb
 from tiles.layout import CONTENT_DIR, UPDATE_FILE, VERSIONS_DIR, MapLayout, version_dir
@@ -46,6 +46,8 @@ def _link_tree(src: Path, dst: Path) -> None:
             dirs[:] = [d for d in dirs if d not in (VERSIONS_DIR, "updates")]
         (dst / rel).mkdir(parents=True, exist_ok=True)
         for name in files:
+            if rel == Path(".") and name == UPDATE_FILE:
+                continue  # the base's own report
             s, d = Path(root) / name, dst / rel / name
             if s.is_symlink():
                 d.symlink_to(os.readlink(s))
@@ -434,3 +436,36 @@ def test_post_updates_refusals_and_a_queued_update(world, tmp_path):
     with db.transaction() as conn:  # end the queued job (no worker runs in this module)
         conn.execute("DELETE FROM jobs WHERE id = ?", (body["job_id"],))
     shutil.rmtree(updates / body["job_id"])
+
+
+def test_an_update_job_builds_records_and_switches(small_city, tmp_path):
+    """POST updates with a worker: the scan (the map's own points of a 20 m square, in the map's input
+    frame) is registered, compared and built into version 2 by workers.mapupdate; the job succeeds, the
+    map switches, nothing half-written stays and the staged scan is gone."""
+    data_dir, map_id = small_city
+    shutil.copytree(data_dir, tmp_path / "data")
+    settings = Settings(data_dir=tmp_path / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05,
+                        nav_processes=1)
+    map_dir = settings.maps_dir / map_id
+    local = np.load(map_dir / "cloud" / "xyz.npy")
+    with TestClient(create_app(settings)) as c:
+        m = c.get(f"/api/maps/{map_id}", headers=H).json()
+        inside = (np.abs(local[:, 0]) < 10) & (np.abs(local[:, 1]) < 10)
+        pts = local[inside].astype(np.float64) + np.asarray(m["origin"])
+        scan = tmp_path / "scan.npy"
+        np.save(scan, pts)
+        r = c.post(f"/api/maps/{map_id}/updates", headers=H, files={"file": ("scan.npy", scan.read_bytes())})
+        assert r.status_code == 202, r.text
+        body = r.json()
+        assert body["version"] == 2
+        job = wait_job(c, body["job_id"], H, timeout=600)
+        assert job["state"] == "succeeded", job
+        m = c.get(f"/api/maps/{map_id}", headers=H).json()
+        assert m["version"] == 2 and [v["version"] for v in m["versions"]] == [1, 2]
+        rep = c.get(f"/api/maps/{map_id}/changes", headers=H).json()
+        assert (rep["from"], rep["to"]) == (1, 2) and len(rep["transform"]) == 4
+        assert not list((map_dir / VERSIONS_DIR).glob("*.partial"))
+        assert not (map_dir / "updates" / body["job_id"]).exists()
+        assert os.readlink(map_dir / "current") == "versions/2"
+        r = c.get(f"/tiles/{map_id}/cells/0.glb?since=1", headers=H)
+        assert r.status_code == 200 and read_glb(r.content)[0]["extras"]["version"] == 2

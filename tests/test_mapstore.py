@@ -227,7 +227,9 @@ def _nginx_cell_location() -> tuple[re.Pattern, str]:
 
 def test_nginx_serves_the_cell_links_the_layout_names(tmp_path):
     pattern, alias = _nginx_cell_location()
-    assert alias == f"/data/maps/$tile_map/{L.CONTENT_DIR}/{L.CONTENT_CELLS}/$tile_rel"
+    # $tile_root: the map directory, or its `current` link once it serves a version >= 2 (docs/updates.md)
+    assert alias == f"$tile_root/{L.CONTENT_DIR}/{L.CONTENT_CELLS}/$tile_rel"
+    alias = alias.replace("$tile_root", "/data/maps/$tile_map")
     _write_map(tmp_path / MAP_ID, seed=3)
     content = tmp_path / MAP_ID / L.CONTENT_DIR
     index = load_cell_content(content)

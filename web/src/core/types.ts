@@ -6,9 +6,10 @@
 export type Vec3 = [number, number, number];
 
 export type CellKind = "ground" | "aerial";
+export type Change = "kept" | "moved" | "reshaped" | "removed" | "new";
 export type EventOrder = "asc" | "desc";
 export type EventSource = "report" | "audio";
-export type JobKind = "build_map" | "build_nav" | "analyze_audio";
+export type JobKind = "build_map" | "build_nav" | "analyze_audio" | "update_map";
 export type JobState = "queued" | "running" | "succeeded" | "failed";
 export type LodLevel = "fine" | "medium" | "coarse";
 export type MapState = "processing" | "ready" | "failed";
@@ -21,7 +22,7 @@ export type StreamDeltas = "exact" | "upgrade" | "cached";
 export type StreamLod = "auto" | "fine" | "medium" | "coarse";
 export type TourLinkModel = "open" | "forest" | "open_shannon" | "forest_shannon";
 export type TourPlanner = "random" | "greedy" | "data_driven" | "optimized";
-export type TransitionKind = "delta" | "upgrade" | "missing" | "cell";
+export type TransitionKind = "delta" | "upgrade" | "missing" | "cell" | "since";
 export type Units = "m" | "ft" | "us-ft";
 export type VehicleKind = "fixed_wing" | "quadrotor";
 
@@ -67,6 +68,17 @@ export interface CellContentReport {
   empty_upgrades: number | null;
 }
 
+export interface CellCounts {
+  /** cells of version ``to`` */
+  total: number;
+  /** cells of ``to`` whose content differs from ``from``'s (new cells included) */
+  changed: number;
+  /** cells ``to`` has beyond ``from``'s count */
+  added: number;
+  /** cells ``from`` has beyond ``to``'s count */
+  removed: number;
+}
+
 export interface CellLocated {
   cell_id: number;
 }
@@ -105,6 +117,69 @@ export interface CellPvs {
 
 export interface CellsPublic {
   cells: CellPublic[];
+}
+
+export interface ChangeFeature {
+  type: "Feature";
+  id: number;
+  /** the plane's footprint: the XY of its outline (a wall's segment buffered to a thin polygon); for a removed feature its outline in ``from``; null without a plane */
+  geometry: FootprintGeometry | null;
+  properties: ChangeProperties;
+}
+
+/** GeoJSON (RFC 7946) of a change report; ``from``, ``to`` and ``frame`` are foreign members. */
+export interface ChangeFeatureCollection {
+  type: "FeatureCollection";
+  features: ChangeFeature[];
+  from: number;
+  to: number;
+  /** wgs84 for a georeferenced map (RFC 7946's CRS), else map_local metres */
+  frame: PositionFrame;
+}
+
+export interface ChangeProperties {
+  id: number;
+  change: Change;
+  moved_m: number | null;
+}
+
+/** What changed from version ``from`` to version ``to`` (one update's ``update.json``, or several */
+export interface ChangeReport {
+  /** the earlier version */
+  from: number;
+  /** the later version */
+  to: number;
+  /** 4 x 4 rows taking the update's points, in the map-local frame, onto the map (the registration that comes before comparing); over several versions, the last update's */
+  transform: number[][];
+  registration: Registration | null;
+  /** one per feature of from ∪ to, ascending id (kept ones included; a feature both added and removed inside the span is left out) */
+  features: FeatureChange[];
+  /** cell ids of ``to`` whose content differs from ``from`` */
+  cells_changed: number[];
+  cells: CellCounts | null;
+  totals: ChangeTotals;
+  free_space: FreeSpace | null;
+  /** what building the version(s) took */
+  timings_s: Record<string, number>;
+  /** the updates the span is made of, in order (one for adjacent versions) */
+  steps: ChangeStep[];
+}
+
+/** One update of a span: the registration of its scan. */
+export interface ChangeStep {
+  from: number;
+  to: number;
+  /** 4 x 4 rows: the step's scan (map-local) onto the map */
+  transform: number[][];
+  registration: Registration | null;
+}
+
+export interface ChangeTotals {
+  kept: number;
+  moved: number;
+  reshaped: number;
+  removed: number;
+  new: number;
 }
 
 export interface ClipPublic {
@@ -219,10 +294,31 @@ export interface FaceCounts {
   coarse: number | null;
 }
 
+/** One feature (a plane id) between two versions. */
+export interface FeatureChange {
+  id: number;
+  change: Change;
+  /** moved: how far, m (over several versions: the sum of each step's move, an upper bound of the net move) */
+  moved_m: number | null;
+}
+
 /** A (feature, level of detail) item: a plane id (or ``-1 - i``: residual piece i) at one level. */
 export interface FeatureLod {
   feature: number;
   lod: LodLevel;
+}
+
+export interface FootprintGeometry {
+  type: "Polygon";
+  /** one closed ring, counter-clockwise: [x, y] map-local metres, or [lon, lat] (degrees) for a georeferenced map */
+  coordinates: number[][][];
+}
+
+export interface FreeSpace {
+  /** free space the change opened (e.g. a building removed) */
+  gained_m3: number;
+  /** free space the change closed (e.g. a building added) */
+  lost_m3: number;
 }
 
 /** A WGS 84 position: degrees, and ``alt`` in metres above the WGS 84 ellipsoid (ellipsoidal */
@@ -406,6 +502,10 @@ export interface MapPublic {
   ecef_transform: number[] | null;
   /** the largest distance between ecef_transform and pyproj over the map's bounds, m */
   ecef_residual_m: number | null;
+  /** the version the map serves now (docs/updates.md) */
+  version: number;
+  /** every version of the map, oldest first (version 1: its build) */
+  versions: MapVersion[];
 }
 
 /** What the map's build measured. */
@@ -416,6 +516,20 @@ export interface MapReport {
   points_on_planes: number;
   storage: StorageReport | null;
   nav: NavReport | null;
+}
+
+/** One version of a map (docs/updates.md): version 1 is its build, each later one an update. */
+export interface MapVersion {
+  version: number;
+  created_at: string;
+  /** the job that built it */
+  job_id: string | null;
+  /** the version the update started from (null for version 1) */
+  base: number | null;
+  /** features kept, moved, reshaped, removed, new against base */
+  totals: Record<string, number> | null;
+  /** cells whose content differs from base's */
+  cells_changed: number | null;
 }
 
 export interface MapsPublic {
@@ -481,6 +595,16 @@ export interface PointGeometry {
   type: "Point";
   /** [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) for wgs84, [x, y, z] in metres for map_local (see properties.frame) */
   coordinates: Vec3;
+}
+
+/** How the update's scan was registered onto the map before comparing. */
+export interface Registration {
+  /** RMS point-to-plane distance of the unchanged part after ICP */
+  residual_m: number | null;
+  /** plane correspondences of the coarse (plane) step */
+  planes_matched: number | null;
+  /** points of the unchanged part ICP ran on */
+  points_used: number | null;
 }
 
 /** A localisation replay over the map: a flight along ``path`` (default: the centre line of the */
@@ -789,6 +913,10 @@ export interface StreamPlan {
   initial_url: string | null;
   /** when the token URLs stop being accepted (RFC 3339); null without token URLs */
   urls_expire_at: string | null;
+  /** as requested: the version whose content the client holds along the path */
+  since_version: number | null;
+  /** with since_version: the same flight's total_bytes for a client holding nothing (the plan without since_version), to compare with */
+  fresh_total_bytes: number | null;
   /** the request's path as [lon, lat, alt] (degrees, metres above the WGS 84 ellipsoid) when the map is georeferenced; null otherwise */
   path_wgs84: Vec3[] | null;
 }
@@ -807,6 +935,8 @@ export interface StreamPlanRequest {
   deltas?: StreamDeltas;
   /** with deltas: cached, each download also covers the cells the path enters within this many seconds after it (the missing route's ahead), each feature at the finest level any of them wants; 0: only the cell entered */
   lookahead_s?: number;
+  /** price a client that holds this earlier version's content of every cell of the path (docs/updates.md): each cell's first entry costs its ?since= GLB (what that content lacks for the current version), re-entries nothing; deltas and lookahead_s do not apply. 404 version_not_found for a version the map lacks */
+  since_version?: number | null;
 }
 
 /** Entering cell ``to`` from cell ``from``: what must be downloaded then. */
@@ -819,7 +949,7 @@ export interface StreamTransition {
   to: number;
   /** bytes sent for the transition (gzip) */
   bytes: number;
-  /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists) */
+  /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists); since: the ?since= GLB of ``to`` (since_version) */
   kind: TransitionKind;
   /** with lookahead_s: the cells entered within lookahead_s after ``to`` that no earlier download covered, which this one covers too (the missing route's ahead; the others are held already) */
   ahead: number[];
@@ -1040,6 +1170,13 @@ export interface TourVisit {
 
 export interface ToursPublic {
   tours: TourSummary[];
+}
+
+export interface UpdateCreated {
+  /** the update's job: GET /api/jobs/{job_id} */
+  job_id: string;
+  /** the version the update builds; the map switches to it when the job succeeds */
+  version: number;
 }
 
 /** The cells that potentially see a point, or a cell (``cell``: who can see it). */
