@@ -402,7 +402,7 @@ def write_cell_content(
         if progress is not None:
             progress(min(1.0, max(0.0, value)))
 
-    def job(ids: range) -> tuple:
+    def job(ids: Sequence[int]) -> tuple:
         return (encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize,
                 [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids])
 
@@ -455,7 +455,7 @@ def write_cell_content(
         shared = (mesh_token(encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize),
                   encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize)
 
-    def encode_batch(batch: list[range], r: int) -> list:
+    def encode_batch(batch: Sequence[Sequence[int]], r: int) -> list:
         if map_shared is None:
             assert mapper is not None  # set above when map_shared is not
             return mapper(encode_chunk, [job(ids) for ids in batch])

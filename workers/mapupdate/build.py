@@ -129,7 +129,7 @@ def _load_errors(map_dir: Path) -> dict[int, dict[str, list[float]]] | None:
 
 def _residual_errors(store: dict, fid: int) -> dict[str, list[float]]:
     fine = store["fine"][fid]
-    out = {}
+    out: dict[str, list[float]] = {}
     for lod in LOD_LEVELS:
         v, f = store[lod][fid]
         same = np.array_equal(v, fine[0]) and np.array_equal(f, fine[1])
@@ -152,7 +152,8 @@ def _within(tri: np.ndarray, zone: np.ndarray) -> np.ndarray:
         z = zone[s:s + 256]
         x, y = tri[:, :, 0, None], tri[:, :, 1, None]
         inside |= ((x >= z[:, 0]) & (x <= z[:, 2]) & (y >= z[:, 1]) & (y <= z[:, 3])).any(axis=2)
-    return inside.all(axis=1)
+    result: np.ndarray = np.asarray(inside.all(axis=1), dtype=bool)
+    return result
 
 
 def _triangle_keys(tri: np.ndarray, feature: np.ndarray) -> list[bytes]:
@@ -380,7 +381,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     tiles = MapLayout(part).tiles
     tpart = partial_of(tiles)
     write_point_tileset(xyz, rgb, tpart / POINTS_DIR)
-    write_map_tileset(tpart, meshes, point_tileset_dir=tpart / POINTS_DIR, residual=pieces,
+    write_map_tileset(tpart, meshes, point_tileset_dir=tpart / POINTS_DIR, residual=pieces,  # type: ignore[arg-type]
                       georef_transform=root_transform(new_meta))
     tpart.rename(tiles)
     progress("tiles", 1.0)
@@ -397,9 +398,9 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     n = len(dec)
     cells = [Cell(id=0, kind="ground", min=np.zeros(3), max=np.zeros(3)) for _ in range(n)]
     rank_of = np.zeros(n, np.int64)
-    for r, c in enumerate(dec):
-        cells[ids[r]] = Cell(id=int(ids[r]), kind=c.kind, min=c.min, max=c.max,
-                             neighbors=sorted(int(ids[j]) for j in c.neighbors))
+    for r, box in enumerate(dec):
+        cells[ids[r]] = Cell(id=int(ids[r]), kind=box.kind, min=box.min, max=box.max,
+                             neighbors=sorted(int(ids[j]) for j in box.neighbors))
         rank_of[ids[r]] = r
     base_of = np.full(n, -1, np.int64)  # per new id: the identical base cell
     base_of[ids] = matched
@@ -425,7 +426,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     todo = np.flatnonzero(recompute)
     with default_executor(params.processes) as ex:
         res = compute_pvs_result([cells[c] for c in todo], tri, nav_params.pvs, ex,
-                                 progress=lambda f: progress("pvs", 0.8 * f), stream_index=rank_of[todo])
+                                 progress=lambda f: progress("pvs", 0.8 * f), stream_index=rank_of[todo].tolist())
         timings["pvs"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         lo = np.array([cells[c].min for c in todo]).reshape(-1, 3)
