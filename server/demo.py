@@ -45,3 +45,73 @@ def ensure_demo_sensors(db: Database, map_id: str) -> list[str]:
                 (sid, round(x, 2), round(y, 2), round(float(lo[2]), 2), map_id, radius, BGEIGIE_CPM_PER_USV_H, data, rate, utcnow()))
             added.append(sid)
     return added
+
+
+#: seconds between the demo updater's looks at the demo map
+DEMO_UPDATE_POLL_S = 5.0
+
+
+def demo_update_due(db: Database, map_id: str) -> bool | None:
+    """Whether the demo map is ready for its update now (True), later (False), or never (None: it has
+    an update, queued, running or done, or its build failed)."""
+    from server.updates import busy_job
+
+    with db.connect() as conn:
+        row = conn.execute("SELECT state FROM maps WHERE id = ?", (map_id,)).fetchone()
+        if row is None or row["state"] == "failed":
+            return None
+        if conn.execute("SELECT 1 FROM map_updates WHERE map_id = ?", (map_id,)).fetchone():
+            return None
+        if row["state"] != "ready" or busy_job(conn, map_id) is not None:
+            return False
+        nav = conn.execute("SELECT state FROM jobs WHERE map_id = ? AND kind = 'build_nav' ORDER BY created_at DESC "
+                           "LIMIT 1", (map_id,)).fetchone()
+        if nav is None:
+            return False
+        return True if nav["state"] == "succeeded" else (None if nav["state"] == "failed" else False)
+
+
+def queue_demo_update(settings, db: Database, map_id: str) -> str:
+    """Queue version 2 of the demo map: the same village re-surveyed after a building was removed, one
+    added, a wall moved 1 m and a flat roof turned gable (workers.democity.edits), its survey 0.5 m and 1°
+    off the map's, so the viewer's
+    version slider has a change to show. Returns the update's job id."""
+    import tempfile
+    from pathlib import Path
+
+    from server.scratch import scratch_dir
+    from server.updates import create_update_from_file
+    from workers.democity import CRS, CityParams
+    from workers.democity.edits import generate_edited_city, survey_offset
+    from workers.io.writers import write_point_cloud
+
+    edited = generate_edited_city(CityParams(seed=settings.demo_seed, points=settings.demo_points), survey=1)
+    xyz, _matrix = survey_offset(edited.city.xyz)  # surveyed from another set-up: 0.5 m and 1° off
+    with db.connect() as conn:
+        row = conn.execute("SELECT * FROM maps WHERE id = ?", (map_id,)).fetchone()
+    with tempfile.TemporaryDirectory(dir=scratch_dir(settings)) as tmp:
+        path = Path(tmp) / "demo-city-resurvey.npy"
+        write_point_cloud(path, xyz, edited.city.rgb)
+        created = create_update_from_file(settings, db, row, path, path.name, "m", CRS)
+    return created.job_id
+
+
+def run_demo_updater(settings, db: Database, map_id: str, stop) -> None:
+    """Wait until the demo map and its cells are built, then queue its update once (a thread of
+    ``navtiles serve --demo``; ``stop`` a threading.Event)."""
+    import logging
+
+    log = logging.getLogger("navtiles.demo")
+    while not stop.wait(DEMO_UPDATE_POLL_S):
+        try:
+            due = demo_update_due(db, map_id)
+            if due is None:
+                return
+            if due:
+                job_id = queue_demo_update(settings, db, map_id)
+                print(f"demo update queued: map {map_id} version 2 (a re-survey after four edits), job {job_id}",
+                      flush=True)
+                return
+        except Exception as exc:  # the demo's extra must never take the server down
+            log.warning("demo update not queued: %s", exc)
+            return

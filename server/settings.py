@@ -51,6 +51,8 @@ class Settings(BaseSettings):
     demo: bool = Field(False, description="generate and ingest the demo city on first start")
     demo_points: int = Field(1_000_000, ge=100_000, le=5_000_000)
     demo_seed: int = 7
+    demo_update: bool = Field(True, description="once the demo map and its cells are built, the demo queues its "
+                                                "version 2: a re-survey after four edits (needs nav)")
     demo_sensors: bool = Field(True, description="the demo also registers data-ferrying sensors (with their radio "
                                                  "range and data waiting) on the demo map")
 

@@ -32,6 +32,7 @@ BOOTSTRAP = "nt_test_bootstrap_key_0123456789"
 # builds skip the navigation stages unless a test asks for them (Settings(nav=True)); servers and
 # workers started by tests inherit this
 os.environ.setdefault("NAVTILES_NAV", "false")
+os.environ.setdefault("NAVTILES_DEMO_UPDATE", "false")
 
 
 def require(ok: bool, why: str) -> None:

@@ -130,7 +130,9 @@ def test_every_module_the_installed_package_imports_is_a_base_dependency():
     # needed only where a command checks for them first and names the extra (test_training_commands_...),
     # by the tests' validators, or where only what the module itself produced can need it (br content)
     beyond_base = {"sklearn": "train", "skl2onnx": "train", "onnx": "train", "jsonschema": "dev",
-                   "referencing": "dev", "brotli": "br content exists only when brotli is installed"}
+                   "referencing": "dev", "brotli": "br content exists only when brotli is installed",
+                   # only in DaskExecutor's methods: its constructor refuses (dask_missing) without the extra
+                   "dask": "dask", "distributed": "dask"}
     missing = {}
     for package in sorted(ours):
         for path in sorted((ROOT / package).rglob("*.py")):

@@ -86,6 +86,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
             if added:
                 print(f"demo sensors registered on map {map_id}: {', '.join(added)} (plan a tour in the Tours panel)",
                       flush=True)
+        if settings.demo_update and settings.nav:
+            import threading
+
+            from server.demo import run_demo_updater
+
+            threading.Thread(target=run_demo_updater, args=(settings, db, map_id, threading.Event()),
+                             name="demo-updater", daemon=True).start()
         key = _demo_key(settings, db)
         print(f"navtiles {VERSION}: open the viewer at {base}/?token={key}", flush=True)
     else:
