@@ -1,25 +1,34 @@
-"""Map updates (workers/mapupdate/build.py): a re-survey of 1 %, 10 % and 100 % of the demo city's area
-built into a new version, against the full build's time in the same process, and the bytes a client
-downloads to move from version v to w (the changed cells' content) against refetching every cell.
+"""Map updates (workers/mapupdate/): real edits over about 1 %, 10 % and 100 % of the demo village,
+each built into a new version from version 1, against the full build's time in the same process.
 
-Each share is a square at the map's centre (the whole map for 100 %) cut from a fresh survey of the
-same village (``generate_edited_city(edits=())``, its own random stream), so the update finds the
-same features, re-samples points and rebuilds the residual pieces there; with ``--edits`` the survey
-also holds the village's edits (remove, add, move a wall, gable roof) wherever they fall in the share.
+- 1 %: one wall moved by 1 m (``move_wall``), re-surveyed over that building and 4 m around it only
+  (grown to 1 % of the site's area);
+- 10 %: the edits of workers/democity/edits.py that fall in the first block (``remove``,
+  ``move_wall``, and ``add`` when its plot is there), re-surveyed over the box around them and 4 m
+  more, grown to 10 % of the site;
+- 100 %: the whole site re-surveyed with all four edits and the survey offset (0.5 m, 1°).
 
-    python bench/map_update.py [--json] [--points 150000] [--edits]
+Each re-survey is a fresh sample of the edited village (its own random stream). For each share the
+bench checks the diff against the truth (every map feature's change, and one new feature per new
+truth plane: ``diff_matches_truth``), and reports the update's time against the full build's, the
+cells whose PVS was recomputed, the *visibility bound* (cells whose base PVS holds a triangle of a
+changed feature: no update can avoid recomputing them; with the full build's navigation time it
+bounds the update's time from below), and the bytes a client downloads to move v → w (the gzip
+GLBs of the changed cells) against refetching every cell.
+
+    python bench/map_update.py [--json] [--points 500000] [--seed 11]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -27,30 +36,87 @@ from bench._common import map_dir_or_scratch  # noqa: E402
 from tiles.cells import load_cell_content  # noqa: E402
 from tiles.layout import MapLayout, version_dir  # noqa: E402
 from workers.democity import CityParams, generate_city  # noqa: E402
-from workers.democity.edits import EDITS, generate_edited_city  # noqa: E402
+from workers.democity.edits import EDITS, generate_edited_city, survey_offset  # noqa: E402
 from workers.ingest import prepare_cloud  # noqa: E402
 from workers.io.formats import PointCloud  # noqa: E402
-from workers.mapupdate.build import BuildParams, update_map  # noqa: E402
-from workers.navmap import NavParams  # noqa: E402
+from workers.mapupdate.build import BuildParams, build_version  # noqa: E402
+from workers.mapupdate.diff import DiffParams, diff_scan  # noqa: E402
+from workers.navmap import NavParams, load_nav  # noqa: E402
 from workers.pipeline import BuildParams as PipelineParams  # noqa: E402
-from workers.pipeline import build_map, build_nav_stage, load_cloud, save_cloud  # noqa: E402
+from workers.pipeline import build_map, build_nav_stage, load_cloud, load_planes, save_cloud  # noqa: E402
 
-#: the navigation parameters of the tests' built maps (tests/conftest.py FAST_NAV_PARAMS, no coherence pass)
-NAV = {"cells": {"voxel_m": 1.0, "clearance_m": 1.0, "max_aerial_cell_m": [12.0, 12.0, 12.0]},
-       "pvs": {"uniform_rays": 512, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 1,
+#: the navigation parameters of bench/dask_build.py (2 m voxels, 24 m cells), without the coherence
+#: pass, so that a cell's PVS depends on its box, the triangles and its random stream alone
+NAV = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "max_aerial_cell_m": [24.0, 24.0, 24.0],
+                 "max_ground_cell_m": [24.0, 24.0, 3.0]},
+       "pvs": {"uniform_rays": 128, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 1,
                "coherence_passes": 0, "sample_edge_m": 8.0}}
-SHARES = (0.01, 0.10, 1.0)
+CLEAR_M = 4.0
+
+
+def _box_of(points: np.ndarray, clear: float) -> np.ndarray:
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    return np.concatenate([p.min(axis=0) - clear, p.max(axis=0) + clear])
+
+
+def _grow(box: np.ndarray, area: float, site: np.ndarray) -> np.ndarray:
+    """``box`` (x0, y0, x1, y1) grown evenly on every side until it covers ``area`` m², inside ``site``."""
+    b = box.copy()
+    for _ in range(200):
+        if (b[2] - b[0]) * (b[3] - b[1]) >= area:
+            break
+        b = b + np.array([-0.25, -0.25, 0.25, 0.25])
+        b = np.concatenate([np.maximum(b[:2], site[:2]), np.minimum(b[2:], site[2:])])
+    return b
+
+
+def _expected(to_truth: dict[int, int], changes: dict) -> dict[int, str]:
+    inv = {c: "removed" for c in changes["removed"]}
+    inv.update({c["base"]: "reshaped" for c in changes["reshaped"]})
+    inv.update({c["base"]: "moved" for c in changes["moved"]})
+    return {fid: inv.get(tid, "kept") for fid, tid in to_truth.items()}
+
+
+def _check(diff, to_truth: dict[int, int], edited, scan_local: np.ndarray) -> dict:
+    """What the diff found, and whether it is the truth: every base feature's change, and each new
+    feature one new truth plane (of the scan's labels, by the nearest scan point), all of them."""
+    want = _expected(to_truth, edited.changes)
+    got = {int(c.id): c.change for c in diff.changes}
+    wrong = sorted(f for f, w in want.items() if got.get(f, "kept") != w)
+    new = [int(c.id) for c in diff.changes if c.change == "new"]
+    tree = cKDTree(diff.registration.apply(scan_local))
+    new_truth = []
+    for fid in new:
+        plane = next(p for p in diff.planes.planes if p.id == fid)
+        _, nn = tree.query(diff.xyz[plane.point_indices].astype(np.float64))
+        lab = edited.city.labels[nn]
+        new_truth.append(int(np.bincount(lab[lab >= 0]).argmax()) if (lab >= 0).any() else -1)
+    found = {k: sorted(f for f, c in got.items() if c == k) for k in ("moved", "reshaped", "removed", "new")}
+    moved = [round(float(c.moved_m), 3) for c in diff.changes if c.change == "moved"]
+    return {"found": found, "moved_m": moved,
+            "truth": {k: sum(1 for w in want.values() if w == k) for k in ("moved", "reshaped", "removed")}
+            | {"new": len(edited.changes["new"])},
+            "wrong_features": wrong, "new_truth_planes": sorted(new_truth),
+            "diff_matches_truth": not wrong and sorted(new_truth) == sorted(edited.changes["new"])}
+
+
+def _bound(root: Path, changed: set[int]) -> int:
+    """Cells of the base whose PVS holds a triangle of a changed (moved, reshaped, removed) feature."""
+    nav = load_nav(root)
+    hit = np.isin(nav.feature, np.array(sorted(changed), np.int32))
+    return int(sum(bool(hit[nav.pvs(c.id)].any()) for c in nav.cells))
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--points", type=int, default=150_000)
-    ap.add_argument("--edits", action="store_true", help="the re-survey holds the village's edits")
+    ap.add_argument("--points", type=int, default=500_000)
+    ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--map-dir", type=Path)
     args = ap.parse_args()
-    params = CityParams(seed=5, points=args.points, size_m=(120.0, 90.0))
-    out: dict = {"city": {"points": args.points, "size_m": list(params.size_m)}, "updates": []}
+    params = CityParams(seed=args.seed, points=args.points, size_m=(170.0, 120.0))
+    out: dict = {"city": {"seed": args.seed, "points": args.points, "size_m": list(params.size_m)}, "nav": NAV,
+                 "updates": []}
     with map_dir_or_scratch(args.map_dir, "map") as root:
         city = generate_city(params)
         local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
@@ -59,39 +125,85 @@ def main() -> int:
         save_cloud(local, root)
         pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
         build_map(root, params=pp)
+        t1 = time.perf_counter()
         build_nav_stage(root, params=pp)
         full_s = time.perf_counter() - t0
-        out["full_build_s"] = round(full_s, 2)
-        _xyz, _rgb, meta = load_cloud(root)
-        survey = generate_edited_city(params, edits=EDITS if args.edits else (), survey=2)
-        sxyz = np.asarray(survey.city.xyz, np.float64) - np.asarray(meta.origin)
-        lo, hi = sxyz[:, :2].min(axis=0), sxyz[:, :2].max(axis=0)
-        mid, size = (lo + hi) / 2, hi - lo
+        nav_s = time.perf_counter() - t1
+        out["full_build_s"], out["full_nav_s"] = round(full_s, 2), round(nav_s, 2)
+        xyz, _rgb, meta = load_cloud(root)
+        origin = np.asarray(meta.origin)
+        # map feature -> truth plane: the majority label of its points' nearest village points
+        planes = load_planes(root)
+        _, nn = cKDTree(np.asarray(city.xyz, np.float64) - origin).query(np.asarray(xyz, np.float64))
+        point_truth = city.labels[nn]
+        to_truth = {}
+        for p in planes.planes:
+            lab = point_truth[np.asarray(planes.labels) == p.id]
+            lab = lab[lab >= 0]
+            to_truth[int(p.id)] = int(np.bincount(lab).argmax()) if len(lab) else -1
+        out["city"]["map_features"] = len(to_truth)
+        out["city"]["cells"] = len(load_nav(root).cells)
+        lxy = np.asarray(city.xyz, np.float64)[:, :2] - origin[:2]
+        site = np.concatenate([lxy.min(axis=0), lxy.max(axis=0)])
+        site_area = float((site[2] - site[0]) * (site[3] - site[1]))
+        truth = city.truth
+        first = generate_edited_city(params, edits=EDITS, survey=2)  # only for where the edits are
+        feet = {b["id"]: np.asarray(b["footprint"], np.float64)[:, :2] - origin[:2] for b in truth["buildings"]}
+        mw = feet[first.edits["move_wall"]["building"]]
+        gone = feet[first.edits["remove"]["building"]]
+        a = first.edits["add"]["rect"]
+        add_c = np.asarray(a[:2]) + np.asarray(truth["frame_origin"][:2]) - origin[:2]
+        add = np.array([add_c - np.asarray(a[2:4]) / 2, add_c + np.asarray(a[2:4]) / 2])
+        one = _grow(_box_of(mw, CLEAR_M), 0.01 * site_area, site)
+        block = np.concatenate([mw, gone])
+        ten_edits = ["remove", "move_wall"]
+        with_add = _box_of(np.concatenate([block, add]), CLEAR_M)
+        if (with_add[2] - with_add[0]) * (with_add[3] - with_add[1]) <= 0.12 * site_area:
+            block, ten_edits = np.concatenate([block, add]), ["remove", "add", "move_wall"]
+        ten = _grow(_box_of(block, CLEAR_M), 0.10 * site_area, site)
+        del first
+        runs = [("1%", ("move_wall",), one, False), ("10%", tuple(ten_edits), ten, False), ("100%", EDITS, None, True)]
         base_index = load_cell_content(MapLayout(root).content)
-        for k, share in enumerate(SHARES):
-            half = size * math.sqrt(share) / 2 if share < 1 else size
-            inside = (np.abs(sxyz[:, :2] - mid) <= half).all(axis=1)
+        for k, (name, edits, box, offset) in enumerate(runs):
+            ed = generate_edited_city(params, edits=edits, survey=3 + k)
+            sxyz = np.asarray(ed.city.xyz, np.float64) - origin
+            inside = np.ones(len(sxyz), bool) if box is None else (
+                (sxyz[:, :2] >= box[:2]) & (sxyz[:, :2] <= box[2:])).all(axis=1)
+            scan = sxyz[inside].astype(np.float32)
+            moved_scan = survey_offset(scan)[0] if offset else scan
             t0 = time.perf_counter()
-            rep = update_map(root, 1, 2 + k, sxyz[inside].astype(np.float32), np.asarray(survey.city.rgb)[inside],
-                             BuildParams(processes=2))
+            diff = diff_scan(root, moved_scan, np.asarray(ed.city.rgb)[inside], DiffParams())
+            diff_s = time.perf_counter() - t0
+            rep = build_version(root, 1, 2 + k, diff, BuildParams(processes=2), timings={"diff": diff_s})
             took = time.perf_counter() - t0
+            sub = type(ed)(type(ed.city)(ed.city.xyz[inside], ed.city.rgb[inside], ed.city.labels[inside], ed.city.truth),
+                           ed.changes, ed.edits, ed.base_planes, ed.edited_planes)
+            check = _check(diff, to_truth, sub, moved_scan.astype(np.float64))
+            changed = {int(c.id) for c in diff.changes if c.change in ("moved", "reshaped", "removed")}
+            bound = _bound(root, changed)
+            n_base = out["city"]["cells"]
             index = load_cell_content(MapLayout(version_dir(root, 2 + k)).content)
             delta = sum(index.cells[c].gzip_bytes for c in rep["cells_changed"])
             everything = sum(e.gzip_bytes for e in index.cells)
+            area = site_area if box is None else float((box[2] - box[0]) * (box[3] - box[1]))
             out["updates"].append({
-                "share": share, "scan_points": int(inside.sum()), "update_s": round(took, 2),
-                "of_full_build": round(took / full_s, 3), "totals": rep["totals"], "cells": rep["cells"],
-                "client_bytes": delta, "refetch_bytes": everything,
-                "client_share": round(delta / max(everything, 1), 3),
+                "share": name, "edits": list(edits), "area_share": round(area / site_area, 4),
+                "survey_offset": offset, "scan_points": int(inside.sum()), **check,
+                "update_s": round(took, 2), "of_full_build": round(took / full_s, 3),
+                "pvs_recomputed": rep["cells"]["pvs_recomputed"], "cells": rep["cells"]["total"],
+                "visibility_bound_cells": bound, "visibility_bound": round(bound / n_base, 3),
+                "bound_of_full_build": round(bound / n_base * nav_s / full_s, 3),
+                "local_remesh_kept": rep["meshes"]["local"],
+                "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),
                 "base_cell_bytes": sum(e.gzip_bytes for e in base_index.cells),
                 "timings_s": rep["timings_s"],
             })
-    one = out["updates"][0]
-    out["goal_1pct_under_10pct"] = bool(one["of_full_build"] < 0.10)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(json.dumps(out, indent=1))
+            print(json.dumps(out["updates"][-1]), file=sys.stderr, flush=True)
+    first_share = out["updates"][0]
+    out["goal_1pct_under_10pct"] = bool(first_share["of_full_build"] < 0.10)
+    out["bound_allows_goal"] = bool(first_share["bound_of_full_build"] < 0.10)
+    out["diff_matches_truth"] = all(u["diff_matches_truth"] for u in out["updates"])
+    print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0
 
 

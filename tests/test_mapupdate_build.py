@@ -17,7 +17,7 @@ from workers.democity import CityParams, generate_city
 from workers.democity.edits import generate_edited_city
 from workers.ingest import prepare_cloud
 from workers.io.formats import PointCloud
-from workers.mapupdate.build import BuildParams, build_version, stable_ids, versions
+from workers.mapupdate.build import BuildParams, _triangle_keys, build_version, stable_ids, versions
 from workers.mapupdate.diff import FeatureChange, PlaneDiff
 from workers.mapupdate.register import Registration
 from workers.navmap import NavParams, build_nav, load_nav
@@ -310,4 +310,77 @@ def test_cli_update_builds_the_next_version_from_a_scan_file(updated, tmp_path, 
     assert rep["from"] == 3 and rep["to"] == 4 and versions(root) == [1, 2, 3, 4]
     assert json.loads((version_dir(root, 4) / UPDATE_FILE).read_text()) == rep
     assert "diff" in rep["timings_s"] and rep["registration"]["residual_m"] < 0.1
+    assert _hashes(root) == before
+
+
+def _ground_hole_diff(map_dir: Path) -> tuple[PlaneDiff, int]:
+    """A diff that reshapes only the ground: a 6 m × 6 m footprint appears in it (a hole in its outline,
+    its points gone), at the first spot on a 1 m grid lying 3 m inside the ground's outline clear of
+    its holes. The region: the footprint's box, 1 m wider."""
+    from shapely.geometry import Polygon as ShPolygon
+    from shapely.geometry import box as sh_box
+
+    from workers.pipeline import load_planes
+
+    xyz, rgb, _meta = load_cloud(map_dir)
+    xyz = np.asarray(xyz, np.float64)
+    base = [_plane_copy(p) for p in load_planes(map_dir).planes]
+    ground = max((p for p in base if p.normal[2] > 0.99), key=lambda p: p.area)
+    outline = ShPolygon(ground.boundary[:, :2], [h[:, :2] for h in ground.holes]).buffer(0)
+    lo, hi = ground.boundary[:, :2].min(axis=0), ground.boundary[:, :2].max(axis=0)
+    spot = next(sh_box(x, y, x + 6, y + 6) for x in np.arange(lo[0] + 10, hi[0] - 16, 1.0)
+                for y in np.arange(lo[1] + 10, hi[1] - 16, 1.0) if outline.contains(sh_box(x, y, x + 6, y + 6).buffer(3.0)))
+    ring = np.asarray(spot.exterior.coords)[:-1]
+    z = -(ground.normal[0] * ring[:, 0] + ground.normal[1] * ring[:, 1] + ground.offset) / ground.normal[2]
+    hole = np.column_stack([ring, z])
+    planes = [Plane(id=p.id, normal=p.normal, offset=p.offset, inliers=p.inliers, area=p.area - 36.0,
+                    boundary=p.boundary, holes=[*p.holes, hole], rms=p.rms, point_indices=p.point_indices)
+              if p.id == ground.id else p for p in base]
+    keep = ~((xyz[:, :2] >= ring.min(axis=0)) & (xyz[:, :2] <= ring.max(axis=0))).all(axis=1)
+    xyz, rgb = xyz[keep], None if rgb is None else np.asarray(rgb)[keep]
+    changes = [FeatureChange(p.id, "reshaped" if p.id == ground.id else "kept") for p in base]
+    x0, y0, x1, y1 = spot.buffer(1.0, join_style=2).bounds
+    region = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    return PlaneDiff(registration=Registration(np.eye(4), 0.0, 0, 0), changes=changes,
+                     planes=PlaneSet(planes=planes, labels=_labels(xyz, planes)), xyz=xyz.astype(np.float32), rgb=rgb,
+                     region_xy=region), ground.id
+
+
+@pytest.mark.slow
+def test_local_ground_change_keeps_the_ground_and_shrinks_the_pvs_work(updated):
+    """A footprint appearing in the ground: the local re-mesh keeps at least 90 % of the ground's base
+    triangles (at each LOD) identical, its new triangles cover the new outline and lie on the plane,
+    and fewer cells have their PVS recomputed than with the ground re-triangulated whole."""
+    root, before, _reports = updated
+    diff, gid = _ground_hole_diff(root)
+    first = max(versions(root)) + 1
+    local = build_version(root, 1, first, diff, BuildParams(processes=2))
+    whole = build_version(root, 1, first + 1, diff, BuildParams(processes=2, local_remesh=False))
+    base_store = load_meshes(root)
+    store = load_meshes(version_dir(root, first))
+    whole_store = load_meshes(version_dir(root, first + 1))
+    ground = next(p for p in diff.planes.planes if p.id == gid)
+    n = ground.normal / np.linalg.norm(ground.normal)
+    assert set(local["meshes"]["local"]) == {str(gid)} and whole["meshes"]["local"] == {}
+    for lod in ("fine", "medium", "coarse"):
+        bv, bf = base_store[lod][gid]
+        v, f = store[lod][gid]
+        base_keys = set(_triangle_keys(bv[bf], np.full(len(bf), gid)))
+        same = sum(k in base_keys for k in _triangle_keys(v[f], np.full(len(f), gid)))
+        assert same >= 0.9 * len(bf), (lod, same, len(bf))
+        assert same >= local["meshes"]["local"][str(gid)][lod] >= 0.9 * len(bf)
+        # the new ground covers exactly the area of the whole re-mesh (the same outline), on the plane
+        def area(vv, ff):
+            t = np.asarray(vv, np.float64)[ff]
+            return float(np.abs(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]) @ n).sum() / 2)
+        wv, wf = whole_store[lod][gid]
+        assert abs(area(v, f) - area(wv, wf)) < 1e-3 * area(wv, wf)
+        assert np.abs(np.asarray(v, np.float64) @ n + ground.offset / np.linalg.norm(ground.normal)).max() < 1e-3
+        if lod == "fine":
+            assert abs(area(bv, bf) - area(v, f) - 36.0) < 0.05
+    # every other feature's meshes are the base's, untouched
+    for fid in base_store["fine"]:
+        if fid >= 0 and fid != gid:
+            assert np.array_equal(store["fine"][fid][0], base_store["fine"][fid][0])
+    assert 0 < local["cells"]["pvs_recomputed"] < whole["cells"]["pvs_recomputed"]
     assert _hashes(root) == before

@@ -6,8 +6,9 @@ changed. Each stage does only what the change needs (docs/updates.md, "Versions 
 builds"):
 
 - ``cloud``/``planes``: the diff's cloud and planes, written as the pipeline writes them.
-- ``meshes``: plane meshes only for moved, reshaped and new features; kept features' arrays copied
-  from the base's ``meshes.npz``; residual pieces of the base outside the updated region (the diff's
+- ``meshes``: plane meshes only for moved, reshaped and new features (a reshaped feature still on its
+  base plane keeps, per LOD, the base triangles outside its changed part and triangulates only the
+  rest: workers/mapupdate/localmesh.py); kept features' arrays copied from the base's ``meshes.npz``; residual pieces of the base outside the updated region (the diff's
   ``region_xy`` dilated by ``margin_m``) kept with their ids, pieces inside rebuilt from the new
   cloud's points on no plane with ids below every residual id any earlier version used.
 - ``tiles``: the tileset rewritten whole (it is cheap next to the navigation stages; the report
@@ -60,6 +61,7 @@ from workers.executor import default_executor
 from workers.geo import Georef
 from workers.ingest import LocalCloud
 from workers.lod import l_max_cells
+from workers.mapupdate.localmesh import local_remesh
 from workers.meshes import MeshParams, feature_meshes, plane_meshes, residual_meshes
 from workers.meshes.metrics import nested_hausdorff
 from workers.navcells import Cell, decompose
@@ -84,9 +86,12 @@ STAGES = ("cloud", "meshes", "tiles", "cells", "pvs", "content")
 class BuildParams:
     """margin_m: the updated region and the changed zone are dilated by this (m) before deciding
     what to keep; nav_params: the navigation parameters (None: the base version's, from its
-    ``nav/cells.json``); mesh_params: of the rebuilt meshes; processes: PVS/content workers."""
+    ``nav/cells.json``); mesh_params: of the rebuilt meshes; processes: PVS/content workers;
+    local_remesh: a reshaped feature on its base plane keeps the base triangles outside its changed
+    part (workers/mapupdate/localmesh.py), else it is re-triangulated whole."""
 
     margin_m: float = 2.0
+    local_remesh: bool = True
     nav_params: Any = None
     mesh_params: MeshParams = field(default_factory=MeshParams)
     processes: int = 2
@@ -315,6 +320,12 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     base_errors = _load_errors(src)
     planes_by_id = {int(p.id): p for p in diff.planes.planes}
     rebuilt = plane_meshes([planes_by_id[i] for i in sorted(changed_planes) if i in planes_by_id], params.mesh_params)
+    local_kept: dict[int, dict[str, int]] = {}
+    if params.local_remesh:
+        for fid in sorted(rebuilt):
+            if changes[fid].change == "reshaped" and fid in base_store["fine"]:
+                base_lods = {lod: base_store[lod][fid] for lod in LOD_LEVELS if fid in base_store[lod]}
+                rebuilt[fid], local_kept[fid] = local_remesh(planes_by_id[fid], base_lods, rebuilt[fid], params.margin_m)
     meshes: dict[int, dict[str, Any]] = {}
     errors: dict[int, dict[str, list[float]]] = {}
     remeasured = []
@@ -509,6 +520,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         "ids": {"residual_min": int(min([floor, *fresh_rids])),
                 "plane_max": int(max([*changes, *planes_by_id, -1]))},
         "shared_bytes": int(shared),
+        "meshes": {"local": {str(f): k for f, k in sorted(local_kept.items())}},
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
     }
 
