@@ -1,11 +1,11 @@
 """Map updates (workers/mapupdate/): real edits over about 1 %, 10 % and 100 % of the demo village,
 each built into a new version from version 1, against the full build's time in the same process.
 
-- 1 %: one wall moved by 1 m (``move_wall``), re-surveyed over that building and 4 m around it only
-  (grown to 1 % of the site's area);
-- 10 %: the edits of workers/democity/edits.py that fall in the first block (``remove``,
-  ``move_wall``, and ``add`` when its plot is there), re-surveyed over the box around them and 4 m
-  more, grown to 10 % of the site;
+- 1 %: one wall moved by 1 m (``move_wall``), re-surveyed over that building and up to 4 m around
+  it, stopping 0.5 m short of its neighbours;
+- 10 %: the edits of workers/democity/edits.py in the first block's south row (``remove``,
+  ``move_wall``), re-surveyed over the box around them, 4 m wider and widened to hold whole every
+  building it cuts;
 - 100 %: the whole site re-surveyed with all four edits and the survey offset (0.5 m, 1°).
 
 Each re-survey is a fresh sample of the edited village (its own random stream). For each share the
@@ -16,13 +16,17 @@ changed feature: no update can avoid recomputing them; with the full build's nav
 bounds the update's time from below), and the bytes a client downloads to move v → w (the gzip
 GLBs of the changed cells) against refetching every cell.
 
-    python bench/map_update.py [--json] [--points 500000] [--seed 11]
+    python bench/map_update.py [--json] [--points 500000] [--seed 11] [--map-dir DIR]
+
+With ``--map-dir`` the base map is built there and kept; a later run with the same city reuses it
+(and the full build's times it measured) and rebuilds the versions.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -34,16 +38,24 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._common import map_dir_or_scratch  # noqa: E402
 from tiles.cells import load_cell_content  # noqa: E402
-from tiles.layout import MapLayout, version_dir  # noqa: E402
+from tiles.layout import VERSIONS_DIR, MapLayout, version_dir  # noqa: E402
 from workers.democity import CityParams, generate_city  # noqa: E402
 from workers.democity.edits import EDITS, generate_edited_city, survey_offset  # noqa: E402
 from workers.ingest import prepare_cloud  # noqa: E402
 from workers.io.formats import PointCloud  # noqa: E402
-from workers.mapupdate.build import BuildParams, build_version  # noqa: E402
+from workers.mapupdate.build import BuildParams, _twins, build_version  # noqa: E402
 from workers.mapupdate.diff import DiffParams, diff_scan  # noqa: E402
 from workers.navmap import NavParams, load_nav  # noqa: E402
 from workers.pipeline import BuildParams as PipelineParams  # noqa: E402
-from workers.pipeline import build_map, build_nav_stage, load_cloud, load_planes, save_cloud  # noqa: E402
+from workers.pipeline import (  # noqa: E402
+    build_map,
+    build_nav_stage,
+    load_cloud,
+    load_meshes,
+    load_planes,
+    save_cloud,
+    triangles_of,
+)
 
 #: the navigation parameters of bench/dask_build.py (2 m voxels, 24 m cells), without the coherence
 #: pass, so that a cell's PVS depends on its box, the triangles and its random stream alone
@@ -52,22 +64,47 @@ NAV = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "max_aerial_cell_m": [24.0,
        "pvs": {"uniform_rays": 128, "initial_rays": 1, "adaptive_rays": 2, "adaptive_rounds": 1,
                "coherence_passes": 0, "sample_edge_m": 8.0}}
 CLEAR_M = 4.0
+#: in a --map-dir: the full build's seconds (total, navigation), so a later run reuses the built map
+FULL_FILE = "bench_full_build.json"
 
 
-def _box_of(points: np.ndarray, clear: float) -> np.ndarray:
+def _bbox(points: np.ndarray, grow: float = 0.0) -> np.ndarray:
     p = np.asarray(points, np.float64).reshape(-1, 2)
-    return np.concatenate([p.min(axis=0) - clear, p.max(axis=0) + clear])
+    return np.concatenate([p.min(axis=0) - grow, p.max(axis=0) + grow])
 
 
-def _grow(box: np.ndarray, area: float, site: np.ndarray) -> np.ndarray:
-    """``box`` (x0, y0, x1, y1) grown evenly on every side until it covers ``area`` m², inside ``site``."""
-    b = box.copy()
-    for _ in range(200):
-        if (b[2] - b[0]) * (b[3] - b[1]) >= area:
+def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+
+
+def _box_between(box: np.ndarray, others: list[np.ndarray], clear: float, site: np.ndarray) -> np.ndarray:
+    """``box`` widened by up to ``clear`` on each side, but stopping 0.5 m short of every other
+    building in front of that side: the re-survey then cuts no other building's planes."""
+    out = box.copy()
+    for side, (axis, sign) in enumerate(((0, -1), (1, -1), (0, 1), (1, 1))):
+        reach = clear
+        for o in others:
+            span = (1 - axis)  # the other axis must overlap
+            if o[span] < box[span + 2] and box[span] < o[span + 2]:
+                gap = (box[axis] - o[axis + 2]) if sign < 0 else (o[axis] - box[axis + 2])
+                if gap >= 0:
+                    reach = min(reach, gap - 0.5)
+        out[side] = box[side] + sign * max(reach, 0.0)
+    return np.concatenate([np.maximum(out[:2], site[:2]), np.minimum(out[2:], site[2:])])
+
+
+def _box_whole(box: np.ndarray, others: list[np.ndarray], clear: float, site: np.ndarray) -> np.ndarray:
+    """``box`` widened by ``clear``, then by every other building it cuts (with ``clear`` around it)
+    until it cuts none: every building is wholly inside or outside the re-survey."""
+    out = box + np.array([-clear, -clear, clear, clear])
+    for _ in range(len(others) + 1):
+        cut = [o for o in others if _overlap(out + np.array([-0.5, -0.5, 0.5, 0.5]), o)
+               and not ((o[:2] >= out[:2]).all() and (o[2:] <= out[2:]).all())]
+        if not cut:
             break
-        b = b + np.array([-0.25, -0.25, 0.25, 0.25])
-        b = np.concatenate([np.maximum(b[:2], site[:2]), np.minimum(b[2:], site[2:])])
-    return b
+        for o in cut:
+            out = np.concatenate([np.minimum(out[:2], o[:2] - clear), np.maximum(out[2:], o[2:] + clear)])
+    return np.concatenate([np.maximum(out[:2], site[:2]), np.minimum(out[2:], site[2:])])
 
 
 def _expected(to_truth: dict[int, int], changes: dict) -> dict[int, str]:
@@ -107,6 +144,15 @@ def _bound(root: Path, changed: set[int]) -> int:
     return int(sum(bool(hit[nav.pvs(c.id)].any()) for c in nav.cells))
 
 
+def _triangle_bound(root: Path, version: Path) -> int:
+    """Cells of the base whose PVS holds a base triangle the new version has no identical twin of
+    (same feature, same vertices): the floor of an update that keeps unchanged triangles."""
+    nav = load_nav(root)
+    tri, feature = triangles_of(load_meshes(version)["fine"])
+    changed = _twins(nav.tri, nav.feature, tri, feature) < 0
+    return int(sum(bool(changed[nav.pvs(c.id)].any()) for c in nav.cells))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
@@ -119,26 +165,33 @@ def main() -> int:
                  "updates": []}
     with map_dir_or_scratch(args.map_dir, "map") as root:
         city = generate_city(params)
-        local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
-                                         source_format="npy"), "m")
-        t0 = time.perf_counter()
-        save_cloud(local, root)
-        pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
-        build_map(root, params=pp)
-        t1 = time.perf_counter()
-        build_nav_stage(root, params=pp)
-        full_s = time.perf_counter() - t0
-        nav_s = time.perf_counter() - t1
+        done = root / FULL_FILE
+        if done.is_file() and json.loads(done.read_text())["city"] == out["city"]:
+            full_s, nav_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
+            shutil.rmtree(root / VERSIONS_DIR, ignore_errors=True)
+        else:
+            local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
+                                             source_format="npy"), "m")
+            t0 = time.perf_counter()
+            save_cloud(local, root)
+            pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
+            build_map(root, params=pp)
+            t1 = time.perf_counter()
+            build_nav_stage(root, params=pp)
+            full_s = time.perf_counter() - t0
+            nav_s = time.perf_counter() - t1
+            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s]}))
         out["full_build_s"], out["full_nav_s"] = round(full_s, 2), round(nav_s, 2)
         xyz, _rgb, meta = load_cloud(root)
         origin = np.asarray(meta.origin)
         # map feature -> truth plane: the majority label of its points' nearest village points
         planes = load_planes(root)
+        labels = np.load(MapLayout(root).planes / "labels.npy")
         _, nn = cKDTree(np.asarray(city.xyz, np.float64) - origin).query(np.asarray(xyz, np.float64))
         point_truth = city.labels[nn]
         to_truth = {}
         for p in planes.planes:
-            lab = point_truth[np.asarray(planes.labels) == p.id]
+            lab = point_truth[labels == p.id]
             lab = lab[lab >= 0]
             to_truth[int(p.id)] = int(np.bincount(lab).argmax()) if len(lab) else -1
         out["city"]["map_features"] = len(to_truth)
@@ -149,18 +202,14 @@ def main() -> int:
         truth = city.truth
         first = generate_edited_city(params, edits=EDITS, survey=2)  # only for where the edits are
         feet = {b["id"]: np.asarray(b["footprint"], np.float64)[:, :2] - origin[:2] for b in truth["buildings"]}
-        mw = feet[first.edits["move_wall"]["building"]]
-        gone = feet[first.edits["remove"]["building"]]
-        a = first.edits["add"]["rect"]
-        add_c = np.asarray(a[:2]) + np.asarray(truth["frame_origin"][:2]) - origin[:2]
-        add = np.array([add_c - np.asarray(a[2:4]) / 2, add_c + np.asarray(a[2:4]) / 2])
-        one = _grow(_box_of(mw, CLEAR_M), 0.01 * site_area, site)
-        block = np.concatenate([mw, gone])
+        mw = _bbox(feet[first.edits["move_wall"]["building"]], 1.0)  # its wall moves by 1 m
+        gone = _bbox(feet[first.edits["remove"]["building"]])
+        others = [_bbox(f) for i, f in feet.items() if i != first.edits["move_wall"]["building"]]
+        one = _box_between(mw, others, CLEAR_M, site)
+        others = [o for o in others if not np.array_equal(o, gone)]
+        ten = _box_whole(np.concatenate([np.minimum(mw[:2], gone[:2]), np.maximum(mw[2:], gone[2:])]), others,
+                         CLEAR_M, site)
         ten_edits = ["remove", "move_wall"]
-        with_add = _box_of(np.concatenate([block, add]), CLEAR_M)
-        if (with_add[2] - with_add[0]) * (with_add[3] - with_add[1]) <= 0.12 * site_area:
-            block, ten_edits = np.concatenate([block, add]), ["remove", "add", "move_wall"]
-        ten = _grow(_box_of(block, CLEAR_M), 0.10 * site_area, site)
         del first
         runs = [("1%", ("move_wall",), one, False), ("10%", tuple(ten_edits), ten, False), ("100%", EDITS, None, True)]
         base_index = load_cell_content(MapLayout(root).content)
@@ -181,6 +230,7 @@ def main() -> int:
             check = _check(diff, to_truth, sub, moved_scan.astype(np.float64))
             changed = {int(c.id) for c in diff.changes if c.change in ("moved", "reshaped", "removed")}
             bound = _bound(root, changed)
+            tri_bound = _triangle_bound(root, version_dir(root, 2 + k))
             n_base = out["city"]["cells"]
             index = load_cell_content(MapLayout(version_dir(root, 2 + k)).content)
             delta = sum(index.cells[c].gzip_bytes for c in rep["cells_changed"])
@@ -193,6 +243,8 @@ def main() -> int:
                 "pvs_recomputed": rep["cells"]["pvs_recomputed"], "cells": rep["cells"]["total"],
                 "visibility_bound_cells": bound, "visibility_bound": round(bound / n_base, 3),
                 "bound_of_full_build": round(bound / n_base * nav_s / full_s, 3),
+                "triangle_bound_cells": tri_bound, "triangle_bound": round(tri_bound / n_base, 3),
+                "triangle_bound_of_full_build": round(tri_bound / n_base * nav_s / full_s, 3),
                 "local_remesh_kept": rep["meshes"]["local"],
                 "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),
                 "base_cell_bytes": sum(e.gzip_bytes for e in base_index.cells),
