@@ -324,7 +324,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     if params.local_remesh:
         for fid in sorted(rebuilt):
             if changes[fid].change == "reshaped" and fid in base_store["fine"]:
-                base_lods = {lod: base_store[lod][fid] for lod in LOD_LEVELS if fid in base_store[lod]}
+                base_lods: dict[str, Any] = {lod: base_store[lod][fid] for lod in LOD_LEVELS if fid in base_store[lod]}
                 rebuilt[fid], local_kept[fid] = local_remesh(planes_by_id[fid], base_lods, rebuilt[fid], params.margin_m)
     meshes: dict[int, dict[str, Any]] = {}
     errors: dict[int, dict[str, list[float]]] = {}

@@ -16,6 +16,7 @@ new plane, the whole new mesh is used.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,7 @@ _ON_PLANE_M = 1e-3
 
 
 def _triangles(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    return shapely.polygons(np.asarray(uv, np.float64)[np.asarray(faces, np.int64)])
+    return np.asarray(shapely.polygons(np.asarray(uv, np.float64)[np.asarray(faces, np.int64)]))
 
 
 def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.ndarray, ...],
@@ -74,7 +75,7 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
     return verts, faces.astype(np.int32), int(keep.sum())
 
 
-def local_remesh(plane: Any, base: dict[str, tuple[np.ndarray, np.ndarray]], new: dict[str, Any],
+def local_remesh(plane: Any, base: Mapping[str, tuple[np.ndarray, np.ndarray]], new: Mapping[str, Any],
                  margin_m: float) -> tuple[dict[str, FeatureMesh], dict[str, int]]:
     """Per LOD of ``new`` (a feature's FeatureMeshes from ``workers.meshes.plane_meshes``): the
     locally re-meshed FeatureMesh (its errors are the new mesh's: both cover the same outline) when
