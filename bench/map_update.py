@@ -12,8 +12,9 @@ Each re-survey is a fresh sample of the edited village (its own random stream). 
 bench checks the diff against the truth (every map feature's change, and one new feature per new
 truth plane: ``diff_matches_truth``), and reports the update's time against the full build's, the
 cells whose PVS was recomputed, the *visibility bound* (cells whose base PVS holds a triangle of a
-changed feature: no update can avoid recomputing them; with the full build's navigation time it
-bounds the update's time from below), and the bytes a client downloads to move v → w (the gzip
+changed feature: no update can avoid recomputing them; times the full build's PVS and LOD seconds
+it bounds the update's time from below, assuming every cell costs the same; ``triangle_bound`` counts
+the cells whose base PVS holds a changed triangle, the floor once unchanged triangles are kept), and the bytes a client downloads to move v → w (the gzip
 GLBs of the changed cells) against refetching every cell.
 
     python bench/map_update.py [--json] [--points 500000] [--seed 11] [--map-dir DIR]
@@ -167,7 +168,7 @@ def main() -> int:
         city = generate_city(params)
         done = root / FULL_FILE
         if done.is_file() and json.loads(done.read_text())["city"] == out["city"]:
-            full_s, nav_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
+            full_s, nav_s, pvs_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
             shutil.rmtree(root / VERSIONS_DIR, ignore_errors=True)
         else:
             local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
@@ -177,11 +178,12 @@ def main() -> int:
             pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
             build_map(root, params=pp)
             t1 = time.perf_counter()
-            build_nav_stage(root, params=pp)
+            nav_rep = build_nav_stage(root, params=pp)
             full_s = time.perf_counter() - t0
             nav_s = time.perf_counter() - t1
-            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s]}))
-        out["full_build_s"], out["full_nav_s"] = round(full_s, 2), round(nav_s, 2)
+            pvs_s = float(nav_rep["timings_s"]["pvs"]) + float(nav_rep["timings_s"]["lod"])
+            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s, pvs_s]}))
+        out["full_build_s"], out["full_nav_s"], out["full_pvs_lod_s"] = round(full_s, 2), round(nav_s, 2), round(pvs_s, 2)
         xyz, _rgb, meta = load_cloud(root)
         origin = np.asarray(meta.origin)
         # map feature -> truth plane: the majority label of its points' nearest village points
@@ -242,9 +244,9 @@ def main() -> int:
                 "update_s": round(took, 2), "of_full_build": round(took / full_s, 3),
                 "pvs_recomputed": rep["cells"]["pvs_recomputed"], "cells": rep["cells"]["total"],
                 "visibility_bound_cells": bound, "visibility_bound": round(bound / n_base, 3),
-                "bound_of_full_build": round(bound / n_base * nav_s / full_s, 3),
+                "bound_of_full_build": round(bound / n_base * pvs_s / full_s, 3),
                 "triangle_bound_cells": tri_bound, "triangle_bound": round(tri_bound / n_base, 3),
-                "triangle_bound_of_full_build": round(tri_bound / n_base * nav_s / full_s, 3),
+                "triangle_bound_of_full_build": round(tri_bound / n_base * pvs_s / full_s, 3),
                 "local_remesh_kept": rep["meshes"]["local"],
                 "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),
                 "base_cell_bytes": sum(e.gzip_bytes for e in base_index.cells),
@@ -253,7 +255,7 @@ def main() -> int:
             print(json.dumps(out["updates"][-1]), file=sys.stderr, flush=True)
     first_share = out["updates"][0]
     out["goal_1pct_under_10pct"] = bool(first_share["of_full_build"] < 0.10)
-    out["bound_allows_goal"] = bool(first_share["bound_of_full_build"] < 0.10)
+    out["bound_allows_goal"] = bool(first_share["triangle_bound_of_full_build"] < 0.10)
     out["diff_matches_truth"] = all(u["diff_matches_truth"] for u in out["updates"])
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0
