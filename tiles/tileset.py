@@ -208,3 +208,106 @@ def write_point_tileset(
         depth=int(plan.depth.max()),
         tileset_path=tileset_path,
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# out of core: one octree per block of points (an XY tile of the map), stitched under one root
+
+
+@dataclass(frozen=True)
+class BlockInfo:
+    """What :func:`write_point_block` wrote: the block's root tile (a subtree of the tileset JSON, URIs
+    relative to the tileset's folder), its box corners, tiles, points, GLB bytes and depth."""
+
+    root: dict[str, Any]
+    lo: list[float]
+    hi: list[float]
+    tiles: int
+    points: int
+    bytes: int
+    depth: int
+
+
+def block_prefix(block: int) -> str:
+    """The content folder of block ``block``'s GLBs, relative to the tileset's folder."""
+    return f"content/b{block}"
+
+
+def write_point_block(xyz_local: np.ndarray, rgb: np.ndarray | None, out_dir: Path, block: int, pad: float, *,
+                      max_points_per_tile: int = 60_000, threads: int = 2) -> BlockInfo:
+    """Write one block's points as an octree of GLB tiles under ``out_dir/content/b<block>/`` (the same
+    tiling as :func:`write_point_tileset`, see tiles/octree.py) and return its root tile.
+
+    xyz_local: (M, 3) map-local metres of the block's points, M ≥ 1; rgb: (M, 3) uint8 or None.
+    pad: the box padding of the whole map (``BOX_PAD_M + tol.zero * max |coordinate|`` of the map), so
+    every block pads as the whole tileset does. Memory: the block's points only."""
+    xyz = np.asarray(xyz_local)
+    colours = None if rgb is None else np.asarray(rgb)
+    _check_inputs(xyz, colours, max_points_per_tile, None)
+    out_dir = Path(out_dir)
+    plan = plan_tiles(xyz, max_points_per_tile)
+    prefix = block_prefix(block)
+    for d in np.unique(plan.depth):
+        (out_dir / prefix / str(int(d))).mkdir(parents=True, exist_ok=True)
+    content_lo = np.zeros((plan.tiles, 3))
+    content_hi = np.zeros((plan.tiles, 3))
+
+    def write_tile(t: int) -> int:
+        idx = plan.members[plan.offsets[t] : plan.offsets[t + 1]]
+        pts = np.take(xyz, idx, axis=0).astype(np.float64)
+        content_lo[t], content_hi[t] = column_bounds(pts)
+        data = points_glb(local_to_gltf(pts), None if colours is None else np.take(colours, idx, axis=0))
+        (out_dir / prefix / content_uri(int(plan.depth[t]), int(plan.key[t]), int(plan.chunk[t]))[len("content/"):]
+         ).write_bytes(data)
+        return len(data)
+
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        total = sum(pool.map(write_tile, range(plan.tiles)))
+    lo, hi = tile_bounds(content_lo, content_hi, plan.parent, plan.depth, pad)
+    doc = _tileset_json(plan, lo, hi, content_lo, content_hi, pad, None)
+    root = doc["root"]
+    root.pop("refine", None)
+
+    def relink(tile: dict[str, Any]) -> None:
+        tile["content"]["uri"] = prefix + tile["content"]["uri"][len("content"):]
+        for child in tile.get("children", ()):
+            relink(child)
+
+    relink(root)
+    return BlockInfo(root=root, lo=[float(v) for v in lo[0]], hi=[float(v) for v in hi[0]], tiles=plan.tiles,
+                     points=int(xyz.shape[0]), bytes=total, depth=int(plan.depth.max()))
+
+
+def write_block_tileset(out_dir: Path, blocks: list[BlockInfo], pad: float, *,
+                        georef_transform: list[float] | None = None) -> TilesetInfo:
+    """Write ``out_dir/tileset.json`` over blocks written by :func:`write_point_block`: a root without
+    content (its box holds every block's, padded by ``pad``; ``refine: "ADD"``) whose children are the
+    blocks' roots, in the order given. Raises InputError for no blocks."""
+    if not blocks:
+        raise InputError("the point cloud is empty: nothing to tile", code="empty_point_cloud")
+    out_dir = Path(out_dir)
+    lo = np.min([b.lo for b in blocks], axis=0) - pad
+    hi = np.max([b.hi for b in blocks], axis=0) + pad
+    diagonal = float(np.linalg.norm(hi - lo))
+    child_error = max(float(b.root["geometricError"]) for b in blocks)
+    root: dict[str, Any] = {"boundingVolume": {"box": aabb_box(lo, hi)},
+                            "geometricError": max(diagonal, child_error), "refine": "ADD",
+                            "children": [b.root for b in blocks]}
+    if georef_transform is not None:
+        root["transform"] = [float(v) for v in georef_transform]
+    doc = {"asset": {"version": "1.1", "generator": generator_name()},
+           "geometricError": max(diagonal, child_error), "root": root}
+    text = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    tileset_path = out_dir / TILESET_FILE
+    tmp = out_dir / (TILESET_FILE + ".part")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp.write_bytes(text)
+    os.replace(tmp, tileset_path)
+    return TilesetInfo(tiles=sum(b.tiles for b in blocks), points=sum(b.points for b in blocks),
+                       bytes=sum(b.bytes for b in blocks) + len(text), depth=1 + max(b.depth for b in blocks),
+                       tileset_path=tileset_path)
+
+
+def map_pad(bounds_min: tuple[float, ...], bounds_max: tuple[float, ...]) -> float:
+    """The box padding :func:`write_point_tileset` uses for points within these bounds."""
+    return BOX_PAD_M + tol.zero * float(max(np.abs(bounds_min).max(), np.abs(bounds_max).max()))

@@ -176,22 +176,8 @@ def _axis_names(mask: np.ndarray) -> list[str]:
     return [a for a, bad in zip("xyz", mask, strict=True) if bad]
 
 
-def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | None = None,
-                  limits: Limits = Limits()) -> LocalCloud:
-    """Validate ``cloud`` and move it into the map-local frame; georeference it when a CRS is known
-    (``crs``, else the file's: see the module doc).
-
-    cloud.xyz: (N, 3) in file units. Returns LocalCloud with xyz (N, 3) float32.
-    Raises TooLargeError ``too_many_points``; InputError ``unknown_units``, the CRS's codes
-    (:func:`given_crs`, ``crs_transform_failed``), ``too_few_points``, ``non_finite_coordinates``,
-    ``coordinates_out_of_range`` or ``degenerate_cloud``.
-    """
-    resolve_units(units, cloud.units)
-    given_crs(crs, units)
-    xyz = np.asarray(cloud.xyz)
-    if xyz.ndim != 2 or xyz.shape[1] != 3:
-        raise ValueError(f"cloud.xyz must have shape (N, 3), got {xyz.shape}")
-    n = int(xyz.shape[0])
+def check_count(n: int, limits: Limits) -> None:
+    """TooLargeError ``too_many_points`` / InputError ``too_few_points`` for a cloud of ``n`` points."""
     if n > limits.max_points:
         raise TooLargeError(
             f"The cloud has {n} points, more than the limit of {limits.max_points}; thin or split it.",
@@ -204,17 +190,23 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | Non
             code="too_few_points",
             details={"points": n, "minimum": limits.min_points},
         )
-    if not np.isfinite(xyz).all():
-        finite_rows = np.isfinite(xyz).all(axis=1)
-        bad = int(n - np.count_nonzero(finite_rows))
-        first = int(np.argmin(finite_rows))
-        raise InputError(
-            f"{bad} point(s) have NaN or infinite coordinates (first at index {first}); "
-            "remove them before uploading.",
-            code="non_finite_coordinates",
-            details={"count": bad, "first_index": first},
-        )
-    lo, hi = column_bounds(xyz)
+
+
+def non_finite(bad: int, first: int) -> InputError:
+    """The InputError ``non_finite_coordinates`` of ``bad`` rows, the first at index ``first``."""
+    return InputError(
+        f"{bad} point(s) have NaN or infinite coordinates (first at index {first}); "
+        "remove them before uploading.",
+        code="non_finite_coordinates",
+        details={"count": bad, "first_index": first},
+    )
+
+
+def frame_of(cloud: PointCloud, units: str | None, crs: str | None, lo: np.ndarray, hi: np.ndarray,
+             limits: Limits) -> tuple[Frame, np.ndarray, tuple[float, float, float]]:
+    """The frame, per-axis scales and origin of a cloud whose finite coordinates (file units) span
+    [lo, hi] (``cloud`` gives the file's units and CRS; its points are not read). Raises InputError
+    ``coordinates_out_of_range`` or ``degenerate_cloud`` (see :func:`prepare_cloud`)."""
     frame = resolve_frame(units, crs, cloud, lo, hi)
     scales = np.array([frame.unit_scale, frame.unit_scale, frame.vertical_unit_scale])
     lo, hi = lo * scales, hi * scales
@@ -249,6 +241,31 @@ def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | Non
         float(math.floor((lo[1] + hi[1]) / 2.0)),
         float(math.floor(lo[2])),
     )
+    return frame, scales, origin
+
+
+def prepare_cloud(cloud: PointCloud, units: str | None = None, *, crs: str | None = None,
+                  limits: Limits = Limits()) -> LocalCloud:
+    """Validate ``cloud`` and move it into the map-local frame; georeference it when a CRS is known
+    (``crs``, else the file's: see the module doc).
+
+    cloud.xyz: (N, 3) in file units. Returns LocalCloud with xyz (N, 3) float32.
+    Raises TooLargeError ``too_many_points``; InputError ``unknown_units``, the CRS's codes
+    (:func:`given_crs`, ``crs_transform_failed``), ``too_few_points``, ``non_finite_coordinates``,
+    ``coordinates_out_of_range`` or ``degenerate_cloud``.
+    """
+    resolve_units(units, cloud.units)
+    given_crs(crs, units)
+    xyz = np.asarray(cloud.xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise ValueError(f"cloud.xyz must have shape (N, 3), got {xyz.shape}")
+    n = int(xyz.shape[0])
+    check_count(n, limits)
+    if not np.isfinite(xyz).all():
+        finite_rows = np.isfinite(xyz).all(axis=1)
+        raise non_finite(int(n - np.count_nonzero(finite_rows)), int(np.argmin(finite_rows)))
+    lo, hi = column_bounds(xyz)
+    frame, scales, origin = frame_of(cloud, units, crs, lo, hi, limits)
     local = to_local(xyz, scales, origin)
     bmin, bmax = column_bounds(local)
     georef = None
@@ -318,3 +335,85 @@ def load_cloud(
     given_crs(crs, units)
     cloud = read_point_cloud(Path(path), fmt=fmt, max_points=limits.max_points, progress=progress, name=name)
     return prepare_cloud(cloud, units, crs=crs, limits=limits)
+
+
+def load_las_chunked(
+    path: Path,
+    out_dir: Path,
+    units: str | None = None,
+    *,
+    crs: str | None = None,
+    limits: Limits = Limits(),
+    progress: Callable[[float], None] | None = None,
+    name: str | None = None,
+    chunk_points: int = 1_000_000,
+) -> LocalCloud:
+    """:func:`load_cloud` of a LAS / LAZ (or COPC) file without holding its arrays in memory: two passes
+    over laspy's chunk iterator, the first for the bounds (hence the frame and origin) and the colour
+    depth, the second writing ``out_dir/xyz.npy`` ((N, 3) float32, an ``np.lib.format.open_memmap``)
+    and ``out_dir/rgb.npy`` ((N, 3) uint8, when the file has colour) chunk by chunk. The result equals
+    ``load_cloud(path, ...)`` bit for bit (the same float64 operations on every coordinate); its
+    ``xyz`` and ``rgb`` are the memmaps. Memory: a few chunks of ``chunk_points`` points.
+    Raises what :func:`load_cloud` raises.
+    """
+    from workers.io.las import LasChunks
+
+    resolve_units(units, None)
+    given_crs(crs, units)
+    las = LasChunks(Path(path), max_points=limits.max_points, name=name)
+    n = las.count
+    check_count(n, limits)
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    wide_max = 0
+    seen = 0
+    for xyz, wide in las.chunks(chunk_points):
+        finite_rows = np.isfinite(xyz).all(axis=1)
+        if not finite_rows.all():
+            bad = int(len(xyz) - np.count_nonzero(finite_rows))  # counted in this chunk
+            first = seen + int(np.argmin(finite_rows))
+            raise non_finite(bad, first)
+        c_lo, c_hi = column_bounds(xyz)
+        lo, hi = np.minimum(lo, c_lo), np.maximum(hi, c_hi)
+        if wide is not None and wide.size:
+            wide_max = max(wide_max, int(wide.max()))
+        seen += len(xyz)
+        if progress is not None:
+            progress(0.5 * seen / n)
+    cloud = PointCloud(xyz=np.zeros((0, 3)), rgb=None, units=las.units, source_format=las.fmt,
+                       vertical_units=las.vertical_units, crs=las.crs)
+    frame, scales, origin = frame_of(cloud, units, crs, lo, hi, limits)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    local = np.lib.format.open_memmap(out_dir / "xyz.npy", mode="w+", dtype=np.float32, shape=(n, 3))
+    rgb = (np.lib.format.open_memmap(out_dir / "rgb.npy", mode="w+", dtype=np.uint8, shape=(n, 3))
+           if las.has_rgb else None)
+    bmin = np.full(3, np.inf)
+    bmax = np.full(3, -np.inf)
+    done = 0
+    for xyz, wide in las.chunks(chunk_points):
+        k = len(xyz)
+        part = to_local(xyz, scales, origin)
+        local[done:done + k] = part
+        p_lo, p_hi = column_bounds(part)
+        bmin, bmax = np.minimum(bmin, p_lo), np.maximum(bmax, p_hi)
+        if rgb is not None:
+            rgb[done:done + k] = wide.astype(np.uint8) if wide_max <= 255 else (wide >> 8).astype(np.uint8)
+        done += k
+        if progress is not None:
+            progress(0.5 + 0.5 * done / n)
+    local.flush()
+    if rgb is not None:
+        rgb.flush()
+    georef = None
+    if frame.crs is not None and frame.label is not None:
+        georef = Georef(crs=frame.label, origin=origin, unit_scale=frame.unit_scale,
+                        vertical_unit_scale=frame.vertical_unit_scale)
+        georef.ecef_transform(bmin, bmax)
+    return LocalCloud(
+        xyz=local, rgb=rgb, origin=origin, unit_scale=frame.unit_scale, units=frame.units,
+        bounds_min=(float(bmin[0]), float(bmin[1]), float(bmin[2])),
+        bounds_max=(float(bmax[0]), float(bmax[1]), float(bmax[2])),
+        dropped=0, source_format=las.fmt, georef=georef,
+        vertical_unit_scale=None if frame.vertical_unit_scale == frame.unit_scale else frame.vertical_unit_scale,
+    )

@@ -22,6 +22,7 @@ cancellation never leaves a half-written artefact under its final name.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -44,6 +45,8 @@ from workers.meshes import plane_meshes, residual_meshes, storage_report
 from workers.planes import PlaneParams, PlaneSet, extract_planes
 
 STAGES = ("planes", "meshes", "tiles")
+#: set to 1 to build every map tile by tile (:attr:`BuildParams.tiled`)
+TILED_ENV = "NAVTILES_TILED"
 #: share of a build's time each stage takes (measured on the demo city), for overall progress
 STAGE_WEIGHTS = {"planes": 0.5, "meshes": 0.25, "tiles": 0.25}
 #: the navigation stages, run by :func:`build_nav_stage` after :func:`build_map` (a job of their own)
@@ -86,11 +89,22 @@ class CloudMeta:
 class BuildParams:
     """What a build may be told about its input. ``sigma_m``: the sensor's noise along normals.
     ``nav_params``: the navigation stages' parameters; ``processes``: worker processes of the PVS
-    stage (when no Dask scheduler is set)."""
+    stage (when no Dask scheduler is set). ``tiled``: True builds tile by tile (workers/tiled), False in
+    memory, None (default) tile by tile above ``tiled_points`` points or when ``NAVTILES_TILED=1``;
+    ``tile_params``: the tiling (workers.tiled.TileParams; None: its defaults)."""
 
     sigma_m: float = 0.05
     nav_params: Any = None  # workers.navmap.NavParams; None: its defaults
     processes: int = 2
+    tiled: bool | None = None
+    tiled_points: int = 20_000_000
+    tile_params: Any = None
+
+    def use_tiled(self, points: int) -> bool:
+        """Whether a cloud of ``points`` points is built tile by tile."""
+        if self.tiled is not None:
+            return bool(self.tiled)
+        return os.environ.get(TILED_ENV, "").strip() in ("1", "true", "yes") or points > self.tiled_points
 
 
 @dataclass(frozen=True)
@@ -180,8 +194,14 @@ def root_transform(meta: CloudMeta) -> list[float] | None:
 
 
 def build_map(map_dir: Path, progress: Progress = no_progress, params: BuildParams = BuildParams()) -> BuildResult:
-    """Run every stage on the cloud saved in ``map_dir``; raises what a stage raises (partials removed)."""
+    """Run every stage on the cloud saved in ``map_dir``; raises what a stage raises (partials removed).
+    Tile by tile (workers/tiled) when ``params.use_tiled`` says so: same artefacts, bounded memory."""
     xyz, rgb, meta = load_cloud(map_dir)
+    if params.use_tiled(meta.points):
+        from workers.tiled import build_map_tiled
+
+        del xyz, rgb
+        return build_map_tiled(map_dir, progress, params, params.tile_params)
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()

@@ -15,18 +15,22 @@ from server.cli.base import Bar
 
 def cmd_build(args: argparse.Namespace) -> int:
     from workers.ingest import Limits, given_crs, prepare_cloud
-    from workers.io import read_point_cloud
+    from workers.io import detect_format, read_point_cloud
     from workers.pipeline import BuildParams, build_map, build_nav_stage, save_cloud
+    from workers.tiled.ingest import ingest_las
 
     given_crs(args.crs, args.units)  # a bad CRS fails before the file is read
     out = Path(args.out)
     t0 = time.perf_counter()
     bar = Bar("read", enabled=not args.json)
-    cloud = read_point_cloud(Path(args.input), max_points=Limits().max_points, progress=bar.fraction("read"))
-    local = prepare_cloud(cloud, args.units, crs=args.crs)
+    if detect_format(Path(args.input).name) in ("las", "laz"):  # chunk by chunk: the same cloud, bit for bit
+        local, _meta = ingest_las(Path(args.input), out, args.units, crs=args.crs, progress=bar.fraction("read"))
+    else:
+        cloud = read_point_cloud(Path(args.input), max_points=Limits().max_points, progress=bar.fraction("read"))
+        local = prepare_cloud(cloud, args.units, crs=args.crs)
+        save_cloud(local, out)
     t_read = time.perf_counter() - t0
-    save_cloud(local, out)
-    params = BuildParams(sigma_m=args.sigma, processes=args.processes)
+    params = BuildParams(sigma_m=args.sigma, processes=args.processes, tiled=True if args.tiled else None)
     result = build_map(out, bar, params)
     nav = None if args.no_cells else build_nav_stage(out, bar, params)
     bar.close()
@@ -87,7 +91,9 @@ def add_parsers(sub) -> None:
     b.add_argument("--sigma", type=float, default=0.05, help="sensor noise along normals, m (planes take 4 sigma)")
     b.add_argument("--report", action="store_true", help="print the storage report (default output)")
     b.add_argument("--no-cells", action="store_true", help="skip the navigation cells, PVS and LOD stages")
-    b.add_argument("--processes", type=int, default=2, help="worker processes of the PVS stage")
+    b.add_argument("--processes", type=int, default=2, help="worker processes of the PVS stage and the tiled build")
+    b.add_argument("--tiled", action="store_true", help="build tile by tile with memory bounded by the tile size "
+                   "(default: above 20 M points, or when NAVTILES_TILED=1)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_build)
 

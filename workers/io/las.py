@@ -13,6 +13,7 @@ import pyproj
 from laspy.vlrs.known import GeoKeyDirectoryVlr, WktCoordinateSystemVlr
 from pyproj.exceptions import CRSError
 
+from schemas.errors import InputError
 from workers.geo import crs_label, crs_units, unit_name
 from workers.io.colour import wide_to_uint8
 from workers.io.formats import PointCloud, check_point_limit, empty, malformed, truncated
@@ -33,6 +34,110 @@ VERTICAL_UNITS_GEOKEY = 4099
 EPSG_UNITS: dict[int, str] = {9001: "m", 9002: "ft", 9003: "us-ft"}
 
 
+class LasChunks:
+    """An open, checked LAS or LAZ file whose points are read chunk by chunk (laspy's chunk iterator;
+    a COPC file is a LAZ file and reads the same way).
+
+    Attributes after opening: ``count``, ``fmt`` ("las" | "laz"), ``has_rgb``, ``units``,
+    ``vertical_units`` and ``crs`` (:func:`workers.geo.crs_label` of the stated CRS, or None).
+    :meth:`chunks` may be iterated several times (each pass reopens the file); every pass yields the
+    same (k, 3) float64 coordinates (scale/offset applied) and (k, 3) uint16 colours (or None).
+    Raises the reader's InputError codes on opening and while iterating (see :func:`read_las`).
+    """
+
+    def __init__(self, path: Path, *, max_points: int | None = None, name: str | None = None):
+        path = Path(path)
+        self.path = path
+        self.name = name = name or path.name
+        self.size = size = path.stat().st_size
+        fmt_guess = "laz" if Path(name).suffix.lower() == ".laz" else "las"
+        if size == 0:
+            raise empty(name, fmt_guess, "0 bytes")
+        with open(path, "rb") as f:
+            head = f.read(375)
+        self.head = head
+        if not head.startswith(b"LASF"):
+            raise malformed(name, fmt_guess, head, "it does not start with the LAS signature 'LASF'")
+        if len(head) < 227:
+            raise truncated(name, fmt_guess, 227, size, "a 227-byte public header block")
+        _check_record_counts(path, head, size, name, fmt_guess)
+        chunk_table = 0
+        if head[104] & 0xC0 == 0x80:  # compressed point format (laspy's test): lazrs trusts the chunk table
+            check_point_limit(_header_points(head), max_points)
+            chunk_table = _check_chunk_table(path, head, size, name)
+        with self._open(fmt_guess) as reader:
+            header = reader.header
+            self.fmt = fmt = "laz" if header.are_points_compressed else "las"
+            self.count = count = int(header.point_count)
+            if count == 0:
+                raise empty(name, fmt, "the header announces 0 points")
+            check_point_limit(count, max_points)
+            if header.are_points_compressed:
+                _check_chunk_entries(path, header, chunk_table, name, head)
+            record_size = header.point_format.size
+            if not header.are_points_compressed:
+                expected = header.offset_to_point_data + count * record_size
+                if size < expected:
+                    raise truncated(name, fmt, expected, size, f"{count} points of {record_size} bytes")
+            evlrs = list(reader.evlrs or [])
+            crs = crs_of(header, evlrs)
+            self.units, self.vertical_units = las_units(crs, geo_keys_of(list(header.vlrs) + evlrs))
+            self.crs = None if crs is None else crs_label(crs)
+            self.has_rgb = {"red", "green", "blue"} <= set(header.point_format.dimension_names)
+            self.scales = np.asarray(header.scales, dtype=np.float64)
+            self.offsets = np.asarray(header.offsets, dtype=np.float64)
+            self.offset_to_point_data = int(header.offset_to_point_data)
+
+    def _open(self, fmt_guess: str):
+        try:
+            return laspy.open(str(self.path))
+        except laspy.errors.LaspyException as e:
+            if _header_end(self.head) > self.size:
+                raise truncated(self.name, fmt_guess, _header_end(self.head), self.size, "a header with VLRs") from e
+            raise malformed(self.name, fmt_guess, self.head, f"the header cannot be read ({e})") from e
+        except (ValueError, EOFError, OSError, struct.error) as e:
+            raise truncated(self.name, fmt_guess, _header_end(self.head), self.size, "a complete header") from e
+        except BaseException as e:
+            if not _lazrs_panic(e):
+                raise
+            raise malformed(self.name, fmt_guess, self.head, f"the LAZ decoder refused the header ({e})") from e
+
+    def chunks(self, chunk_points: int = CHUNK_POINTS):
+        """Yield ``(xyz (k, 3) float64, wide (k, 3) uint16 or None)`` for every chunk, in file order."""
+        name, fmt, count, size = self.name, self.fmt, self.count, self.size
+        done = 0
+        with self._open(fmt) as reader:
+            try:
+                for chunk in reader.chunk_iterator(chunk_points):
+                    k = len(chunk)
+                    if done + k > count:
+                        k = count - done
+                    xyz = np.zeros((k, 3), dtype=np.float64)
+                    for axis, raw in enumerate(("X", "Y", "Z")):
+                        column = xyz[:, axis]
+                        np.multiply(np.asarray(chunk[raw][:k]), self.scales[axis], out=column)
+                        column += self.offsets[axis]
+                    wide = None
+                    if self.has_rgb:
+                        wide = np.zeros((k, 3), dtype=np.uint16)
+                        for c, dim in enumerate(("red", "green", "blue")):
+                            wide[:, c] = np.asarray(chunk[dim][:k])
+                    done += k
+                    yield xyz, wide
+                    if done >= count:
+                        break
+            except BaseException as e:  # lazrs/laspy raise several types for a cut or corrupt body, lazrs panics
+                if not isinstance(e, Exception) and not _lazrs_panic(e):
+                    raise
+                if isinstance(e, InputError):
+                    raise
+                if fmt == "laz" and _laz_cut(self.path, self.offset_to_point_data, size, e):
+                    raise truncated(name, fmt, None, size, f"{count} compressed points") from e
+                raise malformed(name, fmt, self.head, f"the point records cannot be decoded ({e})") from e
+        if done < count:
+            raise truncated(name, fmt, None, size, f"{count} points (only {done} present)")
+
+
 def read_las(
     path: Path,
     *,
@@ -46,86 +151,22 @@ def read_las(
     (16-bit colours scaled down; files storing 8-bit values in the 16-bit fields kept as they are),
     crs (:func:`crs_of`, as :func:`workers.geo.crs_label` writes it) and units (:func:`las_units`).
     """
-    path = Path(path)
-    name = name or path.name
-    size = path.stat().st_size
-    fmt_guess = "laz" if Path(name).suffix.lower() == ".laz" else "las"
-    if size == 0:
-        raise empty(name, fmt_guess, "0 bytes")
-    with open(path, "rb") as f:
-        head = f.read(375)
-    if not head.startswith(b"LASF"):
-        raise malformed(name, fmt_guess, head, "it does not start with the LAS signature 'LASF'")
-    if len(head) < 227:
-        raise truncated(name, fmt_guess, 227, size, "a 227-byte public header block")
-    _check_record_counts(path, head, size, name, fmt_guess)
-    if head[104] & 0xC0 == 0x80:  # compressed point format (laspy's test): lazrs trusts the chunk table
-        check_point_limit(_header_points(head), max_points)
-        chunk_table = _check_chunk_table(path, head, size, name)
-    try:
-        reader = laspy.open(str(path))
-    except laspy.errors.LaspyException as e:
-        if _header_end(head) > size:
-            raise truncated(name, fmt_guess, _header_end(head), size, "a header with VLRs") from e
-        raise malformed(name, fmt_guess, head, f"the header cannot be read ({e})") from e
-    except (ValueError, EOFError, OSError, struct.error) as e:
-        raise truncated(name, fmt_guess, _header_end(head), size, "a complete header") from e
-    except BaseException as e:
-        if not _lazrs_panic(e):
-            raise
-        raise malformed(name, fmt_guess, head, f"the LAZ decoder refused the header ({e})") from e
-    with reader:
-        header = reader.header
-        fmt = "laz" if header.are_points_compressed else "las"
-        count = int(header.point_count)
-        if count == 0:
-            raise empty(name, fmt, "the header announces 0 points")
-        check_point_limit(count, max_points)
-        if header.are_points_compressed:
-            _check_chunk_entries(path, header, chunk_table, name, head)
-        record_size = header.point_format.size
-        if not header.are_points_compressed:
-            expected = header.offset_to_point_data + count * record_size
-            if size < expected:
-                raise truncated(name, fmt, expected, size, f"{count} points of {record_size} bytes")
-        evlrs = list(reader.evlrs or [])
-        crs = crs_of(header, evlrs)
-        units, vertical_units = las_units(crs, geo_keys_of(list(header.vlrs) + evlrs))
-        dims = set(header.point_format.dimension_names)
-        has_rgb = {"red", "green", "blue"} <= dims
-        xyz = np.zeros((count, 3), dtype=np.float64)
-        wide = np.zeros((count, 3), dtype=np.uint16) if has_rgb else None
-        scales = np.asarray(header.scales, dtype=np.float64)
-        offsets = np.asarray(header.offsets, dtype=np.float64)
-        done = 0
-        try:
-            for chunk in reader.chunk_iterator(CHUNK_POINTS):
-                k = len(chunk)
-                if done + k > count:
-                    k = count - done
-                for axis, raw in enumerate(("X", "Y", "Z")):
-                    column = xyz[done : done + k, axis]
-                    np.multiply(np.asarray(chunk[raw][:k]), scales[axis], out=column)
-                    column += offsets[axis]
-                if wide is not None:
-                    for c, dim in enumerate(("red", "green", "blue")):
-                        wide[done : done + k, c] = np.asarray(chunk[dim][:k])
-                done += k
-                if progress is not None:
-                    progress(done / count)
-                if done >= count:
-                    break
-        except BaseException as e:  # lazrs/laspy raise several types for a cut or corrupt body, lazrs panics
-            if not isinstance(e, Exception) and not _lazrs_panic(e):
-                raise
-            if fmt == "laz" and _laz_cut(path, header.offset_to_point_data, size, e):
-                raise truncated(name, fmt, None, size, f"{count} compressed points") from e
-            raise malformed(name, fmt, head, f"the point records cannot be decoded ({e})") from e
-    if done < count:
-        raise truncated(name, fmt, None, size, f"{count} points (only {done} present)")
+    las = LasChunks(path, max_points=max_points, name=name)
+    count = las.count
+    xyz = np.zeros((count, 3), dtype=np.float64)
+    wide = np.zeros((count, 3), dtype=np.uint16) if las.has_rgb else None
+    done = 0
+    for part, part_rgb in las.chunks(CHUNK_POINTS):
+        k = len(part)
+        xyz[done : done + k] = part
+        if wide is not None:
+            wide[done : done + k] = part_rgb
+        done += k
+        if progress is not None:
+            progress(done / count)
     rgb = wide_to_uint8(wide) if wide is not None else None
-    return PointCloud(xyz=xyz, rgb=rgb, units=units, source_format=fmt, vertical_units=vertical_units,
-                      crs=None if crs is None else crs_label(crs))
+    return PointCloud(xyz=xyz, rgb=rgb, units=las.units, source_format=las.fmt, vertical_units=las.vertical_units,
+                      crs=las.crs)
 
 
 def _lazrs_panic(error: BaseException) -> bool:
