@@ -39,7 +39,7 @@ from workers.meshes import plane_meshes, residual_meshes, storage_report
 from workers.meshes.model import RESIDUAL_FEATURE, Residual
 from workers.planes import PlaneParams
 from workers.tiled.grid import TileParams, make_grid, read_tile, spill
-from workers.tiled.planes import PlaneTask, merge_parts, tile_planes
+from workers.tiled.planes import PlaneTask, SurfaceTask, map_voxel_edge, merge_parts, tile_planes, tile_surface
 
 SPILL_DIR = "spill.partial"
 
@@ -109,12 +109,15 @@ def build_map_tiled(map_dir: Path, progress: Progress, params, tile: TileParams 
             spill(layout.cloud / "xyz.npy", layout.cloud / "rgb.npy" if with_rgb else None, grid, spill_dir,
                   tile.chunk_points, progress=scaled(progress, "planes", 0.0, 0.1))
             timings["spill"] = time.perf_counter() - t0
-            tasks = [PlaneTask(spill_dir, k, grid.core(k), plane_params) for k in range(grid.tiles)]
+            surface = ex.map(tile_surface, [SurfaceTask(spill_dir, k) for k in range(grid.tiles)])
+            edge = map_voxel_edge(sum(s[0] for s in surface), sum(s[1] for s in surface), plane_params)
+            tile_params = replace(plane_params, voxel_m=edge)
+            tasks = [PlaneTask(spill_dir, k, grid.core(k), tile_params, grid.view(k)) for k in range(grid.tiles)]
             results = ex.map(tile_planes, tasks)
             progress("planes", 0.85)
             parts = [p for ps, _s in results for p in ps]
             neighbours = {k: grid.neighbours(k) for k in range(grid.tiles)}
-            planes, mapping = merge_parts(parts, neighbours, plane_params, tile.touch_m)
+            planes, mapping = merge_parts(parts, neighbours, tile_params, tile.touch_m)
             part_ids = [np.full(len(ps), -1, dtype=np.int32) for ps, _s in results]
             for (k, local), pid in mapping.items():
                 part_ids[k][local] = pid

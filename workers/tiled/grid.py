@@ -69,6 +69,12 @@ class Grid:
         y_lo = -math.inf if iy == 0 else self.y0 + iy * self.edge
         return x_lo, y_lo, x_hi, y_hi
 
+    def view(self, k: int) -> tuple[float, float, float, float]:
+        """(x_lo, y_lo, x_hi, y_hi) where tile k's view (core + margin) cuts the map (±inf: the map ends)."""
+        x_lo, y_lo, x_hi, y_hi = self.core(k)
+        m = self.margin
+        return x_lo - m, y_lo - m, x_hi + m, y_hi + m
+
     def neighbours(self, k: int) -> list[int]:
         """Tiles whose cores touch tile k's (8-neighbourhood), ascending."""
         ix, iy = k % self.nx, k // self.nx

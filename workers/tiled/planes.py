@@ -18,7 +18,7 @@ union of the parts' outlines on that plane, and it is kept when it has ``min_poi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,9 @@ from shapely.geometry.polygon import orient
 
 from workers import outline as ol
 from workers.planes import PlaneParams, extract_planes
-from workers.planes.fit import orient_planes
+from workers.planes.fit import orient_planes, sorted_unique
+from workers.planes.model import Piece
+from workers.planes.terrain import _quantile_by, _structures, terrain_height
 from workers.tiled.grid import read_tile
 
 
@@ -57,7 +59,54 @@ class PlaneTask:
     tile: int
     core: tuple[float, float, float, float]
     params: PlaneParams
-    with_rgb: bool = False
+    #: the sides (x_lo, y_lo, x_hi, y_hi) of the tile's view (core + margin) where the map goes on
+    view: tuple[float, float, float, float] = (-math.inf, -math.inf, math.inf, math.inf)
+
+
+#: a structure whose points come this close to where the tile's view cuts the map is not seen whole
+EDGE_M = 1.0
+
+
+def drop_small_objects_in_view(xyz: np.ndarray, planes: list, params: PlaneParams,
+                               view: tuple[float, float, float, float]) -> list:
+    """:func:`workers.planes.terrain.drop_small_objects` on one tile's view, judging only structures the
+    view holds whole: a structure reaching within :data:`EDGE_M` of a side where the view cuts the map
+    (``view``: that side's coordinate, or ±inf where the map ends) may be larger than the view shows,
+    so its planes are kept here and the tile whose core holds the rest of it decides."""
+    if params.min_object_m2 <= 0 or not planes:
+        return planes
+    pieces = [Piece(idx=np.asarray(p.point_indices), normal=np.asarray(p.normal), offset=float(p.offset),
+                    rms=float(p.rms), area=float(p.area), boundary=np.asarray(p.boundary), holes=list(p.holes))
+              for p in planes]
+    above, terrain = terrain_height(xyz, pieces)
+    rest = np.flatnonzero(~terrain & (above > 0.25) & np.isfinite(above))
+    rest = rest[:: max(1, rest.size // 1_000_000)]
+    if rest.size == 0:
+        return planes
+    lab_rest, footprint, count = _structures(xyz[rest], 0.5)
+    counted = lab_rest >= 0
+    height = _quantile_by(above[rest][counted], lab_rest[counted], count, 0.98)
+    xy = xyz[rest][counted, :2]
+    lab_c = lab_rest[counted]
+    lo = np.full((count, 2), np.inf)
+    hi = np.full((count, 2), -np.inf)
+    for a in range(2):
+        np.minimum.at(lo[:, a], lab_c, xy[:, a])
+        np.maximum.at(hi[:, a], lab_c, xy[:, a])
+    x_lo, y_lo, x_hi, y_hi = view
+    cut = (lo[:, 0] <= x_lo + EDGE_M) | (lo[:, 1] <= y_lo + EDGE_M) | (hi[:, 0] >= x_hi - EDGE_M) \
+        | (hi[:, 1] >= y_hi - EDGE_M)
+    label = np.full(xyz.shape[0], -1, dtype=np.int64)
+    label[rest] = lab_rest
+    out = []
+    for plane, p in zip(planes, pieces, strict=True):
+        labs = sorted_unique(label[p.idx])
+        labs = labs[labs >= 0]
+        small = labs.size > 0 and not cut[labs].any() and footprint[labs].sum() < params.min_object_m2 \
+            and height[labs].max() <= params.max_object_height_m
+        if not small:
+            out.append(plane)
+    return out
 
 
 @dataclass(frozen=True)
@@ -145,6 +194,37 @@ def _rings(poly: Polygon, origin: np.ndarray, u: np.ndarray, v: np.ndarray) -> t
     return ol.to_space(outer, origin, u, v), holes, float(poly.area)
 
 
+@dataclass(frozen=True)
+class SurfaceTask:
+    spill_dir: Path
+    tile: int
+
+
+def tile_surface(task: SurfaceTask) -> tuple[int, int]:
+    """(core points, occupied 1 m cells of the core) of one tile: its share of the map's surface, from
+    which :func:`map_voxel_edge` picks the voxel edge every tile extracts planes with."""
+    from workers.planes.regions import _occupied_cells
+
+    xyz, idx, _ = read_tile(task.spill_dir, task.tile, False)
+    core = xyz[idx >= 0].astype(np.float64)
+    if len(core) == 0:
+        return 0, 0
+    core -= np.floor([core[:, k].min() for k in range(3)]) - 1.0
+    return int(len(core)), _occupied_cells(core, 1.0)
+
+
+def map_voxel_edge(points: int, occupied: int, params: PlaneParams) -> float:
+    """The voxel edge :func:`workers.planes.regions.voxel_size` picks for the whole map, from its points
+    and its occupied 1 m cells summed over the tiles (so every tile uses the map's edge, as the
+    single-tile build does)."""
+    if params.voxel_m is not None:
+        return float(params.voxel_m)
+    density = points / max(occupied, 1)
+    lo, hi = params.voxel_range_m
+    edge = max(math.sqrt(params.voxel_points / (9.0 * density)), math.sqrt(occupied / params.max_voxels))
+    return float(min(max(edge, lo), hi))
+
+
 def tile_planes(task: PlaneTask) -> tuple[list[Part], float]:
     """The parts of tile ``task.tile`` (see the module doc), and the seconds its extraction took; writes
     ``t<k>.part`` (M,) int32 into the spill folder: each spill row's part number (-1: none or margin)."""
@@ -155,9 +235,11 @@ def tile_planes(task: PlaneTask) -> tuple[list[Part], float]:
     labels = np.full(len(xyz), -1, dtype=np.int32)
     parts: list[Part] = []
     if len(xyz):
-        found = extract_planes(xyz, task.params)
+        found = extract_planes(xyz, replace(task.params, min_object_m2=0.0))
+        pts64 = xyz.astype(np.float64)
+        kept = drop_small_objects_in_view(pts64, found.planes, task.params, task.view)
         is_core = idx >= 0
-        for plane in found.planes:
+        for plane in kept:
             rows = np.asarray(plane.point_indices)
             rows = rows[is_core[rows]]
             if rows.size == 0:
