@@ -260,3 +260,14 @@ def test_labels_agree_with_the_planes(builds):
     assert result.points_on_planes == int((labels >= 0).sum())
     assert [p.id for p in planes] == list(range(len(planes)))
     assert all(a.inliers >= b.inliers for a, b in zip(planes, planes[1:], strict=False))
+
+
+def test_the_tiled_tileset_is_valid_3d_tiles(builds):
+    from tests.conftest import shared_path
+    from tiles.validate import validate_glb, validate_tileset
+
+    d, _ = builds["tiled1"]
+    assert validate_tileset(d / "tiles" / "tileset.json", shared_path("spec/3d-tiles-1.1-schema")) == []
+    glbs = sorted((d / "tiles" / "points" / "content").rglob("*.glb"))[:40]
+    results = validate_glb(glbs)
+    assert len(results) == len(glbs) and all(v["errors"] == 0 for v in results.values()), results
