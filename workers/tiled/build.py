@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.cells import LOD_LEVELS
+from schemas.errors import InputError
 from schemas.planes import PlanesPublic
 from tiles.layout import PLANES_FILE, POINTS_DIR, MapLayout
 from tiles.layout import partial as partial_of
@@ -35,11 +36,18 @@ from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import map_pad, write_block_tileset, write_point_block
 from workers.base import Progress, scaled
 from workers.executor import default_executor
-from workers.meshes import plane_meshes, residual_meshes, storage_report
+from workers.meshes import feature_meshes, plane_meshes, residual_meshes, storage_report
 from workers.meshes.model import RESIDUAL_FEATURE, Residual
 from workers.planes import PlaneParams
 from workers.tiled.grid import TileParams, make_grid, read_tile, spill
-from workers.tiled.planes import PlaneTask, SurfaceTask, map_voxel_edge, merge_parts, tile_planes, tile_surface
+from workers.tiled.planes import (
+    PlaneTask,
+    SurfaceTask,
+    map_voxel_edge,
+    merge_parts,
+    tile_planes,
+    tile_surface,
+)
 
 SPILL_DIR = "spill.partial"
 
@@ -128,7 +136,7 @@ def build_map_tiled(map_dir: Path, progress: Progress, params, tile: TileParams 
             res = ex.map(tile_residual, [ResidualTask(spill_dir, k, part_ids[k]) for k in range(grid.tiles)])
             _write_planes(map_dir, planes, grid.tiles, spill_dir, n, tile.chunk_points, plane_public)
             progress("meshes", 0.3)
-            meshes = plane_meshes(planes)  # as the in-memory build: threads (GEOS releases the GIL)
+            meshes = _plane_meshes(planes)
             pieces: list[dict] = []
             for tile_pieces, _pts, _meshed, _s in res:
                 for lods in tile_pieces:
@@ -173,6 +181,24 @@ def build_map_tiled(map_dir: Path, progress: Progress, params, tile: TileParams 
         faces={lod: storage["lods"][lod]["faces"] for lod in LOD_LEVELS},
         storage=storage, timings={k: round(v, 3) for k, v in timings.items()},
     )
+
+
+def _plane_meshes(planes: list) -> dict:
+    """:func:`workers.meshes.plane_meshes` (threads, as the in-memory build); a merged outline whose
+    rings its simplification brings into contact is meshed without its holes (one by one, then)."""
+    try:
+        return plane_meshes(planes)
+    except InputError:
+        pass
+    out = {}
+    for p in planes:
+        try:
+            m = feature_meshes(p)
+        except InputError:
+            m = feature_meshes(replace(p, holes=[]))
+        if m:
+            out[int(p.id)] = m
+    return out
 
 
 def _write_planes(map_dir: Path, planes: list, tiles: int, spill_dir: Path, n: int, chunk: int, plane_public) -> None:
