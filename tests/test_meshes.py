@@ -495,3 +495,36 @@ def test_sparse_clutter_gets_coarser_voxels():
     assert res.dropped_points >= 0.8 * 150
     fixed = residual_meshes(pts, MeshParams(residual_max_voxel_m=1.0))  # no adaptation: the crowns vanish
     assert fixed.meshed_points < 0.5 * 360
+
+
+@pytest.mark.parametrize("failing", ["medium", "coarse"])
+def test_a_level_whose_simplified_outline_cannot_be_triangulated_takes_the_finer_outline(monkeypatch, failing):
+    """A simplification that brings the outline's rings into contact (a vertex on another ring's edge:
+    triangulate raises InputError ``invalid_outline``) leaves its level with the next finer level's
+    outline, so the feature still has all three LODs; the other levels are what they are without it."""
+    import workers.meshes.planar as planar
+
+    n, d = np.array([0.0, 0.0, 1.0]), -3.0
+    z = 3.0
+    square = OutlinePlane(id=2, normal=n, offset=d, boundary=np.array([[0, 0, z], [10, 0, z], [10, 10, z], [0, 10, z]]),
+                          holes=[np.array([[4, 4, z], [4, 4.6, z], [4.6, 4.6, z], [4.6, 4, z]])])
+    params = MeshParams(medium_tol_m=0.1, coarse_tol_m=0.4, medium_faces=(1, 250))
+    clean = planar.feature_meshes(square, params)
+    assert len(clean["medium"].faces) == 8 and len(clean["coarse"].faces) == 2  # the hole dropped at coarse
+    real = planar.triangulate
+    calls: list[int] = []
+
+    def flaky(polys):
+        calls.append(len(polys))
+        if len(calls) == (2 if failing == "medium" else 3):
+            raise InputError("the outline has a vertex on another ring's edge", code="invalid_outline")
+        return real(polys)
+
+    monkeypatch.setattr(planar, "triangulate", flaky)
+    out = planar.feature_meshes(square, params)
+    finer = {"medium": out["fine"], "coarse": out["medium"]}[failing]
+    assert np.array_equal(out[failing].vertices, finer.vertices) and np.array_equal(out[failing].faces, finer.faces)
+    for lod in LODS:
+        if lod != failing and not (failing == "medium" and lod == "coarse"):
+            assert np.array_equal(out[lod].faces, clean[lod].faces)
+    assert out[failing].hausdorff_m == 0.0 if failing == "medium" else out[failing].hausdorff_m == clean["medium"].hausdorff_m

@@ -21,7 +21,7 @@ from schemas.errors import InputError
 from tiles.tolerance import tol
 from workers.meshes.metrics import region_hausdorff, ring_hausdorff, ring_pairs
 from workers.meshes.model import FeatureMesh, MeshParams, OutlinePlane, PlaneLike, check_params
-from workers.meshes.simplify import face_count, inradii, outline_polygon, search
+from workers.meshes.simplify import Choice, face_count, inradii, outline_polygon, search
 from workers.meshes.triangulate import triangulate
 
 # ----------------------------------------------------------------------------------------------
@@ -88,21 +88,40 @@ def feature_meshes(plane: PlaneLike, params: MeshParams = MeshParams()) -> dict[
     fid = int(plane.id)
     radii = inradii(fine, params.min_sample_step_m)
     f_fine = face_count(fine)
-    lo, hi = params.medium_faces
-    medium = search(fine, radii, params.medium_tol_m, min(lo, f_fine), hi,
-                    params.medium_tol_m * params.max_tol_factor, params.search_steps)
-    coarse = search(fine, radii, params.coarse_tol_m, 0, min(params.coarse_max_faces, medium.faces),
-                    params.coarse_tol_m * params.max_tol_factor, params.search_steps)
-    if coarse.faces > medium.faces:  # never more faces than medium: fall back to its outline
-        coarse = medium
     out = {"fine": _feature_mesh(fid, "fine", fine, frame, 0.0, 0.0, 0.0)}
-    for lod, choice in (("medium", medium), ("coarse", coarse)):
-        step = _step(params, choice.tol)
-        haus = region_hausdorff(fine, choice.polys, step)
-        pairs = ring_pairs(fine, choice.polys, radii, choice.tol)
-        outline = max((ring_hausdorff(a, b, step) for a, b in pairs), default=0.0)
-        out[lod] = _feature_mesh(fid, lod, choice.polys, frame, haus, outline, choice.tol)
+    lo, hi = params.medium_faces
+
+    def level(lod: str, make, finer: Choice) -> Choice:
+        """The simplification ``make()`` meshed as ``lod``; when the simplification brings the outline's
+        rings into contact (a vertex on another ring's edge: no triangulation without a zero-area face),
+        the finer level's outline instead, which meshed."""
+        try:
+            choice = make()
+            out[lod] = _lod_mesh(fid, lod, fine, choice, radii, frame, params)
+        except InputError:
+            choice = finer
+            out[lod] = _lod_mesh(fid, lod, fine, choice, radii, frame, params)
+        return choice
+
+    medium = level("medium", lambda: search(fine, radii, params.medium_tol_m, min(lo, f_fine), hi,
+                                            params.medium_tol_m * params.max_tol_factor, params.search_steps),
+                   Choice(fine, 0.0, f_fine))
+
+    def coarse_choice() -> Choice:
+        coarse = search(fine, radii, params.coarse_tol_m, 0, min(params.coarse_max_faces, medium.faces),
+                        params.coarse_tol_m * params.max_tol_factor, params.search_steps)
+        return medium if coarse.faces > medium.faces else coarse  # never more faces than medium: its outline
+
+    level("coarse", coarse_choice, medium)
     return out
+
+
+def _lod_mesh(fid: int, lod: str, fine: list, choice: Choice, radii: list, frame, params: MeshParams) -> FeatureMesh:
+    step = _step(params, choice.tol)
+    haus = region_hausdorff(fine, choice.polys, step)
+    pairs = ring_pairs(fine, choice.polys, radii, choice.tol)
+    outline = max((ring_hausdorff(a, b, step) for a, b in pairs), default=0.0)
+    return _feature_mesh(fid, lod, choice.polys, frame, haus, outline, choice.tol)
 
 
 def plane_meshes(planes: Sequence[PlaneLike], params: MeshParams = MeshParams(), *,

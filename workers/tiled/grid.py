@@ -171,7 +171,7 @@ def spill(xyz_path: Path, rgb_path: Path | None, grid: Grid, out: Path, chunk: i
         tile, row, core = tile[order], row[order], core[order]
         bounds = np.searchsorted(tile, np.arange(grid.tiles + 1))
         cores += np.bincount(tile[core], minlength=grid.tiles)
-        for k in np.flatnonzero(np.diff(bounds)):
+        for k in np.flatnonzero(np.diff(bounds)).tolist():
             sel = row[bounds[k]:bounds[k + 1]]
             gidx = sel + start
             signed = np.where(core[bounds[k]:bounds[k + 1]], gidx, -1 - gidx).astype(np.int64)

@@ -352,7 +352,7 @@ def merge_parts(parts: list[Part], neighbours: dict[int, list[int]], params: Pla
         merged = _largest(shapely.union_all(polys).buffer(-eps, join_style="mitre")) if polys else None
         if merged is None:
             continue
-        merged = _largest(shapely.make_valid(_tidy(merged.simplify(eps / 4), params.min_area_m2, eps)))
+        merged = _largest(shapely.make_valid(_tidy(merged.simplify(eps / 4), params.min_area_m2, eps)))  # type: ignore[arg-type]
         if merged is None:
             continue
         boundary, holes, area = _rings(merged, origin, u, v)
