@@ -6,6 +6,7 @@ import { LocalizeController } from './LocalizeController.js';
 import { MissionController } from './MissionController.js';
 import { RoutesController } from './RoutesController.js';
 import { ToursController } from './ToursController.js';
+import { VersionsController } from './VersionsController.js';
 import { emptyLodFaces } from './core/lod.js';
 import { indexPlanes, planeRings } from './core/planes.js';
 import { Poller } from './core/polling.js';
@@ -72,6 +73,7 @@ export class App {
   private readonly routes: RoutesController;
   private readonly localize: LocalizeController;
   private readonly tours: ToursController;
+  private readonly versions: VersionsController;
 
   private viewer: Viewer | null = null;
   private three: Promise<typeof import('./three/index.js')> | null = null;
@@ -173,6 +175,7 @@ export class App {
       missionPath: () => this.mission.path(),
     });
     this.tours = new ToursController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
+    this.versions = new VersionsController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
     this.tabs = new Tabs((tab) => this.setTab(tab));
     this.picker = new MapPicker((id) => this.select(id));
     this.ops = new OpsDashboard(
@@ -190,7 +193,7 @@ export class App {
       'aside',
       { id: 'side' },
       this.tabs.root,
-      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.cells.side, this.mission.side, this.tours.side, this.localize.side, this.storage.root),
+      el('div', { id: 'maps-side', class: 'maps-only' }, this.upload.root, this.list.root, this.info.root, this.versions.side, this.cells.side, this.mission.side, this.tours.side, this.localize.side, this.storage.root),
       this.picker.root,
       this.ops.side,
     );
@@ -241,6 +244,7 @@ export class App {
       routes: this.routes,
       localize: this.localize,
       tours: this.tours,
+      versions: this.versions,
     });
   }
 
@@ -333,6 +337,7 @@ export class App {
     this.routes.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     this.localize.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     this.tours.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
+    this.versions.setMap(s.view === 'viewing' && isViewable(selected) ? selected : null);
     if (!prev || prev.selectedMapId !== s.selectedMapId || prev.maps !== s.maps || prev.view !== s.view) {
       this.syncTiles(s, selected);
     }
@@ -544,6 +549,7 @@ export class App {
     this.routes.attach(three, viewer, this.tiles);
     this.localize.attach(three, viewer);
     this.tours.attach(three, viewer);
+    this.versions.attach(three, viewer, this.tiles);
     this.outline ??= new three.FeatureOutline();
     viewer.scene.add(this.outline.group);
     viewer.frameBounds(selected.bounds);
@@ -705,6 +711,7 @@ export class App {
     this.routes.detach();
     this.localize.detach();
     this.tours.detach();
+    this.versions.detach();
     if (this.selection) this.clearSelection();
     this.storage.render(null, null, null);
     if (this.tiles) {

@@ -9,6 +9,7 @@ import type { MissionController, MissionSnapshot } from './MissionController.js'
 import type { RoutesController, RoutesSnapshot } from './RoutesController.js';
 import type { OpsDashboard, OpsSnapshot } from './OpsDashboard.js';
 import type { ToursController, ToursSnapshot } from './ToursController.js';
+import type { VersionsController, VersionsSnapshot } from './VersionsController.js';
 import type { Tab, ViewState } from './core/state.js';
 import type { StreamLod } from './core/types.js';
 import type { FeatureOutline, MapTiles, MeshColorMode, MeshStats, OpsLayer, RenderInfo, Viewer } from './three/index.js';
@@ -69,6 +70,8 @@ export interface DebugView {
   tours(): ToursSnapshot;
   /** Move the Tours panel's time slider (s). */
   setTourTime(t: number): void;
+  /** The Versions panel: the map's versions, the one chosen, the change report, its legend and the footprints drawn. */
+  versions(): VersionsSnapshot;
 }
 
 /** What the debug view reads from the app: its state, its 3D objects and its panels. */
@@ -94,6 +97,7 @@ export interface DebugSource {
   readonly routes: RoutesController;
   readonly localize: LocalizeController;
   readonly tours: ToursController;
+  readonly versions: VersionsController;
 }
 
 /** The frozen debug view over `app`. */
@@ -206,6 +210,9 @@ export function debugView(app: DebugSource): DebugView {
     },
     setTourTime(t: number) {
       app.tours.setTime(t);
+    },
+    versions() {
+      return app.versions.snapshot();
     },
   });
 }

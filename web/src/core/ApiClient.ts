@@ -1,7 +1,7 @@
 import { ApiError, errorFromBody } from './ApiError.js';
 import { eventsQuery, type EventFilters, type OpsEvent } from './opsEvents.js';
 import type { TileAccess } from './tileAccess.js';
-import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, Route, RouteRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TileToken, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units, VisibilityPublic } from './types.js';
+import type { CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, ChangeFeatureCollection, ChangeReport, ClipPublic, EventOrder, Health, Identity, JobPublic, LocalizeReplay, MapCreated, MapPublic, MapsPublic, PlanePublic, PlanesPublic, ReplayRequest, Route, RouteRequest, SensorPublic, SensorsPublic, StreamPlan, StreamPlanRequest, TileToken, TourCreate, TourPublic, TourSimulateRequest, TourSimulation, Units, VisibilityPublic } from './types.js';
 
 export type FetchLike = (input: string, init?: RequestInit) => Promise<Response>;
 
@@ -143,6 +143,16 @@ export class ApiClient {
   /** The cell's PVS: per fine triangle its feature, face index in that feature's fine mesh, and L maximum. */
   getCellPvs(mapId: string, cellId: number): Promise<CellPvs> {
     return this.request<CellPvs>('GET', `/api/maps/${encodeURIComponent(mapId)}/cells/${encodeURIComponent(cellId)}/pvs`);
+  }
+
+  /** What changed between two versions of the map (`GET /api/maps/{id}/changes?from=&to=`). */
+  getChanges(mapId: string, from: number, to: number): Promise<ChangeReport> {
+    return this.request<ChangeReport>('GET', `/api/maps/${encodeURIComponent(mapId)}/changes?from=${encodeURIComponent(from)}&to=${encodeURIComponent(to)}`);
+  }
+
+  /** The changed features' footprints between two versions (`GET /api/maps/{id}/changes.geojson?from=&to=`). */
+  getChangesGeojson(mapId: string, from: number, to: number): Promise<ChangeFeatureCollection> {
+    return this.request<ChangeFeatureCollection>('GET', `/api/maps/${encodeURIComponent(mapId)}/changes.geojson?from=${encodeURIComponent(from)}&to=${encodeURIComponent(to)}`);
   }
 
   /** A simulated flight over the map localised by planes, ICP and GPS (`POST /api/maps/{id}/localize/replay`). */

@@ -9,3 +9,4 @@ export { MissionLayer } from './MissionLayer.js';
 export { LocalizeLayer } from './LocalizeLayer.js';
 export { ToursLayer, type TourCircle } from './ToursLayer.js';
 export { RoutesLayer } from './RoutesLayer.js';
+export { ChangesLayer } from './ChangesLayer.js';
