@@ -7,7 +7,7 @@ runs on that data directory, and headless Chromium (playwright-core, Debian's ch
 viewer: the slider must offer versions 1 and 2 with 2 chosen, the legend must count what
 ``GET /changes`` counts, the cells changed and the residual must be the report's, and the footprints
 drawn (``window.navtiles.versions().drawn``) must be the changes GeoJSON's, in the after view and
-in the before view. Screenshots land in artifacts/browser/ (versions-*.png).
+in the before view (the map meshes in neutral grey under them). Screenshots land in artifacts/browser/ (versions-*.png).
 """
 
 from __future__ import annotations
@@ -20,7 +20,19 @@ import threading
 import httpx
 import pytest
 
-from tests.conftest import ARTIFACTS, BOOTSTRAP, CHROMIUM, ROOT, WEB, Server, _pump, free_port, navtiles_exe, node, require_browser
+from tests.conftest import (
+    ARTIFACTS,
+    BOOTSTRAP,
+    CHROMIUM,
+    ROOT,
+    WEB,
+    Server,
+    _pump,
+    free_port,
+    navtiles_exe,
+    node,
+    require_browser,
+)
 from tests.test_map_versions import small_city, switched, world  # noqa: F401  (fixtures: the map and its version 2)
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -131,6 +143,7 @@ def test_versions_panel_shows_what_changed(versions_server):
     assert after["snap"]["cellsChanged"] == len(report["cells_changed"]) > 0
     assert after["residual"] == f"{report['registration']['residual_m'] * 100:.1f} cm"
     assert "current version (v2) only" in after["note"]
+    assert after["snap"]["neutralMap"] and before["snap"]["neutralMap"] and not first["snap"]["neutralMap"]
     # the footprints drawn are the GeoJSON's: after, the moved one; before, the removed and the moved one
     by_change: dict[str, list[int]] = {}
     for f in fc["features"]:
@@ -143,7 +156,8 @@ def test_versions_panel_shows_what_changed(versions_server):
     assert before["snap"]["view"] == "before"
     assert before["snap"]["drawn"]["byChange"] == {"removed": 1, "moved": 1}
     assert sorted(before["snap"]["drawn"]["features"]) == sorted([w["move"], w["drop"]])
-    assert before["legend"]["removed"]["drawn"] == "1" and after["legend"]["removed"]["drawn"] == "0"
+    assert (after["legend"]["moved"]["drawn"], after["legend"]["removed"]["drawn"]) == ("1", "0")
+    assert (before["legend"]["moved"]["drawn"], before["legend"]["removed"]["drawn"]) == ("1", "1")
     # the removed footprint is on screen in red only in the before view
     assert out["beforeRed"] > out["afterRed"] + 50, (out["beforeRed"], out["afterRed"])
     # version 1 has nothing before it: nothing drawn, the panel says so

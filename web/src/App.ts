@@ -86,6 +86,8 @@ export class App {
   private pointSize = DEFAULT_POINT_SIZE;
   private colorMode: ColorMode = 'source';
   private meshColorMode: MeshColorMode = 'feature';
+  /** the Versions panel draws the map in neutral grey under its footprints */
+  private neutralMap = false;
   private lodMode: StreamLod = 'auto';
   private pointsVisible = true;
   private readonly extras = new Map<string, MapExtras>();
@@ -139,7 +141,7 @@ export class App {
         },
         onMeshColorMode: (mode) => {
           this.meshColorMode = mode;
-          this.tiles?.setMeshColorMode(mode);
+          this.tiles?.setMeshColorMode(this.drawnMeshColorMode());
         },
         onLodMode: (mode) => {
           this.lodMode = mode;
@@ -175,7 +177,15 @@ export class App {
       missionPath: () => this.mission.path(),
     });
     this.tours = new ToursController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
-    this.versions = new VersionsController(this.api, { requestRender: () => this.viewer?.requestRender(), messageOf });
+    this.versions = new VersionsController(this.api, {
+      requestRender: () => this.viewer?.requestRender(),
+      messageOf,
+      onNeutralMap: (on) => {
+        this.neutralMap = on;
+        this.tiles?.setMeshColorMode(this.drawnMeshColorMode());
+        this.viewer?.requestRender();
+      },
+    });
     this.tabs = new Tabs((tab) => this.setTab(tab));
     this.picker = new MapPicker((id) => this.select(id));
     this.ops = new OpsDashboard(
@@ -342,6 +352,11 @@ export class App {
       this.syncTiles(s, selected);
     }
     if (!prev || prev.tab !== s.tab) this.queueOverlay();
+  }
+
+  /** The mesh colours drawn: the selector's, or the tiles' own grey under the Versions panel's footprints. */
+  private drawnMeshColorMode(): MeshColorMode {
+    return this.neutralMap ? 'natural' : this.meshColorMode;
   }
 
   private overlayVisible(): boolean {
@@ -531,7 +546,7 @@ export class App {
       renderer: viewer.renderer,
       pointSize: this.pointSize,
       colorMode: this.colorMode,
-      meshColorMode: this.meshColorMode,
+      meshColorMode: this.drawnMeshColorMode(),
       lodMode: this.lodMode,
       pointsVisible: this.pointsVisible,
       onChange: () => {

@@ -18,6 +18,8 @@ import { el, replaceChildren } from './ui/dom.js';
 export interface VersionsHooks {
   requestRender: () => void;
   messageOf: (err: unknown) => string;
+  /** draw the map's meshes in neutral grey (true) or in the mesh selector's colours (false) */
+  onNeutralMap: (on: boolean) => void;
 }
 
 /** What the versions panel shows now, for `window.navtiles.versions()`. */
@@ -39,6 +41,8 @@ export interface VersionsSnapshot {
   report: ChangeReport | null;
   footprints: number;
   drawn: { byChange: Record<string, number>; total: number; features: number[] } | null;
+  /** the map's meshes are drawn in neutral grey */
+  neutralMap: boolean;
 }
 
 /**
@@ -62,6 +66,8 @@ export class VersionsController {
   private readonly legend = el('table', { id: 'versions-legend', class: 'compact' });
   private readonly facts = el('table', { id: 'versions-facts', class: 'compact' });
   private readonly note = el('p', { class: 'muted', id: 'versions-note' });
+  private readonly neutral = el('input', { type: 'checkbox', id: 'versions-neutral', checked: true });
+  private neutralOn = false;
 
   private map: MapPublic | null = null;
   private versions: number[] = [];
@@ -82,12 +88,14 @@ export class VersionsController {
     this.slider.addEventListener('input', () => this.choose(Number(this.slider.value)));
     this.beforeButton.addEventListener('click', () => this.setView('before'));
     this.afterButton.addEventListener('click', () => this.setView('after'));
+    this.neutral.addEventListener('change', () => this.syncNeutral());
     this.side = el(
       'section',
       { id: 'versions-panel', class: 'panel', hidden: true },
       el('h2', { text: 'Versions' }),
       el('div', { class: 'control-line' }, el('label', { for: 'versions-slider', text: 'version ' }), this.slider, this.sliderLabel, this.ticks),
       el('div', { class: 'control-line' }, this.beforeButton, this.afterButton),
+      el('label', { class: 'check' }, this.neutral, ' map in neutral grey while comparing'),
       this.status,
       this.errorLine,
       this.legend,
@@ -121,6 +129,7 @@ export class VersionsController {
       viewer.scene.add(this.layer.group);
     }
     this.draw();
+    this.render();
   }
 
   detach(): void {
@@ -147,6 +156,7 @@ export class VersionsController {
       report: r,
       footprints: this.rings.length,
       drawn: this.layer?.stats() ?? null,
+      neutralMap: this.neutralOn,
     };
   }
 
@@ -208,8 +218,17 @@ export class VersionsController {
     this.hooks.requestRender();
   }
 
+  /** Grey map meshes while a comparison is drawn and the box is ticked. */
+  private syncNeutral(): void {
+    const on = this.neutral.checked && this.report !== null && this.map !== null && this.versions.length > 1;
+    if (on === this.neutralOn) return;
+    this.neutralOn = on;
+    this.hooks.onNeutralMap(on);
+  }
+
   private render(): void {
     const map = this.map;
+    this.syncNeutral();
     this.side.hidden = map === null || this.versions.length < 2;
     if (this.side.hidden || !map) return;
     const first = this.versions[0];
@@ -231,7 +250,7 @@ export class VersionsController {
         : this.loading
           ? `Loading the changes v${from} → v${to}…`
           : this.report
-            ? `${this.view === 'before' ? 'Before' : 'After'}: v${from} → v${to}, ${this.rings.length} changed footprints`
+            ? `${this.view === 'before' ? 'Before' : 'After'}: v${from} → v${to}, ${this.layer?.stats().total ?? 0} of ${this.rings.length} changed footprints drawn`
             : '';
     this.errorLine.hidden = this.error === null;
     this.errorLine.textContent = this.error ?? '';
