@@ -79,6 +79,7 @@ def queue_demo_update(settings, db: Database, map_id: str) -> str:
     import tempfile
     from pathlib import Path
 
+    from server.mapstore import georef_of
     from server.scratch import scratch_dir
     from server.updates import create_update_from_file
     from workers.democity import CRS, CityParams
@@ -92,7 +93,10 @@ def queue_demo_update(settings, db: Database, map_id: str) -> str:
     with tempfile.TemporaryDirectory(dir=scratch_dir(settings)) as tmp:
         path = Path(tmp) / "demo-city-resurvey.npy"
         write_point_cloud(path, xyz, edited.city.rgb)
-        created = create_update_from_file(settings, db, row, path, path.name, "m", CRS)
+        # the village's absolute frame: in its CRS when the map is georeferenced (the demo's is), else as
+        # the map's own input coordinates
+        created = create_update_from_file(settings, db, row, path, path.name, "m",
+                                          CRS if georef_of(row) is not None else None)
     return created.job_id
 
 

@@ -469,3 +469,34 @@ def test_an_update_job_builds_records_and_switches(small_city, tmp_path):
         assert os.readlink(map_dir / "current") == "versions/2"
         r = c.get(f"/tiles/{map_id}/cells/0.glb?since=1", headers=H)
         assert r.status_code == 200 and read_glb(r.content)[0]["extras"]["version"] == 2
+
+
+def test_the_demo_updater_queues_one_update_once_the_map_and_its_cells_are_built(small_city, tmp_path):
+    """``navtiles serve --demo``'s updater (server/demo.py): due once the map is ready and its build_nav job
+    succeeded with nothing else writing the map; queues one update (a re-survey of the demo village after
+    its four edits, staged in the map-local frame) and is never due again."""
+    from server.db import open_database
+    from server.demo import demo_update_due, queue_demo_update
+
+    data_dir, map_id = small_city
+    shutil.copytree(data_dir, tmp_path / "data")
+    settings = Settings(data_dir=tmp_path / "data", bootstrap_key=BOOTSTRAP, workers=0, demo_points=100_000)
+    db = open_database(settings)
+    db.migrate()
+    assert demo_update_due(db, "map_0000000000000000") is None
+    with db.transaction() as conn:
+        nav = conn.execute("SELECT id FROM jobs WHERE map_id = ? AND kind = 'build_nav'", (map_id,)).fetchone()["id"]
+        conn.execute("UPDATE jobs SET state = 'running' WHERE id = ?", (nav,))
+    assert demo_update_due(db, map_id) is False  # its cells are still being built
+    with db.transaction() as conn:
+        conn.execute("UPDATE jobs SET state = 'succeeded' WHERE id = ?", (nav,))
+    assert demo_update_due(db, map_id) is True
+    job_id = queue_demo_update(settings, db, map_id)
+    with db.connect() as conn:
+        job = conn.execute("SELECT kind, state, map_id FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        upd = conn.execute("SELECT base, version, points FROM map_updates WHERE job_id = ?", (job_id,)).fetchone()
+    assert (job["kind"], job["state"], job["map_id"]) == ("update_map", "queued", map_id)
+    assert (upd["base"], upd["version"]) == (1, 2) and 90_000 < upd["points"] <= 100_000
+    staged = np.load(settings.maps_dir / map_id / "updates" / job_id / "cloud" / "xyz.npy")
+    assert len(staged) == upd["points"] and np.abs(staged).max() < 200  # map-local metres, not UTM
+    assert demo_update_due(db, map_id) is None
