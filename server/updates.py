@@ -427,28 +427,11 @@ def geojson(report: dict, map_dir: Path, georef, all_features: bool = False) -> 
 
 
 def update_progress():
-    """The job progress of an update from its stages' ``(stage, fraction)``: the stages' weights when
-    ``workers.mapupdate.build`` names them (``UPDATE_STAGES``, ``STAGE_WEIGHTS``), else each new stage
-    halving what is left (monotone, below 1 until the job ends)."""
-    try:
-        from workers.mapupdate import build as _build
-        weighted = getattr(_build, "update_progress", None)
-    except ImportError:  # pragma: no cover - depends on the install
-        weighted = None
-    if weighted is not None:
-        return weighted
-    seen: list[str] = []
-    last = [0.0]
+    """The job progress of an update from its stages' ``(stage, fraction)``
+    (:func:`workers.mapupdate.progress.update_progress`)."""
+    from workers.mapupdate.progress import update_progress as weighted
 
-    def overall(stage: str, fraction: float) -> float:
-        if stage not in seen:
-            seen.append(stage)
-        k = seen.index(stage)
-        p = 1.0 - 0.5 ** k * (1.0 - 0.5 * min(max(fraction, 0.0), 1.0))
-        last[0] = max(last[0], min(p, 0.99))
-        return last[0]
-
-    return overall
+    return weighted()
 
 
 # ----------------------------------------------------------------------------------- ?since= tiles

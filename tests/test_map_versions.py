@@ -500,3 +500,19 @@ def test_the_demo_updater_queues_one_update_once_the_map_and_its_cells_are_built
     staged = np.load(settings.maps_dir / map_id / "updates" / job_id / "cloud" / "xyz.npy")
     assert len(staged) == upd["points"] and np.abs(staged).max() < 200  # map-local metres, not UTM
     assert demo_update_due(db, map_id) is None
+
+
+def test_an_updates_progress_follows_its_stages_weights():
+    """The job's progress through an update: 0 → 1 over the stages in their order, each stage's share
+    its weight (the PVS the largest), monotone even when a stage reports a smaller fraction again."""
+    from workers.mapupdate.progress import STAGE_WEIGHTS, UPDATE_STAGES, update_progress
+
+    overall = update_progress()
+    assert abs(sum(STAGE_WEIGHTS.values()) - 1.0) < 1e-9 and max(STAGE_WEIGHTS, key=STAGE_WEIGHTS.get) == "pvs"
+    seen = [overall(s, f) for s in UPDATE_STAGES for f in (0.0, 0.5, 1.0)]
+    assert seen == sorted(seen) and seen[0] == 0.0 and seen[-1] == 1.0
+    pvs_start = sum(STAGE_WEIGHTS[s] for s in UPDATE_STAGES[:UPDATE_STAGES.index("pvs")])
+    fresh = update_progress()
+    assert fresh("pvs", 0.5) == pvs_start + STAGE_WEIGHTS["pvs"] / 2
+    assert fresh("pvs", 0.1) == pvs_start + STAGE_WEIGHTS["pvs"] / 2  # never backwards
+    assert fresh("unknown", 1.0) == pvs_start + STAGE_WEIGHTS["pvs"] / 2
