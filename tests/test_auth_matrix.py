@@ -333,6 +333,13 @@ CASES = [
         "params": dict(zip("xyz", w.centers[w.cell], strict=True))}), READ),
     Case("POST", "/api/maps/{map_id}/tile-token", lambda w, who: (f"/api/maps/{w.map_id}/tile-token", {
         "json": {"ttl_s": 60}}), READ),
+    # the upload is refused after the key (its format is none navtiles reads): no update is queued
+    Case("POST", "/api/maps/{map_id}/updates", lambda w, who: (f"/api/maps/{w.map_id}/updates", {
+        "files": {"file": ("scan.txt", b"not a point cloud")}}), admin_only(400), writes=True),
+    # the map has had no update: 404 no_updates past the key
+    Case("GET", "/api/maps/{map_id}/changes", url("/api/maps/{m}/changes"), (401, 401, 403, 403, 404, 404)),
+    Case("GET", "/api/maps/{map_id}/changes.geojson", url("/api/maps/{m}/changes.geojson"),
+         (401, 401, 403, 403, 404, 404)),
     Case("POST", "/api/maps/{map_id}/cells/{cell_id}/missing", lambda w, who: (
         f"/api/maps/{w.map_id}/cells/{w.cell}/missing", {"json": {"features": [], "lods": []}}), READ),
     Case("GET", "/api/jobs/{job_id}", url("/api/jobs/{j}"), READ),
