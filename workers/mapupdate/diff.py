@@ -20,9 +20,10 @@ map frame and matches them to the base version's (docs/updates.md, "Registration
   else **kept**. Holes count: a footprint that appears in, disappears from or grows in the ground
   reshapes the ground.
 - **Moved**: of the planes left, a base and a scan plane with normals within ``angle_deg``, offsets
-  differing by more than ``offset_m`` and at most :attr:`DiffParams.move_max_m`, outlines (the scan's
-  projected onto the base plane) overlapping by :attr:`DiffParams.move_overlap` of the smaller;
-  ``moved_m`` is the mean distance of the scan plane's points from the base plane.
+  differing by more than ``offset_m`` and at most :attr:`DiffParams.move_max_m`, the scan plane's points
+  lying more than ``offset_m`` off the base plane on average, outlines (the scan's projected onto the base
+  plane) overlapping by :attr:`DiffParams.move_overlap` of the smaller; ``moved_m`` is that mean distance of
+  the scan plane's points from the base plane.
 - **Removed**: a judged base plane left without a partner, when fewer than
   :attr:`DiffParams.present_fraction` of its map points inside the region have a scan point within
   :attr:`DiffParams.present_m` (evidence that it is gone). With more, the scan still shows it: kept.
@@ -399,6 +400,10 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     for k in free_b:
         for j in free_s:
             if not near_ang[j, k] or not (p.offset_m < doff[j, k] <= p.move_max_m):
+                continue
+            # the scan plane's points themselves off the base plane (descriptors of slightly turned planes
+            # differ by more than their points do, far from the origin)
+            if not p.offset_m < abs(float(np.mean(sxyz[splanes[j].point_indices] @ bn[k] + bd[k]))):
                 continue
             sp = proj(k, j).intersection(bregion[k])
             inter = sp.intersection(bin_[k]).area
