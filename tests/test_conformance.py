@@ -57,6 +57,10 @@ SEMANTIC_REJECTIONS = {
                                             "point is seen by some cell, a seen event has a position in this map, "
                                             "WGS 84 points need a georeferenced map"),
     "GET /api/maps/{map_id}/visibility": (422, "a point (x, y and z) or a cell, not both"),
+    "POST /api/maps/{map_id}/updates": (400, "the file must be a point cloud of a supported format (bytes the schema "
+                                             "cannot describe)"),
+    "GET /api/maps/{map_id}/changes": (422, "from comes before to, and to is after the map's first version"),
+    "GET /api/maps/{map_id}/changes.geojson": (422, "from comes before to, and to is after the map's first version"),
 }
 
 
