@@ -150,7 +150,8 @@ def test_the_defaults_leave_room_for_sensors_and_are_documented():
 def test_the_429_is_in_the_openapi_of_the_limited_routes_only(tmp_path):
     spec = create_app(Settings(data_dir=tmp_path / "data")).openapi()
     limited = {(m.upper(), p) for p, ops in spec["paths"].items() for m, op in ops.items() if "429" in op["responses"]}
-    assert limited == {("POST", "/api/reports"), ("POST", "/api/sensors/{sensor_id}/audio"), ("POST", "/api/maps")}
+    assert limited == {("POST", "/api/reports"), ("POST", "/api/sensors/{sensor_id}/audio"), ("POST", "/api/maps"),
+                       ("POST", "/api/maps/{map_id}/updates")}  # the uploads group: a map and its re-surveys
     op = spec["paths"]["/api/reports"]["post"]["responses"]["429"]
     assert op["headers"]["Retry-After"]["schema"] == {"type": "integer", "minimum": 1}
     assert op["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/ErrorBody"}
