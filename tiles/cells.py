@@ -420,8 +420,8 @@ def write_cell_content(
         raise InputError("reuse needs one entry per cell", code="invalid_parameter")
     kept = [c for c in range(n) if reusable(c)]
     held = set(kept)
-    todo = [c for c in range(n) if c not in held]
-    chunks = [todo[a:a + chunk_cells] for a in range(0, len(todo), chunk_cells)]
+    to_encode = [c for c in range(n) if c not in held]
+    chunks = [to_encode[a:a + chunk_cells] for a in range(0, len(to_encode), chunk_cells)]
     per_round = 4
     per_cell_entries: dict[int, list[ContentEntry]] = {}
 
@@ -487,7 +487,7 @@ def write_cell_content(
                         store(name, len(data), gz, len(gz))
                         entries.append(ContentEntry(name, len(data), len(gz), count))
                     place(c, entries)
-            report(0.98 * min(len(todo), (r + per_round) * chunk_cells) / max(len(todo), 1))
+            report(0.98 * min(len(to_encode), (r + per_round) * chunk_cells) / max(len(to_encode), 1))
         for c in range(n):
             entries = per_cell_entries[c]
             k = len(neighbors[c])

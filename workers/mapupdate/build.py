@@ -434,18 +434,18 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     for c in range(n):
         b = base_of[c]
         recompute[c] = b < 0 or bool(watch[base_nav.pvs(int(b))].any())
-    todo = np.flatnonzero(recompute)
+    recomputed = np.flatnonzero(recompute)
     with default_executor(params.processes) as ex:
-        res = compute_pvs_result([cells[c] for c in todo], tri, nav_params.pvs, ex,
-                                 progress=lambda f: progress("pvs", 0.8 * f), stream_index=rank_of[todo].tolist())
+        res = compute_pvs_result([cells[c] for c in recomputed], tri, nav_params.pvs, ex,
+                                 progress=lambda f: progress("pvs", 0.8 * f), stream_index=rank_of[recomputed].tolist())
         timings["pvs"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        lo = np.array([cells[c].min for c in todo]).reshape(-1, 3)
-        hi = np.array([cells[c].max for c in todo]).reshape(-1, 3)
-        lts = l_max_cells(tri, res.pvs, lo, hi, nav_params.lod) if len(todo) else []
-        fresh_pvs = dict(zip(todo.tolist(), res.pvs, strict=True))
+        lo = np.array([cells[c].min for c in recomputed]).reshape(-1, 3)
+        hi = np.array([cells[c].max for c in recomputed]).reshape(-1, 3)
+        lts = l_max_cells(tri, res.pvs, lo, hi, nav_params.lod) if len(recomputed) else []
+        fresh_pvs = dict(zip(recomputed.tolist(), res.pvs, strict=True))
         fresh_lod = {c: cell_lod(tri, feature, p, cells[c].min, cells[c].max, nav_params.lod, lt)
-                     for c, p, lt in zip(todo.tolist(), res.pvs, lts, strict=True)}
+                     for c, p, lt in zip(recomputed.tolist(), res.pvs, lts, strict=True)}
         pvs_list, lod_list = [], []
         for c in range(n):
             if c in fresh_pvs:
@@ -465,7 +465,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             lod_l_max=np.concatenate([x[1] for x in lod_list]).astype(np.float32) if lod_list else np.zeros(0, np.float32),
             lod_level=np.concatenate([x[2] for x in lod_list]).astype(np.uint8) if lod_list else np.zeros(0, np.uint8),
             params=nav_params.to_json(),
-            stats={"rays": int(res.rays.sum()), "pvs_recomputed": [int(c) for c in todo]},
+            stats={"rays": int(res.rays.sum()), "pvs_recomputed": [int(c) for c in recomputed]},
         )
         save_nav(nav, part)
         timings["lod"] = time.perf_counter() - t1
@@ -511,7 +511,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         "cells_changed": cells_changed,
         "cells": {"total": n, "changed": len(cells_changed), "added": max(n - n_base, 0),
                   "removed": max(n_base - n, 0), "kept_boxes": int((matched >= 0).sum()),
-                  "pvs_recomputed": int(len(todo))},
+                  "pvs_recomputed": int(len(recomputed))},
         "totals": totals_ch,
         "free_space": free_space,
         "residual": {"kept": len(kept_rids), "removed": len(dropped_rids), "new": len(fresh_rids)},
