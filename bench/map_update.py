@@ -30,6 +30,7 @@ import json
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ from tiles.cells import load_cell_content  # noqa: E402
 from tiles.layout import VERSIONS_DIR, MapLayout, version_dir  # noqa: E402
 from workers.democity import CityParams, generate_city  # noqa: E402
 from workers.democity.edits import EDITS, generate_edited_city, survey_offset  # noqa: E402
+from workers.executor import default_executor  # noqa: E402
 from workers.ingest import prepare_cloud  # noqa: E402
 from workers.io.formats import PointCloud  # noqa: E402
 from workers.mapupdate.build import BuildParams, _twins, build_version  # noqa: E402
@@ -57,6 +59,7 @@ from workers.pipeline import (  # noqa: E402
     save_cloud,
     triangles_of,
 )
+from workers.pvs import compute_pvs_result  # noqa: E402
 
 #: the navigation parameters of bench/dask_build.py (2 m voxels, 24 m cells), without the coherence
 #: pass, so that a cell's PVS depends on its box, the triangles and its random stream alone
@@ -154,6 +157,33 @@ def _triangle_bound(root: Path, version: Path) -> int:
     return int(sum(bool(changed[nav.pvs(c.id)].any()) for c in nav.cells))
 
 
+def _pvs_quality(root: Path, version: Path) -> dict:
+    """The updated PVS against a full rebuild's of the same meshes (cells of the same box): the share
+    of the rebuild's (cell, triangle) pairs the update holds (recall) and the update's pairs over the
+    rebuild's (the overestimate of an update that keeps what a new triangle may hide). The rebuild samples
+    with other random streams, so it differs from any other rebuild by the sampling's own noise."""
+    nav = load_nav(version)
+    tri, _feature = triangles_of(load_meshes(version)["fine"])
+    params = NavParams.from_json(NAV)
+    t0 = time.perf_counter()
+    with default_executor(2) as ex:
+        full = compute_pvs_result(nav.cells, tri, params.pvs, ex)
+        other = compute_pvs_result(nav.cells, tri, replace(params.pvs, seed=params.pvs.seed + 1), ex)
+
+    def compare(mine: list[np.ndarray]) -> tuple[float, float]:
+        held = want = both = 0
+        for a_ids, b_ids in zip(mine, full.pvs, strict=True):
+            a, b = set(a_ids.tolist()), set(b_ids.tolist())
+            held, want, both = held + len(a), want + len(b), both + len(a & b)
+        return round(both / max(want, 1), 4), round(held / max(want, 1), 4)
+
+    upd = compare([nav.pvs(c.id) for c in nav.cells])
+    noise = compare(other.pvs)
+    return {"pvs_recall_vs_rebuild": upd[0], "pvs_pairs_over_rebuild": upd[1],
+            "rebuild_recall_vs_rebuild": noise[0], "rebuild_pairs_over_rebuild": noise[1],
+            "rebuild_pvs_s": round((time.perf_counter() - t0) / 2, 2)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", action="store_true")
@@ -167,8 +197,8 @@ def main() -> int:
     with map_dir_or_scratch(args.map_dir, "map") as root:
         city = generate_city(params)
         done = root / FULL_FILE
-        if done.is_file() and json.loads(done.read_text())["city"] == out["city"]:
-            full_s, nav_s, pvs_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
+        if done.is_file() and json.loads(done.read_text())["city"] == out["city"] and len(json.loads(done.read_text())["s"]) == 4:
+            full_s, nav_s, pvs_s, content_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
             shutil.rmtree(root / VERSIONS_DIR, ignore_errors=True)
         else:
             local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
@@ -182,8 +212,10 @@ def main() -> int:
             full_s = time.perf_counter() - t0
             nav_s = time.perf_counter() - t1
             pvs_s = float(nav_rep["timings_s"]["pvs"]) + float(nav_rep["timings_s"]["lod"])
-            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s, pvs_s]}))
+            content_s = float(nav_rep["timings_s"]["content"])
+            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s, pvs_s, content_s]}))
         out["full_build_s"], out["full_nav_s"], out["full_pvs_lod_s"] = round(full_s, 2), round(nav_s, 2), round(pvs_s, 2)
+        out["full_content_s"] = round(content_s, 2)
         xyz, _rgb, meta = load_cloud(root)
         origin = np.asarray(meta.origin)
         # map feature -> truth plane: the majority label of its points' nearest village points
@@ -215,6 +247,7 @@ def main() -> int:
         del first
         runs = [("1%", ("move_wall",), one, False), ("10%", tuple(ten_edits), ten, False), ("100%", EDITS, None, True)]
         base_index = load_cell_content(MapLayout(root).content)
+        base_files = int(base_index.totals["files"])
         for k, (name, edits, box, offset) in enumerate(runs):
             ed = generate_edited_city(params, edits=edits, survey=3 + k)
             sxyz = np.asarray(ed.city.xyz, np.float64) - origin
@@ -247,6 +280,10 @@ def main() -> int:
                 "bound_of_full_build": round(bound / n_base * pvs_s / full_s, 3),
                 "triangle_bound_cells": tri_bound, "triangle_bound": round(tri_bound / n_base, 3),
                 "triangle_bound_of_full_build": round(tri_bound / n_base * pvs_s / full_s, 3),
+                "pvs_updated": rep["cells"]["pvs_updated"],
+                "files_encoded": rep["content"]["files_encoded"], "files": rep["content"]["files"],
+                "content_bound_of_full_build": round(rep["content"]["files_encoded"] / base_files * content_s / full_s, 3),
+                **(_pvs_quality(root, version_dir(root, 2 + k)) if k == 0 else {}),
                 "local_remesh_kept": rep["meshes"]["local"],
                 "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),
                 "base_cell_bytes": sum(e.gzip_bytes for e in base_index.cells),
@@ -255,7 +292,7 @@ def main() -> int:
             print(json.dumps(out["updates"][-1]), file=sys.stderr, flush=True)
     first_share = out["updates"][0]
     out["goal_1pct_under_10pct"] = bool(first_share["of_full_build"] < 0.10)
-    out["bound_allows_goal"] = bool(first_share["triangle_bound_of_full_build"] < 0.10)
+    out["bound_allows_goal"] = bool(first_share["content_bound_of_full_build"] < 0.10)
     out["diff_matches_truth"] = all(u["diff_matches_truth"] for u in out["updates"])
     print(json.dumps(out) if args.json else json.dumps(out, indent=1))
     return 0

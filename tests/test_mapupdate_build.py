@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from workers.democity import CityParams, generate_city
 from workers.democity.edits import generate_edited_city
 from workers.ingest import prepare_cloud
 from workers.io.formats import PointCloud
-from workers.mapupdate.build import BuildParams, _triangle_keys, build_version, stable_ids, versions
+from workers.mapupdate.build import BuildParams, _triangle_keys, _twins, build_version, stable_ids, versions
 from workers.mapupdate.diff import FeatureChange, PlaneDiff
 from workers.mapupdate.register import Registration
 from workers.navmap import NavParams, build_nav, load_nav
@@ -211,12 +212,15 @@ def test_removed_feature_is_gone_and_new_features_are_seen(updated):
 @pytest.mark.slow
 def test_equals_a_full_rebuild_of_the_same_meshes(updated):
     """Cells: the same boxes, kinds and neighbour graph as a full rebuild of the version's meshes and
-    cloud. Cells whose PVS was recomputed: the same PVS triangles and LOD rows as the full rebuild's
-    cell of that box (their random streams are the full rebuild's). Kept cells hold their base PVS; the
-    full rebuild samples them afresh (other triangle ids, so other random draws), so there the predicate
-    is the sampling's at this test's small ray budget: each kept cell's feature set differs from the
-    full rebuild's by at most 30 % of its size, 10 % on average (measured: 21 % at most, 6 % on
-    average, sets of 46 features on average)."""
+    cloud. Cells whose PVS was recomputed (new boxes): the same PVS triangles and LOD rows as the full
+    rebuild's cell of that box (their random streams are the full rebuild's). Kept cells hold their base
+    PVS plus what the update's rays found; the full rebuild samples them afresh (other triangle ids, so
+    other random draws), so there the predicate is the sampling's at this test's small ray budget: each
+    kept cell's feature set differs from the full rebuild's by at most 30 % of its size, 10 % on average,
+    not counting the base features it keeps that the new building now hides (an update only adds, so it
+    stays conservative; measured next to the building: up to 18 such features in a set of 19; without
+    them 16 % at most, 3 % on average). And the new building is found: of the (cell, new feature) pairs
+    the full rebuild holds, the update holds at least 85 % (measured: 90 % of 3,606)."""
     root, _before, reports = updated
     v, rep = reports[("remove", "add")]
     vd = version_dir(root, v)
@@ -229,14 +233,19 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
     assert len(full.cells) == len(nav.cells)
     from workers.navmap import load_cells_json
 
-    fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
+    stats = load_cells_json(vd)["stats"]
+    fresh, moved = set(stats["pvs_recomputed"]), set(stats["pvs_updated"])
+    assert moved and not fresh & moved and rep["cells"]["pvs_updated"] == len(moved)
     recomputed = 0
     sym: list[float] = []
+    revealed = found = 0
+    new_features = {f["id"] for f in rep["features"] if f["change"] == "new"}
+    twin_of = _twins(base_nav.tri, base_nav.feature, tri, feature)
     for r, c in enumerate(full.cells):
         mine = nav.cells[ids[r]]
         assert mine.kind == c.kind and np.array_equal(mine.min, c.min) and np.array_equal(mine.max, c.max)
         assert sorted(mine.neighbors) == sorted(int(ids[j]) for j in c.neighbors)
-        assert (matched[r] < 0) <= (ids[r] in fresh)
+        assert (matched[r] < 0) == (ids[r] in fresh)
         if ids[r] in fresh:
             recomputed += 1
             assert np.array_equal(nav.pvs(ids[r]), full.pvs(r))
@@ -244,9 +253,49 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
                 assert np.array_equal(a, b)
         else:
             fa, fb = set(nav.lod(ids[r])[0].tolist()), set(full.lod(r)[0].tolist())
-            sym.append(len(fa ^ fb) / max(len(fb), 1))
+            held = set(base_nav.lod(int(matched[r]))[0].tolist())
+            # the base's features a new building now hides stay (the update only adds): not an error
+            sym.append((len(fb - fa) + len(fa - fb - held)) / max(len(fb), 1))
+            gained = (fb - held) & new_features
+            revealed += len(gained)
+            found += len(gained & fa)
+            still = twin_of[base_nav.pvs(int(matched[r]))]  # a kept cell keeps every base PVS triangle still there
+            assert set(still[still >= 0].tolist()) <= set(nav.pvs(ids[r]).tolist())
     assert recomputed == rep["cells"]["pvs_recomputed"]
     assert sym and max(sym) <= 0.3 and np.mean(sym) <= 0.1, (np.mean(sym), max(sym))
+    assert revealed > 1000 and found >= 0.85 * revealed, (found, revealed)
+
+
+@pytest.mark.slow
+def test_cells_mode_recomputes_as_a_full_rebuild(updated):
+    """``pvs_update="cells"``: every kept cell whose base PVS holds a changed triangle is sampled afresh with
+    the full rebuild's random stream, so its PVS and LOD rows are the full rebuild's exactly."""
+    root, _before, _reports = updated
+    v = max(versions(root)) + 1
+    rep = build_version(root, 1, v, make_diff(root, ("move",)), BuildParams(processes=2, pvs_update="cells"))
+    vd = version_dir(root, v)
+    try:
+        _check_cells_mode(root, vd, rep)
+    finally:
+        shutil.rmtree(vd)  # the other tests number their versions after the fixture's
+
+
+def _check_cells_mode(root: Path, vd: Path, rep: dict) -> None:
+    nav = load_nav(vd)
+    base_nav = load_nav(root)
+    tri, feature = triangles_of(load_meshes(vd)["fine"])
+    xyz, _rgb, _meta = load_cloud(vd)
+    full = build_nav(tri, feature, np.asarray(xyz), NavParams.from_json(NAV))
+    ids, _matched = stable_ids(base_nav.cells, full.cells)
+    from workers.navmap import load_cells_json
+
+    fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
+    assert rep["cells"]["pvs_updated"] == 0 and len(fresh) == rep["cells"]["pvs_recomputed"] > 0
+    for r in range(len(full.cells)):
+        if ids[r] in fresh:
+            assert np.array_equal(nav.pvs(ids[r]), full.pvs(r))
+            for a, b in zip(nav.lod(ids[r]), full.lod(r), strict=True):
+                assert np.array_equal(a, b)
 
 
 @pytest.mark.slow
@@ -355,8 +404,8 @@ def test_local_ground_change_keeps_the_ground_and_shrinks_the_pvs_work(updated):
     root, before, _reports = updated
     diff, gid = _ground_hole_diff(root)
     first = max(versions(root)) + 1
-    local = build_version(root, 1, first, diff, BuildParams(processes=2))
-    whole = build_version(root, 1, first + 1, diff, BuildParams(processes=2, local_remesh=False))
+    local = build_version(root, 1, first, diff, BuildParams(processes=2, pvs_update="cells"))
+    whole = build_version(root, 1, first + 1, diff, BuildParams(processes=2, local_remesh=False, pvs_update="cells"))
     base_store = load_meshes(root)
     store = load_meshes(version_dir(root, first))
     whole_store = load_meshes(version_dir(root, first + 1))

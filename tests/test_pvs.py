@@ -16,6 +16,7 @@ from workers.pvs import (
     compute_pvs_result,
     dilate,
     triangle_areas,
+    update_pvs,
     vertex_incidence,
 )
 
@@ -72,6 +73,44 @@ def test_one_sided_triangles_seen_from_behind_are_left_out():
     assert compute_pvs(cells, tri, PvsParams(), LocalExecutor(1))[0].tolist() == [0]
     behind = [_cell(0, (8, -1, 0), (9, 1, 2))]
     assert compute_pvs(behind, tri, PvsParams(), LocalExecutor(1), one_sided=np.array([True]))[0].tolist() == [0]
+
+
+def test_update_finds_what_a_removed_occluder_hid_and_new_triangles_and_keeps_the_rest():
+    """The wall scene's cell, its PVS updated after the wall is pulled down and two triangles are added:
+    the triangle the wall hid is found through where the wall was; the new triangle in view is found;
+    the new one behind the cell's own blocker is not; everything the cell saw before and still exists
+    stays. Removing only the small triangle in front of the wall reveals nothing (the wall still hides
+    what is behind it), and a cell with nothing new keeps exactly its set."""
+    tri, ids = wall_scene()
+    cell = _cell(0, (0, -1, 1), (2, 1, 3))
+    before = compute_pvs([cell], tri, PvsParams(seed=1), LocalExecutor(1))[0]
+    assert not set(ids["hidden"]) & set(before.tolist())
+    keep = np.setdiff1d(np.arange(len(tri)), ids["wall"])
+    new_id = {int(o): i for i, o in enumerate(keep)}
+    seen = np.array([[[4, -2, 1], [4, -1, 1], [4, -1.5, 2.5]]], float)  # in front of the cell
+    blocked = np.array([[[-4, -0.2, 1.8], [-4, 0.2, 1.8], [-4, 0, 2.2]]], float)  # behind "behind_cell"
+    after = np.concatenate([tri[keep], seen, blocked])
+    known = np.array(sorted(new_id[int(t)] for t in before if int(t) in new_id), np.int32)
+    targets = np.array([len(keep), len(keep) + 1])
+    hidden = new_id[ids["hidden"][0]]
+    res = update_pvs([cell], after, [known], targets, tri[ids["wall"]], [np.array([0, 1])], PvsParams(seed=1),
+                     LocalExecutor(1))
+    got = set(res.pvs[0].tolist())
+    assert set(known.tolist()) <= got
+    assert hidden in got and len(keep) in got and len(keep) + 1 not in got
+    assert res.rays[0] > 0
+    # only the small front triangle removed: the wall still hides the hidden one
+    keep2 = np.setdiff1d(np.arange(len(tri)), ids["front"])
+    id2 = {int(o): i for i, o in enumerate(keep2)}
+    known2 = np.array(sorted(id2[int(t)] for t in before if int(t) in id2), np.int32)
+    res2 = update_pvs([cell], tri[keep2], [known2], np.zeros(0, np.int64), tri[ids["front"]], [np.array([0])],
+                      PvsParams(seed=1), LocalExecutor(1))
+    assert set(res2.pvs[0].tolist()) == set(known2.tolist())
+    res3 = update_pvs([cell], tri, [before], np.zeros(0, np.int64), np.zeros((0, 3, 3)), [np.zeros(0, np.int64)],
+                      PvsParams(seed=1), LocalExecutor(1))
+    assert np.array_equal(res3.pvs[0], before)
+    with pytest.raises(InputError):
+        update_pvs([cell], tri, [], np.zeros(0, np.int64), np.zeros((0, 3, 3)), [], PvsParams(), LocalExecutor(1))
 
 
 @pytest.fixture(scope="module")

@@ -287,18 +287,61 @@ def _link(target: Path, link: Path) -> None:
     link.symlink_to(os.path.relpath(target, link.parent))
 
 
-def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, bytes, bytes, int]:
+def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, int, bytes, int, int]:
     data = encoder.glb(items)
-    return content_name(data), data, gzip_bytes(data), len(items[0])
+    gz = gzip_bytes(data)
+    return content_name(data), len(data), gz, len(gz), len(items[0])
 
 
-def encode_chunk(job: tuple) -> list[list[tuple[str, bytes, bytes, int]]]:
-    """Encode a chunk of cells: ``job = (meshes, center, double_sided, quantize, [(set, [neighbour sets])])``.
-    Per cell: (name, GLB, its gzip, meshes) of the cell GLB, then of the delta to each neighbour,
-    then of the upgrade to each neighbour. A module-level function of plain data, so an executor can
-    run it in another process."""
-    meshes, center, double_sided, quantize, work = job
-    return _encode_work(SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize), work)
+def set_key(items: CellSet) -> bytes:
+    """The identity of a set: its (feature, level) items in ascending features, as bytes."""
+    f, lev = np.asarray(items[0], np.int64), np.asarray(items[1], np.int64)
+    order = np.argsort(f, kind="stable")
+    return item_keys(f[order], lev[order]).tobytes()
+
+
+#: what a content file is known as without encoding it: set key -> its entry (:func:`known_files`)
+KnownFiles = Mapping[bytes, ContentEntry]
+
+
+def known_files(index: CellContentIndex, sets: Sequence[CellSet], neighbors: Sequence[Sequence[int]],
+                exclude: Sequence[int] = ()) -> dict[bytes, ContentEntry]:
+    """Every file of ``index`` (an earlier version's content; ``sets`` and ``neighbors`` its cells') by
+    the key (:func:`set_key`) of the set it encodes: cells, deltas and upgrades, except those holding a
+    feature of ``exclude`` (features whose meshes changed since). A set of a later version with the same
+    key and the same meshes encodes to the same bytes, so the entry can be reused as it is."""
+    bad = np.asarray(sorted(set(int(f) for f in exclude)), np.int64)
+
+    def clean(items: CellSet) -> bool:
+        return not len(bad) or not np.isin(np.asarray(items[0], np.int64), bad).any()
+
+    out: dict[bytes, ContentEntry] = {}
+    for c, own in enumerate(sets):
+        if clean(own):
+            out.setdefault(set_key(own), index.cells[c])
+        for j in neighbors[c]:
+            d = index.deltas.get((c, j))
+            if d is not None:
+                ds = delta_set(own, sets[j])
+                if clean(ds):
+                    out.setdefault(set_key(ds), d)
+            u = None if index.upgrades is None else index.upgrades.get((c, j))
+            if u is not None:
+                us = upgrade_set(own, sets[j])
+                if clean(us):
+                    out.setdefault(set_key(us), u)
+    return out
+
+
+def encode_chunk(job: tuple) -> list[list[tuple[str, int, bytes | None, int, int]]]:
+    """Encode a chunk of cells: ``job = (meshes, center, double_sided, quantize, [(set, [neighbour sets])][,
+    known])``. Per cell: (name, raw bytes, gzip or None, gzip bytes, meshes) of the cell GLB, then of the
+    delta to each neighbour, then of the upgrade to each neighbour; a set ``known`` holds (a
+    :data:`KnownFiles`) is not encoded: its entry is returned with no bytes. A module-level function of
+    plain data, so an executor can run it in another process."""
+    meshes, center, double_sided, quantize, work, *rest = job
+    known = rest[0] if rest else None
+    return _encode_work(SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize), work, known)
 
 
 def mesh_token(meshes: MeshStore, center: np.ndarray, double_sided: bool, quantize: bool) -> str:
@@ -316,29 +359,37 @@ def mesh_token(meshes: MeshStore, center: np.ndarray, double_sided: bool, quanti
 _ENCODERS: dict[str, SetEncoder] = {}
 
 
-def encode_cells(shared: tuple, work: list) -> list[list[tuple[str, bytes, bytes, int]]]:
+def encode_cells(shared: tuple, work: list) -> list[list[tuple[str, int, bytes | None, int, int]]]:
     """:func:`encode_chunk` with the encoder's inputs apart: ``shared = (token, meshes, center, double_sided,
-    quantize)`` (sent once per worker, ``token`` from :func:`mesh_token`), ``work`` the chunk's
+    quantize[, known])`` (sent once per worker, ``token`` from :func:`mesh_token`), ``work`` the chunk's
     ``[(set, [neighbour sets])]``. The encoder (and every mesh it encoded) is kept for the next chunk."""
-    token, meshes, center, double_sided, quantize = shared
+    token, meshes, center, double_sided, quantize, *rest = shared
     encoder = _ENCODERS.get(token)
     if encoder is None:
         encoder = SetEncoder(meshes, center=center, double_sided=double_sided, quantize=quantize)
         _ENCODERS.clear()
         _ENCODERS[token] = encoder
-    return _encode_work(encoder, work)
+    return _encode_work(encoder, work, rest[0] if rest else None)
 
 
-def _encode_work(encoder: SetEncoder, work: list) -> list[list[tuple[str, bytes, bytes, int]]]:
+def _encode_work(encoder: SetEncoder, work: list, known: KnownFiles | None = None
+                 ) -> list[list[tuple[str, int, bytes | None, int, int]]]:
+    def one(items: CellSet) -> tuple[str, int, bytes | None, int, int]:
+        if known:
+            e = known.get(set_key(items))
+            if e is not None:
+                return e.file, e.bytes, None, e.gzip_bytes, e.features
+        return _encode(encoder, items)
+
     out = []
     for own, others in work:
         deltas = [delta_set(own, other) for other in others]
         upgrades = [upgrade_set(own, other) for other in others]
-        coded = [_encode(encoder, d) for d in deltas]
+        coded = [one(d) for d in deltas]
         # an upgrade is a subset of its delta: as many items means the same file
-        coded_up = [c if len(u[0]) == len(d[0]) else _encode(encoder, u)
+        coded_up = [c if len(u[0]) == len(d[0]) else one(u)
                     for c, d, u in zip(coded, deltas, upgrades, strict=True)]
-        out.append([_encode(encoder, own), *coded, *coded_up])
+        out.append([one(own), *coded, *coded_up])
     return out
 
 
@@ -361,6 +412,7 @@ def write_cell_content(
     chunk_cells: int = 64,
     base: CellContentIndex | None = None,
     reuse: Sequence[int | None] | None = None,
+    known: KnownFiles | None = None,
 ) -> dict[str, Any]:
     """Write every cell GLB and every delta GLB between neighbours (both directions) into ``out_dir``.
 
@@ -378,6 +430,8 @@ def write_cell_content(
     A cell whose own entry and whose neighbours' entries are all reusable (and whose pairs exist in
     ``base``) takes its cell, delta and upgrade entries from ``base`` without encoding; every file
     ``base`` already holds is hard-linked from it (byte-identical), only new files are written.
+    known: with ``base``, its files by the set they encode (:func:`known_files`): any cell, delta or
+    upgrade whose set is there is that file, hard-linked, not encoded again.
     """
     out_dir = Path(out_dir)
     if len(sets) != len(neighbors):
@@ -397,14 +451,18 @@ def write_cell_content(
     shutil.rmtree(partial, ignore_errors=True)
     (partial / CONTENT_FILES).mkdir(parents=True)
     written: dict[str, tuple[int, int]] = {}
+    encoded: set[str] = set()
 
     def report(value: float) -> None:
         if progress is not None:
             progress(min(1.0, max(0.0, value)))
 
+    if known is not None and base is None:
+        raise InputError("known files need the base content they are in", code="invalid_parameter")
+
     def job(ids: Sequence[int]) -> tuple:
         return (encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize,
-                [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids])
+                [(sets[c], [sets[j] for j in neighbors[c]]) for c in ids], known)
 
     def reusable(c: int) -> bool:
         if base is None or reuse is None or reuse[c] is None:
@@ -445,6 +503,7 @@ def write_cell_content(
             os.link(held, target)
         elif gz is not None:
             target.write_bytes(gz)
+            encoded.add(name)
         else:
             raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
         written[name] = (raw_bytes, gz_bytes)
@@ -453,7 +512,7 @@ def write_cell_content(
     if map_shared is not None:
         per_round = 64  # rounds only bound the results held at once: no barrier every few chunks
         shared = (mesh_token(encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize),
-                  encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize)
+                  encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize, known)
 
     def encode_batch(batch: Sequence[Sequence[int]], r: int) -> list:
         if map_shared is None:
@@ -483,9 +542,9 @@ def write_cell_content(
             for ids, results in zip(batch, encode_batch(batch, r), strict=True):
                 for c, per_cell in zip(ids, results, strict=True):
                     entries = []
-                    for name, data, gz, count in per_cell:
-                        store(name, len(data), gz, len(gz))
-                        entries.append(ContentEntry(name, len(data), len(gz), count))
+                    for name, raw_bytes, gz, gz_bytes, count in per_cell:
+                        store(name, raw_bytes, gz, gz_bytes)
+                        entries.append(ContentEntry(name, raw_bytes, gz_bytes, count))
                     place(c, entries)
             report(0.98 * min(len(to_encode), (r + per_round) * chunk_cells) / max(len(to_encode), 1))
         for c in range(n):
@@ -495,7 +554,7 @@ def write_cell_content(
             deltas += [(c, j, e) for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
             upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
         totals = {
-            "cells": n, "deltas": len(deltas), "files": len(written),
+            "cells": n, "deltas": len(deltas), "files": len(written), "files_encoded": len(encoded),
             "bytes": int(sum(b for b, _ in written.values())), "gzip_bytes": int(sum(g for _, g in written.values())),
             "cell_gzip_bytes_mean": round(float(np.mean([e.gzip_bytes for e in cells])), 1) if cells else 0.0,
             "cell_gzip_bytes_max": max((e.gzip_bytes for e in cells), default=0),

@@ -222,6 +222,12 @@ class Scene:
     inc: sparse.csr_matrix
     normal: np.ndarray
     front: np.ndarray
+    #: (T,) bool: the triangle is one-sided; (T, 3) its normal (v1 - v0) x (v2 - v0)
+    tfront: np.ndarray | None = None
+    tnormal: np.ndarray | None = None
+    #: (U, 3) centroid and (U,) radius (farthest vertex) of every unit, once needed
+    centres: np.ndarray | None = None
+    radii: np.ndarray | None = None
 
 
 def scene_for(tri: np.ndarray, one_sided: np.ndarray | None = None, sample_edge_m: float = 4.0,
@@ -250,7 +256,8 @@ def scene_for(tri: np.ndarray, one_sided: np.ndarray | None = None, sample_edge_
     e1 = units[:, 1] - units[:, 0]
     e2 = units[:, 2] - units[:, 0]
     entry = Scene(rays=rays, tri=tri, parent=parent, v0=units[:, 0].copy(), e1=e1, e2=e2,
-                  inc=adjacency(units, bucket_m), normal=np.cross(e1, e2), front=front_t[parent])
+                  inc=adjacency(units, bucket_m), normal=np.cross(e1, e2), front=front_t[parent], tfront=front_t,
+                  tnormal=np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
     _SCENES.clear()
     _SCENES[key] = entry
     return entry
@@ -476,6 +483,74 @@ def _targeted_kernel() -> Any:
 # one cell
 
 
+class _Sampler:
+    """The state of sampling one box [lo, hi] (already guarded) in a scene: what is found, the rays
+    cast, and the origins of the last rays that found something (the pool of adaptive rounds)."""
+
+    def __init__(self, sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
+                 known: np.ndarray | None):
+        self.sc, self.lo, self.hi, self.params, self.rng = sc, lo, hi, params, rng
+        T = len(sc.tri)
+        if sc.tfront is None or sc.tnormal is None:
+            sc.tfront = np.zeros(T, dtype=bool)
+            sc.tfront[sc.parent[sc.front]] = True
+            sc.tnormal = np.cross(sc.tri[:, 1] - sc.tri[:, 0], sc.tri[:, 2] - sc.tri[:, 0])
+        self.front_t, self.tnormal = sc.tfront, sc.tnormal
+        self.any_front = bool(self.front_t.any())
+        self.found = np.zeros(T, dtype=bool)
+        if known is not None and len(known):
+            self.found[known] = True
+        c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
+        #: units the box can see (a one-sided unit only if the box reaches its front)
+        self.alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
+        self.rays = 0
+        self.pool = np.zeros((0, 3), dtype=np.float32)
+
+    def cast(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """Cast rays; returns the (T,) mask of triangles they found first (and marks them found)."""
+        sc, found, front_t = self.sc, self.found, self.front_t
+        self.rays += len(o)
+        h = first_hits(sc.rays, o, d, self.params.ray_threads)
+        ok = h >= 0
+        if self.any_front:  # a one-sided triangle hit on its back is not seen
+            back = ok.copy()
+            back[ok] = front_t[h[ok]] & ((d[ok] * self.tnormal[h[ok]]).sum(axis=1) > 0)
+            ok &= ~back
+        fresh = ok.copy()
+        fresh[ok] = ~found[h[ok]]
+        new = np.zeros(len(found), dtype=bool)
+        new[h[fresh]] = True
+        found[new] = True
+        if fresh.any():
+            self.pool = o[fresh].astype(np.float32)
+        return new
+
+    def target(self, units: np.ndarray, k: int, with_pool: bool) -> np.ndarray:
+        """``k`` targeted rays per unit of the scene (:func:`targeted_rays`); returns :meth:`cast`'s mask."""
+        if not len(units) or not k:
+            return np.zeros(len(self.found), dtype=bool)
+        sc, p = self.sc, self.params
+        return self.cast(*targeted_rays(self.lo, self.hi, sc.v0, sc.e1, sc.e2, units, k, self.rng, front_only=sc.front,
+                                        normal=sc.normal, pool=self.pool if with_pool else None,
+                                        pool_share=p.pool_share, jitter=p.pool_jitter))
+
+    def adapt(self, new: np.ndarray) -> None:
+        """Adaptive rounds: the not-yet-found units adjacent to newly found triangles get more rays."""
+        sc, p = self.sc, self.params
+        for _ in range(p.adaptive_rounds):
+            if not new.any() or not p.adaptive_rays:
+                break
+            near = _neighbors_of(sc.inc, new[sc.parent]) & ~self.found[sc.parent] & self.alive
+            new = self.target(np.flatnonzero(near), p.adaptive_rays, True)
+
+    def beyond(self, known: np.ndarray | None) -> np.ndarray:
+        """Sorted int32 ids found, without ``known``."""
+        ids = np.flatnonzero(self.found)
+        if known is not None and len(known):
+            ids = np.setdiff1d(ids, known)
+        return ids.astype(np.int32)
+
+
 def _sample_cell(sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
                  candidates: np.ndarray | None, known: np.ndarray | None) -> tuple[np.ndarray, int]:
     """Triangles found from box [lo, hi] (already guarded) and the rays cast.
@@ -485,62 +560,20 @@ def _sample_cell(sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, r
     adaptive rounds), given the ``known`` PVS; only triangles beyond ``known`` are returned.
     One-sided units whose front the box cannot reach are never targeted.
     """
+    s = _Sampler(sc, lo, hi, params, rng, known)
     T = len(sc.tri)
-    front_t = np.zeros(T, dtype=bool)
-    front_t[sc.parent[sc.front]] = True
-    tnormal = np.cross(sc.tri[:, 1] - sc.tri[:, 0], sc.tri[:, 2] - sc.tri[:, 0])
-    found = np.zeros(T, dtype=bool)
-    if known is not None and len(known):
-        found[known] = True
-    c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
-    alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
-    rays = 0
-    pool = np.zeros((0, 3), dtype=np.float32)
-
-    def cast(o: np.ndarray, d: np.ndarray) -> np.ndarray:
-        nonlocal rays, pool
-        rays += len(o)
-        h = first_hits(sc.rays, o, d, params.ray_threads)
-        ok = h >= 0
-        if front_t.any():  # a one-sided triangle hit on its back is not seen
-            back = ok.copy()
-            back[ok] = front_t[h[ok]] & ((d[ok] * tnormal[h[ok]]).sum(axis=1) > 0)
-            ok &= ~back
-        fresh = ok.copy()
-        fresh[ok] = ~found[h[ok]]
-        new = np.zeros(T, dtype=bool)
-        new[h[fresh]] = True
-        found[new] = True
-        if fresh.any():
-            pool = o[fresh].astype(np.float32)
-        return new
-
-    def target(units: np.ndarray, k: int, with_pool: bool) -> np.ndarray:
-        if not len(units) or not k:
-            return np.zeros(T, dtype=bool)
-        return cast(*targeted_rays(lo, hi, sc.v0, sc.e1, sc.e2, units, k, rng, front_only=sc.front, normal=sc.normal,
-                                   pool=pool if with_pool else None, pool_share=params.pool_share,
-                                   jitter=params.pool_jitter))
-
     if candidates is None:
         new = np.zeros(T, dtype=bool)
         if params.uniform_rays:
-            new |= cast(*uniform_rays(lo, hi, params.uniform_rays, rng))
-        new |= target(np.flatnonzero(~found[sc.parent] & alive), params.initial_rays, False)
+            new |= s.cast(*uniform_rays(lo, hi, params.uniform_rays, rng))
+        new |= s.target(np.flatnonzero(~s.found[sc.parent] & s.alive), params.initial_rays, False)
     else:
         want = np.zeros(T, dtype=bool)
         want[candidates] = True
-        want &= ~found
-        new = target(np.flatnonzero(want[sc.parent] & alive), params.neighbor_rays, False)
-    for _ in range(params.adaptive_rounds):
-        if not new.any() or not params.adaptive_rays:
-            break
-        near = _neighbors_of(sc.inc, new[sc.parent]) & ~found[sc.parent] & alive
-        new = target(np.flatnonzero(near), params.adaptive_rays, True)
-    ids = np.flatnonzero(found)
-    if known is not None and len(known):
-        ids = np.setdiff1d(ids, known)
-    return ids.astype(np.int32), rays
+        want &= ~s.found
+        new = s.target(np.flatnonzero(want[sc.parent] & s.alive), params.neighbor_rays, False)
+    s.adapt(new)
+    return s.beyond(known), s.rays
 
 
 @dataclass(frozen=True)
@@ -576,11 +609,8 @@ def _run_task(shared: tuple[np.ndarray, np.ndarray], task: _Task) -> tuple[list[
 _DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray]] = {}
 
 
-def _dilate_chunk(shared: tuple[np.ndarray, np.ndarray],
-                  item: tuple[list[np.ndarray], np.ndarray, np.ndarray, float]) -> list[np.ndarray]:
-    """:func:`dilate` of a chunk of cells' PVS (``item = (pvs, lo, hi, budget)``, guarded boxes) in the scene
-    ``shared = (triangles, one_sided)``; its vertex incidence, areas and normals are kept per process."""
-    tri, front = shared
+def _dilation_data(tri: np.ndarray, front: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
+    """Vertex incidence, areas and normals of ``tri`` (kept per process for the last triangle set)."""
     key = _key(tri) + _key(front)
     hit = _DILATION.get(key)
     if hit is None:
@@ -588,16 +618,27 @@ def _dilate_chunk(shared: tuple[np.ndarray, np.ndarray],
         hit = (vertex_incidence(tri), triangle_areas(tri), normal)
         _DILATION.clear()
         _DILATION[key] = hit
-    vinc, areas, normal = hit
+    return hit
+
+
+def _reachable(tri: np.ndarray, front: np.ndarray, normal: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """(T,) bool: the triangles box [lo, hi] can see a side of (a one-sided one only from its front);
+    None when every triangle is two-sided."""
+    if not front.any():
+        return None
+    corner = np.where(normal > 0, hi, lo)
+    reach: np.ndarray = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
+    return reach
+
+
+def _dilate_chunk(shared: tuple[np.ndarray, np.ndarray],
+                  item: tuple[list[np.ndarray], np.ndarray, np.ndarray, float]) -> list[np.ndarray]:
+    """:func:`dilate` of a chunk of cells' PVS (``item = (pvs, lo, hi, budget)``, guarded boxes) in the scene
+    ``shared = (triangles, one_sided)``; its vertex incidence, areas and normals are kept per process."""
+    tri, front = shared
+    vinc, areas, normal = _dilation_data(tri, front)
     pvs, lo, hi, budget = item
-    out = []
-    for i, ids in enumerate(pvs):
-        allowed = None
-        if front.any():  # a one-sided triangle joins only if the box reaches its front
-            corner = np.where(normal > 0, hi[i], lo[i])
-            allowed = ~front | (((corner - tri[:, 0]) * normal).sum(axis=1) > 0)
-        out.append(dilate(ids, vinc, areas, budget, allowed))
-    return out
+    return [dilate(ids, vinc, areas, budget, _reachable(tri, front, normal, lo[i], hi[i])) for i, ids in enumerate(pvs)]
 
 
 def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -711,3 +752,236 @@ def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams =
     :func:`workers.evaluate.reference_hits` and :func:`workers.evaluate.recall` (bench/navcells.py).
     """
     return compute_pvs_result(cells, triangles, params, executor, one_sided=one_sided).pvs
+
+
+# ----------------------------------------------------------------------------------------------
+# updating a PVS after the triangles changed
+
+#: the pass number seeding the random streams of :func:`update_pvs` (the first PVS is pass 0, coherence
+#: passes 1, 2, ...)
+UPDATE_PASS = 1000
+_HOLES: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _hole_units(holes: np.ndarray, sample_edge_m: float) -> tuple[np.ndarray, ...]:
+    """Sampling units of the removed triangles ``holes`` (H, 3, 3): parent, v0, e1, e2, normal (kept per process)."""
+    key = _key(holes) + f"/{sample_edge_m}"
+    hit = _HOLES.get(key)
+    if hit is None:
+        units, parent = subdivide(holes, sample_edge_m)
+        e1 = units[:, 1] - units[:, 0]
+        e2 = units[:, 2] - units[:, 0]
+        hit = (parent, units[:, 0].copy(), e1, e2, np.cross(e1, e2), np.zeros(len(units), np.bool_))
+        _HOLES.clear()
+        _HOLES[key] = hit
+    return hit
+
+
+_SHADOW: list[Any] = []
+
+
+def _shadow_kernel() -> Any:
+    """The numba kernel of :func:`in_shadow` (compiled on first use, cached on disk)."""
+    if _SHADOW:
+        return _SHADOW[0]
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(lo, hi, hlo, hhi, cent, rad, cand):
+        out = np.zeros(len(cent), np.bool_)
+        bc = np.zeros((4, 2))
+        ax = np.zeros((6, 2))
+        for u in range(len(cent)):
+            if not cand[u]:
+                continue
+            for k in range(len(hlo)):
+                hit = True
+                for plane in range(3):  # XY, XZ, YZ: each projection of a segment through H meets H's
+                    i = 0 if plane < 2 else 1
+                    j = 1 if plane == 0 else 2
+                    qx, qy = cent[u, i], cent[u, j]
+                    bc[0, 0], bc[0, 1] = lo[i], lo[j]
+                    bc[1, 0], bc[1, 1] = hi[i], lo[j]
+                    bc[2, 0], bc[2, 1] = hi[i], hi[j]
+                    bc[3, 0], bc[3, 1] = lo[i], hi[j]
+                    ax[0, 0], ax[0, 1] = 1.0, 0.0
+                    ax[1, 0], ax[1, 1] = 0.0, 1.0
+                    na = 2
+                    for c in range(4):
+                        dx, dy = bc[c, 0] - qx, bc[c, 1] - qy
+                        nrm = np.sqrt(dx * dx + dy * dy)
+                        if nrm > 1e-9:
+                            ax[na, 0], ax[na, 1] = -dy / nrm, dx / nrm
+                            na += 1
+                    cx, cy = 0.5 * (hlo[k, i] + hhi[k, i]), 0.5 * (hlo[k, j] + hhi[k, j])
+                    ex, ey = 0.5 * (hhi[k, i] - hlo[k, i]), 0.5 * (hhi[k, j] - hlo[k, j])
+                    for a in range(na):
+                        axx, axy = ax[a, 0], ax[a, 1]
+                        pmin = qx * axx + qy * axy
+                        pmax = pmin
+                        for c in range(4):
+                            v = bc[c, 0] * axx + bc[c, 1] * axy
+                            pmin = min(pmin, v)
+                            pmax = max(pmax, v)
+                        hc = cx * axx + cy * axy
+                        hw = ex * abs(axx) + ey * abs(axy) + rad[u]
+                        if pmax < hc - hw or pmin > hc + hw:
+                            hit = False  # a separating axis: no segment from the box to q meets H here
+                            break
+                    if not hit:
+                        break
+                if hit:
+                    out[u] = True
+                    break
+        return out
+
+    _SHADOW.append(kernel)
+    return kernel
+
+
+def in_shadow(lo: np.ndarray, hi: np.ndarray, hole_lo: np.ndarray, hole_hi: np.ndarray, centres: np.ndarray,
+              radii: np.ndarray, candidates: np.ndarray | None = None) -> np.ndarray:
+    """(U,) bool: the discs of radius ``radii`` around ``centres`` (U, 3) that some segment from box
+    [lo, hi] to them passes through one of the boxes ``hole_lo``/``hole_hi`` (K, 3) on the way,
+    tested (exactly, per projection) in the XY, XZ and YZ projections: a segment meeting a box meets
+    it in every projection, so every such point is flagged (and a few that are not: the test is
+    conservative). ``candidates``: (U,) bool, the points to test (default all)."""
+    cand = np.ones(len(centres), np.bool_) if candidates is None else np.ascontiguousarray(candidates, np.bool_)
+    if not len(hole_lo):
+        return np.zeros(len(centres), bool)
+    out: np.ndarray = _shadow_kernel()(np.asarray(lo, np.float64), np.asarray(hi, np.float64),
+                                       np.ascontiguousarray(hole_lo, np.float64), np.ascontiguousarray(hole_hi, np.float64),
+                                       np.ascontiguousarray(centres, np.float64), np.ascontiguousarray(radii, np.float64),
+                                       cand)
+    return out
+
+
+@dataclass(frozen=True)
+class _UpdateTask:
+    """A chunk of cells to update: guarded boxes, stream indices, per cell its kept PVS and the ids (into
+    the shared ``holes``) of the removed triangles its old PVS held."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    index: np.ndarray
+    known: list[np.ndarray]
+    holes: list[np.ndarray]
+    params: PvsParams
+
+
+def _unit_discs(sc: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid (U, 3) and radius (U,) (farthest vertex) of every sampling unit of ``sc`` (kept on it)."""
+    if sc.centres is None or sc.radii is None:
+        v = np.stack([sc.v0, sc.v0 + sc.e1, sc.v0 + sc.e2], axis=1).astype(np.float64)
+        sc.centres = v.mean(axis=1)
+        sc.radii = np.linalg.norm(v - sc.centres[:, None], axis=2).max(axis=1)
+    return sc.centres, sc.radii
+
+
+def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], task: _UpdateTask
+                 ) -> tuple[list[np.ndarray], list[int], list[np.ndarray]]:
+    """Per cell of ``task``: the triangles found beyond its kept PVS, the rays cast and the triangles the
+    dilation added (``shared = (triangles, one_sided, targets, holes)``, see :func:`update_pvs`)."""
+    tri, one_sided, targets, holes, hole_group = shared
+    p = task.params
+    sc = scene_for(tri, one_sided, p.sample_edge_m, p.adjacency_m)
+    centres, radii = _unit_discs(sc)
+    holes64 = np.asarray(holes, np.float64).reshape(-1, 3, 3)
+    h_parent, h_v0, h_e1, h_e2, h_normal, h_front = _hole_units(as_triangles(holes), p.sample_edge_m)
+    vinc, areas, normal = _dilation_data(sc.tri, _one_sided(one_sided, len(sc.tri)))
+    front = _one_sided(one_sided, len(sc.tri))
+    want = np.zeros(len(sc.tri), dtype=bool)
+    want[np.asarray(targets, np.int64)] = True
+    found_out, rays, dilated = [], [], []
+    for j in range(len(task.index)):
+        rng = np.random.default_rng([p.seed, int(task.index[j]), UPDATE_PASS])
+        known = task.known[j]
+        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known)
+        held = s.found.copy()
+        new = s.target(np.flatnonzero((want & ~held)[sc.parent] & s.alive), p.initial_rays, False)
+        seen = np.asarray(task.holes[j], np.int64)
+        mine = np.flatnonzero(np.isin(h_parent, seen))
+        if len(mine) and p.initial_rays:
+            # what a removed triangle may have hidden: the units behind it (its group's box) as seen from
+            # the cell get the first PVS's targeted rays, as do the rays through where it was
+            groups = hole_group[seen]
+            hlo = np.array([holes64[seen[groups == g]].reshape(-1, 3).min(axis=0) for g in np.unique(groups)])
+            hhi = np.array([holes64[seen[groups == g]].reshape(-1, 3).max(axis=0) for g in np.unique(groups)])
+            behind = in_shadow(task.lo[j], task.hi[j], hlo, hhi, centres, radii, ~s.found[sc.parent] & s.alive)
+            new |= s.target(np.flatnonzero(behind), p.initial_rays, False)
+            new |= s.cast(*targeted_rays(task.lo[j], task.hi[j], h_v0, h_e1, h_e2, mine, p.initial_rays, rng,
+                                         front_only=h_front, normal=h_normal))
+        s.adapt(new)
+        ids = np.flatnonzero(s.found & ~held).astype(np.int32)
+        grown = np.zeros(0, np.int32)
+        if p.dilate_budget > 0 and len(ids):
+            allowed = np.ones(len(sc.tri), dtype=bool)
+            allowed[known] = False
+            reach = _reachable(sc.tri, front, normal, task.lo[j], task.hi[j])
+            if reach is not None:
+                allowed &= reach
+            grown = np.setdiff1d(dilate(ids, vinc, areas, p.dilate_budget, allowed), ids).astype(np.int32)
+        found_out.append(ids)
+        rays.append(s.rays)
+        dilated.append(grown)
+    return found_out, rays, dilated
+
+
+def update_pvs(cells: Sequence[Any], triangles: np.ndarray, known: Sequence[np.ndarray], targets: np.ndarray,
+               holes: np.ndarray, hole_ids: Sequence[np.ndarray], params: PvsParams = PvsParams(),
+               executor: Executor | None = None, *, hole_group: np.ndarray | None = None,
+               one_sided: np.ndarray | None = None,
+               progress: Callable[[float], None] | None = None,
+               stream_index: Sequence[int] | None = None) -> PvsResult:
+    """The PVS of cells whose triangles changed, from their earlier PVS, without sampling them afresh.
+
+    triangles: (T, 3, 3) the new triangle list; known: per cell, the sorted ids (into ``triangles``) of
+    its earlier PVS triangles that are still there, unchanged; targets: ids of the triangles that are new
+    (no identical earlier triangle); holes: (H, 3, 3) the earlier triangles that are gone; hole_ids: per
+    cell, the ids (into ``holes``) of those its earlier PVS held; hole_group: (H,) a group per hole
+    (e.g. its feature; default one group per hole), whose bounding box stands for its holes.
+
+    Per cell: every unit of a target gets ``initial_rays`` targeted rays (the first PVS's budget), as do
+    the units not yet in the set that lie behind a group of the holes the cell saw (:func:`in_shadow` of
+    the group's box: what the removed triangles may have hidden) and every unit of those holes (aimed at
+    where it was, cast in the new triangles: whatever they hit first is seen through it); then the
+    adaptive rounds and, for what was found, the dilation (its
+    budget against the found area). The result is ``known`` plus what was found: a triangle that stays
+    keeps its place even when a new one hides it, so the set stays conservative where a full rebuild
+    would drop it; bench/map_update.py measures the result against a full rebuild. Each cell's stream
+    is seeded by ``(seed, stream index, UPDATE_PASS)``."""
+    _check(params)
+    tri = as_triangles(triangles)
+    front = _one_sided(one_sided, len(tri))
+    n = len(cells)
+    if len(known) != n or len(hole_ids) != n:
+        raise InputError("update_pvs needs one known PVS and one hole list per cell", code="invalid_pvs")
+    if n == 0:
+        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
+    hole_tri = np.asarray(holes, np.float32).reshape(-1, 3, 3)
+    lo, hi = _boxes(cells)
+    lo, hi = lo - params.guard_m, hi + params.guard_m
+    streams = np.arange(n) if stream_index is None else np.asarray(stream_index, dtype=np.int64).reshape(n)
+    owned = None
+    ex: Executor
+    if executor is None:
+        ex = owned = default_executor()
+    else:
+        ex = executor
+    try:
+        groups = np.arange(len(hole_tri)) if hole_group is None else np.asarray(hole_group, np.int64).reshape(len(hole_tri))
+        shared = (tri, front, np.asarray(targets, np.int64), hole_tri, groups)
+        size = chunk_size(n, params.chunk_cells, parallelism(ex))
+        chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
+        tasks = [_UpdateTask(lo[c], hi[c], streams[c], [np.asarray(known[i], np.int64) for i in c.tolist()],
+                             [np.asarray(hole_ids[i], np.int64) for i in c.tolist()], params) for c in chunks]
+        res = map_items(ex, _update_task, tasks, shared=shared, progress=progress)
+    finally:
+        if owned is not None:
+            owned.close()
+    found = [ids for r in res for ids in r[0]]
+    rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
+    dilated = [g for r in res for g in r[2]]
+    pvs = [np.union1d(np.union1d(np.asarray(k, np.int32), f), g).astype(np.int32)
+           for k, f, g in zip(known, found, dilated, strict=True)]
+    return PvsResult(pvs=pvs, rays=rays, found_by_pass=[int(sum(len(f) for f in found))], dilated=dilated)

@@ -18,18 +18,21 @@ builds"):
   box by box: a cell with the same kind and corners keeps its base id; new boxes take the ids freed
   by vanished ones (ascending), then ids after the base's last; if fewer boxes than before remain,
   the cells with the highest ids move into the freed ids below the new count (ids stay ``0..C-1``).
-- ``pvs``/``lod``: a base triangle is *changed* when its feature is removed, or its feature is
-  moved/reshaped and the new meshes hold no identical triangle (same three vertices) of that
-  feature; the *changed zone* is the XY box of each changed base triangle and each new triangle with
-  no identical base twin, dilated by ``margin_m``. PVS and LOD are recomputed for cells that are new
-  and for kept cells whose base PVS holds a changed triangle or a triangle lying in the zone (every
-  vertex in it); every other cell keeps its base PVS bit for bit (triangle ids remapped to the identical
-  triangles of the new list) and its LOD rows. Recomputed cells seed their rays with their index in
-  the new decomposition's own order, so they sample exactly as a full rebuild of the same meshes.
-- ``content``: a cell whose set (features and canonical levels) equals its base cell's and holds no
-  feature whose meshes changed keeps its GLB; a cell whose neighbours all keep theirs keeps its
-  deltas and upgrades too (``tiles.cells.write_cell_content(base=, reuse=)``). Files the base holds
-  are hard-linked, so unchanged content is byte-identical (the encoder keeps the base's centre).
+- ``pvs``/``lod``: a base triangle is *changed* (a hole) when its feature is removed, or its feature
+  is moved/reshaped and the new meshes hold no identical triangle (same three vertices) of that
+  feature; a new triangle with no identical base twin is a *target*. New cells are sampled whole,
+  seeded with their index in the new decomposition's own order (so they sample exactly as a full
+  rebuild of the same meshes). Kept cells (``pvs_update="rays"``) start from their base PVS without
+  the holes (ids remapped) and gain what :func:`workers.pvs.update_pvs` finds: rays at the targets,
+  at what lies behind the holes the cell saw, and through the holes; their LOD rows are the base's
+  but for the features whose PVS triangles changed. With ``pvs_update="cells"`` a kept cell whose base
+  PVS holds a changed triangle or one inside the *changed zone* (the XY boxes of changed and new
+  triangles, dilated by ``margin_m``) is sampled afresh instead, and every other cell keeps its base
+  PVS and LOD rows bit for bit.
+- ``content``: every base file is known by the set it encodes (:func:`tiles.cells.known_files`, sets
+  holding a feature whose meshes changed excepted); a cell, delta or upgrade whose set is known is
+  that file, hard-linked, and only the others are encoded (the encoder keeps the base's centre, so
+  unchanged content is byte-identical).
 - finally every other file identical to the base's file of the same path is replaced by a hard link,
   and ``update.json`` (the change report) is written.
 """
@@ -50,7 +53,7 @@ from shapely.geometry import Polygon
 
 from schemas.cells import LOD_LEVELS
 from schemas.errors import ConflictError, InputError
-from tiles.cells import SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
+from tiles.cells import SetEncoder, add_cell_metadata, known_files, load_cell_content, write_cell_content
 from tiles.layout import MESHES_DIR, POINTS_DIR, UPDATE_FILE, VERSIONS_DIR, MapLayout, version_dir
 from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
@@ -75,7 +78,7 @@ from workers.pipeline import (
     save_planes,
     triangles_of,
 )
-from workers.pvs import compute_pvs_result
+from workers.pvs import compute_pvs_result, update_pvs
 
 #: inside meshes/: every feature's geometric errors per LOD (what the tileset needs besides the arrays)
 MESH_ERRORS = "errors.json"
@@ -88,10 +91,18 @@ class BuildParams:
     what to keep; nav_params: the navigation parameters (None: the base version's, from its
     ``nav/cells.json``); mesh_params: of the rebuilt meshes; processes: PVS/content workers;
     local_remesh: a reshaped feature on its base plane keeps the base triangles outside its changed
-    part (workers/mapupdate/localmesh.py), else it is re-triangulated whole."""
+    part (workers/mapupdate/localmesh.py), else it is re-triangulated whole; pvs_update: how a kept
+    cell's PVS follows the change: ``rays`` (its base PVS plus what rays at the new and through the
+    removed triangles find: :func:`workers.pvs.update_pvs`) or ``cells`` (sampled afresh, exactly as a
+    full rebuild samples it, when its base PVS holds a changed triangle or one in the changed zone)."""
+
+    def __post_init__(self) -> None:
+        if self.pvs_update not in ("rays", "cells"):
+            raise InputError(f"pvs_update is rays or cells, not {self.pvs_update!r}", code="invalid_parameter")
 
     margin_m: float = 2.0
     local_remesh: bool = True
+    pvs_update: str = "rays"
     nav_params: Any = None
     mesh_params: MeshParams = field(default_factory=MeshParams)
     processes: int = 2
@@ -178,6 +189,38 @@ def _twins(base_tri: np.ndarray, base_feature: np.ndarray, tri: np.ndarray, feat
     for i, k in enumerate(_triangle_keys(tri, feature)):
         new_at.setdefault(k, i)
     return np.array([new_at.get(k, -1) for k in _triangle_keys(base_tri, base_feature)], np.int64)
+
+
+def _updated_lod(tri: np.ndarray, feature: np.ndarray, base_nav: NavMap, cells: list[Cell], base_of: np.ndarray,
+                 updated: list[int], pvs: list[np.ndarray], known: dict[int, np.ndarray], changed_tri: np.ndarray,
+                 lod_params: Any) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The LOD rows of cells whose PVS was updated: a feature's row is the base's unless the cell's PVS
+    lost one of its triangles (changed) or gained one; those features' maxima are computed again over
+    their PVS triangles (L of an unchanged triangle from an unchanged box is unchanged)."""
+    sel: list[np.ndarray] = []
+    refresh: list[np.ndarray] = []
+    for c, p in zip(updated, pvs, strict=True):
+        b = int(base_of[c])
+        bp = base_nav.pvs(b)
+        added = np.setdiff1d(p, known[c])
+        r = np.union1d(np.unique(base_nav.feature[bp[changed_tri[bp]]]), np.unique(feature[added])).astype(np.int32)
+        refresh.append(r)
+        sel.append(p[np.isin(feature[p], r)])
+    if not updated:
+        return {}
+    lo = np.array([cells[c].min for c in updated]).reshape(-1, 3)
+    hi = np.array([cells[c].max for c in updated]).reshape(-1, 3)
+    lts = l_max_cells(tri, sel, lo, hi, lod_params)
+    out = {}
+    for i, c in enumerate(updated):
+        f, lm, lev = base_nav.lod(int(base_of[c]))
+        keep = ~np.isin(f, refresh[i])
+        nf, nlm, nlev = cell_lod(tri, feature, sel[i], cells[c].min, cells[c].max, lod_params, lts[i])
+        allf = np.concatenate([f[keep], nf])
+        order = np.argsort(allf, kind="stable")
+        out[c] = (allf[order].astype(np.int32), np.concatenate([lm[keep], nlm])[order].astype(np.float32),
+                  np.concatenate([lev[keep], nlev])[order].astype(np.uint8))
+    return out
 
 
 def _box_key(c: Cell) -> tuple:
@@ -422,22 +465,38 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     # ---- pvs and lod
     t0 = time.perf_counter()
     progress("pvs", 0.0)
+    base_tri = np.asarray(base_nav.tri, np.float64)
     twin = _twins(base_nav.tri, base_nav.feature, tri, feature)
     changed_tri = twin < 0
     has_twin = np.zeros(len(tri), bool)
     has_twin[twin[twin >= 0]] = True
-    zone = np.concatenate([_xy_boxes(np.asarray(base_nav.tri, np.float64)[changed_tri]),
-                           _xy_boxes(np.asarray(tri, np.float64)[~has_twin])])
-    zone = zone + np.array([-1, -1, 1, 1]) * params.margin_m
-    watch = changed_tri | _within(np.asarray(base_nav.tri, np.float64), zone)
-    recompute = np.zeros(n, bool)
-    for c in range(n):
-        b = base_of[c]
-        recompute[c] = b < 0 or bool(watch[base_nav.pvs(int(b))].any())
+    if params.pvs_update == "cells":
+        zone = np.concatenate([_xy_boxes(base_tri[changed_tri]), _xy_boxes(np.asarray(tri, np.float64)[~has_twin])])
+        zone = zone + np.array([-1, -1, 1, 1]) * params.margin_m
+        watch = changed_tri | _within(base_tri, zone)
+        recompute = np.array([base_of[c] < 0 or bool(watch[base_nav.pvs(int(base_of[c]))].any()) for c in range(n)], bool)
+    else:
+        recompute = base_of < 0
     recomputed = np.flatnonzero(recompute)
+    # kept cells: the base PVS, remapped; in the "rays" update also what the change reveals
+    targets = np.flatnonzero(~has_twin)
+    hole_of = np.cumsum(changed_tri) - 1
+    known: dict[int, np.ndarray] = {}
+    holes_seen: dict[int, np.ndarray] = {}
+    for c in np.flatnonzero(~recompute).tolist():
+        bp = base_nav.pvs(int(base_of[c]))
+        gone = changed_tri[bp]
+        known[c] = np.sort(twin[bp[~gone]]).astype(np.int32)
+        holes_seen[c] = hole_of[bp[gone]]
+    updated = [] if params.pvs_update == "cells" else [c for c in known if len(targets) or len(holes_seen[c])]
     with default_executor(params.processes) as ex:
         res = compute_pvs_result([cells[c] for c in recomputed], tri, nav_params.pvs, ex,
-                                 progress=lambda f: progress("pvs", 0.8 * f), stream_index=rank_of[recomputed].tolist())
+                                 progress=lambda f: progress("pvs", 0.4 * f), stream_index=rank_of[recomputed].tolist())
+        upd = update_pvs([cells[c] for c in updated], tri, [known[c] for c in updated], targets,
+                         base_tri[changed_tri], [holes_seen[c] for c in updated], nav_params.pvs, ex,
+                         hole_group=np.asarray(base_nav.feature)[changed_tri],
+                         progress=lambda f: progress("pvs", 0.4 + 0.4 * f),
+                         stream_index=rank_of[np.asarray(updated, np.int64)].tolist())
         timings["pvs"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         lo = np.array([cells[c].min for c in recomputed]).reshape(-1, 3)
@@ -446,16 +505,17 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         fresh_pvs = dict(zip(recomputed.tolist(), res.pvs, strict=True))
         fresh_lod = {c: cell_lod(tri, feature, p, cells[c].min, cells[c].max, nav_params.lod, lt)
                      for c, p, lt in zip(recomputed.tolist(), res.pvs, lts, strict=True)}
+        fresh_pvs.update(zip(updated, upd.pvs, strict=True))
+        fresh_lod.update(_updated_lod(tri, feature, base_nav, cells, base_of, updated, upd.pvs, known, changed_tri,
+                                      nav_params.lod))
         pvs_list, lod_list = [], []
         for c in range(n):
             if c in fresh_pvs:
                 pvs_list.append(np.asarray(fresh_pvs[c], np.int32))
                 lod_list.append(fresh_lod[c])
             else:
-                b = int(base_of[c])
-                pvs_list.append(np.sort(twin[base_nav.pvs(b)]).astype(np.int32))
-                f, lm, lev = base_nav.lod(b)
-                lod_list.append((f, lm, lev))
+                pvs_list.append(known[c])
+                lod_list.append(base_nav.lod(int(base_of[c])))
         nav = NavMap(
             cells=cells, tri=np.asarray(tri, np.float32), feature=np.asarray(feature, np.int32),
             pvs_offsets=_ragged(pvs_list),
@@ -465,7 +525,8 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             lod_l_max=np.concatenate([x[1] for x in lod_list]).astype(np.float32) if lod_list else np.zeros(0, np.float32),
             lod_level=np.concatenate([x[2] for x in lod_list]).astype(np.uint8) if lod_list else np.zeros(0, np.uint8),
             params=nav_params.to_json(),
-            stats={"rays": int(res.rays.sum()), "pvs_recomputed": [int(c) for c in recomputed]},
+            stats={"rays": int(res.rays.sum() + upd.rays.sum()), "pvs_recomputed": [int(c) for c in recomputed],
+                   "pvs_updated": [int(c) for c in updated]},
         )
         save_nav(nav, part)
         timings["lod"] = time.perf_counter() - t1
@@ -486,9 +547,10 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             same = (b >= 0 and np.array_equal(sets[c][0], base_sets[b][0]) and np.array_equal(sets[c][1], base_sets[b][1])
                     and not np.isin(sets[c][0], dirty_arr).any())
             reuse.append(b if same else None)
+        files = known_files(base_index, base_sets, [c.neighbors for c in base_nav.cells], exclude=sorted(dirty))
         totals = write_cell_content(MapLayout(part).content, encoder, sets, [c.neighbors for c in cells],
                                     progress=lambda f: progress("content", f), mapper=ex.map,
-                                    base=base_index, reuse=reuse)
+                                    base=base_index, reuse=reuse, known=files)
     index = load_cell_content(MapLayout(part).content)
     add_cell_metadata(MapLayout(part).tileset, [c.to_json() for c in cells], index.cells)
     progress("content", 1.0)
@@ -511,11 +573,11 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         "cells_changed": cells_changed,
         "cells": {"total": n, "changed": len(cells_changed), "added": max(n - n_base, 0),
                   "removed": max(n_base - n, 0), "kept_boxes": int((matched >= 0).sum()),
-                  "pvs_recomputed": int(len(recomputed))},
+                  "pvs_recomputed": int(len(recomputed)), "pvs_updated": len(updated)},
         "totals": totals_ch,
         "free_space": free_space,
         "residual": {"kept": len(kept_rids), "removed": len(dropped_rids), "new": len(fresh_rids)},
-        "content": {"files": totals["files"], "gzip_bytes": totals["gzip_bytes"],
+        "content": {"files": totals["files"], "files_encoded": totals["files_encoded"], "gzip_bytes": totals["gzip_bytes"],
                     "cells_reused": int(sum(r is not None for r in reuse))},
         "ids": {"residual_min": int(min([floor, *fresh_rids])),
                 "plane_max": int(max([*changes, *planes_by_id, -1]))},
