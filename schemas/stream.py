@@ -41,6 +41,8 @@ class CellContentReport(WireModel):
                                                    "(absent for content built before they existed)")
     upgrade_gzip_bytes_mean: float | None = None
     empty_upgrades: int | None = Field(None, description="upgrades with no mesh: the source cell covers the target")
+    files_encoded: int | None = Field(None, description="files this build encoded; the others are a base version's, "
+                                                        "hard-linked (absent for content built before versions)")
 
 
 class StreamPlanRequest(WireModel):

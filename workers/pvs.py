@@ -488,8 +488,10 @@ class _Sampler:
     cast, and the origins of the last rays that found something (the pool of adaptive rounds)."""
 
     def __init__(self, sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
-                 known: np.ndarray | None):
+                 known: np.ndarray | None, eligible: np.ndarray | None = None):
         self.sc, self.lo, self.hi, self.params, self.rng = sc, lo, hi, params, rng
+        #: (T,) bool, the triangles that may join (None: all)
+        self.eligible = eligible
         T = len(sc.tri)
         if sc.tfront is None or sc.tnormal is None:
             sc.tfront = np.zeros(T, dtype=bool)
@@ -517,7 +519,7 @@ class _Sampler:
             back[ok] = front_t[h[ok]] & ((d[ok] * self.tnormal[h[ok]]).sum(axis=1) > 0)
             ok &= ~back
         fresh = ok.copy()
-        fresh[ok] = ~found[h[ok]]
+        fresh[ok] = ~found[h[ok]] if self.eligible is None else ~found[h[ok]] & self.eligible[h[ok]]
         new = np.zeros(len(found), dtype=bool)
         new[h[fresh]] = True
         found[new] = True
@@ -541,6 +543,8 @@ class _Sampler:
             if not new.any() or not p.adaptive_rays:
                 break
             near = _neighbors_of(sc.inc, new[sc.parent]) & ~self.found[sc.parent] & self.alive
+            if self.eligible is not None:
+                near &= self.eligible[sc.parent]
             new = self.target(np.flatnonzero(near), p.adaptive_rays, True)
 
     def beyond(self, known: np.ndarray | None) -> np.ndarray:
@@ -896,26 +900,33 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
     for j in range(len(task.index)):
         rng = np.random.default_rng([p.seed, int(task.index[j]), UPDATE_PASS])
         known = task.known[j]
-        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known)
-        held = s.found.copy()
-        new = s.target(np.flatnonzero((want & ~held)[sc.parent] & s.alive), p.initial_rays, False)
         seen = np.asarray(task.holes[j], np.int64)
         mine = np.flatnonzero(np.isin(h_parent, seen))
-        if len(mine) and p.initial_rays:
-            # what a removed triangle may have hidden: the units behind it (its group's box) as seen from
-            # the cell get the first PVS's targeted rays, as do the rays through where it was
+        # what may join: the targets, and what the removed triangles may have hidden (the units behind a
+        # group of the holes the cell saw, as seen from the cell)
+        eligible = want.copy()
+        behind = np.zeros(len(sc.parent), dtype=bool)
+        if len(mine):
             groups = hole_group[seen]
             hlo = np.array([holes64[seen[groups == g]].reshape(-1, 3).min(axis=0) for g in np.unique(groups)])
             hhi = np.array([holes64[seen[groups == g]].reshape(-1, 3).max(axis=0) for g in np.unique(groups)])
-            behind = in_shadow(task.lo[j], task.hi[j], hlo, hhi, centres, radii, ~s.found[sc.parent] & s.alive)
-            new |= s.target(np.flatnonzero(behind), p.initial_rays, False)
+            free = np.ones(len(sc.tri), dtype=bool)
+            free[known] = False
+            behind = in_shadow(task.lo[j], task.hi[j], hlo, hhi, centres, radii, free[sc.parent])
+            eligible[sc.parent[behind]] = True
+        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known, eligible)
+        held = s.found.copy()
+        new = s.target(np.flatnonzero((want & ~held)[sc.parent] & s.alive), p.initial_rays, False)
+        if len(mine) and p.initial_rays:
+            new |= s.target(np.flatnonzero(behind & s.alive), p.initial_rays, False)
+            # rays through where a removed triangle was: whatever they hit first is seen through it
             new |= s.cast(*targeted_rays(task.lo[j], task.hi[j], h_v0, h_e1, h_e2, mine, p.initial_rays, rng,
                                          front_only=h_front, normal=h_normal))
         s.adapt(new)
         ids = np.flatnonzero(s.found & ~held).astype(np.int32)
         grown = np.zeros(0, np.int32)
         if p.dilate_budget > 0 and len(ids):
-            allowed = np.ones(len(sc.tri), dtype=bool)
+            allowed = eligible.copy()
             allowed[known] = False
             reach = _reachable(sc.tri, front, normal, task.lo[j], task.hi[j])
             if reach is not None:
@@ -945,10 +956,12 @@ def update_pvs(cells: Sequence[Any], triangles: np.ndarray, known: Sequence[np.n
     the units not yet in the set that lie behind a group of the holes the cell saw (:func:`in_shadow` of
     the group's box: what the removed triangles may have hidden) and every unit of those holes (aimed at
     where it was, cast in the new triangles: whatever they hit first is seen through it); then the
-    adaptive rounds and, for what was found, the dilation (its
-    budget against the found area). The result is ``known`` plus what was found: a triangle that stays
-    keeps its place even when a new one hides it, so the set stays conservative where a full rebuild
-    would drop it; bench/map_update.py measures the result against a full rebuild. Each cell's stream
+    adaptive rounds and, for what was found, the dilation (its budget against the found area). Only
+    targets and triangles behind the holes may join: a kept triangle the earlier sampling missed
+    elsewhere stays out, so a cell's set changes only where the change can be seen from it. The result
+    is ``known`` plus what was found: a triangle that stays keeps its place even when a new one hides
+    it, so the set stays conservative where a full rebuild would drop it; bench/map_update.py measures
+    the result against a full rebuild. Each cell's stream
     is seeded by ``(seed, stream index, UPDATE_PASS)``."""
     _check(params)
     tri = as_triangles(triangles)

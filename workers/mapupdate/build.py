@@ -44,6 +44,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +60,7 @@ from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress
-from workers.celltiles import cell_sets, content_sets
+from workers.celltiles import _map_shared, cell_sets, content_sets
 from workers.executor import default_executor
 from workers.geo import Georef
 from workers.ingest import LocalCloud
@@ -549,8 +550,8 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             reuse.append(b if same else None)
         files = known_files(base_index, base_sets, [c.neighbors for c in base_nav.cells], exclude=sorted(dirty))
         totals = write_cell_content(MapLayout(part).content, encoder, sets, [c.neighbors for c in cells],
-                                    progress=lambda f: progress("content", f), mapper=ex.map,
-                                    base=base_index, reuse=reuse, known=files)
+                                    progress=lambda f: progress("content", f),
+                                    map_shared=partial(_map_shared, ex), base=base_index, reuse=reuse, known=files)
     index = load_cell_content(MapLayout(part).content)
     add_cell_metadata(MapLayout(part).tileset, [c.to_json() for c in cells], index.cells)
     progress("content", 1.0)

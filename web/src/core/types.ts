@@ -67,6 +67,8 @@ export interface CellContentReport {
   upgrade_gzip_bytes_mean: number | null;
   /** upgrades with no mesh: the source cell covers the target */
   empty_upgrades: number | null;
+  /** files this build encoded; the others are a base version's, hard-linked (absent for content built before versions) */
+  files_encoded: number | null;
 }
 
 export interface CellCounts {
