@@ -11,11 +11,22 @@ each built into a new version from version 1, against the full build's time in t
 Each re-survey is a fresh sample of the edited village (its own random stream). For each share the
 bench checks the diff against the truth (every map feature's change, and one new feature per new
 truth plane: ``diff_matches_truth``), and reports the update's time against the full build's, the
-cells whose PVS was recomputed, the *visibility bound* (cells whose base PVS holds a triangle of a
-changed feature: no update can avoid recomputing them; times the full build's PVS and LOD seconds
-it bounds the update's time from below, assuming every cell costs the same; ``triangle_bound`` counts
-the cells whose base PVS holds a changed triangle, the floor once unchanged triangles are kept), and the bytes a client downloads to move v → w (the gzip
-GLBs of the changed cells) against refetching every cell.
+cells sampled whole (``pvs_recomputed``: new boxes) and updated by rays (``pvs_updated``), and the
+bounds an update cannot go below:
+
+- ``visibility_bound``: cells whose base PVS holds a triangle of a changed feature;
+  ``triangle_bound``: cells whose base PVS holds a changed triangle (no identical twin);
+- ``content_bound``: the gzip bytes the update had to encode (files whose set holds a changed
+  feature, or that no base file encodes) over the base content's; times the full build's content
+  seconds it bounds the update's time from below (``content_bound_of_full_build``), since a file
+  holding a changed feature carries its whole mesh.
+
+For the 1 % share it also builds the same update with ``pvs_update="cells"`` (every cell that saw the
+change sampled afresh: ``with_pvs_update_cells``), and compares the updated PVS with a full rebuild's
+of the same meshes: the share of the rebuild's (cell, triangle) pairs the update holds, against the
+same share for a second rebuild with another seed (the sampling's own noise). ``client_bytes`` is
+what a client downloads to move v → w (the gzip GLBs of the changed cells) against refetching every
+cell.
 
     python bench/map_update.py [--json] [--points 500000] [--seed 11] [--map-dir DIR]
 
@@ -247,7 +258,7 @@ def main() -> int:
         del first
         runs = [("1%", ("move_wall",), one, False), ("10%", tuple(ten_edits), ten, False), ("100%", EDITS, None, True)]
         base_index = load_cell_content(MapLayout(root).content)
-        base_files = int(base_index.totals["files"])
+        base_gzip = int(base_index.totals["gzip_bytes"])
         for k, (name, edits, box, offset) in enumerate(runs):
             ed = generate_edited_city(params, edits=edits, survey=3 + k)
             sxyz = np.asarray(ed.city.xyz, np.float64) - origin
@@ -260,6 +271,13 @@ def main() -> int:
             diff_s = time.perf_counter() - t0
             rep = build_version(root, 1, 2 + k, diff, BuildParams(processes=2), timings={"diff": diff_s})
             took = time.perf_counter() - t0
+            cells_rule = None
+            if k == 0:  # the same update with every cell that saw the change sampled afresh
+                t1 = time.perf_counter()
+                alt = build_version(root, 1, 90, diff, BuildParams(processes=2, pvs_update="cells"))
+                cells_rule = {"update_s": round(time.perf_counter() - t1 + diff_s, 2),
+                              "pvs_recomputed": alt["cells"]["pvs_recomputed"], "timings_s": alt["timings_s"]}
+                shutil.rmtree(version_dir(root, 90))
             sub = type(ed)(type(ed.city)(ed.city.xyz[inside], ed.city.rgb[inside], ed.city.labels[inside], ed.city.truth),
                            ed.changes, ed.edits, ed.base_planes, ed.edited_planes)
             check = _check(diff, to_truth, sub, moved_scan.astype(np.float64))
@@ -281,8 +299,11 @@ def main() -> int:
                 "triangle_bound_cells": tri_bound, "triangle_bound": round(tri_bound / n_base, 3),
                 "triangle_bound_of_full_build": round(tri_bound / n_base * pvs_s / full_s, 3),
                 "pvs_updated": rep["cells"]["pvs_updated"],
+                **({"with_pvs_update_cells": cells_rule} if cells_rule else {}),
                 "files_encoded": rep["content"]["files_encoded"], "files": rep["content"]["files"],
-                "content_bound_of_full_build": round(rep["content"]["files_encoded"] / base_files * content_s / full_s, 3),
+                "gzip_bytes_encoded": rep["content"]["gzip_bytes_encoded"],
+                "content_bound": round(rep["content"]["gzip_bytes_encoded"] / base_gzip, 3),
+                "content_bound_of_full_build": round(rep["content"]["gzip_bytes_encoded"] / base_gzip * content_s / full_s, 3),
                 **(_pvs_quality(root, version_dir(root, 2 + k)) if k == 0 else {}),
                 "local_remesh_kept": rep["meshes"]["local"],
                 "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),

@@ -43,6 +43,7 @@ class CellContentReport(WireModel):
     empty_upgrades: int | None = Field(None, description="upgrades with no mesh: the source cell covers the target")
     files_encoded: int | None = Field(None, description="files this build encoded; the others are a base version's, "
                                                         "hard-linked (absent for content built before versions)")
+    gzip_bytes_encoded: int | None = Field(None, description="gzip bytes of the files this build encoded")
 
 
 class StreamPlanRequest(WireModel):

@@ -460,3 +460,37 @@ def test_quantized_content_is_recorded_in_the_index(tmp_path):
     del doc["quantized"]  # content written before the option: float32
     (tmp_path / "f" / "index.json").write_text(json.dumps(doc))
     assert load_cell_content(tmp_path / "f").quantized is False
+
+
+def test_known_files_keys_every_clean_file_by_the_set_it_encodes(tmp_path):
+    """known_files on random cell sets: every cell, delta and upgrade entry is keyed by set_key of the set
+    the encoder writes for it (delta_set / upgrade_set), except the sets holding an excluded feature."""
+    from pathlib import Path
+
+    from tiles.cells import CellContentIndex, ContentEntry, delta_set, known_files, set_key, upgrade_set
+
+    rng = np.random.default_rng(7)
+    sets = []
+    for _ in range(12):
+        f = np.sort(rng.choice(np.arange(-5, 40), size=int(rng.integers(0, 25)), replace=False)).astype(np.int32)
+        sets.append((f, rng.integers(0, 3, len(f)).astype(np.uint8)))
+    neighbors = [[j for j in range(12) if j != c and (c + j) % 3 == 0] for c in range(12)]
+    cells = [ContentEntry(f"c{c}", 1, 1, len(sets[c][0])) for c in range(12)]
+    deltas = {(c, j): ContentEntry(f"d{c}-{j}", 1, 1, 0) for c in range(12) for j in neighbors[c]}
+    upgrades = {(c, j): ContentEntry(f"u{c}-{j}", 1, 1, 0) for c in range(12) for j in neighbors[c]}
+    index = CellContentIndex(root=Path(tmp_path), cells=cells, deltas=deltas, upgrades=upgrades)
+    exclude = [3, -2]
+    got = known_files(index, sets, neighbors, exclude)
+    want: dict[bytes, str] = {}
+
+    def add(items, name):
+        if not np.isin(items[0], exclude).any():
+            want.setdefault(set_key(items), name)
+
+    for c in range(12):
+        add(sets[c], f"c{c}")
+        for j in neighbors[c]:
+            add(delta_set(sets[c], sets[j]), f"d{c}-{j}")
+            add(upgrade_set(sets[c], sets[j]), f"u{c}-{j}")
+    assert {k: e.file for k, e in got.items()} == want
+    assert len(want) > 20

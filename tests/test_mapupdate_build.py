@@ -212,7 +212,7 @@ def test_removed_feature_is_gone_and_new_features_are_seen(updated):
 @pytest.mark.slow
 def test_equals_a_full_rebuild_of_the_same_meshes(updated):
     """Cells: the same boxes, kinds and neighbour graph as a full rebuild of the version's meshes and
-    cloud. Cells whose PVS was recomputed (new boxes): the same PVS triangles and LOD rows as the full
+    cloud. Cells whose PVS was recomputed (new boxes, and kept ones that lost most of their PVS): the same PVS triangles and LOD rows as the full
     rebuild's cell of that box (their random streams are the full rebuild's). Kept cells hold their base
     PVS plus what the update's rays found; the full rebuild samples them afresh (other triangle ids, so
     other random draws), so there the predicate is the sampling's at this test's small ray budget: each
@@ -245,7 +245,7 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
         mine = nav.cells[ids[r]]
         assert mine.kind == c.kind and np.array_equal(mine.min, c.min) and np.array_equal(mine.max, c.max)
         assert sorted(mine.neighbors) == sorted(int(ids[j]) for j in c.neighbors)
-        assert (matched[r] < 0) == (ids[r] in fresh)
+        assert (matched[r] < 0) <= (ids[r] in fresh)
         if ids[r] in fresh:
             recomputed += 1
             assert np.array_equal(nav.pvs(ids[r]), full.pvs(r))

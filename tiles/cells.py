@@ -309,27 +309,31 @@ def known_files(index: CellContentIndex, sets: Sequence[CellSet], neighbors: Seq
     """Every file of ``index`` (an earlier version's content; ``sets`` and ``neighbors`` its cells') by
     the key (:func:`set_key`) of the set it encodes: cells, deltas and upgrades, except those holding a
     feature of ``exclude`` (features whose meshes changed since). A set of a later version with the same
-    key and the same meshes encodes to the same bytes, so the entry can be reused as it is."""
-    bad = np.asarray(sorted(set(int(f) for f in exclude)), np.int64)
+    key and the same meshes encodes to the same bytes, so the entry can be reused as it is. (The sets
+    are small: plain Python sets here are several times faster than numpy's per-call costs.)"""
+    bad = {int(f) for f in exclude}
+    nl = len(LEVELS)
+    level_of = [dict(zip(np.asarray(f).tolist(), np.asarray(lv).tolist(), strict=True)) for f, lv in sets]
 
-    def clean(items: CellSet) -> bool:
-        return not len(bad) or not np.isin(np.asarray(items[0], np.int64), bad).any()
+    def key(items: list[int]) -> bytes:
+        return np.array(sorted(items), np.int64).tobytes()
 
     out: dict[bytes, ContentEntry] = {}
-    for c, own in enumerate(sets):
-        if clean(own):
-            out.setdefault(set_key(own), index.cells[c])
+    for c, own in enumerate(level_of):
+        if bad.isdisjoint(own):
+            out.setdefault(key([f * nl + lv for f, lv in own.items()]), index.cells[c])
         for j in neighbors[c]:
+            dst = level_of[j]
             d = index.deltas.get((c, j))
-            if d is not None:
-                ds = delta_set(own, sets[j])
-                if clean(ds):
-                    out.setdefault(set_key(ds), d)
+            if d is not None:  # items of dst missing from own: a feature own lacks or holds at another level
+                items = [f for f, lv in dst.items() if own.get(f) != lv]
+                if bad.isdisjoint(items):
+                    out.setdefault(key([f * nl + dst[f] for f in items]), d)
             u = None if index.upgrades is None else index.upgrades.get((c, j))
-            if u is not None:
-                us = upgrade_set(own, sets[j])
-                if clean(us):
-                    out.setdefault(set_key(us), u)
+            if u is not None:  # items of dst own does not cover: lacks it, or holds it coarser (larger index)
+                items = [f for f, lv in dst.items() if f not in own or own[f] > lv]
+                if bad.isdisjoint(items):
+                    out.setdefault(key([f * nl + dst[f] for f in items]), u)
     return out
 
 
@@ -451,7 +455,7 @@ def write_cell_content(
     shutil.rmtree(partial, ignore_errors=True)
     (partial / CONTENT_FILES).mkdir(parents=True)
     written: dict[str, tuple[int, int]] = {}
-    encoded: set[str] = set()
+    encoded: dict[str, int] = {}  # name -> gzip bytes, of the files this call encoded
 
     def report(value: float) -> None:
         if progress is not None:
@@ -503,7 +507,7 @@ def write_cell_content(
             os.link(held, target)
         elif gz is not None:
             target.write_bytes(gz)
-            encoded.add(name)
+            encoded[name] = len(gz)
         else:
             raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
         written[name] = (raw_bytes, gz_bytes)
@@ -555,6 +559,7 @@ def write_cell_content(
             upgrades += [(c, j, e) for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
         totals = {
             "cells": n, "deltas": len(deltas), "files": len(written), "files_encoded": len(encoded),
+            "gzip_bytes_encoded": int(sum(encoded.values())),
             "bytes": int(sum(b for b, _ in written.values())), "gzip_bytes": int(sum(g for _, g in written.values())),
             "cell_gzip_bytes_mean": round(float(np.mean([e.gzip_bytes for e in cells])), 1) if cells else 0.0,
             "cell_gzip_bytes_max": max((e.gzip_bytes for e in cells), default=0),

@@ -22,7 +22,8 @@ builds"):
   is moved/reshaped and the new meshes hold no identical triangle (same three vertices) of that
   feature; a new triangle with no identical base twin is a *target*. New cells are sampled whole,
   seeded with their index in the new decomposition's own order (so they sample exactly as a full
-  rebuild of the same meshes). Kept cells (``pvs_update="rays"``) start from their base PVS without
+  rebuild of the same meshes), as are kept cells more than ``resample_share`` of whose base PVS changed
+  (all cells when more than that share of the triangles is new). Kept cells (``pvs_update="rays"``) start from their base PVS without
   the holes (ids remapped) and gain what :func:`workers.pvs.update_pvs` finds: rays at the targets,
   at what lies behind the holes the cell saw, and through the holes; their LOD rows are the base's
   but for the features whose PVS triangles changed. With ``pvs_update="cells"`` a kept cell whose base
@@ -95,15 +96,20 @@ class BuildParams:
     part (workers/mapupdate/localmesh.py), else it is re-triangulated whole; pvs_update: how a kept
     cell's PVS follows the change: ``rays`` (its base PVS plus what rays at the new and through the
     removed triangles find: :func:`workers.pvs.update_pvs`) or ``cells`` (sampled afresh, exactly as a
-    full rebuild samples it, when its base PVS holds a changed triangle or one in the changed zone)."""
+    full rebuild samples it, when its base PVS holds a changed triangle or one in the changed zone);
+    resample_share: in the ``rays`` update, a kept cell more than this share of whose base PVS changed is
+    sampled afresh instead, and every cell is when more than this share of the map's triangles is new."""
 
     def __post_init__(self) -> None:
         if self.pvs_update not in ("rays", "cells"):
             raise InputError(f"pvs_update is rays or cells, not {self.pvs_update!r}", code="invalid_parameter")
+        if not 0.0 <= self.resample_share <= 1.0:
+            raise InputError(f"resample_share {self.resample_share} must lie in [0, 1]", code="invalid_parameter")
 
     margin_m: float = 2.0
     local_remesh: bool = True
     pvs_update: str = "rays"
+    resample_share: float = 0.5
     nav_params: Any = None
     mesh_params: MeshParams = field(default_factory=MeshParams)
     processes: int = 2
@@ -477,7 +483,14 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         watch = changed_tri | _within(base_tri, zone)
         recompute = np.array([base_of[c] < 0 or bool(watch[base_nav.pvs(int(base_of[c]))].any()) for c in range(n)], bool)
     else:
+        # rays where the change is small; a cell that lost most of what it saw, or a map whose triangles
+        # mostly changed, is cheaper to sample afresh (and then equals a full rebuild)
         recompute = base_of < 0
+        if (~has_twin).sum() > params.resample_share * max(len(tri), 1):
+            recompute[:] = True
+        for c in np.flatnonzero(~recompute).tolist():
+            bp = base_nav.pvs(int(base_of[c]))
+            recompute[c] = changed_tri[bp].sum() > params.resample_share * max(len(bp), 1)
     recomputed = np.flatnonzero(recompute)
     # kept cells: the base PVS, remapped; in the "rays" update also what the change reveals
     targets = np.flatnonzero(~has_twin)
@@ -579,6 +592,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         "free_space": free_space,
         "residual": {"kept": len(kept_rids), "removed": len(dropped_rids), "new": len(fresh_rids)},
         "content": {"files": totals["files"], "files_encoded": totals["files_encoded"], "gzip_bytes": totals["gzip_bytes"],
+                    "gzip_bytes_encoded": totals["gzip_bytes_encoded"],
                     "cells_reused": int(sum(r is not None for r in reuse))},
         "ids": {"residual_min": int(min([floor, *fresh_rids])),
                 "plane_max": int(max([*changes, *planes_by_id, -1]))},

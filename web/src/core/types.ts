@@ -69,6 +69,8 @@ export interface CellContentReport {
   empty_upgrades: number | null;
   /** files this build encoded; the others are a base version's, hard-linked (absent for content built before versions) */
   files_encoded: number | null;
+  /** gzip bytes of the files this build encoded */
+  gzip_bytes_encoded: number | null;
 }
 
 export interface CellCounts {
