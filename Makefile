@@ -50,7 +50,7 @@ run: setup ## serve http://127.0.0.1:8000 with the demo map (prints a login URL)
 	$(VENV)/bin/navtiles serve --demo --host 127.0.0.1 --port 8000
 
 test: setup ## run all tests (unit, API, tiles validation, browser)
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q --durations=30
 
 $(STAMPS)/bench: $(STAMPS)/venv | system
 	@missing=$$(for p in $(BENCH_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
