@@ -245,3 +245,47 @@ def test_invalid_parameters_are_refused():
     with pytest.raises(InputError) as e:
         compute_pvs([_cell(0, (1, 1, 1), (0, 0, 0))], tri, PvsParams(), LocalExecutor(1))
     assert e.value.code == "invalid_cells"
+
+
+def _segment_meets_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Slab test: does the segment a-b meet the box [lo, hi]?"""
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k in range(3):
+        if abs(d[k]) < 1e-12:
+            if a[k] < lo[k] or a[k] > hi[k]:
+                return False
+            continue
+        u, v = (lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]
+        t0, t1 = max(t0, min(u, v)), min(t1, max(u, v))
+        if t0 > t1:
+            return False
+    return True
+
+
+def test_in_shadow_flags_every_point_some_segment_from_the_box_reaches_through_the_hole():
+    """in_shadow against brute force: for random boxes, holes and points, every point that a segment from
+    a sampled point of the box to it meets the hole on the way is flagged (the test is conservative), and
+    almost every point no sampled segment reaches that way is not (it is tight enough to matter)."""
+    from workers.pvs import in_shadow
+
+    rng = np.random.default_rng(3)
+    missed = flagged_free = free = 0
+    for _ in range(20):
+        lo = rng.uniform(-5, 0, 3)
+        hi = lo + rng.uniform(0.5, 3, 3)
+        hlo = rng.uniform(2, 8, (1, 3))
+        hhi = hlo + rng.uniform(0.2, 3, (1, 3))
+        pts = rng.uniform(-10, 20, (300, 3))
+        got = in_shadow(lo, hi, hlo, hhi, pts, np.zeros(len(pts)))
+        starts = lo + rng.random((200, 3)) * (hi - lo)
+        for q, g in zip(pts, got, strict=True):
+            reached = any(_segment_meets_box(s, q, hlo[0], hhi[0]) for s in starts)
+            missed += reached and not g
+            free += not reached
+            flagged_free += (not reached) and g
+    assert missed == 0 and 20 * 300 - free > 50  # measured: 117 points reached, none missed
+    assert flagged_free < 0.02 * free, (flagged_free, free)  # measured: 9 of 5,883
+    mask = np.zeros(300, bool)
+    assert not in_shadow(np.zeros(3), np.ones(3), np.array([[2.0, 2, 2]]), np.array([[3.0, 3, 3]]),
+                         rng.uniform(-10, 20, (300, 3)), np.zeros(300), mask).any()
