@@ -224,16 +224,9 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
     root, _before, reports = updated
     v, rep = reports[("remove", "add")]
     vd = version_dir(root, v)
-    nav = load_nav(vd)
-    base_nav = load_nav(root)
-    tri, feature = triangles_of(load_meshes(vd)["fine"])
-    xyz, _rgb, _meta = load_cloud(vd)
-    full = build_nav(tri, feature, np.asarray(xyz), NavParams.from_json(NAV))
-    ids, matched = stable_ids(base_nav.cells, full.cells)
+    nav, base_nav, full, ids, matched, stats = _against_full_rebuild(root, vd)
+    tri, feature = full.tri, full.feature
     assert len(full.cells) == len(nav.cells)
-    from workers.navmap import load_cells_json
-
-    stats = load_cells_json(vd)["stats"]
     fresh, moved = set(stats["pvs_recomputed"]), set(stats["pvs_updated"])
     assert moved and not fresh & moved and rep["cells"]["pvs_updated"] == len(moved)
     recomputed = 0
@@ -280,16 +273,22 @@ def test_cells_mode_recomputes_as_a_full_rebuild(updated):
         shutil.rmtree(vd)  # the other tests number their versions after the fixture's
 
 
-def _check_cells_mode(root: Path, vd: Path, rep: dict) -> None:
-    nav = load_nav(vd)
-    base_nav = load_nav(root)
+def _against_full_rebuild(root: Path, vd: Path):
+    """The version's navigation, the base's, a full rebuild of the version's meshes and cloud, the rebuild's
+    cells' ids in the version and their identical base cells (:func:`stable_ids`), and the version's stats."""
+    from workers.navmap import load_cells_json
+
+    nav, base_nav = load_nav(vd), load_nav(root)
     tri, feature = triangles_of(load_meshes(vd)["fine"])
     xyz, _rgb, _meta = load_cloud(vd)
     full = build_nav(tri, feature, np.asarray(xyz), NavParams.from_json(NAV))
-    ids, _matched = stable_ids(base_nav.cells, full.cells)
-    from workers.navmap import load_cells_json
+    ids, matched = stable_ids(base_nav.cells, full.cells)
+    return nav, base_nav, full, ids, matched, load_cells_json(vd)["stats"]
 
-    fresh = set(load_cells_json(vd)["stats"]["pvs_recomputed"])
+
+def _check_cells_mode(root: Path, vd: Path, rep: dict) -> None:
+    nav, _base_nav, full, ids, _matched, stats = _against_full_rebuild(root, vd)
+    fresh = set(stats["pvs_recomputed"])
     assert rep["cells"]["pvs_updated"] == 0 and len(fresh) == rep["cells"]["pvs_recomputed"] > 0
     for r in range(len(full.cells)):
         if ids[r] in fresh:

@@ -33,7 +33,8 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -653,6 +654,28 @@ def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def _guarded(cells: Sequence[Any], params: PvsParams, stream_index: Sequence[int] | None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cells' boxes enlarged by ``guard_m`` and each cell's stream index (default: its position)."""
+    lo, hi = _boxes(cells)
+    n = len(cells)
+    streams = np.arange(n) if stream_index is None else np.asarray(stream_index, dtype=np.int64).reshape(n)
+    return lo - params.guard_m, hi + params.guard_m, streams
+
+
+@contextmanager
+def _executing(executor: Executor | None) -> Iterator[Executor]:
+    """``executor``, or a default one made and closed here (one passed in is not closed)."""
+    if executor is not None:
+        yield executor
+        return
+    ex = default_executor()
+    try:
+        yield ex
+    finally:
+        ex.close()
+
+
 def _map_tasks(ex: Executor, shared: tuple[np.ndarray, np.ndarray], tasks: list[_Task],
                progress: Callable[[float], None] | None, start: float, end: float) -> list[Any]:
     """``_run_task(shared, task)`` for every task through ``ex``, progress from ``start`` to ``end`` as they finish."""
@@ -681,18 +704,10 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     n = len(cells)
     if n == 0:
         return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
-    lo, hi = _boxes(cells)
-    lo, hi = lo - params.guard_m, hi + params.guard_m
-    streams = np.arange(n) if stream_index is None else np.asarray(stream_index, dtype=np.int64).reshape(n)
+    lo, hi, streams = _guarded(cells, params, stream_index)
     pos = {int(c.id): i for i, c in enumerate(cells)}
     nbrs = [[pos[j] for j in c.neighbors if j in pos] for c in cells]
-    owned = None  # an executor made here is closed here, one passed in is not
-    ex: Executor
-    if executor is None:
-        ex = owned = default_executor()
-    else:
-        ex = executor
-    try:
+    with _executing(executor) as ex:
         shared = (tri, front)
         size = chunk_size(n, params.chunk_cells, parallelism(ex))
         chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
@@ -736,9 +751,6 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             for i, grown in enumerate(grown_all):
                 dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
                 pvs[i] = grown
-    finally:
-        if owned is not None:
-            owned.close()
     return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated)
 
 
@@ -892,8 +904,8 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
     centres, radii = _unit_discs(sc)
     holes64 = np.asarray(holes, np.float64).reshape(-1, 3, 3)
     h_parent, h_v0, h_e1, h_e2, h_normal, h_front = _hole_units(as_triangles(holes), p.sample_edge_m)
-    vinc, areas, normal = _dilation_data(sc.tri, _one_sided(one_sided, len(sc.tri)))
     front = _one_sided(one_sided, len(sc.tri))
+    vinc, areas, normal = _dilation_data(sc.tri, front)
     want = np.zeros(len(sc.tri), dtype=bool)
     want[np.asarray(targets, np.int64)] = True
     found_out, rays, dilated = [], [], []
@@ -972,16 +984,8 @@ def update_pvs(cells: Sequence[Any], triangles: np.ndarray, known: Sequence[np.n
     if n == 0:
         return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
     hole_tri = np.asarray(holes, np.float32).reshape(-1, 3, 3)
-    lo, hi = _boxes(cells)
-    lo, hi = lo - params.guard_m, hi + params.guard_m
-    streams = np.arange(n) if stream_index is None else np.asarray(stream_index, dtype=np.int64).reshape(n)
-    owned = None
-    ex: Executor
-    if executor is None:
-        ex = owned = default_executor()
-    else:
-        ex = executor
-    try:
+    lo, hi, streams = _guarded(cells, params, stream_index)
+    with _executing(executor) as ex:
         groups = np.arange(len(hole_tri)) if hole_group is None else np.asarray(hole_group, np.int64).reshape(len(hole_tri))
         shared = (tri, front, np.asarray(targets, np.int64), hole_tri, groups)
         size = chunk_size(n, params.chunk_cells, parallelism(ex))
@@ -989,9 +993,6 @@ def update_pvs(cells: Sequence[Any], triangles: np.ndarray, known: Sequence[np.n
         tasks = [_UpdateTask(lo[c], hi[c], streams[c], [np.asarray(known[i], np.int64) for i in c.tolist()],
                              [np.asarray(hole_ids[i], np.int64) for i in c.tolist()], params) for c in chunks]
         res = map_items(ex, _update_task, tasks, shared=shared, progress=progress)
-    finally:
-        if owned is not None:
-            owned.close()
     found = [ids for r in res for ids in r[0]]
     rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
     dilated = [g for r in res for g in r[2]]
