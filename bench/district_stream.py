@@ -35,11 +35,13 @@ import hashlib
 import importlib
 import json
 import math
+import os
 import resource
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +60,7 @@ from workers.stream_report import stream_report  # noqa: E402
 #: aerial band (64 m x 64 m cells as tall as the band, to 30 m above the ground), and a PVS of 512
 #: uniform rays per cell with short adaptive rounds and no per-triangle targeted rays (those cost
 #: rays for every triangle of the map in every cell).
-DISTRICT_NAV = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "ground_height_m": 4.0, "ceiling_m": 30.0,
+DISTRICT_NAV: dict[str, dict] = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "ground_height_m": 4.0, "ceiling_m": 30.0,
                           "max_ground_cell_m": [32.0, 32.0, 4.0], "max_aerial_cell_m": [64.0, 64.0, 28.0],
                           "sky_cell_m": [64.0, 64.0, 16.0]},
                 "pvs": {"uniform_rays": 512, "initial_rays": 0, "adaptive_rays": 2, "adaptive_rounds": 3,
@@ -109,12 +111,40 @@ def pipeline_build_no_content(map_dir: Path, params) -> dict:
             "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1), "content": None}
 
 
+def tiled_build_no_content(map_dir: Path, params) -> dict:
+    """:func:`pipeline_build_no_content` through the tiled build (``workers.tiled.build_map_tiled``: the
+    cloud read in chunks, planes, meshes and tiles per XY tile); its stages run on the Dask cluster of
+    ``NAVTILES_DASK_SCHEDULER`` when it is set (``--dask``), as do the PVS and LOD."""
+    from workers.executor import default_executor
+    from workers.navmap import build_nav, save_nav
+    from workers.pipeline import load_cloud, load_meshes, triangles_of
+    from workers.tiled.build import build_map_tiled
+
+    t0 = time.perf_counter()
+    result = build_map_tiled(map_dir, lambda _stage, _f: None, params)
+    t1 = time.perf_counter()
+    xyz, _rgb, _meta = load_cloud(map_dir)
+    tri, feature = triangles_of(load_meshes(map_dir)["fine"])
+    with default_executor(params.processes) as ex:
+        executor = type(ex).__name__
+        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params, ex)
+    save_nav(nav, map_dir)
+    t2 = time.perf_counter()
+    return {"builder": "tiled", "executor": executor, "map_s": round(t1 - t0, 1), "nav_s": round(t2 - t1, 1),
+            "map_stages_s": result.timings,
+            "nav_stages_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"]},
+            "planes": result.planes, "faces": result.faces, "cells": len(nav.cells),
+            "kinds": {k: sum(c.kind == k for c in nav.cells) for k in ("ground", "aerial")},
+            "triangles": int(len(tri)), "rays": nav.stats["rays"],
+            "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1), "content": None}
+
+
 def _builder(spec: str) -> Callable:
     module, _, name = spec.partition(":")
     return getattr(importlib.import_module(module), name)
 
 
-def build_district(map_dir: Path, district: DistrictParams, builder: Callable) -> dict:
+def build_district(map_dir: Path, district: DistrictParams, builder: Callable, nav: dict | None = None) -> dict:
     """Generate the district, prepare its cloud into ``map_dir`` and build it; returns the timings."""
     from workers.democity.district import generate_district
     from workers.ingest import prepare_cloud
@@ -132,7 +162,7 @@ def build_district(map_dir: Path, district: DistrictParams, builder: Callable) -
         save_cloud(prepare_cloud(read_point_cloud(path), None), map_dir)
     t1 = time.perf_counter()
     out = {"generate_s": round(t1 - t0, 1)}
-    out.update(builder(map_dir, BuildParams(sigma_m=sigma, nav_params=NavParams.from_json(DISTRICT_NAV))))
+    out.update(builder(map_dir, BuildParams(sigma_m=sigma, nav_params=NavParams.from_json(nav or DISTRICT_NAV))))
     (map_dir / "bench_build.json").write_text(json.dumps(out, indent=1))
     return out
 
@@ -361,6 +391,28 @@ def markdown(doc: dict, lengths: list[float]) -> str:
     return "\n".join(lines) + "\n"
 
 
+@contextmanager
+def _cluster(workers: int, map_dir: Path) -> Iterator[None]:
+    """With ``workers`` > 0: a real scheduler and that many worker processes (``bench.dask_build.Cluster``)
+    named by ``NAVTILES_DASK_SCHEDULER`` while the block runs."""
+    if workers <= 0:
+        yield
+        return
+    from bench.dask_build import Cluster
+    from workers.executor import DASK_ENV
+
+    with tempfile.TemporaryDirectory(dir=map_dir.parent) as tmp:
+        cluster = Cluster(Path(tmp))
+        try:
+            for _ in range(workers):
+                cluster.add_worker()
+            os.environ[DASK_ENV] = cluster.address
+            yield
+        finally:
+            os.environ.pop(DASK_ENV, None)
+            cluster.stop()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", type=float, nargs=2, default=(1100.0, 250.0), metavar=("X_M", "Y_M"))
@@ -374,6 +426,10 @@ def main() -> int:
     ap.add_argument("--builder", default="bench.district_stream:pipeline_build_no_content",
                     help="module:function(map_dir, BuildParams) -> timings that builds the map "
                          "(bench.district_stream:pipeline_build also runs the content stage)")
+    ap.add_argument("--range", type=float, default=0.0, dest="range_m",
+                    help="PVS visibility range in metres (PvsParams.range_m; 0: no limit)")
+    ap.add_argument("--dask", type=int, default=0, metavar="N",
+                    help="build on a real Dask cluster: a scheduler and N worker processes started here")
     ap.add_argument("--cache-dir", type=Path, default=Path(tempfile.gettempdir()) / "navtiles-bench")
     ap.add_argument("--map-dir", type=Path, help="the district's map directory (reused when built)")
     ap.add_argument("--markdown", action="store_true", help="also print the table as Markdown (stderr)")
@@ -382,18 +438,23 @@ def main() -> int:
     size = (float(args.size[0]), float(args.size[1]))
     points = args.points or int(round(POINTS_PER_M2 * size[0] * size[1]))
     district = DistrictParams(seed=args.seed, points=points, size_m=size)
-    key = hashlib.sha256(json.dumps([repr(district), DISTRICT_NAV], sort_keys=True).encode()).hexdigest()[:12]
+    nav: dict[str, dict] = dict(DISTRICT_NAV)
+    if args.range_m > 0:
+        nav["pvs"] = {**DISTRICT_NAV["pvs"], "range_m": args.range_m}
+    key = hashlib.sha256(json.dumps([repr(district), nav], sort_keys=True).encode()).hexdigest()[:12]
     map_dir = args.map_dir or args.cache_dir / f"district-{size[0]:g}x{size[1]:g}-{key}"
     result: dict = {"bench": "district_stream", "speed_mps": args.speed, "lookahead_s": args.lookahead,
                     "district": {"size_m": list(size), "area_km2": size[0] * size[1] / 1e6, "points": points,
                                  "blocks": list(district.blocks()), "seed": args.seed},
-                    "nav_params": DISTRICT_NAV, "map_dir": str(map_dir)}
+                    "nav_params": nav, "map_dir": str(map_dir)}
     recorded = map_dir / "bench_build.json"
     if has_cell_tiles(map_dir) or (has_nav(map_dir) and recorded.is_file()):
         result["build"] = {"reused": True, **(json.loads(recorded.read_text()) if recorded.is_file() else {})}
     else:
         map_dir.mkdir(parents=True, exist_ok=True)
-        result["build"] = {"reused": False, **build_district(map_dir, district, _builder(args.builder))}
+        with _cluster(args.dask, map_dir):
+            result["build"] = {"reused": False, "dask_workers": args.dask,
+                               **build_district(map_dir, district, _builder(args.builder), nav)}
     paths, labels = district_paths(map_dir, district, args.lengths)
     t0 = time.perf_counter()
     sizes_from = "index" if has_cell_tiles(map_dir) else "encoded"

@@ -15,6 +15,7 @@ from workers.pvs import (
     compute_pvs,
     compute_pvs_result,
     dilate,
+    in_range,
     triangle_areas,
     update_pvs,
     vertex_incidence,
@@ -245,6 +246,59 @@ def test_invalid_parameters_are_refused():
     with pytest.raises(InputError) as e:
         compute_pvs([_cell(0, (1, 1, 1), (0, 0, 0))], tri, PvsParams(), LocalExecutor(1))
     assert e.value.code == "invalid_cells"
+
+
+def test_in_range_keeps_every_triangle_with_a_point_in_range():
+    """Random boxes and triangles: a triangle with a point (of 200 sampled on it) within the range of
+    the box is kept; one whose bounding box is farther than the range is not."""
+    rng = np.random.default_rng(5)
+    missed = flagged_far = 0
+    for _ in range(20):
+        lo = rng.uniform(-5, 5, 3)
+        hi = lo + rng.uniform(0.5, 6, 3)
+        tri = rng.uniform(-40, 40, (300, 1, 3)) + rng.uniform(-4, 4, (300, 3, 3))
+        r = float(rng.uniform(5, 30))
+        got = in_range(tri.min(axis=1), tri.max(axis=1), lo, hi, r)
+        a, b = rng.random((2, 200, 1))
+        flip = a + b > 1
+        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+        pts = tri[:, None, 0] + a[None] * (tri[:, None, 1] - tri[:, None, 0]) + b[None] * (tri[:, None, 2] - tri[:, None, 0])
+        dist = np.linalg.norm(pts - np.clip(pts, lo, hi), axis=2).min(axis=1)
+        gap = np.linalg.norm(np.maximum(np.maximum(tri.min(axis=1) - hi, lo - tri.max(axis=1)), 0), axis=1)
+        missed += int((~got & (dist <= r)).sum())
+        flagged_far += int((got & (gap > r)).sum())
+        assert got.any() and not got.all()
+    assert missed == 0 and flagged_far == 0
+
+
+def test_visibility_range_keeps_exactly_the_triangles_in_range_of_an_unlimited_pvs(city_cells):
+    """With uniform rays only (no targeted rays, adaptive rounds or dilation) every ray is the same with
+    and without a range, so a PVS with a range is exactly the unlimited PVS within range; with the full
+    sampling every PVS triangle is in range and the range only drops far triangles."""
+    tri, cells, _ = city_cells
+    t = as_triangles(tri)
+    tlo, thi = t.min(axis=1), t.max(axis=1)
+    rays_only = PvsParams(uniform_rays=2048, initial_rays=0, adaptive_rounds=0, dilate_budget=0.0, seed=4)
+    full = PvsParams(seed=4)
+    r = 12.0
+    with LocalExecutor(2) as ex:
+        far = compute_pvs(cells, tri, rays_only, ex)
+        near = compute_pvs(cells, tri, PvsParams(**{**rays_only.__dict__, "range_m": r}), ex)
+        far_full = compute_pvs_result(cells, tri, full, ex)
+        near_full = compute_pvs_result(cells, tri, PvsParams(**{**full.__dict__, "range_m": r}), ex)
+    dropped = held = wanted = 0
+    for c, a, b, fa, nb in zip(cells, far, near, far_full.pvs, near_full.pvs, strict=True):
+        keep = in_range(tlo, thi, np.asarray(c.min) - rays_only.guard_m, np.asarray(c.max) + rays_only.guard_m, r)
+        assert np.array_equal(b, a[keep[a]])
+        assert keep[nb].all()
+        # what is in range is still found, within the sampling's noise (two seeds: 97.7 % at worst)
+        assert len(np.intersect1d(nb, fa)) >= 0.95 * keep[fa].sum()
+        held += len(np.intersect1d(nb, fa))
+        wanted += int(keep[fa].sum())
+        dropped += int((~keep[fa]).sum())
+    assert held >= 0.98 * wanted
+    assert dropped > 0  # the city's cells see farther than 12 m
+    assert (near_full.rays <= far_full.rays).all()
 
 
 def _segment_meets_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:

@@ -39,10 +39,10 @@ from schemas.errors import ConflictError, InputError
 from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PVS, NAV_TRIANGLES, MapLayout
 from tiles.layout import partial as partial_of
 from workers.base import Progress, no_progress
-from workers.executor import Executor, default_executor, map_items, parallelism
+from workers.executor import Executor, default_executor, parallelism
 from workers.lod import LodParams, l_max, l_max_cells, quantize
 from workers.navcells import Cell, CellParams, decompose
-from workers.pvs import PvsParams, chunk_size, compute_pvs_result
+from workers.pvs import PvsParams, compute_pvs_result
 
 LEVELS: tuple[LodLevel, ...] = LOD_LEVELS  # finest first; index = level code
 
@@ -138,10 +138,6 @@ def cell_lod(tri: np.ndarray, feature: np.ndarray, pvs: np.ndarray, lo: np.ndarr
     return feats.astype(np.int32), best.astype(np.float32), quantize(best, params).astype(np.uint8)
 
 
-#: most cells per task of the LOD stage
-LOD_CHUNK_CELLS = 256
-
-
 def lod_chunk(shared: tuple[np.ndarray, np.ndarray, LodParams],
               item: tuple[Sequence[np.ndarray], np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`cell_lod` of a chunk of cells: ``shared = (triangles, feature, params)``, ``item = (their PVS,
@@ -150,6 +146,14 @@ def lod_chunk(shared: tuple[np.ndarray, np.ndarray, LodParams],
     pvs, lo, hi = item
     lts = l_max_cells(tri, pvs, lo, hi, params)
     return [cell_lod(tri, feature, p, lo[i], hi[i], params, lt) for i, (p, lt) in enumerate(zip(pvs, lts, strict=True))]
+
+
+def lod_finish(shared: tuple[np.ndarray, LodParams], tri: np.ndarray, pvs: list[np.ndarray], lo: np.ndarray,
+               hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The PVS stage's ``finish`` (``workers.pvs.Finish``): :func:`lod_chunk` of a chunk's final PVS where
+    it was sampled, ``shared = (feature, params)``."""
+    feature, params = shared
+    return lod_chunk((np.asarray(tri, np.float64), feature, params), (pvs, lo, hi))
 
 
 def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, params: NavParams = NavParams(),
@@ -166,25 +170,18 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
     own = executor is None
     ex = default_executor() if own else executor
     try:
-        res = compute_pvs_result(cells, tri, params.pvs, ex, progress=lambda f: progress("pvs", 0.9 * f))
-        stats["pvs_s"] = time.perf_counter() - t0
-        stats["rays"] = int(res.rays.sum())
-        progress("pvs", 0.9)
-        t0 = time.perf_counter()
-        lods = []
-        if cells:
-            lo = np.array([c.min for c in cells], np.float64).reshape(-1, 3)
-            hi = np.array([c.max for c in cells], np.float64).reshape(-1, 3)
-            size = chunk_size(len(cells), LOD_CHUNK_CELLS, parallelism(ex))
-            items = [(res.pvs[a:a + size], lo[a:a + size], hi[a:a + size]) for a in range(0, len(cells), size)]
-            shared = (np.asarray(tri, np.float64), np.asarray(feature), params.lod)
-            for part in map_items(ex, lod_chunk, items, shared=shared,
-                                  progress=lambda f: progress("pvs", 0.9 + 0.1 * f)):
-                lods.extend(part)
+        res = compute_pvs_result(cells, tri, params.pvs, ex, progress=lambda f: progress("pvs", f),
+                                 finish=lod_finish, finish_shared=(np.asarray(feature), params.lod))
+        lods = res.finished or []
+        workers = parallelism(ex)
     finally:
         if own:
             ex.close()  # type: ignore[union-attr]
-    stats["lod_s"] = time.perf_counter() - t0
+    # the LOD runs in the PVS stage's tasks: its share of the stage's wall time, from its task seconds
+    wall = time.perf_counter() - t0
+    stats["lod_s"] = min(wall, res.finish_s / max(1, workers))
+    stats["pvs_s"] = wall - stats["lod_s"]
+    stats["rays"] = int(res.rays.sum())
     progress("pvs", 1.0)
     return NavMap(
         cells=cells, tri=np.asarray(tri, np.float32), feature=np.asarray(feature, np.int32),

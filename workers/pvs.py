@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -72,6 +73,9 @@ class PvsParams:
     chunk_cells: most cells per executor item (fewer when that keeps every worker busy:
         :func:`chunk_size`); ray_threads: Embree threads per worker (0 = all cores).
     seed: seeds every cell's random stream.
+    range_m: visibility range: only triangles whose bounding box comes within this distance of the
+        (guarded) cell box may join its PVS, and only their units are aimed at (0: no limit). A
+        drone's draw distance: beyond it nothing is streamed for the cell, however open the view.
     """
 
     guard_m: float = 0.25
@@ -89,6 +93,7 @@ class PvsParams:
     chunk_cells: int = 32
     ray_threads: int = 1
     seed: int = 0
+    range_m: float = 0.0
 
 
 @dataclass
@@ -101,6 +106,10 @@ class PvsResult:
     rays: np.ndarray
     found_by_pass: list[int]
     dilated: list[np.ndarray]
+    #: per cell, what ``compute_pvs_result``'s ``finish`` gave for its final PVS (None without one), and
+    #: the task seconds it took (summed over tasks)
+    finished: list[Any] | None = None
+    finish_s: float = 0.0
 
 
 def _check(p: PvsParams) -> None:
@@ -111,9 +120,9 @@ def _check(p: PvsParams) -> None:
             raise InputError(f"PVS parameter {name}={getattr(p, name)} must be 0 or more",
                              code="invalid_pvs_params", details={"field": name})
     if (p.chunk_cells < 1 or p.guard_m < 0 or not p.adjacency_m > 0 or not p.sample_edge_m > 0
-            or not p.dilate_budget >= 0):
-        raise InputError("PVS parameters need chunk_cells >= 1, guard_m >= 0, adjacency_m > 0, sample_edge_m > 0 "
-                         "and dilate_budget >= 0", code="invalid_pvs_params")
+            or not p.dilate_budget >= 0 or not p.range_m >= 0):
+        raise InputError("PVS parameters need chunk_cells >= 1, guard_m >= 0, adjacency_m > 0, sample_edge_m > 0, "
+                         "dilate_budget >= 0 and range_m >= 0", code="invalid_pvs_params")
 
 
 def as_triangles(triangles: np.ndarray) -> np.ndarray:
@@ -130,6 +139,59 @@ def triangle_areas(triangles: np.ndarray) -> np.ndarray:
     """(T,) areas of (T, 3, 3) triangles."""
     t = np.asarray(triangles, dtype=np.float64)
     return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+def in_range(tlo: np.ndarray, thi: np.ndarray, lo: np.ndarray, hi: np.ndarray, range_m: float) -> np.ndarray:
+    """(T,) bool: the boxes [tlo, thi] (T, 3) come within ``range_m`` of box [lo, hi] (the distance
+    between the boxes, 0 where they overlap; at most the distance of any point of a triangle inside
+    its box, so the test keeps every triangle that has a point within range)."""
+    gap = np.maximum(np.maximum(tlo - hi, lo - thi), 0.0)
+    out: np.ndarray = (gap * gap).sum(axis=1) <= float(range_m) ** 2
+    return out
+
+
+class RangeIndex:
+    """Which triangles come within a range of a box (:func:`in_range`), without testing every triangle.
+
+    Triangles up to ``small_m`` in bounding-box half-diagonal are bucketed by the XY grid cell
+    (``bucket_m``) of their box centre, sorted row by row: a box within ``r`` of the query box has its
+    centre within ``r`` + its half-diagonal of the query box, so the buckets of that widened box (one
+    contiguous slice per grid row) hold every candidate. Larger triangles are always tested."""
+
+    def __init__(self, tri: np.ndarray, small_m: float = 8.0, bucket_m: float = 16.0):
+        self.n = len(tri)
+        self.tlo = tri.min(axis=1).astype(np.float64)
+        self.thi = tri.max(axis=1).astype(np.float64)
+        half = np.linalg.norm(self.thi - self.tlo, axis=1) / 2
+        small = half <= small_m
+        self.big = np.flatnonzero(~small)
+        self.reach = float(half[small].max()) if small.any() else 0.0
+        self.bucket_m = float(bucket_m)
+        centre = (self.tlo[small] + self.thi[small])[:, :2] / 2
+        self.origin = centre.min(axis=0) if len(centre) else np.zeros(2)
+        ij = np.floor((centre - self.origin) / self.bucket_m).astype(np.int64)
+        self.shape = (ij.max(axis=0) + 1) if len(ij) else np.zeros(2, np.int64)
+        key = ij[:, 1] * int(self.shape[0]) + ij[:, 0]
+        order = np.argsort(key, kind="stable")
+        self.ids = np.flatnonzero(small)[order]
+        self.starts = np.searchsorted(key[order], np.arange(int(np.prod(self.shape)) + 1))
+
+    def mask(self, lo: np.ndarray, hi: np.ndarray, range_m: float) -> np.ndarray:
+        """(T,) bool: :func:`in_range` of every triangle for box [lo, hi]."""
+        parts = [self.big]
+        if len(self.ids):
+            grow = range_m + self.reach
+            nx, ny = int(self.shape[0]), int(self.shape[1])
+            i0, j0 = np.floor((lo[:2] - grow - self.origin) / self.bucket_m).astype(np.int64)
+            i1, j1 = np.floor((hi[:2] + grow - self.origin) / self.bucket_m).astype(np.int64)
+            i0, i1 = max(int(i0), 0), min(int(i1), nx - 1)
+            for j in range(max(int(j0), 0), min(int(j1), ny - 1) + 1):
+                if i0 <= i1:
+                    parts.append(self.ids[self.starts[j * nx + i0]:self.starts[j * nx + i1 + 1]])
+        cand = np.concatenate(parts)
+        out = np.zeros(self.n, dtype=bool)
+        out[cand[in_range(self.tlo[cand], self.thi[cand], lo, hi, range_m)]] = True
+        return out
 
 
 def _vertex_ids(t: np.ndarray) -> np.ndarray:
@@ -229,6 +291,16 @@ class Scene:
     #: (U, 3) centroid and (U,) radius (farthest vertex) of every unit, once needed
     centres: np.ndarray | None = None
     radii: np.ndarray | None = None
+    #: the triangles' :class:`RangeIndex`, once needed (the visibility range)
+    ranges: RangeIndex | None = None
+
+    def within(self, lo: np.ndarray, hi: np.ndarray, range_m: float) -> np.ndarray | None:
+        """(T,) bool, the triangles within ``range_m`` of box [lo, hi] (:func:`in_range`); None for no limit."""
+        if not range_m > 0:
+            return None
+        if self.ranges is None:
+            self.ranges = RangeIndex(self.tri)
+        return self.ranges.mask(lo, hi, range_m)
 
 
 def scene_for(tri: np.ndarray, one_sided: np.ndarray | None = None, sample_edge_m: float = 4.0,
@@ -491,7 +563,10 @@ class _Sampler:
     def __init__(self, sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
                  known: np.ndarray | None, eligible: np.ndarray | None = None):
         self.sc, self.lo, self.hi, self.params, self.rng = sc, lo, hi, params, rng
-        #: (T,) bool, the triangles that may join (None: all)
+        near = sc.within(lo, hi, params.range_m)
+        if near is not None:
+            eligible = near if eligible is None else eligible & near
+        #: (T,) bool, the triangles that may join (None: all): ``eligible`` within the visibility range
         self.eligible = eligible
         T = len(sc.tri)
         if sc.tfront is None or sc.tnormal is None:
@@ -504,8 +579,10 @@ class _Sampler:
         if known is not None and len(known):
             self.found[known] = True
         c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
-        #: units the box can see (a one-sided unit only if the box reaches its front)
+        #: units the box can see (a one-sided unit only if the box reaches its front) and may take
         self.alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
+        if near is not None:
+            self.alive &= near[sc.parent]
         self.rays = 0
         self.pool = np.zeros((0, 3), dtype=np.float32)
 
@@ -592,35 +669,69 @@ class _Task:
     known: list[np.ndarray] | None
     params: PvsParams
     pass_no: int
+    #: the last pass: the task also dilates its cells' PVS and applies ``finish`` (the unguarded boxes
+    #: ``cell_lo``, ``cell_hi`` are for it), so the sets need not travel back for either
+    final: bool = False
+    cell_lo: np.ndarray | None = None
+    cell_hi: np.ndarray | None = None
 
 
-def _run_task(shared: tuple[np.ndarray, np.ndarray], task: _Task) -> tuple[list[np.ndarray], list[int]]:
-    """Sample the cells of ``task`` in the scene of ``shared = (triangles, one_sided)`` (built once per
-    process and kept: :func:`scene_for`)."""
-    tri, one_sided = shared
-    sc = scene_for(tri, one_sided, task.params.sample_edge_m, task.params.adjacency_m)
+#: ``finish(finish_shared, triangles, pvs, lo, hi) -> per cell values``: work on each cell's final PVS
+#: (``triangles`` as given to :func:`compute_pvs_result`, ``lo``/``hi`` (n, 3) the cells' own boxes)
+Finish = Callable[[Any, np.ndarray, list[np.ndarray], np.ndarray, np.ndarray], list[Any]]
+
+
+def _run_task(shared: tuple, task: _Task
+              ) -> tuple[list[np.ndarray], list[int], list[np.ndarray] | None, list[Any] | None, float]:
+    """Sample the cells of ``task`` in the scene of ``shared = (triangles, one_sided[, finish,
+    finish_shared])`` (built once per process and kept: :func:`scene_for`); a ``final`` task also dilates
+    and finishes them. Returns per cell the PVS, rays, dilated (or None) and finished (or None), and the
+    seconds ``finish`` took."""
+    tri_in, one_sided = shared[0], shared[1]
+    tri = as_triangles(tri_in)
+    p = task.params
+    sc = scene_for(tri, one_sided, p.sample_edge_m, p.adjacency_m)
     out: list[np.ndarray] = []
     rays: list[int] = []
     for j in range(len(task.index)):
-        rng = np.random.default_rng([task.params.seed, int(task.index[j]), task.pass_no])
+        rng = np.random.default_rng([p.seed, int(task.index[j]), task.pass_no])
         cand = None if task.candidates is None else task.candidates[j]
         known = None if task.known is None else task.known[j]
-        ids, n = _sample_cell(sc, task.lo[j], task.hi[j], task.params, rng, cand, known)
+        ids, n = _sample_cell(sc, task.lo[j], task.hi[j], p, rng, cand, known)
         out.append(ids)
         rays.append(n)
-    return out, rays
+    if not task.final:
+        return out, rays, None, None, 0.0
+    dilated = [np.zeros(0, np.int32)] * len(out)
+    if p.dilate_budget > 0:
+        grown = _dilate_chunk((sc.tri, _one_sided(one_sided, len(sc.tri))), (out, task.lo, task.hi, p.dilate_budget, p.range_m))
+        dilated = [np.setdiff1d(g, ids).astype(np.int32) for g, ids in zip(grown, out, strict=True)]
+        out = grown
+    finished, t0 = None, time.perf_counter()
+    if len(shared) > 2 and shared[2] is not None:
+        finished = shared[2](shared[3], tri_in, out, task.cell_lo, task.cell_hi)
+    return out, rays, dilated, finished, time.perf_counter() - t0
 
 
-_DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray]] = {}
+def _finish_chunk(shared: tuple, item: tuple[list[np.ndarray], np.ndarray, np.ndarray]) -> tuple[list[Any], float]:
+    """``finish`` of a chunk of cells' final PVS (when coherence passes ran after the first), and its seconds."""
+    tri, _front, finish, finish_shared = shared
+    pvs, lo, hi = item
+    t0 = time.perf_counter()
+    return finish(finish_shared, tri, pvs, lo, hi), time.perf_counter() - t0
 
 
-def _dilation_data(tri: np.ndarray, front: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray, np.ndarray]:
-    """Vertex incidence, areas and normals of ``tri`` (kept per process for the last triangle set)."""
+_DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray, RangeIndex]] = {}
+
+
+def _dilation_data(tri: np.ndarray, front: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray, np.ndarray, RangeIndex]:
+    """Vertex incidence, areas, normals and :class:`RangeIndex` of ``tri`` (kept per process for the
+    last triangle set)."""
     key = _key(tri) + _key(front)
     hit = _DILATION.get(key)
     if hit is None:
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
-        hit = (vertex_incidence(tri), triangle_areas(tri), normal)
+        hit = (vertex_incidence(tri), triangle_areas(tri), normal, RangeIndex(tri))
         _DILATION.clear()
         _DILATION[key] = hit
     return hit
@@ -636,14 +747,29 @@ def _reachable(tri: np.ndarray, front: np.ndarray, normal: np.ndarray, lo: np.nd
     return reach
 
 
+def _may_dilate(tri: np.ndarray, front: np.ndarray, data: tuple, lo: np.ndarray, hi: np.ndarray,
+                range_m: float) -> np.ndarray | None:
+    """(T,) bool, the triangles the dilation may add for box [lo, hi]: those it can see a side of
+    (:func:`_reachable`) within the visibility range; None for all."""
+    _vinc, _areas, normal, ranges = data
+    reach = _reachable(tri, front, normal, lo, hi)
+    if range_m > 0:
+        near = ranges.mask(lo, hi, range_m)
+        reach = near if reach is None else reach & near
+    return reach
+
+
 def _dilate_chunk(shared: tuple[np.ndarray, np.ndarray],
-                  item: tuple[list[np.ndarray], np.ndarray, np.ndarray, float]) -> list[np.ndarray]:
-    """:func:`dilate` of a chunk of cells' PVS (``item = (pvs, lo, hi, budget)``, guarded boxes) in the scene
-    ``shared = (triangles, one_sided)``; its vertex incidence, areas and normals are kept per process."""
+                  item: tuple[list[np.ndarray], np.ndarray, np.ndarray, float, float]) -> list[np.ndarray]:
+    """:func:`dilate` of a chunk of cells' PVS (``item = (pvs, lo, hi, budget, range_m)``, guarded boxes) in
+    the scene ``shared = (triangles, one_sided)``; its vertex incidence, areas, normals and boxes are kept
+    per process."""
     tri, front = shared
-    vinc, areas, normal = _dilation_data(tri, front)
-    pvs, lo, hi, budget = item
-    return [dilate(ids, vinc, areas, budget, _reachable(tri, front, normal, lo[i], hi[i])) for i, ids in enumerate(pvs)]
+    data = _dilation_data(tri, front)
+    vinc, areas = data[0], data[1]
+    pvs, lo, hi, budget, range_m = item
+    return [dilate(ids, vinc, areas, budget, _may_dilate(tri, front, data, lo[i], hi[i], range_m))
+            for i, ids in enumerate(pvs)]
 
 
 def _boxes(cells: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -693,28 +819,43 @@ def chunk_size(n: int, chunk_cells: int, workers: int, per_worker: int = 4) -> i
 def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
                        executor: Executor | None = None, *, one_sided: np.ndarray | None = None,
                        progress: Callable[[float], None] | None = None,
-                       stream_index: Sequence[int] | None = None) -> PvsResult:
+                       stream_index: Sequence[int] | None = None,
+                       finish: Finish | None = None, finish_shared: Any = None) -> PvsResult:
     """:func:`compute_pvs` with its ray counts (see :class:`PvsResult`); ``progress(fraction)`` is
     called as chunks finish (the first pass is reported as 0..0.85, coherence passes after it).
     ``stream_index``: per cell, the index seeding its random streams (default: its position in
-    ``cells``), so a subset of a decomposition's cells samples as the whole decomposition would."""
+    ``cells``), so a subset of a decomposition's cells samples as the whole decomposition would.
+    ``finish`` (a module-level function: :data:`Finish`) runs on each chunk's final PVS where it was
+    sampled, with ``finish_shared`` sent once per worker; its values are ``PvsResult.finished``. Without
+    coherence passes the first pass's tasks also dilate and finish their cells, so no PVS travels
+    between the executor and the caller but the final one."""
     _check(params)
     tri = as_triangles(triangles)
     front = _one_sided(one_sided, len(tri))
     n = len(cells)
     if n == 0:
-        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[])
+        return PvsResult(pvs=[], rays=np.zeros(0, np.int64), found_by_pass=[], dilated=[],
+                         finished=None if finish is None else [])
     lo, hi, streams = _guarded(cells, params, stream_index)
+    cell_lo, cell_hi = _boxes(cells)
     pos = {int(c.id): i for i, c in enumerate(cells)}
     nbrs = [[pos[j] for j in c.neighbors if j in pos] for c in cells]
+    fused = params.coherence_passes == 0
     with _executing(executor) as ex:
-        shared = (tri, front)
+        given = np.asarray(triangles) if finish is not None else tri
+        shared: tuple = (given, front) if finish is None else (given, front, finish, finish_shared)
         size = chunk_size(n, params.chunk_cells, parallelism(ex))
         chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
-        res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], streams[c], None, None, params, 0) for c in chunks],
-                         progress, 0.0, 0.85)
+        res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], streams[c], None, None, params, 0, fused, cell_lo[c], cell_hi[c])
+                                      for c in chunks], progress, 0.0, 0.85)
         pvs = [ids for r in res for ids in r[0]]
         rays = np.array([k for r in res for k in r[1]], dtype=np.int64)
+        if fused:
+            dilated = [d for r in res for d in r[2]]
+            finished = None if finish is None else [v for r in res for v in r[3]]
+            sampled = int(sum(len(p) - len(d) for p, d in zip(pvs, dilated, strict=True)))
+            return PvsResult(pvs=pvs, rays=rays, found_by_pass=[sampled], dilated=dilated, finished=finished,
+                             finish_s=float(sum(r[4] for r in res)))
         found_by_pass = [int(sum(len(p) for p in pvs))]
         fresh = pvs
         for pass_no in range(1, params.coherence_passes + 1):
@@ -746,12 +887,21 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
         dilated = [np.zeros(0, np.int32)] * n
         if params.dilate_budget > 0:
             size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
-            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], params.dilate_budget) for a in range(0, n, size)]
-            grown_all = [g for part in map_items(ex, _dilate_chunk, items, shared=shared) for g in part]
+            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], params.dilate_budget, params.range_m)
+                     for a in range(0, n, size)]
+            grown_all = [g for part in map_items(ex, _dilate_chunk, items, shared=(tri, front)) for g in part]
             for i, grown in enumerate(grown_all):
                 dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
                 pvs[i] = grown
-    return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated)
+        finished, finish_s = None, 0.0
+        if finish is not None:
+            size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
+            items2 = [(pvs[a:a + size], cell_lo[a:a + size], cell_hi[a:a + size]) for a in range(0, n, size)]
+            parts = map_items(ex, _finish_chunk, items2, shared=shared)
+            finished = [v for part, _s in parts for v in part]
+            finish_s = float(sum(s for _p, s in parts))
+    return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated, finished=finished,
+                     finish_s=finish_s)
 
 
 def compute_pvs(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
@@ -905,7 +1055,8 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
     holes64 = np.asarray(holes, np.float64).reshape(-1, 3, 3)
     h_parent, h_v0, h_e1, h_e2, h_normal, h_front = _hole_units(as_triangles(holes), p.sample_edge_m)
     front = _one_sided(one_sided, len(sc.tri))
-    vinc, areas, normal = _dilation_data(sc.tri, front)
+    data = _dilation_data(sc.tri, front)
+    vinc, areas = data[0], data[1]
     want = np.zeros(len(sc.tri), dtype=bool)
     want[np.asarray(targets, np.int64)] = True
     found_out, rays, dilated = [], [], []
@@ -940,7 +1091,7 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
         if p.dilate_budget > 0 and len(ids):
             allowed = eligible.copy()
             allowed[known] = False
-            reach = _reachable(sc.tri, front, normal, task.lo[j], task.hi[j])
+            reach = _may_dilate(sc.tri, front, data, task.lo[j], task.hi[j], p.range_m)
             if reach is not None:
                 allowed &= reach
             grown = np.setdiff1d(dilate(ids, vinc, areas, p.dilate_budget, allowed), ids).astype(np.int32)
