@@ -184,6 +184,40 @@ def test_executors_give_identical_results(city_cells):
         assert a.tolist() == b.tolist() == c.tolist()
 
 
+def _feature_counts(shared: np.ndarray, tri: np.ndarray, pvs: list, lo: np.ndarray, hi: np.ndarray) -> list:
+    """A ``finish`` for the test below: per cell its box and how many PVS triangles each feature has."""
+    return [(lo[i].tolist(), hi[i].tolist(), np.bincount(shared[p], minlength=shared.max() + 1).tolist())
+            for i, p in enumerate(pvs)]
+
+
+def test_the_first_pass_dilates_and_finishes_where_it_samples(city_cells):
+    """Without coherence passes the tasks that sample also dilate and run ``finish``: the sets equal a
+    run without dilation dilated afterwards, and ``finish`` sees each cell's final set and own box
+    (chunked by 3 cells, with a coherence pass that finds nothing new the same holds via separate maps)."""
+    tri, cells, _ = city_cells
+    cells = cells[:8]
+    t = as_triangles(tri)
+    feature = np.arange(len(t)) % 7
+    params = PvsParams(uniform_rays=512, initial_rays=1, adaptive_rays=2, adaptive_rounds=2, chunk_cells=3, seed=3,
+                       range_m=20.0)
+    with LocalExecutor(2) as ex:
+        fused = compute_pvs_result(cells, tri, params, ex, finish=_feature_counts, finish_shared=feature)
+        plain = compute_pvs_result(cells, tri, PvsParams(**{**params.__dict__, "dilate_budget": 0.0}), ex)
+        passes = compute_pvs_result(cells, tri, PvsParams(**{**params.__dict__, "coherence_passes": 1, "neighbor_rays": 0}),
+                                    ex, finish=_feature_counts, finish_shared=feature)
+    vinc, areas = vertex_incidence(t), triangle_areas(t)
+    assert fused.finish_s > 0 and fused.finished is not None and passes.finished is not None
+    for i, c in enumerate(cells):
+        lo, hi = np.asarray(c.min) - params.guard_m, np.asarray(c.max) + params.guard_m
+        allowed = in_range(t.min(axis=1), t.max(axis=1), lo, hi, params.range_m)
+        want = dilate(plain.pvs[i], vinc, areas, params.dilate_budget, allowed)
+        assert fused.pvs[i].tolist() == want.tolist() == passes.pvs[i].tolist()
+        assert fused.dilated[i].tolist() == np.setdiff1d(want, plain.pvs[i]).tolist()
+        counts = np.bincount(feature[want], minlength=feature.max() + 1).tolist()
+        assert fused.finished[i] == passes.finished[i] == (np.asarray(c.min).tolist(), np.asarray(c.max).tolist(), counts)
+    assert fused.found_by_pass == plain.found_by_pass
+
+
 def _scaled(shared: tuple[int, int], item: int) -> int:
     return shared[0] * item + shared[1]
 

@@ -348,9 +348,9 @@ def load_las_chunked(
     name: str | None = None,
     chunk_points: int = 1_000_000,
 ) -> LocalCloud:
-    """:func:`load_cloud` of a LAS / LAZ (or COPC) file without holding its arrays in memory: two passes
-    over laspy's chunk iterator, the first for the bounds (hence the frame and origin) and the colour
-    depth, the second writing ``out_dir/xyz.npy`` ((N, 3) float32, an ``np.lib.format.open_memmap``)
+    """:func:`load_cloud` of a LAS / LAZ (or COPC) file without holding its arrays in memory: two passes,
+    the first for the bounds (hence the frame and origin) and the colour depth (over the raw records of
+    an uncompressed file: ``LasChunks.raw_scan``; else over laspy's chunk iterator), the second writing ``out_dir/xyz.npy`` ((N, 3) float32, an ``np.lib.format.open_memmap``)
     and ``out_dir/rgb.npy`` ((N, 3) uint8, when the file has colour) chunk by chunk. The result equals
     ``load_cloud(path, ...)`` bit for bit (the same float64 operations on every coordinate); its
     ``xyz`` and ``rgb`` are the memmaps. Memory: a few chunks of ``chunk_points`` points.
@@ -367,7 +367,13 @@ def load_las_chunked(
     hi = np.full(3, -np.inf)
     wide_max = 0
     seen = 0
-    for xyz, wide in las.chunks(chunk_points):
+    fast = las.raw_scan(chunk_points)
+    if fast is not None and np.isfinite(fast[0]).all() and np.isfinite(fast[1]).all():
+        lo, hi, wide_max = fast
+        seen = n
+        if progress is not None:
+            progress(0.5)
+    for xyz, wide in las.chunks(chunk_points) if seen < n else ():
         finite_rows = np.isfinite(xyz).all(axis=1)
         if not finite_rows.all():
             bad = int(len(xyz) - np.count_nonzero(finite_rows))  # counted in this chunk

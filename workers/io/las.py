@@ -102,6 +102,38 @@ class LasChunks:
                 raise
             raise malformed(self.name, fmt_guess, self.head, f"the LAZ decoder refused the header ({e})") from e
 
+    def raw_scan(self, chunk_points: int = CHUNK_POINTS) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """For an uncompressed file: the per-axis (min, max) of the coordinates (scale/offset applied,
+        float64) and the largest colour value (0 without colour), exactly as a pass over :meth:`chunks`
+        gives them, from a memory map of the raw records (no decoding: ``raw * scale + offset`` in
+        float64 is monotonic in ``raw``, so the extremes of the coordinates are those of the raw
+        integers). None for a compressed file, or records the point format's dtype does not describe."""
+        if self.fmt != "las":
+            return None
+        with self._open(self.fmt) as reader:
+            dtype = reader.header.point_format.dtype()
+            record = int(reader.header.point_format.size)
+        if dtype.itemsize != record:
+            return None
+        raw = np.memmap(self.path, dtype=dtype, mode="r", offset=self.offset_to_point_data, shape=(self.count,))
+        rmin = [np.iinfo(np.int64).max] * 3
+        rmax = [np.iinfo(np.int64).min] * 3
+        wide_max = 0
+        for a in range(0, self.count, chunk_points):
+            part = raw[a:a + chunk_points]
+            for axis, name in enumerate(("X", "Y", "Z")):
+                col = part[name]
+                rmin[axis] = min(rmin[axis], int(col.min()))
+                rmax[axis] = max(rmax[axis], int(col.max()))
+            if self.has_rgb:
+                wide_max = max(wide_max, *(int(part[c].max()) for c in ("red", "green", "blue")))
+        del raw
+        lo, hi = np.zeros(3), np.zeros(3)
+        for axis in range(3):
+            ends = np.array([rmin[axis], rmax[axis]], dtype=np.float64) * self.scales[axis] + self.offsets[axis]
+            lo[axis], hi[axis] = float(ends.min()), float(ends.max())
+        return lo, hi, wide_max
+
     def chunks(self, chunk_points: int = CHUNK_POINTS):
         """Yield ``(xyz (k, 3) float64, wide (k, 3) uint16 or None)`` for every chunk, in file order."""
         name, fmt, count, size = self.name, self.fmt, self.count, self.size
