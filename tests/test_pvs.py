@@ -246,6 +246,30 @@ def test_every_executor_takes_a_shared_input_and_reports_progress():
         assert two.map(abs, [-1, 2]) == [1, 2]  # the original protocol still holds
 
 
+def _pid(_item: int) -> tuple[int, bool]:
+    import os
+    import sys
+
+    return os.getpid(), "workers.tiled.planes" in sys.modules
+
+
+def test_warm_up_starts_the_pool_with_its_imports_before_the_first_map():
+    import os
+
+    from workers.executor import warm_up
+
+    with LocalExecutor(2) as ex:
+        warm_up(ex, ["workers.tiled.planes"])
+        pool = ex._pool
+        assert pool is not None and len(pool._processes) == 2  # started, not waited for
+        started = set(pool._processes)
+        got = ex.map(_pid, list(range(6)))
+        assert {p for p, _ in got} <= started and all(loaded for _, loaded in got)
+        assert os.getpid() not in started
+    warm_up(LocalExecutor(1), ["workers.tiled.planes"])  # in-process: nothing to start
+    warm_up(_PlainMapper(), ["workers.tiled.planes"])
+
+
 def test_default_executor_follows_the_dask_variable(monkeypatch):
     monkeypatch.delenv("NAVTILES_DASK_SCHEDULER", raising=False)
     assert isinstance(default_executor(), LocalExecutor)

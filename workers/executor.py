@@ -29,7 +29,7 @@ import multiprocessing
 import os
 import signal
 from collections import OrderedDict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol
 
@@ -96,6 +96,23 @@ def _ignore_stop_signals() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
+def _import_all(modules: Sequence[str]) -> int:
+    """Pool warm-up task: import ``modules`` (a worker's first task then finds them loaded)."""
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
+    return os.getpid()
+
+
+def warm_up(ex: Any, modules: Sequence[str]) -> None:
+    """Start ``ex``'s workers now, each importing ``modules``, without waiting (so that they start while
+    the caller does serial work); a no-op for executors that keep no local pool."""
+    warm = getattr(ex, "warm", None)
+    if warm is not None:
+        warm(modules)
+
+
 class LocalExecutor:
     """A process pool of ``processes`` workers (1 = run in this process, no pool).
 
@@ -116,6 +133,20 @@ class LocalExecutor:
         """How many items run at once."""
         return self.processes
 
+    def _ensure_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.processes,
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_ignore_stop_signals)
+        return self._pool
+
+    def warm(self, modules: Sequence[str]) -> None:
+        """Start the pool's processes now, each importing ``modules`` (:func:`warm_up`; not waited for)."""
+        if self.processes > 1:
+            pool = self._ensure_pool()
+            for _ in range(self.processes):
+                pool.submit(_import_all, list(modules))
+
     def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
             progress: Fraction | None = None) -> list[Any]:
         items = list(items)
@@ -127,13 +158,10 @@ class LocalExecutor:
                 if progress is not None:
                     progress((i + 1) / len(items))
             return out
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.processes,
-                                             mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_ignore_stop_signals)
+        pool = self._ensure_pool()
         if progress is None:
-            return list(self._pool.map(call, items))
-        futures = [self._pool.submit(call, item) for item in items]
+            return list(pool.map(call, items))
+        futures = [pool.submit(call, item) for item in items]
         try:
             for done, _f in enumerate(as_completed(futures), 1):
                 progress(done / len(items))

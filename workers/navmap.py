@@ -39,7 +39,7 @@ from schemas.errors import ConflictError, InputError
 from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PVS, NAV_TRIANGLES, MapLayout
 from tiles.layout import partial as partial_of
 from workers.base import Progress, no_progress
-from workers.executor import Executor, default_executor, parallelism
+from workers.executor import Executor, default_executor, parallelism, warm_up
 from workers.lod import LodParams, l_max, l_max_cells, quantize
 from workers.navcells import Cell, CellParams, decompose
 from workers.pvs import PvsParams, compute_pvs_result
@@ -160,25 +160,26 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
               executor: Executor | None = None, progress: Progress = no_progress) -> NavMap:
     """Cells, PVS and per-cell LOD of the triangles ``tri`` (T, 3, 3) with feature ids ``feature`` (T,)."""
     stats: dict = {}
-    progress("cells", 0.0)
-    t0 = time.perf_counter()
-    cells = decompose(tri, points, params.cells)
-    stats["cells_s"] = time.perf_counter() - t0
-    progress("cells", 1.0)
-    progress("pvs", 0.0)
-    t0 = time.perf_counter()
     own = executor is None
     ex = default_executor() if own else executor
     try:
+        warm_up(ex, ["workers.pvs", "workers.navmap"])  # the workers start while the cells are decomposed
+        progress("cells", 0.0)
+        t0 = time.perf_counter()
+        cells = decompose(tri, points, params.cells)
+        stats["cells_s"] = time.perf_counter() - t0
+        progress("cells", 1.0)
+        progress("pvs", 0.0)
+        t0 = time.perf_counter()
         res = compute_pvs_result(cells, tri, params.pvs, ex, progress=lambda f: progress("pvs", f),
                                  finish=lod_finish, finish_shared=(np.asarray(feature), params.lod))
         lods = res.finished or []
+        wall = time.perf_counter() - t0
         workers = parallelism(ex)
     finally:
         if own:
             ex.close()  # type: ignore[union-attr]
     # the LOD runs in the PVS stage's tasks: its share of the stage's wall time, from its task seconds
-    wall = time.perf_counter() - t0
     stats["lod_s"] = min(wall, res.finish_s / max(1, workers))
     stats["pvs_s"] = wall - stats["lod_s"]
     stats["rays"] = int(res.rays.sum())

@@ -35,7 +35,7 @@ from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.tileset import map_pad, write_block_tileset, write_point_block
 from workers.base import Progress, scaled
-from workers.executor import default_executor
+from workers.executor import default_executor, warm_up
 from workers.meshes import feature_meshes, plane_meshes, residual_meshes, storage_report
 from workers.meshes.model import RESIDUAL_FEATURE, Residual
 from workers.planes import PlaneParams
@@ -114,6 +114,7 @@ def build_map_tiled(map_dir: Path, progress: Progress, params, tile: TileParams 
         with default_executor(params.processes) as ex:
             t0 = time.perf_counter()
             progress("planes", 0.0)
+            warm_up(ex, ["workers.tiled.planes", "workers.tiled.build"])  # the workers start during the spill
             spill(layout.cloud / "xyz.npy", layout.cloud / "rgb.npy" if with_rgb else None, grid, spill_dir,
                   tile.chunk_points, progress=scaled(progress, "planes", 0.0, 0.1))
             timings["spill"] = time.perf_counter() - t0
