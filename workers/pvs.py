@@ -702,23 +702,33 @@ def _run_task(shared: tuple, task: _Task
         rays.append(n)
     if not task.final:
         return out, rays, None, None, 0.0
-    dilated = [np.zeros(0, np.int32)] * len(out)
+    out, dilated, finished, secs = _close(shared, sc.tri, _one_sided(one_sided, len(sc.tri)), out, task.lo, task.hi,
+                                          task.cell_lo, task.cell_hi, p)
+    return out, rays, dilated, finished, secs
+
+
+def _close(shared: tuple, tri: np.ndarray, front: np.ndarray, pvs: list[np.ndarray], lo: np.ndarray, hi: np.ndarray,
+           cell_lo: np.ndarray | None, cell_hi: np.ndarray | None, p: PvsParams
+           ) -> tuple[list[np.ndarray], list[np.ndarray], list[Any] | None, float]:
+    """The end of a chunk of cells' sampling: the dilation of their PVS (guarded boxes ``lo``, ``hi``),
+    then ``finish`` of ``shared = (triangles, one_sided[, finish, finish_shared])`` on the final sets
+    (their own boxes ``cell_lo``, ``cell_hi``). Returns (final PVS, dilated, finished or None, finish seconds)."""
+    dilated = [np.zeros(0, np.int32)] * len(pvs)
     if p.dilate_budget > 0:
-        grown = _dilate_chunk((sc.tri, _one_sided(one_sided, len(sc.tri))), (out, task.lo, task.hi, p.dilate_budget, p.range_m))
-        dilated = [np.setdiff1d(g, ids).astype(np.int32) for g, ids in zip(grown, out, strict=True)]
-        out = grown
+        grown = _dilate_chunk((tri, front), (pvs, lo, hi, p.dilate_budget, p.range_m))
+        dilated = [np.setdiff1d(g, ids).astype(np.int32) for g, ids in zip(grown, pvs, strict=True)]
+        pvs = grown
     finished, t0 = None, time.perf_counter()
     if len(shared) > 2 and shared[2] is not None:
-        finished = shared[2](shared[3], tri_in, out, task.cell_lo, task.cell_hi)
-    return out, rays, dilated, finished, time.perf_counter() - t0
+        finished = shared[2](shared[3], shared[0], pvs, cell_lo, cell_hi)
+    return pvs, dilated, finished, time.perf_counter() - t0
 
 
-def _finish_chunk(shared: tuple, item: tuple[list[np.ndarray], np.ndarray, np.ndarray]) -> tuple[list[Any], float]:
-    """``finish`` of a chunk of cells' final PVS (when coherence passes ran after the first), and its seconds."""
-    tri, _front, finish, finish_shared = shared
-    pvs, lo, hi = item
-    t0 = time.perf_counter()
-    return finish(finish_shared, tri, pvs, lo, hi), time.perf_counter() - t0
+def _close_chunk(shared: tuple, item: tuple) -> tuple[list[np.ndarray], list[np.ndarray], list[Any] | None, float]:
+    """:func:`_close` as an executor item ``(pvs, lo, hi, cell_lo, cell_hi, params)`` (after coherence passes)."""
+    pvs, lo, hi, cell_lo, cell_hi, p = item
+    tri = as_triangles(shared[0])
+    return _close(shared, tri, _one_sided(shared[1], len(tri)), pvs, lo, hi, cell_lo, cell_hi, p)
 
 
 _DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray, RangeIndex]] = {}
@@ -885,21 +895,18 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             if not added:
                 break
         dilated = [np.zeros(0, np.int32)] * n
-        if params.dilate_budget > 0:
+        finished = None
+        finish_s = 0.0
+        if params.dilate_budget > 0 or finish is not None:  # one map: the dilation, then finish
             size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
-            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], params.dilate_budget, params.range_m)
+            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], cell_lo[a:a + size], cell_hi[a:a + size], params)
                      for a in range(0, n, size)]
-            grown_all = [g for part in map_items(ex, _dilate_chunk, items, shared=(tri, front)) for g in part]
-            for i, grown in enumerate(grown_all):
-                dilated[i] = np.setdiff1d(grown, pvs[i]).astype(np.int32)
-                pvs[i] = grown
-        finished, finish_s = None, 0.0
-        if finish is not None:
-            size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
-            items2 = [(pvs[a:a + size], cell_lo[a:a + size], cell_hi[a:a + size]) for a in range(0, n, size)]
-            parts = map_items(ex, _finish_chunk, items2, shared=shared)
-            finished = [v for part, _s in parts for v in part]
-            finish_s = float(sum(s for _p, s in parts))
+            parts = map_items(ex, _close_chunk, items, shared=shared)
+            pvs = [g for part in parts for g in part[0]]
+            dilated = [d for part in parts for d in part[1]]
+            if finish is not None:
+                finished = [v for part in parts for v in part[2] or []]
+            finish_s = float(sum(part[3] for part in parts))
     return PvsResult(pvs=pvs, rays=rays, found_by_pass=found_by_pass, dilated=dilated, finished=finished,
                      finish_s=finish_s)
 
