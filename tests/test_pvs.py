@@ -184,6 +184,26 @@ def test_executors_give_identical_results(city_cells):
         assert a.tolist() == b.tolist() == c.tolist()
 
 
+def test_sampling_the_units_in_range_alone_casts_the_same_rays(city_cells):
+    """With a range a cell samples the view of the units in range (``Scene.view``): the same rays, the
+    same PVS as sampling the whole scene with the far units switched off (first pass and coherence)."""
+    from workers.pvs import _sample_cell, scene_for
+
+    tri, cells, _ = city_cells
+    params = PvsParams(uniform_rays=256, initial_rays=1, adaptive_rays=2, adaptive_rounds=3, range_m=15.0, seed=2)
+    sc = scene_for(as_triangles(tri), None, params.sample_edge_m, params.adjacency_m)
+    for i, c in enumerate(cells[:10]):
+        lo, hi = np.asarray(c.min) - params.guard_m, np.asarray(c.max) + params.guard_m
+        wide = _sample_cell(sc, lo, hi, params, np.random.default_rng([2, i]), None, None, narrow=False)
+        view = _sample_cell(sc, lo, hi, params, np.random.default_rng([2, i]), None, None, narrow=True)
+        assert wide[1] == view[1] and wide[0].tolist() == view[0].tolist() and len(view[0])
+        cand = np.arange(0, len(sc.tri), 5)
+        known = view[0][::2]
+        wide = _sample_cell(sc, lo, hi, params, np.random.default_rng([3, i]), cand, known, narrow=False)
+        view = _sample_cell(sc, lo, hi, params, np.random.default_rng([3, i]), cand, known, narrow=True)
+        assert wide[1] == view[1] and wide[0].tolist() == view[0].tolist()
+
+
 def _feature_counts(shared: np.ndarray, tri: np.ndarray, pvs: list, lo: np.ndarray, hi: np.ndarray) -> list:
     """A ``finish`` for the test below: per cell its box and how many PVS triangles each feature has."""
     return [(lo[i].tolist(), hi[i].tolist(), np.bincount(shared[p], minlength=shared.max() + 1).tolist())

@@ -238,9 +238,13 @@ def dilate(ids: np.ndarray, vinc: sparse.csr_matrix, areas: np.ndarray, budget: 
         return ids.astype(np.int32)
     m = np.zeros(vinc.shape[0], dtype=bool)
     m[ids] = True
-    near = _neighbors_of(vinc, m) & ~m
-    if allowed is not None:
-        near &= allowed
+    if allowed is None:
+        near = _neighbors_of(vinc, m) & ~m
+    else:  # only the rows that may join or are held: the work scales with them, not the map
+        rows = np.flatnonzero(allowed | m)
+        near = np.zeros(len(m), dtype=bool)
+        near[rows[_neighbors_of(vinc[rows], m[rows])]] = True
+        near &= allowed & ~m
     ring = np.flatnonzero(near)
     ring = ring[np.argsort(areas[ring], kind="stable")]
     m[ring[np.cumsum(areas[ring]) <= budget * float(areas[ids].sum())]] = True
@@ -293,6 +297,17 @@ class Scene:
     radii: np.ndarray | None = None
     #: the triangles' :class:`RangeIndex`, once needed (the visibility range)
     ranges: RangeIndex | None = None
+
+    def view(self, units: np.ndarray) -> Scene:
+        """The scene with only the sampling units ``units`` (ascending): the same ray-casting scene and
+        triangles (ids stay global), the units' arrays cut to them, and their incidence on only the keys
+        they use, so that work per unit (adjacency, targeting) scales with the units kept, not the map."""
+        inc = self.inc[units]
+        keys, local = np.unique(inc.indices, return_inverse=True)
+        inc = sparse.csr_matrix((inc.data, local.reshape(-1), inc.indptr), shape=(len(units), len(keys)))
+        return Scene(rays=self.rays, tri=self.tri, parent=self.parent[units], v0=self.v0[units], e1=self.e1[units],
+                     e2=self.e2[units], inc=inc, normal=self.normal[units], front=self.front[units],
+                     tfront=self.tfront, tnormal=self.tnormal, ranges=self.ranges)
 
     def within(self, lo: np.ndarray, hi: np.ndarray, range_m: float) -> np.ndarray | None:
         """(T,) bool, the triangles within ``range_m`` of box [lo, hi] (:func:`in_range`); None for no limit."""
@@ -561,19 +576,25 @@ class _Sampler:
     cast, and the origins of the last rays that found something (the pool of adaptive rounds)."""
 
     def __init__(self, sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
-                 known: np.ndarray | None, eligible: np.ndarray | None = None):
-        self.sc, self.lo, self.hi, self.params, self.rng = sc, lo, hi, params, rng
-        near = sc.within(lo, hi, params.range_m)
-        if near is not None:
-            eligible = near if eligible is None else eligible & near
-        #: (T,) bool, the triangles that may join (None: all): ``eligible`` within the visibility range
-        self.eligible = eligible
+                 known: np.ndarray | None, eligible: np.ndarray | None = None, narrow: bool = True):
         T = len(sc.tri)
         if sc.tfront is None or sc.tnormal is None:
             sc.tfront = np.zeros(T, dtype=bool)
             sc.tfront[sc.parent[sc.front]] = True
             sc.tnormal = np.cross(sc.tri[:, 1] - sc.tri[:, 0], sc.tri[:, 2] - sc.tri[:, 0])
-        self.front_t, self.tnormal = sc.tfront, sc.tnormal
+        near = sc.within(lo, hi, params.range_m)
+        if near is not None:
+            eligible = near if eligible is None else eligible & near
+            if narrow:  # only the units in range: the sampler's scene is their view (:meth:`Scene.view`)
+                sc = sc.view(np.flatnonzero(near[sc.parent]))
+                near = None
+        #: the scene sampled (with ``narrow`` and a range: the view of the units in range)
+        self.sc, self.lo, self.hi, self.params, self.rng = sc, lo, hi, params, rng
+        #: (T,) bool, the triangles that may join (None: all): ``eligible`` within the visibility range
+        self.eligible = eligible
+        assert sc.tfront is not None and sc.tnormal is not None
+        self.front_t: np.ndarray = sc.tfront
+        self.tnormal: np.ndarray = sc.tnormal
         self.any_front = bool(self.front_t.any())
         self.found = np.zeros(T, dtype=bool)
         if known is not None and len(known):
@@ -634,15 +655,17 @@ class _Sampler:
 
 
 def _sample_cell(sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
-                 candidates: np.ndarray | None, known: np.ndarray | None) -> tuple[np.ndarray, int]:
+                 candidates: np.ndarray | None, known: np.ndarray | None, narrow: bool = True) -> tuple[np.ndarray, int]:
     """Triangles found from box [lo, hi] (already guarded) and the rays cast.
 
     candidates None: the first PVS (uniform rays, initial targeted rays, adaptive rounds).
     Otherwise a coherence pass: the units of ``candidates`` get ``neighbor_rays`` each (then
     adaptive rounds), given the ``known`` PVS; only triangles beyond ``known`` are returned.
-    One-sided units whose front the box cannot reach are never targeted.
+    One-sided units whose front the box cannot reach are never targeted. ``narrow``: with a visibility
+    range, sample the view of the units in range (:meth:`Scene.view`; the same rays and result).
     """
-    s = _Sampler(sc, lo, hi, params, rng, known)
+    s = _Sampler(sc, lo, hi, params, rng, known, narrow=narrow)
+    sc = s.sc
     T = len(sc.tri)
     if candidates is None:
         new = np.zeros(T, dtype=bool)
@@ -1084,7 +1107,7 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
             free[known] = False
             behind = in_shadow(task.lo[j], task.hi[j], hlo, hhi, centres, radii, free[sc.parent])
             eligible[sc.parent[behind]] = True
-        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known, eligible)
+        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known, eligible, narrow=False)
         held = s.found.copy()
         new = s.target(np.flatnonzero((want & ~held)[sc.parent] & s.alive), p.initial_rays, False)
         if len(mine) and p.initial_rays:
