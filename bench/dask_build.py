@@ -284,11 +284,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeats", type=int, default=1, help="runs of each build (medians reported); more on a busy machine")
+    ap.add_argument("--coherence-passes", type=int, default=NAV["pvs"]["coherence_passes"],
+                    help="the PVS's coherence passes (0, the product default: each PVS task also dilates its "
+                         "cells and computes their LOD)")
     args = ap.parse_args()
+    NAV["pvs"]["coherence_passes"] = args.coherence_passes
 
     from workers.executor import DaskExecutor, LocalExecutor
 
-    out: dict = {"load_start": _load(), "cpus": os.cpu_count(), "repeats": args.repeats}
+    out: dict = {"load_start": _load(), "cpus": os.cpu_count(), "repeats": args.repeats, "nav_params": NAV}
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
         base, build = build_base(tmp)
