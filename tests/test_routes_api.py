@@ -83,11 +83,10 @@ def test_routes_between_points_and_between_cells_are_the_workers_plan(world):
         sp = c.post(f"/api/maps/{map_id}/stream-plan", headers=H,
                     json={"path": got["polyline"], "speed_mps": vehicle.speed_mps})
         assert sp.status_code == 200, sp.text
-        # a route's stream leaves the up-front alternatives unpriced (stream-plan prices them)
+        # a route's stream prices the up-front alternatives as stream-plan does
         plan = sp.json()
         assert plan["strategies"]["stream"] == plan["total_bytes"] and plan["cheapest"] in plan["strategies"]
-        assert got["stream"]["strategies"] is None and got["stream"]["cheapest"] is None
-        assert got["stream"] == {**plan, "strategies": None, "cheapest": None}
+        assert got["stream"] == plan
         assert got["stream"]["cells"] == got["cells"] and f["bytes"] == got["stream"]["total_bytes"]
         # the same stream the workers price along the route's own cell visits
         assert want.stream is not None and got["stream"]["total_bytes"] == want.stream["total_bytes"]

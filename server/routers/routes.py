@@ -28,8 +28,9 @@ from server.events.rows import COLUMNS, event_from_row
 from server.geoframe import answer_wgs84, local_position, require_georef
 from server.mapstore import MapContent, georef_of
 from server.tileurls import TileUrls, plan_urls
+from tiles.cells import LEVELS
 from workers.routes import Vehicle, plan_route
-from workers.stream import IndexSizes, plan_stream, split_path
+from workers.stream import IndexSizes, plan_stream, price_strategies, split_path
 from workers.visibility import Seen
 
 router = APIRouter(prefix="/api/maps/{map_id}", tags=["routes"])
@@ -81,8 +82,9 @@ def _event_point(conn, row, event_id: str) -> np.ndarray:
 
 def _stream(content: MapContent, first: int, polyline: np.ndarray, speed_mps: float, urls: TileUrls,
             map_id: str) -> StreamPlan:
-    """stream-plan's answer for the polyline (lod auto, deltas exact, the GLBs' URLs); for a route of no
-    length (the start already sees the goal point) the first cell's GLB alone."""
+    """stream-plan's answer for the polyline (lod auto, deltas exact, the GLBs' URLs, and the up-front
+    alternatives priced: ``strategies``, ``cheapest``); for a route of no length (the start already sees
+    the goal point) the first cell's GLB alone, with no alternatives."""
     sizes = IndexSizes(content.index)
     if float(np.linalg.norm(np.diff(polyline, axis=0), axis=1).sum()) <= 0:
         initial = int(sizes.cell(first))
@@ -90,7 +92,9 @@ def _stream(content: MapContent, first: int, polyline: np.ndarray, speed_mps: fl
                 "duration_s": 0.0, "mean_bandwidth_bps": 0.0, "lod": "auto", "speed_mps": float(speed_mps),
                 "length_m": 0.0, "outside_m": 0.0, "skipped_points": 0}
     else:
-        plan = plan_stream(split_path(content.lo, content.hi, polyline), sizes, speed_mps)
+        split = split_path(content.lo, content.hi, polyline)
+        plan = plan_stream(split, sizes, speed_mps)
+        price_strategies(plan, split, content.auto_sizes(), LEVELS.index("fine"))
     return StreamPlan.model_validate(plan_urls(urls, map_id, plan))
 
 
