@@ -258,3 +258,19 @@ def test_the_ground_band_holds_the_street(density, dz):
     for i in range(0, len(lo_g), 64):
         bad = ((near[:, None] > lo_g[None, i:i + 64] - m) & (near[:, None] < hi_g[None, i:i + 64] + m)).all(axis=2)
         assert not bad.any(), "a sampled counted point is within the clearance of a ground cell"
+
+
+def test_a_lattice_with_no_free_voxel_gives_no_boxes_and_an_indoor_scan_builds_aerial_cells(tmp_path):
+    """The office scan has no ground band under its ceiling (its free space is all aerial): the ground
+    lattice is empty, gives no boxes, and the navigation build still succeeds with aerial cells only."""
+    from tests.conftest import shared_path
+    from workers.ingest import load_cloud
+    from workers.navcells import greedy_boxes
+    from workers.pipeline import BuildParams, build_map, build_nav_stage, save_cloud
+
+    lo, hi, lab = greedy_boxes(np.zeros((4, 5, 6), np.int8), {1: (2, 2, 2)})
+    assert lo.shape == hi.shape == (0, 3) and lab.shape == (0,)
+    save_cloud(load_cloud(shared_path("data/realworld/office1.pcd")), tmp_path)
+    build_map(tmp_path, params=BuildParams())
+    report = build_nav_stage(tmp_path, params=BuildParams())
+    assert report["cells"] > 0 and report["kinds"] == {"ground": 0, "aerial": report["cells"]}

@@ -368,6 +368,9 @@ def greedy_boxes(kind: np.ndarray, caps: dict[int, tuple[int, int, int]]) -> tup
         cap[:, label] = c
     # 1. runs along z
     r, z0, z1, lab = _runs(kind.reshape(nx * ny, nz), cap[2])
+    if not len(r):  # nothing to cover (e.g. no free voxel of this lattice's kind)
+        empty = np.zeros((0, 3), dtype=np.int64)
+        return empty, empty.copy(), np.zeros(0, dtype=kind.dtype)
     ix, iy = np.divmod(r, ny)
     # 2. merge along x: keys (y, z0, z1, label), pos x
     first, x0, x1 = _merge(np.stack([iy, z0, z1, lab], axis=1), ix, cap[0])
