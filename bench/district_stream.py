@@ -87,41 +87,14 @@ def pipeline_build(map_dir: Path, params) -> dict:
             "mean_pvs_faces": nav["mean_pvs_faces"], "content": nav["content"]}
 
 
-def pipeline_build_no_content(map_dir: Path, params) -> dict:
-    """:func:`pipeline_build` without the content stage (its files are priced by encoding the GLBs the
-    paths need, byte for byte the same): ``build_map``, then ``build_nav`` and ``save_nav``."""
-    from workers.executor import default_executor
-    from workers.navmap import build_nav, save_nav
-    from workers.pipeline import build_map, load_cloud, load_meshes, triangles_of
-
-    t0 = time.perf_counter()
-    result = build_map(map_dir, params=params)
-    t1 = time.perf_counter()
-    xyz, _rgb, _meta = load_cloud(map_dir)
-    tri, feature = triangles_of(load_meshes(map_dir)["fine"])
-    with default_executor(params.processes) as ex:
-        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params, ex)
-    save_nav(nav, map_dir)
-    t2 = time.perf_counter()
-    return {"map_s": round(t1 - t0, 1), "nav_s": round(t2 - t1, 1), "map_stages_s": result.timings,
-            "nav_stages_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"]},
-            "planes": result.planes, "faces": result.faces, "cells": len(nav.cells),
-            "kinds": {k: sum(c.kind == k for c in nav.cells) for k in ("ground", "aerial")},
-            "triangles": int(len(tri)), "rays": nav.stats["rays"],
-            "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1), "content": None}
-
-
-def tiled_build_no_content(map_dir: Path, params) -> dict:
-    """:func:`pipeline_build_no_content` through the tiled build (``workers.tiled.build_map_tiled``: the
-    cloud read in chunks, planes, meshes and tiles per XY tile); its stages run on the Dask cluster of
-    ``NAVTILES_DASK_SCHEDULER`` when it is set (``--dask``), as do the PVS and LOD."""
+def _nav_no_content(map_dir: Path, params, result, map_s: float, **extra) -> dict:
+    """``build_nav`` and ``save_nav`` on a map whose map stages ran (``result``: their BuildResult, in
+    ``map_s`` seconds), on ``default_executor`` (the Dask cluster of ``NAVTILES_DASK_SCHEDULER`` when set);
+    the timings and figures :func:`build_district` records."""
     from workers.executor import default_executor
     from workers.navmap import build_nav, save_nav
     from workers.pipeline import load_cloud, load_meshes, triangles_of
-    from workers.tiled.build import build_map_tiled
 
-    t0 = time.perf_counter()
-    result = build_map_tiled(map_dir, lambda _stage, _f: None, params)
     t1 = time.perf_counter()
     xyz, _rgb, _meta = load_cloud(map_dir)
     tri, feature = triangles_of(load_meshes(map_dir)["fine"])
@@ -130,13 +103,34 @@ def tiled_build_no_content(map_dir: Path, params) -> dict:
         nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params, ex)
     save_nav(nav, map_dir)
     t2 = time.perf_counter()
-    return {"builder": "tiled", "executor": executor, "map_s": round(t1 - t0, 1), "nav_s": round(t2 - t1, 1),
+    return {**extra, "executor": executor, "map_s": round(map_s, 1), "nav_s": round(t2 - t1, 1),
             "map_stages_s": result.timings,
             "nav_stages_s": {"cells": nav.stats["cells_s"], "pvs": nav.stats["pvs_s"], "lod": nav.stats["lod_s"]},
             "planes": result.planes, "faces": result.faces, "cells": len(nav.cells),
             "kinds": {k: sum(c.kind == k for c in nav.cells) for k in ("ground", "aerial")},
             "triangles": int(len(tri)), "rays": nav.stats["rays"],
             "mean_pvs_faces": round(float(np.diff(nav.pvs_offsets).mean()), 1), "content": None}
+
+
+def pipeline_build_no_content(map_dir: Path, params) -> dict:
+    """:func:`pipeline_build` without the content stage (its files are priced by encoding the GLBs the
+    paths need, byte for byte the same): ``build_map``, then ``build_nav`` and ``save_nav``."""
+    from workers.pipeline import build_map
+
+    t0 = time.perf_counter()
+    result = build_map(map_dir, params=params)
+    return _nav_no_content(map_dir, params, result, time.perf_counter() - t0)
+
+
+def tiled_build_no_content(map_dir: Path, params) -> dict:
+    """:func:`pipeline_build_no_content` through the tiled build (``workers.tiled.build_map_tiled``: the
+    cloud read in chunks, planes, meshes and tiles per XY tile); its stages run on the Dask cluster of
+    ``NAVTILES_DASK_SCHEDULER`` when it is set (``--dask``), as do the PVS and LOD."""
+    from workers.tiled.build import build_map_tiled
+
+    t0 = time.perf_counter()
+    result = build_map_tiled(map_dir, lambda _stage, _f: None, params)
+    return _nav_no_content(map_dir, params, result, time.perf_counter() - t0, builder="tiled")
 
 
 def _builder(spec: str) -> Callable:

@@ -9,9 +9,8 @@ import laspy
 import numpy as np
 import pytest
 
+from tests.conftest import shared_path
 from workers.io.las import LasChunks
-
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "realworld"
 
 
 def _decoded(las: LasChunks, chunk: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -55,9 +54,9 @@ def test_raw_scan_equals_a_decoded_pass(tmp_path, scales, point_format, colour_m
 
 
 def test_raw_scan_of_a_real_file_and_none_for_laz():
-    las = LasChunks(SHARED / "autzen_trim.las")
+    las = LasChunks(shared_path("data/realworld/autzen_trim.las"))
     got = las.raw_scan(100_000)
     assert got is not None
     want = _decoded(las, 100_000)
     assert got[0].tobytes() == want[0].tobytes() and got[1].tobytes() == want[1].tobytes() and got[2] == want[2]
-    assert LasChunks(SHARED / "ahn3_cropped_1.laz").raw_scan() is None
+    assert LasChunks(shared_path("data/realworld/ahn3_cropped_1.laz")).raw_scan() is None

@@ -368,12 +368,14 @@ def load_las_chunked(
     wide_max = 0
     seen = 0
     fast = las.raw_scan(chunk_points)
-    if fast is not None and np.isfinite(fast[0]).all() and np.isfinite(fast[1]).all():
+    if fast is not None and not (np.isfinite(fast[0]).all() and np.isfinite(fast[1]).all()):
+        fast = None  # a non-finite scale or offset: the decoded pass below names the first bad point
+    if fast is not None:
         lo, hi, wide_max = fast
-        seen = n
         if progress is not None:
             progress(0.5)
-    for xyz, wide in las.chunks(chunk_points) if seen < n else ():
+    decoded = las.chunks(chunk_points) if fast is None else ()
+    for xyz, wide in decoded:
         finite_rows = np.isfinite(xyz).all(axis=1)
         if not finite_rows.all():
             bad = int(len(xyz) - np.count_nonzero(finite_rows))  # counted in this chunk

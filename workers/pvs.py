@@ -194,6 +194,21 @@ class RangeIndex:
         return out
 
 
+_RANGES: dict[str, RangeIndex] = {}
+
+
+def _range_index(tri: np.ndarray, key: str | None = None) -> RangeIndex:
+    """The :class:`RangeIndex` of ``tri`` (float32, as scenes hold it), one per process for the last
+    triangle set, shared by the sampling (``Scene.within``) and the dilation."""
+    key = key or _key(tri)
+    hit = _RANGES.get(key)
+    if hit is None:
+        hit = RangeIndex(tri)
+        _RANGES.clear()
+        _RANGES[key] = hit
+    return hit
+
+
 def _vertex_ids(t: np.ndarray) -> np.ndarray:
     """(3T,) int64 vertex id of every corner of (T, 3, 3) float64 triangles: corners on the same
     ``tol.merge`` grid point (0.1 mm) are one vertex."""
@@ -314,7 +329,7 @@ class Scene:
         if not range_m > 0:
             return None
         if self.ranges is None:
-            self.ranges = RangeIndex(self.tri)
+            self.ranges = _range_index(self.tri)
         return self.ranges.mask(lo, hi, range_m)
 
 
@@ -754,17 +769,17 @@ def _close_chunk(shared: tuple, item: tuple) -> tuple[list[np.ndarray], list[np.
     return _close(shared, tri, _one_sided(shared[1], len(tri)), pvs, lo, hi, cell_lo, cell_hi, p)
 
 
-_DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray, RangeIndex]] = {}
+_DILATION: dict[str, tuple[sparse.csr_matrix, np.ndarray, np.ndarray, str]] = {}
 
 
-def _dilation_data(tri: np.ndarray, front: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray, np.ndarray, RangeIndex]:
-    """Vertex incidence, areas, normals and :class:`RangeIndex` of ``tri`` (kept per process for the
-    last triangle set)."""
+def _dilation_data(tri: np.ndarray, front: np.ndarray) -> tuple[sparse.csr_matrix, np.ndarray, np.ndarray, str]:
+    """Vertex incidence, areas, normals and content key of ``tri`` (its :func:`_range_index` key; kept
+    per process for the last triangle set)."""
     key = _key(tri) + _key(front)
     hit = _DILATION.get(key)
     if hit is None:
         normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]).astype(np.float64)
-        hit = (vertex_incidence(tri), triangle_areas(tri), normal, RangeIndex(tri))
+        hit = (vertex_incidence(tri), triangle_areas(tri), normal, _key(tri))
         _DILATION.clear()
         _DILATION[key] = hit
     return hit
@@ -784,10 +799,10 @@ def _may_dilate(tri: np.ndarray, front: np.ndarray, data: tuple, lo: np.ndarray,
                 range_m: float) -> np.ndarray | None:
     """(T,) bool, the triangles the dilation may add for box [lo, hi]: those it can see a side of
     (:func:`_reachable`) within the visibility range; None for all."""
-    _vinc, _areas, normal, ranges = data
+    _vinc, _areas, normal, key = data
     reach = _reachable(tri, front, normal, lo, hi)
     if range_m > 0:
-        near = ranges.mask(lo, hi, range_m)
+        near = _range_index(tri, key).mask(lo, hi, range_m)
         reach = near if reach is None else reach & near
     return reach
 

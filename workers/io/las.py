@@ -87,6 +87,9 @@ class LasChunks:
             self.scales = np.asarray(header.scales, dtype=np.float64)
             self.offsets = np.asarray(header.offsets, dtype=np.float64)
             self.offset_to_point_data = int(header.offset_to_point_data)
+            #: the raw records' numpy dtype, when it describes them whole (for :meth:`raw_scan`)
+            dtype = header.point_format.dtype()
+            self.record_dtype = dtype if dtype.itemsize == record_size else None
 
     def _open(self, fmt_guess: str):
         try:
@@ -108,14 +111,9 @@ class LasChunks:
         gives them, from a memory map of the raw records (no decoding: ``raw * scale + offset`` in
         float64 is monotonic in ``raw``, so the extremes of the coordinates are those of the raw
         integers). None for a compressed file, or records the point format's dtype does not describe."""
-        if self.fmt != "las":
+        if self.fmt != "las" or self.record_dtype is None:
             return None
-        with self._open(self.fmt) as reader:
-            dtype = reader.header.point_format.dtype()
-            record = int(reader.header.point_format.size)
-        if dtype.itemsize != record:
-            return None
-        raw = np.memmap(self.path, dtype=dtype, mode="r", offset=self.offset_to_point_data, shape=(self.count,))
+        raw = np.memmap(self.path, dtype=self.record_dtype, mode="r", offset=self.offset_to_point_data, shape=(self.count,))
         rmin = [np.iinfo(np.int64).max] * 3
         rmax = [np.iinfo(np.int64).min] * 3
         wide_max = 0
