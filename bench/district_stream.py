@@ -19,13 +19,17 @@
    whole path lies in aerial cells (longer than a row: out over one row, back over the next).
 3. ``workers.stream_report.stream_report`` prices every path at 20 m/s (gzip bytes as served): the
    whole map up front (fine), full PVS per cell, deltas at fine, coarse and automatic LOD, upgrade
-   deltas, the client cache, the cache with a 2 s lookahead, and the path's union up front (the
-   lower bound at automatic LOD).
+   deltas, the client cache, the cache with a 2 s lookahead, the same on the known path (each item
+   once, at its finest level on the path) and the path's union up front (the lower bound at
+   automatic LOD). ``--range`` sets the PVS visibility range and ``--piece`` cuts the planes into
+   pieces (``ContentParams.piece_m``); ``--map-from`` reuses the map stages of a district built before
+   and runs only the navigation step.
 
 Goals (``goals``): along the 1 km paths the best per-cell streaming strategy at automatic LOD sends
 at least 10x fewer bytes than the whole map and at most 1.3x the path's union.
 
-    python bench/district_stream.py [--size 1100 250] [--points N] [--map-dir DIR] [--json]
+    python bench/district_stream.py [--size 1100 250] [--points N] [--range R] [--piece P]
+                                    [--map-from DIR] [--map-dir DIR] [--json]
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import json
 import math
 import os
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -68,7 +73,7 @@ DISTRICT_NAV: dict[str, dict] = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "
 POINTS_PER_M2 = 10.0
 STREET_HEIGHT_M = 3.0  # the middle of the ground band (2 m clearance to 4 m)
 #: the strategies that stream per cell at automatic LOD
-STREAMING = ("delta_auto", "upgrade_auto", "cached_auto", "lookahead_auto")
+STREAMING = ("delta_auto", "upgrade_auto", "cached_auto", "lookahead_auto", "planned_auto")
 GOAL_WHOLE_OVER_STREAM, GOAL_STREAM_OVER_UNION = 10.0, 1.3
 
 
@@ -91,17 +96,21 @@ def _nav_no_content(map_dir: Path, params, result, map_s: float, **extra) -> dic
     """``build_nav`` and ``save_nav`` on a map whose map stages ran (``result``: their BuildResult, in
     ``map_s`` seconds), on ``default_executor`` (the Dask cluster of ``NAVTILES_DASK_SCHEDULER`` when set);
     the timings and figures :func:`build_district` records."""
+    from workers.celltiles import content_store, nav_triangles
     from workers.executor import default_executor
     from workers.navmap import build_nav, save_nav
-    from workers.pipeline import load_cloud, load_meshes, triangles_of
+    from workers.pipeline import load_cloud, load_meshes
 
     t1 = time.perf_counter()
     xyz, _rgb, _meta = load_cloud(map_dir)
-    tri, feature = triangles_of(load_meshes(map_dir)["fine"])
+    piece_m = params.nav_params.content.piece_m
+    sources: dict | None = {} if piece_m > 0 else None
+    store = content_store(load_meshes(map_dir), piece_m, sources)
+    tri, feature, item, face = nav_triangles(store, sources)
     with default_executor(params.processes) as ex:
         executor = type(ex).__name__
-        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params, ex)
-    save_nav(nav, map_dir)
+        nav = build_nav(tri, feature, np.asarray(xyz), params.nav_params, ex, item=item, face=face)
+    save_nav(nav, map_dir, pieces=store if piece_m > 0 else None)
     t2 = time.perf_counter()
     return {**extra, "executor": executor, "map_s": round(map_s, 1), "nav_s": round(t2 - t1, 1),
             "map_stages_s": result.timings,
@@ -131,6 +140,26 @@ def tiled_build_no_content(map_dir: Path, params) -> dict:
     t0 = time.perf_counter()
     result = build_map_tiled(map_dir, lambda _stage, _f: None, params)
     return _nav_no_content(map_dir, params, result, time.perf_counter() - t0, builder="tiled")
+
+
+def nav_only(map_from: Path) -> Callable:
+    """A builder that takes the map stages (cloud, planes, meshes, tiles) of the district already built in
+    ``map_from`` (hard links) and runs only the navigation step, with this run's parameters; its timings
+    keep ``map_from``'s map stages."""
+    from workers.pipeline import BuildResult
+
+    def build(map_dir: Path, params) -> dict:
+        from tiles.layout import CLOUD_DIR, MESHES_DIR, PLANES_DIR, TILES_DIR
+
+        for name in (CLOUD_DIR, PLANES_DIR, MESHES_DIR, TILES_DIR):
+            if (map_from / name).is_dir():
+                shutil.copytree(map_from / name, map_dir / name, copy_function=os.link, dirs_exist_ok=True)
+        before = json.loads((map_from / "bench_build.json").read_text())
+        result = BuildResult(tiles=0, tileset_bytes=0, points=0, planes=before["planes"], points_on_planes=0,
+                             faces=before["faces"], storage={}, timings=before["map_stages_s"])
+        return _nav_no_content(map_dir, params, result, before["map_s"], map_from=str(map_from))
+
+    return build
 
 
 def _builder(spec: str) -> Callable:
@@ -338,14 +367,14 @@ def summary(doc: dict, lengths: list[float]) -> dict:
 
 def lookahead_sweep(map_dir: Path, paths: dict, speed: float, horizons: list[float], sizes_from: str,
                     doc: dict) -> dict:
-    """Per path, the cached client's bytes with each lookahead horizon (s), over the path's union."""
+    """Per path, the cached client's bytes with each lookahead horizon (s), over the path's union, and the
+    same for the client on a known route (``deltas="planned"``)."""
     from tiles.cells import SetEncoder
-    from workers.celltiles import content_sets, load_cell_sets
-    from workers.pipeline import load_meshes
+    from workers.celltiles import content_sets, load_cell_sets, load_content_meshes
     from workers.stream import EncodedSizes, plan_stream
 
     cells = load_cells_json(map_dir)
-    meshes = load_meshes(map_dir)
+    meshes = load_content_meshes(map_dir)
     if sizes_from == "index":
         index = load_cell_content(content_dir(map_dir))
         encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
@@ -362,7 +391,9 @@ def lookahead_sweep(map_dir: Path, paths: dict, speed: float, horizons: list[flo
         row = {}
         for h in horizons:
             total = plan_stream(split, sizes, speed, deltas="cached", lookahead_s=h)["total_bytes"]
-            row[f"{h:g}"] = {"bytes": total, "over_union": _ratio(total, union[name])}
+            planned = plan_stream(split, sizes, speed, deltas="planned", lookahead_s=h)["total_bytes"]
+            row[f"{h:g}"] = {"bytes": total, "over_union": _ratio(total, union[name]),
+                             "planned_bytes": planned, "planned_over_union": _ratio(planned, union[name])}
         out[name] = row
     return out
 
@@ -370,7 +401,7 @@ def lookahead_sweep(map_dir: Path, paths: dict, speed: float, horizons: list[flo
 def markdown(doc: dict, lengths: list[float]) -> str:
     """The table of the docs: per path, kB of each strategy and the ratios."""
     names = ["whole_map", "full_pvs", "delta_fine", "delta_auto", "upgrade_auto", "cached_auto", "lookahead_auto",
-             "path_union"]
+             "planned_auto", "path_union"]
     rows = {(r["path"], r["strategy"]): r for r in doc["rows"]}
     head = "| path | length m | cells | " + " | ".join(names) + " | whole / best | best / union | best kB/s |"
     lines = [head, "|" + "---|" * (len(names) + 6)]
@@ -422,6 +453,11 @@ def main() -> int:
                          "(bench.district_stream:pipeline_build also runs the content stage)")
     ap.add_argument("--range", type=float, default=0.0, dest="range_m",
                     help="PVS visibility range in metres (PvsParams.range_m; 0: no limit)")
+    ap.add_argument("--piece", type=float, default=0.0, dest="piece_m",
+                    help="cut planes into pieces at this grid size in metres (ContentParams.piece_m; 0: whole)")
+    ap.add_argument("--map-from", type=Path,
+                    help="take the map stages of this built district (same --size, --points, --seed) and run only "
+                         "the navigation step")
     ap.add_argument("--dask", type=int, default=0, metavar="N",
                     help="build on a real Dask cluster: a scheduler and N worker processes started here")
     ap.add_argument("--cache-dir", type=Path, default=Path(tempfile.gettempdir()) / "navtiles-bench")
@@ -435,6 +471,8 @@ def main() -> int:
     nav: dict[str, dict] = dict(DISTRICT_NAV)
     if args.range_m > 0:
         nav["pvs"] = {**DISTRICT_NAV["pvs"], "range_m": args.range_m}
+    if args.piece_m > 0:
+        nav["content"] = {"piece_m": args.piece_m}
     key = hashlib.sha256(json.dumps([repr(district), nav], sort_keys=True).encode()).hexdigest()[:12]
     map_dir = args.map_dir or args.cache_dir / f"district-{size[0]:g}x{size[1]:g}-{key}"
     result: dict = {"bench": "district_stream", "speed_mps": args.speed, "lookahead_s": args.lookahead,
@@ -447,8 +485,15 @@ def main() -> int:
     else:
         map_dir.mkdir(parents=True, exist_ok=True)
         with _cluster(args.dask, map_dir):
-            result["build"] = {"reused": False, "dask_workers": args.dask,
-                               **build_district(map_dir, district, _builder(args.builder), nav)}
+            if args.map_from is not None:
+                from workers.pipeline import BuildParams
+
+                builder = nav_only(args.map_from)
+                out = builder(map_dir, BuildParams(nav_params=NavParams.from_json(nav)))
+                (map_dir / "bench_build.json").write_text(json.dumps(out, indent=1))
+            else:
+                out = build_district(map_dir, district, _builder(args.builder), nav)
+            result["build"] = {"reused": False, "dask_workers": args.dask, **out}
     paths, labels = district_paths(map_dir, district, args.lengths)
     t0 = time.perf_counter()
     sizes_from = "index" if has_cell_tiles(map_dir) else "encoded"

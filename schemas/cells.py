@@ -36,7 +36,8 @@ class FeatureLod(WireModel):
     """A (feature, level of detail) item: a plane id (or ``-1 - i``: residual piece i) at one level.
 
     The feature is a plane id, or ``-1 - i`` for the i-th residual (non-planar) piece, as in the GLBs'
-    node extras."""
+    node extras; on a map whose content is cut into pieces (``content.piece_m``), a piece id (at least
+    2^24) for the piece of a plane in one grid square."""
 
     feature: Integer
     lod: LodLevel
@@ -46,6 +47,8 @@ class VisibleFeature(FeatureLod):
     """A feature visible from the cell, at the level the cell wants it."""
 
     l_max: float = Field(description="largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m")
+    plane: int | None = Field(None, description="for a piece: the plane it is part of (as in its GLB node's extras)")
+    piece: list[int] | None = Field(None, description="for a piece: its grid square [i, j] (x from i·piece_m, y from j·piece_m)")
 
 
 class CellLod(WireModel):
@@ -59,7 +62,9 @@ class CellPvs(WireModel):
     """The fine triangles potentially visible from the cell, each with its L(φ,d) maximum over the cell.
 
     Triangle ``i`` is face ``face[i]`` of feature ``feature[i]``'s fine mesh (the face order of the
-    fine LOD in the tiles and of ``/tiles/{map_id}/cells/...`` content).
+    fine LOD in the tiles and, for a map not cut into pieces, of ``/tiles/{map_id}/cells/...`` content).
+    On a map cut into pieces the features are planes and the faces those of the tiles; a face cut into
+    several pieces is listed once, with the largest L of its parts.
     """
 
     cell_id: int

@@ -14,7 +14,7 @@ from schemas.sensors import PositionFrame
 StreamLod = Literal["auto", LodLevel]
 STREAM_LODS: tuple[StreamLod, ...] = get_args(StreamLod)
 TransitionKind = Literal["delta", "upgrade", "missing", "cell", "since"]
-StreamDeltas = Literal["exact", "upgrade", "cached"]
+StreamDeltas = Literal["exact", "upgrade", "cached", "planned"]
 #: stream: the plan itself; path_union: the union of the path's cells' sets before take-off (the lower
 #: bound); whole_map: every feature of the map before take-off
 StreamStrategy = Literal["stream", "path_union", "whole_map"]
@@ -63,9 +63,12 @@ class StreamPlanRequest(WireModel):
                                                       "that `from` does not hold); upgrade: the upgrade GLB (what "
                                                       "`from` does not cover: a finer level held is kept); cached: "
                                                       "the client keeps everything it received and downloads only "
-                                                      "the items it does not cover yet (the missing route)")
+                                                      "the items it does not cover yet (the missing route); "
+                                                      "planned: the same client on a route it knows, each item "
+                                                      "asked for at the finest level the rest of the path wants "
+                                                      "(the missing route's route), so none is sent twice")
     lookahead_s: Number = Field(0.0, ge=0, le=3600,
-                               description="with deltas: cached, each download also covers the cells the path "
+                               description="with deltas: cached or planned, each download also covers the cells the path "
                                            "enters within this many seconds after it (the missing route's "
                                            "ahead), each feature at the finest level any of them wants; 0: "
                                            "only the cell entered")
@@ -124,6 +127,10 @@ class MissingRequest(WireModel):
                              description="cells the client will enter next: the answer then covers them "
                                          "too, each feature at the finest level the cell or any of them "
                                          "wants")
+    route: list[Integer] = Field(default_factory=list, max_length=100_000,
+                                 description="cells the client will pass later on a route it knows: the answer "
+                                             "covers only the cell (and ahead), but each item at the finest level "
+                                             "any of these cells wants too, so none is needed again finer")
 
     @model_validator(mode="after")
     def _one_form(self) -> MissingRequest:

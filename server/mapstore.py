@@ -114,12 +114,15 @@ class MapContent:
         with self._lock:
             hit = self._sizes.get(key)
             if hit is None:
+                from workers.celltiles import load_content_meshes
                 from workers.pipeline import load_meshes
                 from workers.stream import EncodedSizes
 
-                encoder = SetEncoder(load_meshes(self.map_dir), center=np.asarray(self.index.center),
+                encoder = SetEncoder(load_content_meshes(self.map_dir), center=np.asarray(self.index.center),
                                      quantize=self.index.quantized)
-                hit = EncodedSizes(encoder, sets(encoder), [sorted(n) for n in self.neighbors])
+                pieced = MapLayout(self.map_dir).nav_pieces.is_file()
+                hit = EncodedSizes(encoder, sets(encoder), [sorted(n) for n in self.neighbors],
+                                   whole_meshes=load_meshes(self.map_dir) if pieced else None)
                 self._sizes[key] = hit
             return hit
 

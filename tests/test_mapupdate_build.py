@@ -120,12 +120,12 @@ def make_diff(map_dir: Path, kinds: tuple[str, ...]) -> PlaneDiff:
                      region_xy=region)
 
 
-def make_base(out: Path) -> Path:
+def make_base(out: Path, nav: dict | None = None) -> Path:
     city = generate_city(CITY)
     local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
                                      source_format="npy"), "m")
     save_cloud(local, out)
-    params = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
+    params = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(nav or NAV), processes=2)
     build_map(out, params=params)
     build_nav_stage(out, params=params)
     return out

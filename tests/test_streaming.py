@@ -627,6 +627,51 @@ def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells
     assert r.json()["error"]["details"]["cells"] == [len(nav.cells) + 5]
 
 
+def test_a_planned_flight_sends_the_paths_union_once_through_the_missing_route(city, store):
+    """With ``deltas: planned`` a client that knows its path asks on entering each cell for its items at
+    the finest level the rest of the path wants (the missing route's ``route``): the bytes are those
+    answers', every item is sent once, and what the flight receives is exactly the path's union (each
+    feature at the finest level any visited cell wants)."""
+    c, m, _ = city
+    nav, meshes = store["nav"], store["meshes"]
+    chain = _chain(store)
+    path = _through(store, chain + chain[-2::-1])
+    url = f"/api/maps/{m['id']}/stream-plan"
+    plan = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "planned"}).json()
+    cached = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "cached"}).json()
+    visits = plan["cells"]
+    assert plan["deltas"] == "planned" and visits == cached["cells"]
+
+    def missing(cell: int, held: set, route: list[int]):
+        body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)], "route": route}
+        r = c.post(f"/api/maps/{m['id']}/cells/{cell}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"},
+                   json=body)
+        assert r.status_code == 200 and r.headers["content-encoding"] == "gzip", r.text
+        return r
+
+    first = missing(visits[0], set(), visits[1:])
+    assert plan["initial_bytes"] == int(first.headers["content-length"])
+    held = set(_decode(first.content))
+    sent = list(held)
+    for k, t in enumerate(plan["transitions"], start=1):
+        r = missing(t["to"], held, visits[k + 1:])
+        assert t["kind"] == "missing" and t["bytes"] == int(r.headers["content-length"]), k
+        got = _decode(r.content)
+        for (fid, lod), (v, faces) in got.items():
+            assert np.array_equal(faces, meshes[lod][fid][1])
+            _assert_decodes_to(v, meshes[lod][fid][0], store["index"].quantized, (fid, lod))
+        held |= set(got)
+        sent += list(got)
+        assert _covers(held, _content_set(nav, meshes, visits[k]))
+    union = _finest(set().union(*(_content_set(nav, meshes, v) for v in visits)))
+    assert sorted(sent) == sorted((f, LEVELS[lv]) for f, lv in union.items())  # each item once, at its finest
+    assert plan["total_bytes"] <= cached["total_bytes"]
+    assert plan["strategies"]["path_union"] <= plan["total_bytes"]
+    r = c.post(f"/api/maps/{m['id']}/cells/{visits[0]}/missing", headers=ADMIN,
+               json={"features": [], "lods": [], "route": [visits[1], len(nav.cells) + 5]})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_route"
+
+
 def test_stream_plan_outside_and_invalid(city, store):
     c, m, _ = city
     url = f"/api/maps/{m['id']}/stream-plan"
@@ -664,10 +709,10 @@ def test_report_stream_writes_figures_and_tables(city, store, tmp_path):
     table = json.loads((out / "table_5_2.json").read_text())
     rows = {(r["path"], r["strategy"]): r for r in table["rows"]}
     strategies = {"whole_map", "full_pvs", "full_pvs_fine", "delta_fine", "delta_coarse", "delta_auto",
-                  "upgrade_auto", "cached_fine", "cached_auto", "lookahead_auto", "path_union"}
+                  "upgrade_auto", "cached_fine", "cached_auto", "lookahead_auto", "planned_auto", "path_union"}
     assert set(rows) == {(p, s) for p in ("roof", "ground") for s in strategies}
     md = (out / "table_5_2.md").read_text()
-    assert md.count("\n| roof |") == 11 and md.count("\n| ground |") == 11
+    assert md.count("\n| roof |") == 12 and md.count("\n| ground |") == 12
     nav = store["nav"]
     paths = json.loads((out / "paths.json").read_text())
     for name, kind in (("roof", "aerial"), ("ground", "ground")):

@@ -105,7 +105,22 @@ def finest_set(sets: Sequence[CellSet]) -> CellSet:
         f, lev = f[order], lev[order]
         first = np.r_[True, f[1:] != f[:-1]]
         f, lev = f[first], lev[first]
-    return f.astype(np.int32), lev.astype(np.uint8)
+    return f.astype(np.int64), lev.astype(np.uint8)
+
+
+def route_levels(dst: CellSet, route: Sequence[CellSet]) -> CellSet:
+    """``dst``'s features, each at the finest level ``dst`` or any set of ``route`` wants it (the sets of
+    the cells a client will pass later): sent so, no item of ``dst`` is needed again finer on the route."""
+    f, lev = np.asarray(dst[0], np.int64), np.asarray(dst[1], np.uint8).copy()
+    if not route or not len(f):
+        return f, lev
+    rf, rl = finest_set(list(route))
+    at = np.searchsorted(rf, f)
+    ok = at < len(rf)
+    hit = np.zeros(len(f), bool)
+    hit[ok] = rf[at[ok]] == f[ok]
+    lev[hit] = np.minimum(lev[hit], rl[at[hit]])
+    return f, lev
 
 
 def missing_set(held: CellSet, dst: CellSet) -> CellSet:

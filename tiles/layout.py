@@ -11,8 +11,8 @@ checked against these names by a test (it cannot import them).
     ├── planes/planes.json               the extracted planes
     ├── meshes/meshes.npz                the feature meshes at every LOD
     ├── tiles/tileset.json, tiles/...    the OGC 3D Tiles 1.1 tileset (points/: the cloud's, external)
-    ├── nav/cells.json, triangles.npz,   the navigation cells, their PVS and per-cell LOD
-    │   pvs.npz, lod.npz
+    ├── nav/cells.json, triangles.npz,   the navigation cells, their PVS and per-cell LOD (and,
+    │   pvs.npz, lod.npz[, pieces.npz]   for a map cut into pieces, the content's meshes)
     ├── navtiles/index.json              the cell content: content/{hash}.glb.gz and the links
     │   ├── content/{hash}.glb.gz        cells/{id}.glb.gz, cells/{from}/to/{to}.glb.gz,
     │   └── cells/...                    cells/{from}/upgrade/{to}.glb.gz onto them
@@ -47,6 +47,8 @@ NAV_CELLS = "cells.json"
 NAV_TRIANGLES = "triangles.npz"
 NAV_PVS = "pvs.npz"
 NAV_LOD = "lod.npz"
+#: with pieces (tiles/pieces.py): the content mesh store the cell content is encoded from
+NAV_PIECES = "pieces.npz"
 #: the cell content (tiles/cells.py writes it)
 CONTENT_DIR = "navtiles"
 CONTENT_INDEX = "index.json"
@@ -146,6 +148,10 @@ class MapLayout:
     @property
     def nav_lod(self) -> Path:
         return self.nav / NAV_LOD
+
+    @property
+    def nav_pieces(self) -> Path:
+        return self.nav / NAV_PIECES
 
     @property
     def content(self) -> Path:

@@ -1,7 +1,8 @@
 """GLB files of triangle meshes, one glTF node and mesh per feature.
 
 Each mesh node carries ``extras: {"feature": <plane id, -1 for non-planar>, "lod": "fine|medium|coarse"}``
-(as CONTRACT.md requires of cell and delta GLBs). The mesh nodes are the children of one root node
+(as CONTRACT.md requires of cell and delta GLBs); a piece of a plane cut at the content grid
+(tiles/pieces.py) has its piece id as ``feature`` and adds ``"plane"`` and ``"piece": [i, j]``. The mesh nodes are the children of one root node
 whose ``translation`` is the centre the positions are stored relative to (float32 keeps
 sub-millimetre precision whatever the distance to the map origin). Positions are glTF y-up
 (:func:`tiles.glb.local_to_gltf`).
@@ -53,6 +54,7 @@ from tiles.glb import (
     node_matrix,
     read_glb,
 )
+from tiles.pieces import piece_extras
 from tiles.tolerance import tol
 
 ELEMENT_ARRAY_BUFFER = 34963
@@ -260,7 +262,7 @@ def assemble_mesh_glb(encoded: Sequence[EncodedMesh], center_gltf: np.ndarray, *
         if e.quantized:
             node["translation"] = e.translation
             node["scale"] = [e.scale] * 3
-        node["extras"] = {"feature": e.feature, "lod": e.lod}
+        node["extras"] = {"feature": e.feature, "lod": e.lod, **piece_extras(e.feature)}
         nodes.append(node)
     views: list[dict[str, Any]] = []
     offset = 0

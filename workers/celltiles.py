@@ -19,16 +19,51 @@ import numpy as np
 
 from tiles.cells import LEVELS, CellSet, SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
 from tiles.layout import CONTENT_DIR, MapLayout
+from tiles.pieces import cut_store, plane_of
 from workers.executor import Executor, map_items
 from workers.navmap import NavMap
 
 
+def content_store(meshes: dict, piece_m: float = 0.0, sources: dict | None = None) -> dict:
+    """The mesh store the cell content is encoded from: the map's (``workers.pipeline.load_meshes``), with
+    ``piece_m`` > 0 every plane wider than that cut into pieces (``tiles.pieces.cut_store``; ``sources``
+    receives each fine piece's source faces)."""
+    return meshes if piece_m <= 0 else cut_store(meshes, piece_m, sources)
+
+
+def nav_triangles(store: dict, sources: dict | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """(tri (T, 3, 3), feature (T,) int32, item, face) of a content store's fine meshes, the navigation
+    stages' input. ``sources`` (pieces' source faces, from :func:`content_store`) given: ``item`` (T,)
+    int64 content ids and ``face`` (T,) the face of the feature's fine mesh each triangle is (or was cut
+    from); else both None (the ids are the features)."""
+    from workers.pipeline import triangles_of
+
+    tri, ids = triangles_of(store["fine"], np.int64)
+    if sources is None:
+        return tri, ids.astype(np.int32), None, None
+    face = np.concatenate([sources[i] if i in sources else np.arange(len(f), dtype=np.int32)
+                           for i, (_v, f) in store["fine"].items()]) if len(ids) else np.zeros(0, np.int32)
+    return tri, plane_of(ids).astype(np.int32), ids, face.astype(np.int32)
+
+
+def load_content_meshes(map_dir: Path) -> dict:
+    """The store a map's cell content was encoded from: ``nav/pieces.npz`` when the map was cut into
+    pieces, else its meshes."""
+    from workers.navmap import load_store
+    from workers.pipeline import load_meshes
+
+    pieces = MapLayout(map_dir).nav_pieces
+    return load_store(pieces) if pieces.is_file() else load_meshes(map_dir)
+
+
 def cell_sets(nav: NavMap) -> list[CellSet]:
-    """Per cell: (features ascending, level index of each) as the LOD stage chose them."""
+    """Per cell: (features ascending, level index of each) as the LOD stage chose them (content ids
+    with pieces)."""
     out = []
     for c in nav.cells:
         f, _l, lev = nav.lod(c.id)
-        out.append((np.asarray(f, np.int32), np.asarray(lev, np.uint8)))
+        out.append((np.asarray(f, np.int64), np.asarray(lev, np.uint8)))
     return out
 
 
@@ -47,7 +82,7 @@ def load_cell_sets(map_dir: Path) -> list[CellSet]:
     """:func:`cell_sets` of a saved map, read from ``nav/lod.npz`` alone (no triangles, no PVS)."""
     with np.load(MapLayout(map_dir).nav_lod) as z:
         off, feature, level = z["offsets"], z["feature"], z["lod"]
-    return [(feature[off[c]:off[c + 1]].astype(np.int32), level[off[c]:off[c + 1]].astype(np.uint8))
+    return [(feature[off[c]:off[c + 1]].astype(np.int64), level[off[c]:off[c + 1]].astype(np.uint8))
             for c in range(len(off) - 1)]
 
 
@@ -75,7 +110,7 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
                      quantize: bool = False) -> dict:
     """Write every cell GLB and every neighbour delta of ``nav`` into ``map_dir/navtiles``.
 
-    meshes: the map's mesh store (``workers.pipeline.load_meshes``). progress(fraction) in [0, 1].
+    meshes: the content's mesh store (:func:`content_store`). progress(fraction) in [0, 1].
     executor: encodes chunks of cells (e.g. the PVS stage's process pool or Dask cluster; the mesh store
     travels once per worker); default: two threads.
     quantize: the meshes as KHR_mesh_quantization (``NavParams.content.quantize``).
@@ -90,5 +125,5 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
     return totals
 
 
-__all__ = ["CONTENT_DIR", "build_cell_tiles", "cell_sets", "content_dir", "content_sets", "force_level", "forced_sets",
-           "has_cell_tiles", "load_cell_content", "load_cell_sets"]
+__all__ = ["CONTENT_DIR", "build_cell_tiles", "cell_sets", "content_dir", "content_sets", "content_store", "force_level",
+           "forced_sets", "has_cell_tiles", "load_cell_content", "load_cell_sets", "load_content_meshes", "nav_triangles"]

@@ -15,11 +15,21 @@ residual (non-planar) piece. Layout written under ``map_dir/nav`` (atomically: a
 directory renamed when complete)::
 
     cells.json       {"params": {...}, "cells": [{"id","kind","min","max","neighbors","pvs_faces"}]}
-    triangles.npz    tri (T, 3, 3) float32 fine triangles; feature (T,) int32
+    triangles.npz    tri (T, 3, 3) float32 fine triangles; feature (T,) int32; with pieces
+                     (``ContentParams.piece_m``) also item (T,) int64, the content id of each
+                     triangle's piece, and face (T,) int32, the face of its feature's fine mesh it
+                     was cut from
+    pieces.npz       with pieces: the content mesh store (tiles/pieces.py), as meshes/meshes.npz
+                     with int64 ids
     pvs.npz          offsets (C + 1,) int64; triangles (sum,) int32: cell c's PVS is
                      triangles[offsets[c]:offsets[c + 1]] (sorted ids into triangles.npz)
-    lod.npz          offsets (C + 1,) int64; feature (sum,) int32 (ascending per cell);
-                     l_max (sum,) float32 per metre; lod (sum,) uint8 index into LEVELS
+    lod.npz          offsets (C + 1,) int64; feature (sum,) int32 (ascending per cell; with
+                     pieces int64 content ids); l_max (sum,) float32 per metre; lod (sum,) uint8
+                     index into LEVELS
+
+With pieces, a cell's LOD rows, its content and the cell LOD and PVS answers name content ids: a
+feature cut into pieces (tiles/pieces.py) is one row per piece the cell sees, valued over that
+piece's triangles.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ import numpy as np
 
 from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import ConflictError, InputError
-from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PVS, NAV_TRIANGLES, MapLayout
+from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PIECES, NAV_PVS, NAV_TRIANGLES, MapLayout
 from tiles.layout import partial as partial_of
 from workers.base import Progress, no_progress
 from workers.executor import Executor, default_executor, parallelism, warm_up
@@ -53,9 +63,19 @@ class ContentParams:
 
     quantize: meshes as glTF's KHR_mesh_quantization (16-bit positions on each mesh's own grid,
     8-bit normals; docs/streaming.md), about a quarter fewer gzip bytes; False: float32 throughout.
+    piece_m: > 0 cuts every plane wider than this (in x or y) into pieces at a grid of this size
+    (tiles/pieces.py), each a feature of the cell content of its own, so a cell holds only the pieces
+    of the ground and of long walls it can see; the navigation triangles are the cut fine meshes.
+    0: features whole.
     """
 
     quantize: bool = True
+    piece_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (self.piece_m >= 0 and np.isfinite(self.piece_m)):
+            raise InputError(f"content piece_m must be a finite length >= 0 (0: no pieces), got {self.piece_m!r}",
+                             code="invalid_nav_params")
 
 
 @dataclass(frozen=True)
@@ -110,6 +130,14 @@ class NavMap:
     lod_level: np.ndarray
     params: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    #: with pieces: per triangle its content id (int64) and the face of its feature's fine mesh
+    item: np.ndarray | None = None
+    face: np.ndarray | None = None
+
+    @property
+    def key(self) -> np.ndarray:
+        """Per triangle, the id its LOD rows and content name: the content id with pieces, else the feature."""
+        return self.feature if self.item is None else self.item
 
     def pvs(self, cell: int) -> np.ndarray:
         return self.pvs_triangles[self.pvs_offsets[cell]:self.pvs_offsets[cell + 1]]
@@ -129,13 +157,17 @@ def cell_lod(tri: np.ndarray, feature: np.ndarray, pvs: np.ndarray, lo: np.ndarr
     """Per feature visible from box [lo, hi]: ascending feature ids, their max L over the box and LOD index.
     ``lt``: the PVS triangles' L maxima when already computed."""
     if not len(pvs):
-        return np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0, np.uint8)
+        return np.zeros(0, _key_dtype(feature)), np.zeros(0, np.float32), np.zeros(0, np.uint8)
     if lt is None:
         lt = l_max(tri[pvs], lo, hi, params)
     feats, inv = np.unique(feature[pvs], return_inverse=True)
     best = np.zeros(len(feats))
     np.maximum.at(best, inv, lt)
-    return feats.astype(np.int32), best.astype(np.float32), quantize(best, params).astype(np.uint8)
+    return feats.astype(_key_dtype(feature)), best.astype(np.float32), quantize(best, params).astype(np.uint8)
+
+
+def _key_dtype(key: np.ndarray) -> type:
+    return np.int64 if np.asarray(key).dtype == np.int64 else np.int32
 
 
 def lod_chunk(shared: tuple[np.ndarray, np.ndarray, LodParams],
@@ -157,8 +189,12 @@ def lod_finish(shared: tuple[np.ndarray, LodParams], tri: np.ndarray, pvs: list[
 
 
 def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, params: NavParams = NavParams(),
-              executor: Executor | None = None, progress: Progress = no_progress) -> NavMap:
-    """Cells, PVS and per-cell LOD of the triangles ``tri`` (T, 3, 3) with feature ids ``feature`` (T,)."""
+              executor: Executor | None = None, progress: Progress = no_progress,
+              item: np.ndarray | None = None, face: np.ndarray | None = None) -> NavMap:
+    """Cells, PVS and per-cell LOD of the triangles ``tri`` (T, 3, 3) with feature ids ``feature`` (T,);
+    with pieces, ``item`` (T,) the content id of each triangle (the LOD rows' ids) and ``face`` (T,) the
+    face of its feature's fine mesh (``workers.celltiles.nav_triangles``)."""
+    key = np.asarray(feature, np.int32) if item is None else np.asarray(item, np.int64)
     stats: dict = {}
     own = executor is None
     ex = default_executor() if own else executor
@@ -172,7 +208,7 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
         progress("pvs", 0.0)
         t0 = time.perf_counter()
         res = compute_pvs_result(cells, tri, params.pvs, ex, progress=lambda f: progress("pvs", f),
-                                 finish=lod_finish, finish_shared=(np.asarray(feature), params.lod))
+                                 finish=lod_finish, finish_shared=(key, params.lod))
         lods = res.finished or []
         wall = time.perf_counter() - t0
         workers = parallelism(ex)
@@ -188,15 +224,17 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
         cells=cells, tri=np.asarray(tri, np.float32), feature=np.asarray(feature, np.int32),
         pvs_offsets=_ragged(res.pvs), pvs_triangles=np.concatenate(res.pvs).astype(np.int32) if res.pvs else np.zeros(0, np.int32),
         lod_offsets=_ragged([x[0] for x in lods]),
-        lod_feature=np.concatenate([x[0] for x in lods]) if lods else np.zeros(0, np.int32),
+        lod_feature=np.concatenate([x[0] for x in lods]) if lods else np.zeros(0, key.dtype),
         lod_l_max=np.concatenate([x[1] for x in lods]) if lods else np.zeros(0, np.float32),
         lod_level=np.concatenate([x[2] for x in lods]) if lods else np.zeros(0, np.uint8),
         params=params.to_json(), stats={k: round(v, 3) if isinstance(v, float) else v for k, v in stats.items()},
+        item=None if item is None else key, face=None if face is None else np.asarray(face, np.int32),
     )
 
 
-def save_nav(nav: NavMap, map_dir: Path) -> None:
-    """Write ``nav`` under ``map_dir/nav`` (aside, then renamed)."""
+def save_nav(nav: NavMap, map_dir: Path, pieces: dict | None = None) -> None:
+    """Write ``nav`` under ``map_dir/nav`` (aside, then renamed); ``pieces``: the content mesh store of a
+    map with pieces (``workers.celltiles.content_store``)."""
     final = MapLayout(map_dir).nav
     partial = partial_of(final)
     shutil.rmtree(partial, ignore_errors=True)
@@ -208,7 +246,13 @@ def save_nav(nav: NavMap, map_dir: Path) -> None:
             d["pvs_faces"] = int(nav.pvs_offsets[c.id + 1] - nav.pvs_offsets[c.id])
             cells.append(d)
         (partial / NAV_CELLS).write_text(json.dumps({"params": nav.params, "stats": nav.stats, "cells": cells}))
-        np.savez(partial / NAV_TRIANGLES, tri=nav.tri, feature=nav.feature)
+        if nav.item is None:
+            np.savez(partial / NAV_TRIANGLES, tri=nav.tri, feature=nav.feature)
+        else:
+            np.savez(partial / NAV_TRIANGLES, tri=nav.tri, feature=nav.feature, item=nav.item,
+                     face=np.zeros(len(nav.tri), np.int32) if nav.face is None else nav.face)
+        if pieces is not None:
+            save_store(pieces, partial / NAV_PIECES)
         np.savez(partial / NAV_PVS, offsets=nav.pvs_offsets, triangles=nav.pvs_triangles)
         np.savez(partial / NAV_LOD, offsets=nav.lod_offsets, feature=nav.lod_feature, l_max=nav.lod_l_max,
                  lod=nav.lod_level)
@@ -239,7 +283,34 @@ def load_nav(map_dir: Path) -> NavMap:
     cells = [Cell(id=c["id"], kind=c["kind"], min=np.asarray(c["min"]), max=np.asarray(c["max"]),
                   neighbors=list(c["neighbors"])) for c in doc["cells"]]
     with np.load(layout.nav_triangles) as t, np.load(layout.nav_pvs) as p, np.load(layout.nav_lod) as lz:
+        pieced = "item" in t.files
         return NavMap(cells=cells, tri=t["tri"], feature=t["feature"], pvs_offsets=p["offsets"],
                       pvs_triangles=p["triangles"], lod_offsets=lz["offsets"], lod_feature=lz["feature"],
                       lod_l_max=lz["l_max"], lod_level=lz["lod"], params=doc.get("params", {}),
-                      stats=doc.get("stats", {}))
+                      stats=doc.get("stats", {}), item=t["item"] if pieced else None,
+                      face=t["face"] if pieced else None)
+
+
+def save_store(store: dict, path: Path) -> None:
+    """A mesh store ``{lod: {id: (vertices, faces)}}`` as one ``.npz`` (the layout of meshes/meshes.npz, int64 ids)."""
+    arrays: dict[str, Any] = {}
+    for lod in LEVELS:
+        ms = sorted(store.get(lod, {}).items())
+        arrays[f"{lod}_feature"] = np.array([fid for fid, _ in ms], dtype=np.int64)
+        arrays[f"{lod}_voff"] = np.concatenate([[0], np.cumsum([len(v) for _, (v, _f) in ms])]).astype(np.int64)
+        arrays[f"{lod}_foff"] = np.concatenate([[0], np.cumsum([len(f) for _, (_v, f) in ms])]).astype(np.int64)
+        arrays[f"{lod}_vertices"] = (np.concatenate([v for _, (v, _f) in ms]) if ms else np.zeros((0, 3))).astype(np.float32)
+        arrays[f"{lod}_faces"] = (np.concatenate([f for _, (_v, f) in ms]) if ms else np.zeros((0, 3))).astype(np.int32)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def load_store(path: Path) -> dict[str, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """What :func:`save_store` wrote."""
+    out: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
+    with np.load(path) as z:
+        for lod in LEVELS:
+            feat, voff, foff = z[f"{lod}_feature"], z[f"{lod}_voff"], z[f"{lod}_foff"]
+            v, f = z[f"{lod}_vertices"], z[f"{lod}_faces"]
+            out[lod] = {int(fid): (v[voff[i]:voff[i + 1]], f[foff[i]:foff[i + 1]]) for i, fid in enumerate(feat)}
+    return out

@@ -263,16 +263,18 @@ def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: Bui
     written to ``map_dir/navtiles``, and the cells described in ``tiles/tileset.json`` (3D Tiles 1.1
     metadata). Returns their report (cells, triangles, rays, kinds,
     mean_pvs_faces, content totals, timings_s)."""
-    from workers.celltiles import build_cell_tiles
+    from workers.celltiles import build_cell_tiles, content_store, nav_triangles
     from workers.navmap import NavParams, build_nav, save_nav
 
     xyz, _rgb, _meta = load_cloud(map_dir)
-    meshes = load_meshes(map_dir)
-    tri, feature = triangles_of(meshes["fine"])
     nav_params = params.nav_params or NavParams()
+    piece_m = nav_params.content.piece_m
+    sources: dict | None = {} if piece_m > 0 else None
+    meshes = content_store(load_meshes(map_dir), piece_m, sources)
+    tri, feature, item, face = nav_triangles(meshes, sources)
     with default_executor(params.processes) as ex:
-        nav = build_nav(tri, feature, np.asarray(xyz), nav_params, ex, progress)
-        save_nav(nav, map_dir)
+        nav = build_nav(tri, feature, np.asarray(xyz), nav_params, ex, progress, item=item, face=face)
+        save_nav(nav, map_dir, pieces=meshes if piece_m > 0 else None)
         t0 = time.perf_counter()
         progress("content", 0.0)
         content = build_cell_tiles(map_dir, nav, meshes, progress=lambda f: progress("content", f), executor=ex,
@@ -287,13 +289,14 @@ def build_nav_stage(map_dir: Path, progress: Progress = no_progress, params: Bui
                           "content": round(content_s, 3)}}
 
 
-def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 3, 3) float64 triangles and (T,) int32 feature ids of ``{feature: (vertices, faces)}``,
-    feature by feature in the order of the mapping (faces in their mesh order)."""
+def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]], dtype: type = np.int32
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 3, 3) float64 triangles and (T,) feature ids (``dtype``, int32 by default) of ``{feature:
+    (vertices, faces)}``, feature by feature in the order of the mapping (faces in their mesh order)."""
     tris = [np.asarray(v, np.float64)[np.asarray(f)] for v, f in meshes.values()]
-    feats = [np.full(len(f), fid, dtype=np.int32) for fid, (_v, f) in meshes.items()]
+    feats: list[np.ndarray] = [np.full(len(f), fid, dtype=dtype) for fid, (_v, f) in meshes.items()]
     if not tris:
-        return np.zeros((0, 3, 3)), np.zeros(0, np.int32)
+        return np.zeros((0, 3, 3)), np.zeros(0, dtype)
     return np.concatenate(tris), np.concatenate(feats)
 
 

@@ -18,7 +18,11 @@ change what the client downloads, by ``deltas``:
   route encodes for it). With ``lookahead_s`` > 0 each of those downloads (and the first one) also
   covers the cells the path enters within that many seconds, each feature at the finest level any
   of them wants (``tiles.cells.finest_set``; the missing route's ``ahead``): the content arrives
-  before the drone needs it, and a feature it will soon want finer is not sent coarse first.
+  before the drone needs it, and a feature it will soon want finer is not sent coarse first;
+- ``planned``: the same client on a route it knows (a planned mission): each download asks for the
+  entered cell's items at the finest level any later cell of the path wants them
+  (``tiles.cells.route_levels``; the missing route's ``route``), so no item is sent twice. Its bytes
+  are the path's union up to per-file overhead.
 
 Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served files' gzip sizes from
 the content index (LOD ``auto``), :class:`EncodedSizes` encodes the GLBs of any sets (a forced LOD,
@@ -142,7 +146,7 @@ def split_path(lo: np.ndarray, hi: np.ndarray, path: np.ndarray,
                      skipped_points=int((~covered).sum()), vertex_s=vertex_s)
 
 
-DELTA_MODES = ("exact", "upgrade", "cached")
+DELTA_MODES = ("exact", "upgrade", "cached", "planned")
 
 
 class Sizes(Protocol):
@@ -178,10 +182,15 @@ class IndexSizes:
 
 class EncodedSizes:
     """The gzip sizes of the GLBs of arbitrary sets (e.g. every feature forced to one LOD), encoded
-    on demand with the served files' encoder and cached. ``neighbors``: per cell, its neighbours."""
+    on demand with the served files' encoder and cached. ``neighbors``: per cell, its neighbours.
+    ``whole_meshes``: the map's features whole (``workers.pipeline.load_meshes``) when the encoder's store
+    holds pieces (tiles/pieces.py): the whole map is priced as one GLB of whole features."""
 
-    def __init__(self, encoder: SetEncoder, sets: Sequence[CellSet], neighbors: Sequence[Sequence[int]]):
+    def __init__(self, encoder: SetEncoder, sets: Sequence[CellSet], neighbors: Sequence[Sequence[int]],
+                 whole_meshes: Any = None):
         self.encoder = encoder
+        self.whole_encoder = encoder if whole_meshes is None else SetEncoder(
+            whole_meshes, center=encoder.center, double_sided=encoder.double_sided, quantize=encoder.quantize)
         self.sets = sets
         self.neighbors = [set(n) for n in neighbors]
         self._cache: dict[tuple[int, int], int] = {}
@@ -199,8 +208,9 @@ class EncodedSizes:
         index), cached: the whole map sent at once."""
         key = ("whole", int(level))
         if key not in self._whole:
-            everything = np.array(sorted(self.encoder.meshes[LEVELS[int(level)]]), np.int32)
-            self._whole[key] = self._size((everything, np.full(len(everything), int(level), np.uint8)))
+            everything = np.array(sorted(self.whole_encoder.meshes[LEVELS[int(level)]]), np.int64)
+            glb = self.whole_encoder.glb((everything, np.full(len(everything), int(level), np.uint8)))
+            self._whole[key] = len(gzip_bytes(glb))
         return self._whole[key]
 
     def cell(self, cell: int) -> int:
@@ -284,7 +294,7 @@ class SinceSizes:
         self._cache: dict[int, int] = {}
 
     def items(self, cell: int) -> tuple[CellSet, list[int]]:
-        empty: CellSet = (np.zeros(0, np.int32), np.zeros(0, np.uint8))
+        empty: CellSet = (np.zeros(0, np.int64), np.zeros(0, np.uint8))
         held = self.held[cell] if cell < len(self.held) else empty
         return since_items(held, self.current.sets[cell], self.stale)
 
@@ -296,8 +306,25 @@ class SinceSizes:
         return self._cache[cell]
 
 
+def _planned_sets(sets: Sequence[CellSet], visits: Sequence[Any]) -> list[CellSet]:
+    """Per visit, its cell's set with each feature at the finest level that visit or any later one wants
+    (``tiles.cells.route_levels`` of the rest of the path), by one backward pass."""
+    finest: dict[int, int] = {}
+    out: list[CellSet] = []
+    for v in reversed(visits):
+        f, lev = sets[v.cell]
+        fl = np.asarray(f, np.int64).tolist()
+        levels = []
+        for x, lv in zip(fl, np.asarray(lev).tolist(), strict=True):
+            best = min(lv, finest.get(x, lv))
+            finest[x] = best
+            levels.append(best)
+        out.append((np.asarray(f, np.int64), np.asarray(levels, np.uint8)))
+    return out[::-1]
+
+
 def _union(a: CellSet, b: CellSet) -> CellSet:
-    return np.concatenate([a[0], b[0]]).astype(np.int32), np.concatenate([a[1], b[1]]).astype(np.uint8)
+    return np.concatenate([a[0], b[0]]).astype(np.int64), np.concatenate([a[1], b[1]]).astype(np.uint8)
 
 
 def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
@@ -325,9 +352,9 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
         raise UnprocessableError(f"deltas must be one of {DELTA_MODES}", code="invalid_deltas")
     if not (np.isfinite(lookahead_s) and lookahead_s >= 0):
         raise UnprocessableError("lookahead_s must be a number of seconds, 0 or more", code="invalid_lookahead")
-    if lookahead_s > 0 and (deltas != "cached" or full_cells):
-        raise UnprocessableError("lookahead_s needs deltas: cached (a client that keeps what it received)",
-                                 code="invalid_lookahead", details={"deltas": deltas})
+    if lookahead_s > 0 and (deltas not in ("cached", "planned") or full_cells):
+        raise UnprocessableError("lookahead_s needs deltas: cached or planned (a client that keeps what it "
+                                 "received)", code="invalid_lookahead", details={"deltas": deltas})
     visits = split.visits
     t_in = [v.s_in / speed_mps for v in visits]
 
@@ -363,12 +390,19 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
                 "lookahead_s": 0.0, "initial_ahead": [], "since_version": since.since}
     held: CellSet | None = None
     initial_ahead: list[int] = []
-    if deltas == "cached" and not full_cells:
+    want: Sequence[CellSet] = []
+    if deltas in ("cached", "planned") and not full_cells:
         if not isinstance(sizes, EncodedSizes):
-            raise TypeError("deltas='cached' prices encoded sets: pass an EncodedSizes")
+            raise TypeError(f"deltas={deltas!r} prices encoded sets: pass an EncodedSizes")
+        # per visit, what is asked for when it is entered: its cell's set, planned: at the finest level
+        # of each feature over the rest of the path (the missing route's route)
+        want = [sizes.sets[v.cell] for v in visits] if deltas == "cached" else _planned_sets(sizes.sets, visits)
         if lookahead_s > 0:
             initial_ahead = ahead(0)
-            held = finest_set([sizes.sets[c] for c in [visits[0].cell, *initial_ahead]])
+            held = finest_set([want[j] for j in range(covered + 1)])
+            initial = sizes.items(held)
+        elif deltas == "planned":
+            held = want[0]
             initial = sizes.items(held)
         else:
             held = sizes.sets[visits[0].cell]
@@ -380,8 +414,9 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
             assert isinstance(sizes, EncodedSizes)
             # the cells still in the window are covered already (held covers every earlier window),
             # so the cell entered and the window's new cells give exactly what the whole window lacks
+            start = max(covered, k) + 1
             later = ahead(k) if lookahead_s > 0 else []
-            need = missing_set(held, finest_set([sizes.sets[c] for c in [b.cell, *later]]))
+            need = missing_set(held, finest_set([want[k], *(want[j] for j in range(start, start + len(later)))]))
             held = _union(held, need)
             transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
                                 "bytes": int(sizes.items(need)), "kind": "missing", "ahead": later})

@@ -18,6 +18,8 @@ flown at ``speed_mps``, six strategies are priced, all in gzip bytes as served:
 - ``lookahead_auto``: the same client, each download also covering the cells the path enters within
   ``lookahead_s`` (2 s) after it, each feature at the finest level any of them wants (the missing
   route's ``ahead``);
+- ``planned_auto``: the same client with the same lookahead on the path it knows, each item asked for
+  at the finest level the rest of the path wants (the missing route's ``route``): every item once;
 - ``path_union``: one GLB of the union of the visited cells' sets, each feature at the finest level
   any of them wants, fetched before take-off: what every strategy above at automatic LOD must
   deliver at least (``workers.stream.path_union``; the stream plan's ``strategies.path_union``).
@@ -35,8 +37,15 @@ from pathlib import Path
 import numpy as np
 
 from tiles.cells import SetEncoder
-from tiles.compress import gzip_bytes
-from workers.celltiles import content_dir, content_sets, force_level, load_cell_content, load_cell_sets
+from tiles.layout import MapLayout
+from workers.celltiles import (
+    content_dir,
+    content_sets,
+    force_level,
+    load_cell_content,
+    load_cell_sets,
+    load_content_meshes,
+)
 from workers.navmap import LEVELS, NavParams, load_cells_json
 from workers.stream import EncodedSizes, IndexSizes, Sizes, auto_paths, path_union, plan_stream, split_path
 
@@ -51,6 +60,7 @@ STRATEGIES: dict[str, str] = {
     "cached_fine": "client cache, fine LOD",
     "cached_auto": "client cache, automatic LOD",
     "lookahead_auto": "client cache with lookahead, automatic LOD",
+    "planned_auto": "client cache with lookahead on a known route (each item once, at its finest level), automatic LOD",
     "path_union": "the path's union up front (lower bound), automatic LOD",
 }
 LOOKAHEAD_S = 2.0
@@ -107,7 +117,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
     hi = np.array([c["max"] for c in cells], np.float64)
     kinds = [c["kind"] for c in cells]
     neighbors = [c["neighbors"] for c in cells]
-    meshes = load_meshes(map_dir)
+    meshes = load_content_meshes(map_dir)
+    whole_meshes = load_meshes(map_dir) if MapLayout(map_dir).nav_pieces.is_file() else None
     if sizes_from == "index":
         index = load_cell_content(content_dir(map_dir))
         encoder = SetEncoder(meshes, center=np.asarray(index.center), quantize=index.quantized)
@@ -118,9 +129,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
         raise ValueError("sizes_from is index or encoded")
     sets = load_cell_sets(map_dir)
     fine = LEVELS.index("fine")
-    everything = np.array(sorted(meshes["fine"]), np.int32)
-    whole = len(gzip_bytes(encoder.glb((everything, np.full(len(everything), fine, np.uint8)))))
-    auto_encoded = EncodedSizes(encoder, content_sets(sets, encoder), neighbors)
+    auto_encoded = EncodedSizes(encoder, content_sets(sets, encoder), neighbors, whole_meshes=whole_meshes)
+    whole = auto_encoded.whole(fine)
     sizes: dict[str, Sizes] = {"auto": IndexSizes(index) if sizes_from == "index" else auto_encoded,
                                "auto_encoded": auto_encoded,
                                "fine": EncodedSizes(encoder, force_level(sets, "fine"), neighbors),
@@ -145,6 +155,8 @@ def stream_report(map_dir: Path, speed_mps: float = 20.0, progress: Callable[[fl
             "cached_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached"),
             "lookahead_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="cached",
                                           lookahead_s=lookahead_s),
+            "planned_auto": plan_stream(split, sizes["auto_encoded"], speed_mps, deltas="planned",
+                                        lookahead_s=lookahead_s),
             "path_union": _up_front(split, union, duration, "auto"),
         }
         plans[name] = p

@@ -11,6 +11,7 @@ from fastapi import APIRouter, Query
 from schemas.cells import CellLocated, CellLod, CellPublic, CellPvs, CellsPublic, VisibleFeature
 from schemas.errors import ErrorBody, InputError, NotFoundError
 from server.dependencies import MapRow, StateDep
+from tiles.pieces import piece_extras
 from workers.navmap import LEVELS, NavMap
 
 router = APIRouter(prefix="/api/maps/{map_id}/cells", tags=["cells"])
@@ -84,7 +85,7 @@ def cell_lod(row: MapRow, state: StateDep, cell_id: int) -> CellLod:
     feats, lm, lev = nav.lod(cell_id)
     params = LodParams(**nav.params.get("lod", {}))
     return CellLod(cell_id=cell_id, levels=list(LEVELS), thresholds=[params.fine_l, params.medium_l],
-                   features=[VisibleFeature(feature=int(f), lod=LEVELS[int(v)], l_max=float(x))
+                   features=[VisibleFeature(feature=int(f), lod=LEVELS[int(v)], l_max=float(x), **piece_extras(int(f)))
                              for f, x, v in zip(feats, lm, lev, strict=True)])
 
 
@@ -97,11 +98,20 @@ def cell_pvs(row: MapRow, state: StateDep, cell_id: int) -> CellPvs:
     c = _cell(nav, cell_id)
     ids = nav.pvs(cell_id)
     feature = nav.feature
+    lod_params = LodParams(**nav.params.get("lod", {}))
+    if nav.face is not None:  # cut into pieces: the tiles' faces the PVS triangles were cut from
+        lm = l_max(nav.tri[ids].astype(np.float64), c.min, c.max, lod_params)
+        pairs = np.stack([feature[ids].astype(np.int64), nav.face[ids].astype(np.int64)], axis=1)
+        uniq, inv = np.unique(pairs, axis=0, return_inverse=True)
+        best = np.full(len(uniq), -np.inf)
+        np.maximum.at(best, inv.ravel(), lm)
+        return CellPvs(cell_id=cell_id, feature=uniq[:, 0].tolist(), face=uniq[:, 1].tolist(),
+                       l_max=[float(v) for v in best])
     # face index of each triangle inside its feature's fine mesh (triangles are stored feature by feature)
     first = np.zeros(len(feature), dtype=np.int64)
     if len(feature):
         starts = np.flatnonzero(np.r_[True, feature[1:] != feature[:-1]])
         first = np.repeat(starts, np.diff(np.r_[starts, len(feature)]))
-    lm = l_max(nav.tri[ids].astype(np.float64), c.min, c.max, LodParams(**nav.params.get("lod", {})))
+    lm = l_max(nav.tri[ids].astype(np.float64), c.min, c.max, lod_params)
     return CellPvs(cell_id=cell_id, feature=feature[ids].tolist(), face=(ids - first[ids]).tolist(),
                    l_max=[float(v) for v in lm])

@@ -18,7 +18,7 @@ from server.geoframe import answer_wgs84, require_georef, to_local
 from server.mapstore import georef_of
 from server.navcontent import MEDIA_TYPE
 from server.tileurls import plan_urls
-from tiles.cells import LEVELS, finest_set, missing_set
+from tiles.cells import LEVELS, finest_set, missing_set, route_levels
 from tiles.compress import ENCODERS, gzip_bytes
 from workers.stream import IndexSizes, Sizes, plan_stream, price_strategies, split_path
 
@@ -64,7 +64,7 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
         return _since_plan(body, row, state, content, split, path_wgs84)
     sizes: Sizes
     encoded = content.auto_sizes() if body.lod == "auto" else content.forced_sizes(body.lod)
-    sizes = IndexSizes(content.index) if body.lod == "auto" and body.deltas != "cached" else encoded
+    sizes = IndexSizes(content.index) if body.lod == "auto" and body.deltas in ("exact", "upgrade") else encoded
     raw = plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)
     price_strategies(raw, split, encoded, LEVELS.index("fine" if body.lod == "auto" else body.lod))
     plan = StreamPlan.model_validate(plan_urls(state.tile_urls, row["id"], raw))
@@ -124,7 +124,9 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
     ``extras: {"feature", "lod"}``). So held ∪ answer covers the cell: a client that keeps everything it
     received downloads each (feature, level) at most once per flight. ``ahead``: cells the client enters
     next, covered by the answer too, each feature at the finest level any of the cells wants (what
-    stream plans with ``lookahead_s`` count). Encoded on demand (the server keeps recent answers by their
+    stream plans with ``lookahead_s`` count). ``route``: cells the client passes later on a route it knows;
+    each item of the answer comes at the finest level any of them wants too (what stream plans with
+    ``deltas: planned`` count). Encoded on demand (the server keeps recent answers by their
     item set; HTTP caches may not: ``Cache-Control: no-store``); gzip is byte for byte what stream plans
     with ``deltas: cached`` count."""
     if body.items is not None:
@@ -136,17 +138,19 @@ async def missing_items(cell_id: int, body: MissingRequest, row: MapRow, state: 
                                      details={"features": len(features), "lods": len(lods)})
     content = await run_in_threadpool(state.store.content, row)
     content.cell(cell_id)
-    unknown = sorted({c for c in body.ahead if not 0 <= c < len(content.index.cells)})
-    if unknown:
-        raise UnprocessableError(f"ahead names cells the map does not have (it has 0..{len(content.index.cells) - 1})",
-                                 code="invalid_ahead", details={"cells": unknown[:20]})
+    for name, cells in (("ahead", body.ahead), ("route", body.route)):
+        unknown = sorted({c for c in cells if not 0 <= c < len(content.index.cells)})
+        if unknown:
+            raise UnprocessableError(f"{name} names cells the map does not have (it has 0..{len(content.index.cells) - 1})",
+                                     code=f"invalid_{name}", details={"cells": unknown[:20]})
     held = (np.asarray(features, np.int64), np.asarray([LEVELS.index(x) for x in lods], np.uint8))
     coding = negotiate(request.headers.get("accept-encoding"))
     answers = state.store.answers
 
     def encode() -> bytes:
         sizes = content.auto_sizes()
-        wanted = missing_set(held, finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]]))
+        window = finest_set([sizes.sets[c] for c in [cell_id, *body.ahead]])
+        wanted = missing_set(held, route_levels(window, [sizes.sets[c] for c in body.route]))
         key = (content.version, coding, _set_key(wanted))
         hit = answers.get(key)
         if hit is not None:

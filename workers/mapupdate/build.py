@@ -59,9 +59,17 @@ from tiles.cells import SetEncoder, add_cell_metadata, known_files, load_cell_co
 from tiles.layout import MESHES_DIR, POINTS_DIR, UPDATE_FILE, VERSIONS_DIR, MapLayout, version_dir
 from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
+from tiles.pieces import is_piece, plane_of
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress
-from workers.celltiles import _map_shared, cell_sets, content_sets
+from workers.celltiles import (
+    _map_shared,
+    cell_sets,
+    content_sets,
+    content_store,
+    load_content_meshes,
+    nav_triangles,
+)
 from workers.executor import default_executor
 from workers.geo import Georef
 from workers.ingest import LocalCloud
@@ -78,7 +86,6 @@ from workers.pipeline import (
     save_cloud,
     save_meshes,
     save_planes,
-    triangles_of,
 )
 from workers.pvs import compute_pvs_result, update_pvs
 
@@ -210,7 +217,7 @@ def _updated_lod(tri: np.ndarray, feature: np.ndarray, base_nav: NavMap, cells: 
         b = int(base_of[c])
         bp = base_nav.pvs(b)
         added = np.setdiff1d(p, known[c])
-        r = np.union1d(np.unique(base_nav.feature[bp[changed_tri[bp]]]), np.unique(feature[added])).astype(np.int32)
+        r = np.union1d(np.unique(base_nav.key[bp[changed_tri[bp]]]), np.unique(feature[added])).astype(feature.dtype)
         refresh.append(r)
         sel.append(p[np.isin(feature[p], r)])
     if not updated:
@@ -225,8 +232,45 @@ def _updated_lod(tri: np.ndarray, feature: np.ndarray, base_nav: NavMap, cells: 
         nf, nlm, nlev = cell_lod(tri, feature, sel[i], cells[c].min, cells[c].max, lod_params, lts[i])
         allf = np.concatenate([f[keep], nf])
         order = np.argsort(allf, kind="stable")
-        out[c] = (allf[order].astype(np.int32), np.concatenate([lm[keep], nlm])[order].astype(np.float32),
+        out[c] = (allf[order].astype(feature.dtype), np.concatenate([lm[keep], nlm])[order].astype(np.float32),
                   np.concatenate([lev[keep], nlev])[order].astype(np.uint8))
+    return out
+
+
+def keep_unchanged_pieces(base_store: Any, store: Any) -> int:
+    """Give every piece whose fine mesh is the base's (its plane's geometry in its square did not change)
+    the base's coarser levels too, in ``store`` (a content store, changed in place); returns how many.
+
+    A reshaped plane is simplified again as a whole, so its medium and coarse outlines move a little
+    everywhere, not only where it changed; a piece whose fine part is unchanged keeps the coarser parts
+    that already approximate it (within their geometric error), and its content stays the same bytes.
+    Where kept and new coarse pieces meet, their outlines may differ by up to that error."""
+    base_fine, fine = base_store.get(LOD_LEVELS[0], {}), store.get(LOD_LEVELS[0], {})
+    n = 0
+    for i, (v, f) in fine.items():
+        b = base_fine.get(i)
+        if not is_piece(i) or b is None or not (np.array_equal(b[0], v) and np.array_equal(b[1], f)):
+            continue
+        for lod in LOD_LEVELS[1:]:
+            if i in base_store.get(lod, {}):
+                store[lod][i] = base_store[lod][i]
+        n += 1
+    return n
+
+
+def changed_items(base_store: Any, store: Any, features: set[int]) -> set[int]:
+    """The content ids of ``features`` (changed features: planes, residual pieces) whose meshes differ
+    between the two content stores at some level, or that only one of them has. A piece of a changed
+    plane whose meshes are identical at every level encodes to the same bytes: it is not changed."""
+    out: set[int] = set()
+    for lod in LOD_LEVELS:
+        a, b = base_store.get(lod, {}), store.get(lod, {})
+        for i in set(a) | set(b):
+            if int(plane_of(i)) not in features:
+                continue
+            x, y = a.get(i), b.get(i)
+            if x is None or y is None or not (np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])):
+                out.add(int(i))
     return out
 
 
@@ -453,7 +497,13 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     progress("cells", 0.0)
     base_nav = load_nav(src)
     nav_params = params.nav_params or NavParams.from_json(base_nav.params)
-    tri, feature = triangles_of(store["fine"])
+    piece_m = nav_params.content.piece_m
+    sources: dict | None = {} if piece_m > 0 else None
+    cstore = content_store(store, piece_m, sources)
+    if piece_m > 0 and MapLayout(src).nav_pieces.is_file():
+        keep_unchanged_pieces(load_content_meshes(src), cstore)
+    tri, feature, item, face = nav_triangles(cstore, sources)
+    key = feature if item is None else item  # what the LOD rows and the content name
     dec = decompose(tri, xyz, nav_params.cells)
     ids, matched = stable_ids(base_nav.cells, dec)
     n = len(dec)
@@ -517,10 +567,10 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         hi = np.array([cells[c].max for c in recomputed]).reshape(-1, 3)
         lts = l_max_cells(tri, res.pvs, lo, hi, nav_params.lod) if len(recomputed) else []
         fresh_pvs = dict(zip(recomputed.tolist(), res.pvs, strict=True))
-        fresh_lod = {c: cell_lod(tri, feature, p, cells[c].min, cells[c].max, nav_params.lod, lt)
+        fresh_lod = {c: cell_lod(tri, key, p, cells[c].min, cells[c].max, nav_params.lod, lt)
                      for c, p, lt in zip(recomputed.tolist(), res.pvs, lts, strict=True)}
         fresh_pvs.update(zip(updated, upd.pvs, strict=True))
-        fresh_lod.update(_updated_lod(tri, feature, base_nav, cells, base_of, updated, upd.pvs, known, changed_tri,
+        fresh_lod.update(_updated_lod(tri, key, base_nav, cells, base_of, updated, upd.pvs, known, changed_tri,
                                       nav_params.lod))
         pvs_list, lod_list = [], []
         for c in range(n):
@@ -535,14 +585,15 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             pvs_offsets=_ragged(pvs_list),
             pvs_triangles=np.concatenate(pvs_list).astype(np.int32) if pvs_list else np.zeros(0, np.int32),
             lod_offsets=_ragged([x[0] for x in lod_list]),
-            lod_feature=np.concatenate([x[0] for x in lod_list]).astype(np.int32) if lod_list else np.zeros(0, np.int32),
+            lod_feature=np.concatenate([x[0] for x in lod_list]).astype(key.dtype) if lod_list else np.zeros(0, key.dtype),
             lod_l_max=np.concatenate([x[1] for x in lod_list]).astype(np.float32) if lod_list else np.zeros(0, np.float32),
             lod_level=np.concatenate([x[2] for x in lod_list]).astype(np.uint8) if lod_list else np.zeros(0, np.uint8),
             params=nav_params.to_json(),
             stats={"rays": int(res.rays.sum() + upd.rays.sum()), "pvs_recomputed": [int(c) for c in recomputed],
                    "pvs_updated": [int(c) for c in updated]},
+            item=item, face=face,
         )
-        save_nav(nav, part)
+        save_nav(nav, part, pieces=cstore if piece_m > 0 else None)
         timings["lod"] = time.perf_counter() - t1
         progress("pvs", 1.0)
 
@@ -550,10 +601,12 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         t0 = time.perf_counter()
         progress("content", 0.0)
         base_index = load_cell_content(MapLayout(src).content)
-        base_encoder = SetEncoder(base_store, center=np.asarray(base_index.center), quantize=base_index.quantized)
-        encoder = SetEncoder(store, center=np.asarray(base_index.center), quantize=base_index.quantized)
+        base_content = load_content_meshes(src)
+        base_encoder = SetEncoder(base_content, center=np.asarray(base_index.center), quantize=base_index.quantized)
+        encoder = SetEncoder(cstore, center=np.asarray(base_index.center), quantize=base_index.quantized)
         base_sets = content_sets(cell_sets(base_nav), base_encoder)
         sets = content_sets(cell_sets(nav), encoder)
+        dirty = changed_items(base_content, cstore, dirty)
         dirty_arr = np.array(sorted(dirty), np.int64)
         reuse: list[int | None] = []
         for c in range(n):

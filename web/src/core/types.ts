@@ -18,7 +18,7 @@ export type ReportType = "acoustic_event" | "radiation";
 export type Role = "admin" | "operator" | "ingest";
 export type RouteObjective = "shortest" | "least_data" | "localizable" | "safest";
 export type SensorKind = "acoustic" | "radiation" | "acoustic+radiation";
-export type StreamDeltas = "exact" | "upgrade" | "cached";
+export type StreamDeltas = "exact" | "upgrade" | "cached" | "planned";
 export type StreamLod = "auto" | "fine" | "medium" | "coarse";
 export type StreamStrategy = "stream" | "path_union" | "whole_map";
 export type TourLinkModel = "open" | "forest" | "open_shannon" | "forest_shannon";
@@ -551,6 +551,8 @@ export interface MissingRequest {
   lods?: LodLevel[] | null;
   /** cells the client will enter next: the answer then covers them too, each feature at the finest level the cell or any of them wants */
   ahead?: number[];
+  /** cells the client will pass later on a route it knows: the answer covers only the cell (and ahead), but each item at the finest level any of these cells wants too, so none is needed again finer */
+  route?: number[];
 }
 
 /** What the navigation stages built. */
@@ -940,9 +942,9 @@ export interface StreamPlanRequest {
   speed_mps?: number;
   /** auto: each cell's own levels (the served GLBs); fine, medium, coarse: every feature forced to that level */
   lod?: StreamLod;
-  /** exact: the delta GLB of each transition (what `to` needs that `from` does not hold); upgrade: the upgrade GLB (what `from` does not cover: a finer level held is kept); cached: the client keeps everything it received and downloads only the items it does not cover yet (the missing route) */
+  /** exact: the delta GLB of each transition (what `to` needs that `from` does not hold); upgrade: the upgrade GLB (what `from` does not cover: a finer level held is kept); cached: the client keeps everything it received and downloads only the items it does not cover yet (the missing route); planned: the same client on a route it knows, each item asked for at the finest level the rest of the path wants (the missing route's route), so none is sent twice */
   deltas?: StreamDeltas;
-  /** with deltas: cached, each download also covers the cells the path enters within this many seconds after it (the missing route's ahead), each feature at the finest level any of them wants; 0: only the cell entered */
+  /** with deltas: cached or planned, each download also covers the cells the path enters within this many seconds after it (the missing route's ahead), each feature at the finest level any of them wants; 0: only the cell entered */
   lookahead_s?: number;
   /** price a client that holds this earlier version's content of every cell of the path (docs/updates.md): each cell's first entry costs its ?since= GLB (what that content lacks for the current version), re-entries nothing; deltas and lookahead_s do not apply. 404 version_not_found for a version the map lacks */
   since_version?: number | null;
@@ -1202,4 +1204,8 @@ export interface VisibilityPublic {
 export interface VisibleFeature extends FeatureLod {
   /** largest L(φ,d) = cos φ / d over the cell and the feature's visible triangles, 1/m */
   l_max: number;
+  /** for a piece: the plane it is part of (as in its GLB node's extras) */
+  plane: number | null;
+  /** for a piece: its grid square [i, j] (x from i·piece_m, y from j·piece_m) */
+  piece: number[] | null;
 }

@@ -12,14 +12,19 @@ const LOD = 'navtilesLod';
 const HIGHLIGHT_COLOR = 0xffffff;
 const HIGHLIGHT_EMISSIVE = 0xb0b0b0;
 
-/** The feature id and LOD of a mesh of a map tile (from its glTF node extras), or null. */
+/**
+ * The feature id and LOD of a mesh of a map tile (from its glTF node extras), or null. A piece of a
+ * plane in cell content (extras `plane` and `piece`) answers its plane, so it is coloured and
+ * selected as the plane.
+ */
 export function meshFeature(mesh: Mesh): { feature: number; lod: LodLevel | null } | null {
   const cached = mesh.userData[FEATURE];
   if (typeof cached === 'number') return { feature: cached, lod: (mesh.userData[LOD] as LodLevel | null) ?? null };
   // GLTFLoader copies a node's extras into the userData of the object made for it; look upwards
   // in case a loader wraps the mesh.
   for (let o: Mesh['parent'] | Mesh = mesh; o; o = o.parent) {
-    const f = o.userData?.feature;
+    const plane = o.userData?.plane;
+    const f = typeof plane === 'number' && Number.isFinite(plane) ? plane : o.userData?.feature;
     if (typeof f === 'number' && Number.isFinite(f)) {
       const tileUri = (mesh.userData.tile as { content?: { uri?: string } } | undefined)?.content?.uri;
       const lod = isLodLevel(o.userData.lod) ? o.userData.lod : lodOfUri(tileUri);

@@ -156,10 +156,12 @@ export class MissionLayer {
     for (const mesh of meshes) {
       let feature: unknown;
       let lod: unknown;
+      let plane: unknown;
       for (let o: Object3D | null = mesh; o; o = o.parent) {
         if (typeof o.userData?.feature === 'number') {
           feature = o.userData.feature;
           lod = o.userData.lod;
+          plane = o.userData.plane;
           break;
         }
       }
@@ -168,6 +170,7 @@ export class MissionLayer {
       mesh.matrixWorld.decompose(mesh.position, mesh.quaternion, mesh.scale);
       mesh.userData.feature = feature;
       mesh.userData.lod = lod;
+      if (typeof plane === 'number') mesh.userData.plane = plane; // a piece: coloured as its plane
       mesh.updateMatrix();
       this.materials.apply(mesh);
       out.push({ feature, lod, payload: mesh });
