@@ -52,6 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench._common import map_dir_or_scratch  # noqa: E402
 from tiles.cells import load_cell_content  # noqa: E402
 from tiles.layout import VERSIONS_DIR, MapLayout, version_dir  # noqa: E402
+from workers.celltiles import content_store, nav_triangles  # noqa: E402
 from workers.democity import CityParams, generate_city  # noqa: E402
 from workers.democity.edits import EDITS, generate_edited_city, survey_offset  # noqa: E402
 from workers.executor import default_executor  # noqa: E402
@@ -68,7 +69,6 @@ from workers.pipeline import (  # noqa: E402
     load_meshes,
     load_planes,
     save_cloud,
-    triangles_of,
 )
 from workers.pvs import compute_pvs_result  # noqa: E402
 
@@ -163,19 +163,27 @@ def _triangle_bound(root: Path, version: Path) -> int:
     """Cells of the base whose PVS holds a base triangle the new version has no identical twin of
     (same feature, same vertices): the floor of an update that keeps unchanged triangles."""
     nav = load_nav(root)
-    tri, feature = triangles_of(load_meshes(version)["fine"])
+    tri, feature = _nav_triangles(version, NavParams.from_json(nav.params).content.piece_m)
     changed = _twins(nav.tri, nav.feature, tri, feature) < 0
     return int(sum(bool(changed[nav.pvs(c.id)].any()) for c in nav.cells))
 
 
-def _pvs_quality(root: Path, version: Path) -> dict:
+def _nav_triangles(version: Path, piece_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The navigation triangles of a version's meshes and their feature ids (cut into pieces as the
+    navigation stages cut them)."""
+    sources: dict | None = {} if piece_m > 0 else None
+    tri, feature, _item, _face = nav_triangles(content_store(load_meshes(version), piece_m, sources), sources)
+    return tri, feature
+
+
+def _pvs_quality(root: Path, version: Path, nav_json: dict) -> dict:
     """The updated PVS against a full rebuild's of the same meshes (cells of the same box): the share
     of the rebuild's (cell, triangle) pairs the update holds (recall) and the update's pairs over the
     rebuild's (the overestimate of an update that keeps what a new triangle may hide). The rebuild samples
     with other random streams, so it differs from any other rebuild by the sampling's own noise."""
     nav = load_nav(version)
-    tri, _feature = triangles_of(load_meshes(version)["fine"])
-    params = NavParams.from_json(NAV)
+    params = NavParams.from_json(nav_json)
+    tri, _feature = _nav_triangles(version, params.content.piece_m)
     t0 = time.perf_counter()
     with default_executor(2) as ex:
         full = compute_pvs_result(nav.cells, tri, params.pvs, ex)
@@ -201,14 +209,21 @@ def main() -> int:
     ap.add_argument("--points", type=int, default=500_000)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--map-dir", type=Path)
+    ap.add_argument("--range", type=float, default=0.0, dest="range_m",
+                    help="PVS visibility range in metres (PvsParams.range_m; 0: no limit)")
+    ap.add_argument("--piece", type=float, default=0.0, dest="piece_m",
+                    help="cut planes into pieces at this grid size in metres (ContentParams.piece_m; 0: whole)")
     args = ap.parse_args()
+    nav: dict = {**NAV, "pvs": {**NAV["pvs"], **({"range_m": args.range_m} if args.range_m > 0 else {})},
+                 **({"content": {"piece_m": args.piece_m}} if args.piece_m > 0 else {})}
     params = CityParams(seed=args.seed, points=args.points, size_m=(170.0, 120.0))
-    out: dict = {"city": {"seed": args.seed, "points": args.points, "size_m": list(params.size_m)}, "nav": NAV,
+    out: dict = {"city": {"seed": args.seed, "points": args.points, "size_m": list(params.size_m)}, "nav": nav,
                  "updates": []}
     with map_dir_or_scratch(args.map_dir, "map") as root:
         city = generate_city(params)
         done = root / FULL_FILE
-        if done.is_file() and json.loads(done.read_text())["city"] == out["city"] and len(json.loads(done.read_text())["s"]) == 4:
+        before = json.loads(done.read_text()) if done.is_file() else {}
+        if before.get("city") == out["city"] and before.get("nav", NAV) == nav and len(before.get("s", [])) == 4:
             full_s, nav_s, pvs_s, content_s = json.loads(done.read_text())["s"]  # a --map-dir this bench built before
             shutil.rmtree(root / VERSIONS_DIR, ignore_errors=True)
         else:
@@ -216,7 +231,7 @@ def main() -> int:
                                              source_format="npy"), "m")
             t0 = time.perf_counter()
             save_cloud(local, root)
-            pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(NAV), processes=2)
+            pp = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(nav), processes=2)
             build_map(root, params=pp)
             t1 = time.perf_counter()
             nav_rep = build_nav_stage(root, params=pp)
@@ -224,7 +239,7 @@ def main() -> int:
             nav_s = time.perf_counter() - t1
             pvs_s = float(nav_rep["timings_s"]["pvs"]) + float(nav_rep["timings_s"]["lod"])
             content_s = float(nav_rep["timings_s"]["content"])
-            done.write_text(json.dumps({"city": out["city"], "s": [full_s, nav_s, pvs_s, content_s]}))
+            done.write_text(json.dumps({"city": out["city"], "nav": nav, "s": [full_s, nav_s, pvs_s, content_s]}))
         out["full_build_s"], out["full_nav_s"], out["full_pvs_lod_s"] = round(full_s, 2), round(nav_s, 2), round(pvs_s, 2)
         out["full_content_s"] = round(content_s, 2)
         xyz, _rgb, meta = load_cloud(root)
@@ -304,7 +319,7 @@ def main() -> int:
                 "gzip_bytes_encoded": rep["content"]["gzip_bytes_encoded"],
                 "content_bound": round(rep["content"]["gzip_bytes_encoded"] / base_gzip, 3),
                 "content_bound_of_full_build": round(rep["content"]["gzip_bytes_encoded"] / base_gzip * content_s / full_s, 3),
-                **(_pvs_quality(root, version_dir(root, 2 + k)) if k == 0 else {}),
+                **(_pvs_quality(root, version_dir(root, 2 + k), nav) if k == 0 else {}),
                 "local_remesh_kept": rep["meshes"]["local"],
                 "client_bytes": delta, "refetch_bytes": everything, "client_share": round(delta / max(everything, 1), 3),
                 "base_cell_bytes": sum(e.gzip_bytes for e in base_index.cells),

@@ -74,7 +74,8 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     assert summary["httpErrors"] == [], f"{summary['httpErrors']}{context}"
     expected = ["mission panel", "mission path", "mission plan", "mission flight browser", "mission flight gzip",
                 "mission plan upgrade", "mission flight upgrade", "mission plan cached", "mission flight cached",
-                "mission plan lookahead", "mission flight lookahead", "mission ended"]
+                "mission plan lookahead", "mission flight lookahead", "mission plan planned", "mission flight planned",
+                "mission ended"]
     missing = [s for s in expected if s not in steps]
     assert not missing, f"e2e steps missing: {missing}{context}"
 
@@ -166,7 +167,9 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     want_level = dict(last_set)
     # With a 1 s lookahead (cached): the first download is the missing route too, each POST names the cells
     # ahead that it covers, and the bytes are still the plan's, download by download.
-    for name, deltas, lookahead in (("upgrade", "upgrade", 0), ("cached", "cached", 0), ("lookahead", "cached", 1)):
+    # Planned: every download is the missing route, each naming the cells the path passes after it.
+    for name, deltas, lookahead in (("upgrade", "upgrade", 0), ("cached", "cached", 0), ("lookahead", "cached", 1),
+                                    ("planned", "planned", 0)):
         ps = steps[f"mission plan {name}"]
         assert ps["planPath"] == path
         r = httpx.post(f"{cs.base}/api/maps/{cs.map_id}/stream-plan", headers={"Authorization": f"Bearer {cs.key}"},
@@ -177,10 +180,11 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
         assert ps["plan"] == p2 and p2["cells"] == plan["cells"], f"the viewer's {name} plan differs from the API's"
         assert int(ps["totals"]["total_bytes"]["value"]) == p2["total_bytes"] and ps["totals"]["deltas"]["value"] == deltas
         assert float(ps["totals"]["lookahead_s"]["value"]) == lookahead
-        kinds = {"upgrade": {"upgrade", "cell"}, "cached": {"missing"}}[deltas]
+        kinds = {"upgrade": {"upgrade", "cell"}, "cached": {"missing"}, "planned": {"missing"}}[deltas]
         assert {t["kind"] for t in p2["transitions"]} <= kinds, {t["kind"] for t in p2["transitions"]}
         if lookahead:
             assert p2["initial_ahead"] and any(t["ahead"] for t in p2["transitions"]), "the lookahead covered no cell"
+        if lookahead or deltas == "planned":
             first = ("POST", f"/api/maps/{cs.map_id}/cells/{p2['cells'][0]}/missing")
         else:
             first = ("GET", f"{base}/{p2['cells'][0]}.glb")
@@ -197,6 +201,11 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
             assert posts == [p2["initial_ahead"]] + [t["ahead"] for t in p2["transitions"]], "cells ahead not sent"
         else:
             assert all(a == [] for a in posts), posts
+        routes = [q["route"] for q in reqs if q["method"] == "POST"]
+        if deltas == "planned":
+            assert routes == [p2["cells"][k + 1:] for k in range(len(p2["cells"]))], "the path's later cells not sent"
+        else:
+            assert all(r == [] for r in routes), routes
         assert all(q["status"] == 200 and q["encoding"] == "gzip" for q in reqs), deltas
         assert [q["bodyBytes"] for q in reqs] == [p2["initial_bytes"]] + [t["bytes"] for t in p2["transitions"]], deltas
         assert f["bytesReceived"] == f["bytesPlanned"] == p2["total_bytes"], deltas

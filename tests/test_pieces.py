@@ -362,3 +362,22 @@ def test_a_re_survey_of_a_pieced_map_re_encodes_only_the_pieces_it_changed(updat
     _wroot, whole = updates["whole"]
     assert rep["content"]["cells_reused"] > 2 * whole["content"]["cells_reused"]
     assert rep["cells"]["changed"] < whole["cells"]["changed"]
+
+
+@pytest.mark.slow
+def test_with_a_range_cells_out_of_reach_of_the_change_keep_their_pvs_without_rays(updates, monkeypatch):
+    """Cells that saw no removed triangle and have no new one within range are not updated by rays; the
+    result is the same PVS as updating every kept cell (rays there can add nothing)."""
+    import tests.test_mapupdate_build as mub
+    import workers.mapupdate.build as build
+    from workers.navmap import load_nav
+
+    root, rep = updates["pieces"]
+    kept = rep["cells"]["kept_boxes"]
+    assert 0 < rep["cells"]["pvs_updated"] < kept - rep["cells"]["pvs_recomputed"]
+    monkeypatch.setattr(build, "in_range", lambda tlo, *_a: np.ones(len(tlo), bool))
+    every = build.build_version(root, 1, 3, mub._ground_hole_diff(root)[0], build.BuildParams(processes=2))
+    assert every["cells"]["pvs_updated"] > rep["cells"]["pvs_updated"]
+    a, b = load_nav(root / "versions" / "2"), load_nav(root / "versions" / "3")
+    assert np.array_equal(a.pvs_offsets, b.pvs_offsets) and np.array_equal(a.pvs_triangles, b.pvs_triangles)
+    assert np.array_equal(a.lod_feature, b.lod_feature) and np.array_equal(a.lod_level, b.lod_level)

@@ -78,9 +78,9 @@ interface Flight {
   lastLive: number;
 }
 
-/** The body of the missing route: every (feature, lod) the client keeps. */
-function heldBody(held: HeldSet<Mesh>, ahead: readonly number[]): MissingRequest {
-  return { items: held.kept(), ...(ahead.length ? { ahead: [...ahead] } : {}) };
+/** The body of the missing route: every (feature, lod) the client keeps, the cells ahead and the rest of a planned path. */
+function heldBody(held: HeldSet<Mesh>, ahead: readonly number[], route: readonly number[]): MissingRequest {
+  return { items: held.kept(), ...(ahead.length ? { ahead: [...ahead] } : {}), ...(route.length ? { route: [...route] } : {}) };
 }
 
 /** What the mission looks like now, for `window.navtiles.mission()`. */
@@ -376,7 +376,7 @@ export class MissionController {
     this.plan = null;
     this.render();
     try {
-      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }), ...(deltas === 'cached' && lookaheadS > 0 ? { lookahead_s: lookaheadS } : {}) }), this.cellsOf(map.id)]);
+      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }), ...((deltas === 'cached' || deltas === 'planned') && lookaheadS > 0 ? { lookahead_s: lookaheadS } : {}) }), this.cellsOf(map.id)]);
       if (seq !== this.planSeq || this.map?.id !== map.id) return;
       this.plan = { plan, path };
     } catch (err) {
@@ -428,7 +428,7 @@ export class MissionController {
       received: [],
       log: [],
       // a client that asks for what it does not cover keeps everything it received
-      held: new HeldSet<Mesh>(plan.plan.deltas === 'cached' ? Infinity : undefined),
+      held: new HeldSet<Mesh>(plan.plan.deltas === 'cached' || plan.plan.deltas === 'planned' ? Infinity : undefined),
       abort: new AbortController(),
       lastLive: 0,
     };
@@ -524,7 +524,7 @@ export class MissionController {
         const whole = d.kind === 'cell';
         const target = whole ? null : this.lodOf(f.mapId, d.cell);
         target?.catch(() => {});
-        const dl = await this.api.fetchTile(d.path, f.abort.signal, d.method === 'POST' ? heldBody(f.held, d.ahead) : undefined);
+        const dl = await this.api.fetchTile(d.path, f.abort.signal, d.method === 'POST' ? heldBody(f.held, d.ahead, d.route) : undefined);
         if (this.flight !== f || !this.layer) return;
         f.glbRequests += 1;
         if (dl.transferBytes === null) f.unknownSizes += 1;

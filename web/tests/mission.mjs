@@ -127,6 +127,7 @@ export async function runMission(browser, h) {
           requestAcceptEncoding: (await res.request().allHeaders())['accept-encoding'] ?? null,
           // the missing route's cells ahead, as the request body named them
           ahead: res.request().method() === 'POST' ? (JSON.parse(res.request().postData() || '{}').ahead ?? []) : null,
+          route: res.request().method() === 'POST' ? (JSON.parse(res.request().postData() || '{}').route ?? []) : null,
         });
       })(),
     );
@@ -145,12 +146,14 @@ export async function runMission(browser, h) {
     check(ended.flight === null && ended.tilesetVisible, `after ending: flight ${JSON.stringify(ended.flight?.state)}, tileset visible ${ended.tilesetVisible}`);
   }
   // 5. The other delta strategies on the same path, still asking for gzip.
-  //    Last, cached deltas with a 1 s lookahead: every download covers the cells entered within 1 s.
-  for (const [name, deltas, lookahead] of [['upgrade', 'upgrade', 0], ['cached', 'cached', 0], ['lookahead', 'cached', 1]]) {
+  //    Then cached deltas with a 1 s lookahead: every download covers the cells entered within 1 s.
+  //    Last, planned: each POST names the cells the path passes after it.
+  for (const [name, deltas, lookahead] of [['upgrade', 'upgrade', 0], ['cached', 'cached', 0], ['lookahead', 'cached', 1], ['planned', 'planned', 0]]) {
     await page.selectOption('#mission-deltas', deltas);
     const disabled = await page.locator('#mission-lookahead').isDisabled();
-    check(disabled === (deltas !== 'cached'), `the lookahead input is ${disabled ? 'disabled' : 'enabled'} with ${deltas} deltas`);
-    if (deltas === 'cached') await page.fill('#mission-lookahead', String(lookahead));
+    const keeps = deltas === 'cached' || deltas === 'planned';
+    check(disabled === !keeps, `the lookahead input is ${disabled ? 'disabled' : 'enabled'} with ${deltas} deltas`);
+    if (keeps) await page.fill('#mission-lookahead', String(lookahead));
     await page.click('#mission-plan');
     const p = await h.waitInPage(page, `the ${name} stream plan`, ([d, a]) => {
       const s = window.navtiles.mission();

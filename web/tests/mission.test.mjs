@@ -44,7 +44,7 @@ describe('missionPath', () => {
     assert.ok(isPathPreset('loop') && !isPathPreset('circle'));
     assert.deepEqual([...STREAM_LODS], ['auto', 'fine', 'medium', 'coarse']);
     assert.ok(STREAM_LODS.every(isStreamLod) && !isStreamLod('ultra'));
-    assert.deepEqual([...STREAM_DELTAS], ['exact', 'upgrade', 'cached']);
+    assert.deepEqual([...STREAM_DELTAS], ['exact', 'upgrade', 'cached', 'planned']);
     assert.ok(STREAM_DELTAS.every(isStreamDeltas) && !isStreamDeltas('fuzzy'));
   });
 });
@@ -141,6 +141,13 @@ describe('flightSchedule', () => {
     // no lookahead (or an older server without the fields): the first cell GLB, no cells ahead
     assert.deepEqual(flightSchedule('m', { ...plan, lookahead_s: 0 }).map((d) => [d.kind, d.ahead]).slice(0, 1), [['cell', []]]);
     assert.ok(flightSchedule('m', PLAN).every((d) => d.ahead.length === 0));
+  });
+  it('planned: every download is the missing route, each naming the cells the path passes after it', () => {
+    const plan = { ...PLAN, deltas: 'planned', transitions: PLAN.transitions.map((t) => ({ ...t, kind: 'missing' })) };
+    const s = flightSchedule('m', plan);
+    assert.deepEqual(s.map((d) => [d.method, d.path]), [['POST', '/api/maps/m/cells/4/missing'], ['POST', '/api/maps/m/cells/5/missing'], ['POST', '/api/maps/m/cells/9/missing'], ['POST', '/api/maps/m/cells/5/missing']]);
+    assert.deepEqual(s.map((d) => d.route), [PLAN.cells.slice(1), PLAN.cells.slice(2), PLAN.cells.slice(3), []]);
+    assert.ok(flightSchedule('m', PLAN).every((d) => d.route.length === 0));
   });
   it('refuses an unknown transition kind and an empty plan; forced-LOD plans cannot be flown', () => {
     assert.throws(() => flightSchedule('m', { ...PLAN, transitions: [{ ...PLAN.transitions[0], kind: 'teleport' }] }), RangeError);

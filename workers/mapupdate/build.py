@@ -87,7 +87,7 @@ from workers.pipeline import (
     save_meshes,
     save_planes,
 )
-from workers.pvs import compute_pvs_result, update_pvs
+from workers.pvs import compute_pvs_result, in_range, update_pvs
 
 #: inside meshes/: every feature's geometric errors per LOD (what the tileset needs besides the arrays)
 MESH_ERRORS = "errors.json"
@@ -553,6 +553,14 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         known[c] = np.sort(twin[bp[~gone]]).astype(np.int32)
         holes_seen[c] = hole_of[bp[gone]]
     updated = [] if params.pvs_update == "cells" else [c for c in known if len(targets) or len(holes_seen[c])]
+    if updated and nav_params.pvs.range_m > 0:
+        # with a visibility range only targets within it may join: a cell that saw no hole and has no
+        # target in range keeps its base PVS exactly, without a ray
+        t = np.asarray(tri, np.float64)[targets]
+        tlo, thi = t.min(axis=1), t.max(axis=1)
+        g = nav_params.pvs.guard_m
+        updated = [c for c in updated if len(holes_seen[c])
+                   or in_range(tlo, thi, cells[c].min - g, cells[c].max + g, nav_params.pvs.range_m).any()]
     with default_executor(params.processes) as ex:
         res = compute_pvs_result([cells[c] for c in recomputed], tri, nav_params.pvs, ex,
                                  progress=lambda f: progress("pvs", 0.4 * f), stream_index=rank_of[recomputed].tolist())

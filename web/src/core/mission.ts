@@ -30,7 +30,7 @@ export { STREAM_LODS };
  * needs that the cell left does not hold), `upgrade` deltas (a finer level held is kept), or
  * `cached` (the client keeps everything it received and asks for what it does not cover yet).
  */
-export const STREAM_DELTAS: readonly StreamDeltas[] = Object.freeze(['exact', 'upgrade', 'cached'] as StreamDeltas[]);
+export const STREAM_DELTAS: readonly StreamDeltas[] = Object.freeze(['exact', 'upgrade', 'cached', 'planned'] as StreamDeltas[]);
 export const DEFAULT_SPEED_MPS = 20;
 /** Time scales offered for watching a fly-through faster than real time. */
 export const TIME_SCALES: readonly number[] = Object.freeze([1, 2, 5, 10, 25, 50]);
@@ -138,6 +138,8 @@ export interface FlightDownload {
   path: string;
   /** for the missing route with a lookahead: the cells ahead it covers too (sent as `ahead`) */
   ahead: number[];
+  /** for a planned plan's missing route: the cells the path passes later (sent as `route`) */
+  route: number[];
 }
 
 /** The tile route of a cell GLB. */
@@ -173,19 +175,23 @@ export function unflyableReason(plan: Pick<StreamPlan, 'lod'>): string | null {
 /** The downloads a plan implies, in order: 1 + the number of transitions. */
 export function flightSchedule(
   mapId: string,
-  plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'> & Partial<Pick<StreamPlan, 'lookahead_s' | 'initial_ahead'>>,
+  plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'> & Partial<Pick<StreamPlan, 'lookahead_s' | 'initial_ahead' | 'deltas'>>,
 ): FlightDownload[] {
   if (plan.cells.length === 0) throw new RangeError('the plan crosses no cell');
   const first = plan.cells[0];
-  // with a lookahead the first download is the missing route too: nothing held, the cells ahead covered
+  // a planned client names the rest of its path, so each item comes once at its finest level
+  const planned = plan.deltas === 'planned';
+  const later = (visit: number): number[] => (planned ? plan.cells.slice(visit + 1) : []);
+  // with a lookahead (or planned) the first download is the missing route too: nothing held
   const out: FlightDownload[] = [
-    (plan.lookahead_s ?? 0) > 0
-      ? { index: 0, t_s: 0, cell: first, from: null, kind: 'missing', method: 'POST', plannedBytes: plan.initial_bytes, path: missingPath(mapId, first), ahead: [...(plan.initial_ahead ?? [])] }
-      : { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', method: 'GET', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first), ahead: [] },
+    (plan.lookahead_s ?? 0) > 0 || planned
+      ? { index: 0, t_s: 0, cell: first, from: null, kind: 'missing', method: 'POST', plannedBytes: plan.initial_bytes, path: missingPath(mapId, first), ahead: [...(plan.initial_ahead ?? [])], route: later(0) }
+      : { index: 0, t_s: 0, cell: first, from: null, kind: 'cell', method: 'GET', plannedBytes: plan.initial_bytes, path: cellGlbPath(mapId, first), ahead: [], route: [] },
   ];
   plan.transitions.forEach((t, i) => {
     const kind: string = t.kind;
-    const base = { index: i + 1, t_s: t.t_s, cell: t.to, from: t.from, plannedBytes: t.bytes, ahead: kind === 'missing' ? [...(t.ahead ?? [])] : [] };
+    const missing = kind === 'missing';
+    const base = { index: i + 1, t_s: t.t_s, cell: t.to, from: t.from, plannedBytes: t.bytes, ahead: missing ? [...(t.ahead ?? [])] : [], route: missing ? later(i + 1) : [] };
     if (kind === 'delta') out.push({ ...base, kind, method: 'GET', path: deltaGlbPath(mapId, t.from, t.to) });
     else if (kind === 'upgrade') out.push({ ...base, kind, method: 'GET', path: upgradeGlbPath(mapId, t.from, t.to) });
     else if (kind === 'cell') out.push({ ...base, kind, method: 'GET', path: cellGlbPath(mapId, t.to) });

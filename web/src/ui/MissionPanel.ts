@@ -141,12 +141,13 @@ export class MissionPanel {
       exact: 'deltas: exact (what the cell left lacks)',
       upgrade: 'deltas: upgrade (a finer level held is kept)',
       cached: 'deltas: cached (keep all, fetch what is missing)',
+      planned: 'deltas: planned (cached, each item once at its finest on the path)',
     };
     for (const d of STREAM_DELTAS) this.deltas.append(el('option', { value: d, text: deltaText[d] }));
     this.deltas.value = 'exact';
-    this.lookahead = el('input', { id: 'mission-lookahead', type: 'number', min: 0, max: 3600, step: 0.5, value: 0, size: 4, disabled: true, title: 'with cached deltas: each download also covers the cells entered within this many seconds' });
+    this.lookahead = el('input', { id: 'mission-lookahead', type: 'number', min: 0, max: 3600, step: 0.5, value: 0, size: 4, disabled: true, title: 'with cached or planned deltas: each download also covers the cells entered within this many seconds' });
     this.deltas.addEventListener('change', () => {
-      this.lookahead.disabled = this.deltas.value !== 'cached';
+      this.lookahead.disabled = this.deltas.value !== 'cached' && this.deltas.value !== 'planned';
     });
     this.flyNote = el('p', { id: 'mission-fly-note', class: 'muted small', hidden: true });
     this.planButton = el('button', { id: 'mission-plan', type: 'button', text: 'Plan stream' });
@@ -156,7 +157,7 @@ export class MissionPanel {
         this.setError('The speed must be a positive number of m/s.');
         return;
       }
-      const ahead = this.deltas.value === 'cached' ? Number(this.lookahead.value) : 0;
+      const ahead = this.deltas.value === 'cached' || this.deltas.value === 'planned' ? Number(this.lookahead.value) : 0;
       if (!(ahead >= 0 && ahead <= 3600)) {
         this.setError('The lookahead must be 0 to 3600 s.');
         return;
