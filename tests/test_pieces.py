@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from schemas.errors import InputError
 from server.app import create_app
 from server.settings import Settings
 from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, wait_nav
@@ -28,6 +29,7 @@ from tiles.pieces import (
     square_of,
 )
 from tiles.validate import validate_glb
+from workers.navmap import NavParams
 
 SIZE = 10.0
 
@@ -51,8 +53,13 @@ def test_piece_ids_round_trip_and_stay_exact_in_javascript():
     assert np.array_equal(plane_of(np.array([0, 5, -1, -7])), [0, 5, -1, -7]) and not is_piece(PIECE_BASE - 1)
     assert len(set(ids.tolist())) == len(set(zip(plane.tolist(), i.tolist(), j.tolist(), strict=True)))
     assert piece_extras(5) == {} and piece_extras(int(piece_id(5, -2, 3))) == {"plane": 5, "piece": [-2, 3]}
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError) as e:
         piece_id(1, 8192, 0)
+    assert e.value.code == "invalid_nav_params"
+    for bad in (0.5, -1.0, float("nan"), "25", True):
+        with pytest.raises(InputError):
+            NavParams.from_json({"content": {"piece_m": bad}})
+    assert NavParams.from_json({"content": {"piece_m": 25}}).content.piece_m == 25
 
 
 def test_cut_triangles_keep_the_surface_and_its_orientation_and_each_part_is_in_one_square():

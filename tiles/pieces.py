@@ -30,6 +30,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from schemas.cells import LOD_LEVELS
+from schemas.errors import InputError
 
 PIECE_BASE = 1 << 24
 _BITS = 14
@@ -43,7 +44,9 @@ def piece_id(plane: np.ndarray | int, i: np.ndarray | int, j: np.ndarray | int) 
     """The content id of the piece of ``plane`` in grid square (i, j) (int64)."""
     i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
     if np.any((i < -_HALF) | (i >= _HALF) | (j < -_HALF) | (j >= _HALF)):
-        raise ValueError(f"grid squares must lie within ±{_HALF} of the origin")
+        raise InputError(f"the map reaches beyond {_HALF} pieces from its origin along x or y: use a larger "
+                         "content piece_m", code="invalid_nav_params",
+                         details={"squares": [int(np.min(i)), int(np.max(i)), int(np.min(j)), int(np.max(j))]})
     code = (i + _HALF) * (1 << _BITS) + (j + _HALF)
     return (1 + code) * PIECE_BASE + np.asarray(plane, np.int64)
 

@@ -73,8 +73,9 @@ class ContentParams:
     piece_m: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.piece_m >= 0 and np.isfinite(self.piece_m)):
-            raise InputError(f"content piece_m must be a finite length >= 0 (0: no pieces), got {self.piece_m!r}",
+        p = self.piece_m
+        if isinstance(p, bool) or not isinstance(p, int | float) or not (p == 0 or 1.0 <= p < 1e6):
+            raise InputError(f"content piece_m must be 0 (no pieces) or a length of at least 1 m, got {p!r}",
                              code="invalid_nav_params")
 
 

@@ -541,6 +541,8 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         for c in np.flatnonzero(~recompute).tolist():
             bp = base_nav.pvs(int(base_of[c]))
             recompute[c] = changed_tri[bp].sum() > params.resample_share * max(len(bp), 1)
+    if NavParams.from_json(base_nav.params).content.piece_m != piece_m:
+        recompute[:] = True  # the base's LOD rows name other content ids: every cell afresh
     recomputed = np.flatnonzero(recompute)
     # kept cells: the base PVS, remapped; in the "rays" update also what the change reveals
     targets = np.flatnonzero(~has_twin)
