@@ -146,6 +146,9 @@ def test_cut_store_cuts_only_wide_planes_and_fills_a_level_a_piece_lacks():
         assert (t[:, :, 0].max(axis=1) >= i * SIZE).all() and (t[:, :, 0].min(axis=1) <= (i + 1) * SIZE).all()
         assert (t[:, :, 1].max(axis=1) >= j * SIZE).all() and (t[:, :, 1].min(axis=1) <= (j + 1) * SIZE).all()
     assert cut_store(meshes, 0.0)["fine"] == meshes["fine"]
+    with pytest.raises(InputError) as e:  # a plane id a piece id could be mistaken for
+        cut_store({"fine": {PIECE_BASE: (big_v, big_f)}}, SIZE)
+    assert e.value.code == "invalid_nav_params"
 
 
 # ----------------------------------------------------------------------------- a map with pieces

@@ -164,6 +164,10 @@ def cut_store(meshes: MeshStore, size_m: float, sources: dict[int, np.ndarray] |
     if size_m <= 0:
         return {lod: dict(meshes.get(lod, {})) for lod in LOD_LEVELS}
     fine = meshes.get(LOD_LEVELS[0], {})
+    top = max((int(f) for lod in LOD_LEVELS for f in meshes.get(lod, {})), default=-1)
+    if top >= PIECE_BASE:
+        raise InputError(f"the map has plane ids up to {top}; content pieces need plane ids below {PIECE_BASE}: "
+                         "build it with content piece_m 0", code="invalid_nav_params", details={"plane": top})
     cut = {int(f) for f, (v, _f) in fine.items() if f >= 0 and _extent(v) > size_m}
     out: dict[str, dict[int, tuple[np.ndarray, np.ndarray]]] = {lod: {} for lod in LOD_LEVELS}
     for f in sorted(cut):
