@@ -62,7 +62,7 @@ $(STAMPS)/bench: $(STAMPS)/venv | system
 	$(PY) -m pip install --quiet -e '.[dev,bench]'
 	@touch $@
 
-bench: $(STAMPS)/bench ## run the benchmarks (Open3D baselines included); each prints one JSON object
+bench: $(STAMPS)/bench web/node_modules/.package-lock.json ## run the benchmarks (Open3D baselines included; the tile benches validate with the npm glTF validator); each prints one JSON object
 	@for b in bench/*.py; do case $$b in bench/_*) continue;; esac; echo "# $$b" >&2; $(PY) $$b --json || exit 1; done
 
 fuzz: venv ## fuzz every parser (atheris) FUZZ_SECONDS each (default 60; FUZZ_HARNESSES="las ply" picks; corpora in var/fuzz), then the API conformance test with CONFORMANCE_EXAMPLES (default 100) per operation
