@@ -485,6 +485,13 @@ def test_cursor_errors(client, admin, settings, sensors):
                                                                   "cursor": page["next_cursor"]}), 400, "cursor_mismatch")
     assert_error(client.get("/api/events", headers=admin, params={"cursor": "garbage!"}), 400, "invalid_cursor")
     assert_error(client.get("/api/events", headers=admin, params={"cursor": "eyJ0IjoxfQ"}), 400, "invalid_cursor")
+    # the page's own cursor with a boolean time (JSON true is no microsecond count)
+    import base64
+    import json as _json
+    doc = _json.loads(base64.urlsafe_b64decode(page["next_cursor"] + "=" * (-len(page["next_cursor"]) % 4)))
+    forged = base64.urlsafe_b64encode(_json.dumps({**doc, "t": True}).encode()).decode().rstrip("=")
+    assert_error(client.get("/api/events", headers=admin, params={"limit": 2, "label": "siren", "cursor": forged}),
+                 400, "invalid_cursor")
     err = assert_error(client.get("/api/events", headers=admin, params={"since": "yesterday"}), 422, "validation_error")
     assert err["details"][0]["field"] == "query.since"
     assert_error(client.get("/api/events", headers=admin, params={"limit": 0}), 422, "validation_error")

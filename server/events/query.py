@@ -88,7 +88,7 @@ def decode_cursor(cursor: str, filt: EventFilter, order: str) -> tuple[int, str]
     try:
         data = json.loads(base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)))
         t, i, f, o = data["t"], data["i"], data["f"], data["o"]
-        if not (isinstance(t, int) and isinstance(i, str) and isinstance(f, str) and isinstance(o, str)):
+        if not (type(t) is int and isinstance(i, str) and isinstance(f, str) and isinstance(o, str)):  # not a bool
             raise TypeError
     except (ValueError, TypeError, KeyError, binascii.Error, UnicodeDecodeError, RecursionError):  # deep nesting
         raise InputError("the cursor is not valid; pass next_cursor from the previous page unchanged",
