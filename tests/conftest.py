@@ -182,25 +182,32 @@ def assert_error(r: httpx.Response, status: int, code: str) -> dict:
     return body["error"]
 
 
-@pytest.fixture(scope="session")
-def nav_city_data(tmp_path_factory) -> tuple[Path, str]:
-    """A data directory holding one ready map with cells and cell tiles (the seeded 100 m x 80 m demo city,
-    FAST_NAV_PARAMS), for the bootstrap key BOOTSTRAP; copy it before changing it. Returns (dir, map_id)."""
+def build_city_map(client: TestClient, tmp: Path) -> dict:
+    """Upload the seeded 100 m x 80 m demo city (as LAZ, under ``tmp``) through ``client`` with the bootstrap
+    key and wait until it is ready with its cells; returns the map."""
     from workers.democity import CityParams, generate_city
     from workers.io.writers import write_point_cloud
 
-    tmp = tmp_path_factory.mktemp("nav-city")
-    settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
-                        nav_params=FAST_NAV_PARAMS)
     city = generate_city(CityParams(seed=5, points=100_000, size_m=(100.0, 80.0)))
     cloud = tmp / "city.laz"
     write_point_cloud(cloud, city.xyz, city.rgb)
     headers = {"Authorization": f"Bearer {BOOTSTRAP}"}
+    r = client.post("/api/maps", headers=headers, files={"file": (cloud.name, cloud.read_bytes())}, data={"name": "city"})
+    assert r.status_code == 202, r.text
+    m = wait_nav(client, r.json()["map_id"], headers, timeout=600)
+    assert m["state"] == "ready" and m["job"]["state"] == "succeeded", m
+    return m
+
+
+@pytest.fixture(scope="session")
+def nav_city_data(tmp_path_factory) -> tuple[Path, str]:
+    """A data directory holding one ready map with cells and cell tiles (the seeded 100 m x 80 m demo city,
+    FAST_NAV_PARAMS), for the bootstrap key BOOTSTRAP; copy it before changing it. Returns (dir, map_id)."""
+    tmp = tmp_path_factory.mktemp("nav-city")
+    settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
+                        nav_params=FAST_NAV_PARAMS)
     with TestClient(create_app(settings)) as c:
-        r = c.post("/api/maps", headers=headers, files={"file": (cloud.name, cloud.read_bytes())}, data={"name": "city"})
-        assert r.status_code == 202, r.text
-        m = wait_nav(c, r.json()["map_id"], headers, timeout=600)
-        assert m["state"] == "ready" and m["job"]["state"] == "succeeded", m
+        m = build_city_map(c, tmp)
     return settings.data_dir, m["id"]
 
 

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from schemas.errors import InputError
 from server.app import create_app
 from server.settings import Settings
-from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, wait_nav
+from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, build_city_map
 from tiles.cells import SetEncoder, load_cell_content
 from tiles.compress import gzip_bytes
 from tiles.meshes import decode_meshes
@@ -163,20 +163,11 @@ H = {"Authorization": f"Bearer {BOOTSTRAP}"}
 @pytest.fixture(scope="module")
 def pieced(tmp_path_factory):
     """The seeded 100 m x 80 m demo city built through the API with 20 m pieces and a 25 m range."""
-    from workers.democity import CityParams, generate_city
-    from workers.io.writers import write_point_cloud
-
     tmp = tmp_path_factory.mktemp("pieced")
     settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
                         nav_params=PIECED_NAV)
-    city = generate_city(CityParams(seed=5, points=100_000, size_m=(100.0, 80.0)))
-    cloud = tmp / "city.laz"
-    write_point_cloud(cloud, city.xyz, city.rgb)
     with TestClient(create_app(settings)) as c:
-        r = c.post("/api/maps", headers=H, files={"file": (cloud.name, cloud.read_bytes())}, data={"name": "city"})
-        assert r.status_code == 202, r.text
-        m = wait_nav(c, r.json()["map_id"], H, timeout=600)
-        assert m["state"] == "ready" and m["job"]["state"] == "succeeded", m
+        m = build_city_map(c, tmp)
         yield c, m, settings.data_dir / "maps" / m["id"]
 
 
