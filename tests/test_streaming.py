@@ -551,6 +551,15 @@ def test_the_missing_route_takes_the_held_items_as_objects_or_as_parallel_arrays
     assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_held_set"
 
 
+def _post_missing(c, map_id: str, cell: int, held: set, **cells: list[int]):
+    """The missing route's gzip answer for a client holding the (feature, lod) items ``held``, with ``ahead``
+    or ``route`` cells."""
+    body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)], **cells}
+    r = c.post(f"/api/maps/{map_id}/cells/{cell}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"}, json=body)
+    assert r.status_code == 200 and r.headers["content-encoding"] == "gzip", r.text
+    return r
+
+
 def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells_ahead(city, store):
     """With ``lookahead_s``: each download covers the cell entered and every cell entered within
     lookahead_s after it, each feature once at the finest level any of them wants; ``ahead`` (and
@@ -583,11 +592,7 @@ def test_a_lookahead_flight_downloads_what_the_missing_route_sends_for_the_cells
     assert all(t["ahead"] == [] for t in cached["transitions"]) and cached["initial_ahead"] == []
 
     def missing(cell: int, held: set, ahead: list[int]):
-        body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)], "ahead": ahead}
-        r = c.post(f"/api/maps/{m['id']}/cells/{cell}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"},
-                   json=body)
-        assert r.status_code == 200 and r.headers["content-encoding"] == "gzip"
-        return r
+        return _post_missing(c, m["id"], cell, held, ahead=ahead)
 
     first = missing(visits[0], set(), plan["initial_ahead"])
     assert plan["initial_bytes"] == int(first.headers["content-length"])
@@ -643,11 +648,7 @@ def test_a_planned_flight_sends_the_paths_union_once_through_the_missing_route(c
     assert plan["deltas"] == "planned" and visits == cached["cells"]
 
     def missing(cell: int, held: set, route: list[int]):
-        body = {"features": [f for f, _ in sorted(held)], "lods": [lod for _, lod in sorted(held)], "route": route}
-        r = c.post(f"/api/maps/{m['id']}/cells/{cell}/missing", headers={**ADMIN, "Accept-Encoding": "gzip"},
-                   json=body)
-        assert r.status_code == 200 and r.headers["content-encoding"] == "gzip", r.text
-        return r
+        return _post_missing(c, m["id"], cell, held, route=route)
 
     first = missing(visits[0], set(), visits[1:])
     assert plan["initial_bytes"] == int(first.headers["content-length"])
