@@ -26,7 +26,10 @@
    and runs only the navigation step.
 
 Goals (``goals``): along the 1 km paths the best per-cell streaming strategy at automatic LOD sends
-at least 10x fewer bytes than the whole map and at most 1.3x the path's union.
+at least 10x fewer bytes than the whole map and at most 1.3x the path's union. ``--sweep`` prices the
+cached and planned clients with longer lookaheads, and the planned client buffering (``--refill``:
+downloading only when it holds less than that many seconds ahead); ``sweep_both`` lists those that
+meet both goals.
 
     python bench/district_stream.py [--size 1100 250] [--points N] [--range R] [--piece P]
                                     [--map-from DIR] [--map-dir DIR] [--json]
@@ -366,9 +369,11 @@ def summary(doc: dict, lengths: list[float]) -> dict:
 
 
 def lookahead_sweep(map_dir: Path, paths: dict, speed: float, horizons: list[float], sizes_from: str,
-                    doc: dict) -> dict:
+                    doc: dict, refill: float | None = None) -> dict:
     """Per path, the cached client's bytes with each lookahead horizon (s), over the path's union, and the
-    same for the client on a known route (``deltas="planned"``)."""
+    same for the client on a known route (``deltas="planned"``); with ``refill``, also that client
+    buffering (``refill_s``: it downloads only when it holds less than ``refill`` s ahead) for every
+    horizon above it, with its number of downloads."""
     from tiles.cells import SetEncoder
     from workers.celltiles import content_sets, load_cell_sets, load_content_meshes
     from workers.stream import EncodedSizes, plan_stream
@@ -391,11 +396,36 @@ def lookahead_sweep(map_dir: Path, paths: dict, speed: float, horizons: list[flo
         row = {}
         for h in horizons:
             total = plan_stream(split, sizes, speed, deltas="cached", lookahead_s=h)["total_bytes"]
-            planned = plan_stream(split, sizes, speed, deltas="planned", lookahead_s=h)["total_bytes"]
+            planned_plan = plan_stream(split, sizes, speed, deltas="planned", lookahead_s=h)
+            planned = planned_plan["total_bytes"]
             row[f"{h:g}"] = {"bytes": total, "over_union": _ratio(total, union[name]),
-                             "planned_bytes": planned, "planned_over_union": _ratio(planned, union[name])}
+                             "planned_bytes": planned, "planned_over_union": _ratio(planned, union[name]),
+                             "planned_downloads": 1 + len(planned_plan["transitions"])}
+            if refill is not None and h > refill:
+                b = plan_stream(split, sizes, speed, deltas="planned", lookahead_s=h, refill_s=refill)
+                row[f"{h:g}"].update({
+                    "buffered_bytes": b["total_bytes"], "buffered_over_union": _ratio(b["total_bytes"], union[name]),
+                    "buffered_downloads": 1 + sum(t["kind"] != "held" for t in b["transitions"])})
         out[name] = row
     return out
+
+
+def _sweep_goals(result: dict) -> None:
+    """Add to each 1 km path's goals the sweep's clients (planned, planned buffering, each with its
+    horizon) that meet both goals (``sweep_both``), and the one of fewest bytes among them."""
+    whole = {p: x["total_bytes"]["whole_map"] for p, x in result["paths"].items()}
+    for path, goal in result["goals"].items():
+        both = []
+        for h, row in result["lookahead_sweep"].get(path, {}).items():
+            for client in ("planned", "buffered"):
+                if f"{client}_bytes" not in row:
+                    continue
+                sent = row[f"{client}_bytes"]
+                if whole[path] / sent >= GOAL_WHOLE_OVER_STREAM and row[f"{client}_over_union"] <= GOAL_STREAM_OVER_UNION:
+                    both.append({"client": client, "lookahead_s": float(h), "bytes": sent,
+                                 "whole_over_stream": _ratio(whole[path], sent),
+                                 "stream_over_union": row[f"{client}_over_union"]})
+        goal["sweep_both"] = sorted(both, key=lambda x: x["bytes"])
 
 
 def markdown(doc: dict, lengths: list[float]) -> str:
@@ -448,6 +478,9 @@ def main() -> int:
     ap.add_argument("--lookahead", type=float, default=2.0)
     ap.add_argument("--sweep", type=float, nargs="*", default=[5.0, 10.0, 20.0],
                     help="also price the cached client with these lookahead horizons (s)")
+    ap.add_argument("--refill", type=float, default=2.0,
+                    help="in the sweep, also price the planned client buffering: refilled when it holds less "
+                         "than this many seconds ahead (refill_s), for every horizon above it")
     ap.add_argument("--builder", default="bench.district_stream:pipeline_build_no_content",
                     help="module:function(map_dir, BuildParams) -> timings that builds the map "
                          "(bench.district_stream:pipeline_build also runs the content stage)")
@@ -505,7 +538,9 @@ def main() -> int:
     result["content"] = load_cell_content(content_dir(map_dir)).totals if sizes_from == "index" else None
     result.update(summary(doc, args.lengths))
     if args.sweep:
-        result["lookahead_sweep"] = lookahead_sweep(map_dir, paths, args.speed, args.sweep, sizes_from, doc)
+        result["lookahead_sweep"] = lookahead_sweep(map_dir, paths, args.speed, args.sweep, sizes_from, doc,
+                                                    args.refill)
+        _sweep_goals(result)
     result["paths_points"] = {k: np.round(v, 3).tolist() for k, v in paths.items()}
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     if args.markdown:

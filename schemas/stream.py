@@ -13,7 +13,7 @@ from schemas.sensors import PositionFrame
 #: auto, or one of the levels of detail (forced)
 StreamLod = Literal["auto", LodLevel]
 STREAM_LODS: tuple[StreamLod, ...] = get_args(StreamLod)
-TransitionKind = Literal["delta", "upgrade", "missing", "cell", "since"]
+TransitionKind = Literal["delta", "upgrade", "missing", "cell", "since", "held"]
 StreamDeltas = Literal["exact", "upgrade", "cached", "planned"]
 #: stream: the plan itself; path_union: the union of the path's cells' sets before take-off (the lower
 #: bound); whole_map: every feature of the map before take-off
@@ -72,6 +72,13 @@ class StreamPlanRequest(WireModel):
                                            "enters within this many seconds after it (the missing route's "
                                            "ahead), each feature at the finest level any of them wants; 0: "
                                            "only the cell entered")
+    refill_s: Number | None = Field(None, ge=0, le=3600,
+                                    description="with lookahead_s: a buffering client, which downloads only when "
+                                                "what it holds covers less than this many seconds of the path "
+                                                "ahead, and then fills it to lookahead_s ahead in one download; a "
+                                                "cell entered with nothing due is a held transition (0 bytes, no "
+                                                "request). At most lookahead_s (else 422 invalid_refill); null: "
+                                                "a download on every cell entered")
     since_version: Integer | None = Field(
         None, ge=1, description="price a client that holds this earlier version's content of every cell of the "
                                 "path (docs/updates.md): each cell's first entry costs its ?since= GLB (what that "
@@ -98,7 +105,8 @@ class StreamTransition(WireModel):
     kind: TransitionKind = Field(description="delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; "
                                              "missing: the items of ``to`` the client does not cover yet; cell: the "
                                              "whole cell GLB of ``to`` (the two cells are not neighbours, so no "
-                                             "delta exists); since: the ?since= GLB of ``to`` (since_version)")
+                                             "delta exists); since: the ?since= GLB of ``to`` (since_version); "
+                                             "held: nothing to download, the buffer covers ``to`` (refill_s)")
     ahead: list[int] = Field(default_factory=list,
                              description="with lookahead_s: the cells entered within lookahead_s after ``to`` "
                                          "that no earlier download covered, which this one covers too (the "
@@ -159,12 +167,13 @@ class StreamPlan(WireModel):
     skipped_points: int = Field(description="path points inside no cell")
     encoding: Literal["gzip"] = "gzip"
     lookahead_s: float = Field(0.0, description="as requested")
+    refill_s: float | None = Field(None, description="as requested")
     initial_ahead: list[int] = Field(default_factory=list,
                                      description="with lookahead_s: the cells entered within lookahead_s of "
                                                  "take-off, which the first download covers too")
     initial_url: str | None = Field(None, description="with lod auto, the first cell's GLB to GET (a token URL when "
                                                       "the server signs tile URLs); null when the first download "
-                                                      "is no tile (a forced lod, or initial_ahead)")
+                                                      "is no tile (a forced lod, initial_ahead, or deltas planned: the missing route)")
     urls_expire_at: str | None = Field(None, description="when the token URLs stop being accepted (RFC 3339); null "
                                                          "without token URLs")
     since_version: int | None = Field(None, description="as requested: the version whose content the client "

@@ -139,10 +139,10 @@ def plan_urls(urls: TileUrls, map_id: str, plan: dict) -> dict:
     """A stream plan (workers/stream.py's dict) with the URL of each GLB it prices: ``initial_url``, each
     transition's ``url`` and, when signed, ``urls_expire_at``. Only plans of ``lod: auto`` price the files
     the tile routes serve; a forced level, or a first download covering cells ahead (``deltas: cached``
-    with ``lookahead_s``), is no tile URL (None)."""
+    with ``lookahead_s``, or any planned one), is no tile URL (None)."""
     token = urls.map_token(map_id)
     auto = plan["lod"] == "auto"
-    first = auto and not plan.get("initial_ahead")
+    first = auto and not plan.get("initial_ahead") and plan.get("deltas") != "planned"
     plan["initial_url"] = urls.url(map_id, f"cells/{plan['cells'][0]}.glb", token) if first else None
     for t in plan["transitions"]:
         rel = _TRANSITION_RELS.get(t["kind"]) if auto else None

@@ -75,6 +75,7 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     expected = ["mission panel", "mission path", "mission plan", "mission flight browser", "mission flight gzip",
                 "mission plan upgrade", "mission flight upgrade", "mission plan cached", "mission flight cached",
                 "mission plan lookahead", "mission flight lookahead", "mission plan planned", "mission flight planned",
+                "mission plan buffered", "mission flight buffered",
                 "mission ended"]
     missing = [s for s in expected if s not in steps]
     assert not missing, f"e2e steps missing: {missing}{context}"
@@ -168,19 +169,26 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
     # With a 1 s lookahead (cached): the first download is the missing route too, each POST names the cells
     # ahead that it covers, and the bytes are still the plan's, download by download.
     # Planned: every download is the missing route, each naming the cells the path passes after it.
-    for name, deltas, lookahead in (("upgrade", "upgrade", 0), ("cached", "cached", 0), ("lookahead", "cached", 1),
-                                    ("planned", "planned", 0)):
+    # Buffered (planned, a 2 s lookahead refilled below 0.5 s): no request on the held transitions.
+    for name, deltas, lookahead, refill in (("upgrade", "upgrade", 0, None), ("cached", "cached", 0, None),
+                                            ("lookahead", "cached", 1, None), ("planned", "planned", 0, None),
+                                            ("buffered", "planned", 2, 0.5)):
         ps = steps[f"mission plan {name}"]
         assert ps["planPath"] == path
         r = httpx.post(f"{cs.base}/api/maps/{cs.map_id}/stream-plan", headers={"Authorization": f"Bearer {cs.key}"},
                        json={"path": path, "speed_mps": SPEED_MPS, "lod": "auto", "deltas": deltas,
-                             "lookahead_s": lookahead}, timeout=120)
+                             "lookahead_s": lookahead, **({} if refill is None else {"refill_s": refill})},
+                       timeout=120)
         assert r.status_code == 200, r.text
         p2 = r.json()
         assert ps["plan"] == p2 and p2["cells"] == plan["cells"], f"the viewer's {name} plan differs from the API's"
         assert int(ps["totals"]["total_bytes"]["value"]) == p2["total_bytes"] and ps["totals"]["deltas"]["value"] == deltas
         assert float(ps["totals"]["lookahead_s"]["value"]) == lookahead
         kinds = {"upgrade": {"upgrade", "cell"}, "cached": {"missing"}, "planned": {"missing"}}[deltas]
+        if refill is not None:
+            kinds = {"missing", "held"}
+            assert {t["kind"] for t in p2["transitions"]} == kinds, "the buffer covered no cell, or ran dry never"
+            assert float(ps["totals"]["refill_s"]["value"]) == refill
         assert {t["kind"] for t in p2["transitions"]} <= kinds, {t["kind"] for t in p2["transitions"]}
         if lookahead:
             assert p2["initial_ahead"] and any(t["ahead"] for t in p2["transitions"]), "the lookahead covered no cell"
@@ -188,26 +196,27 @@ def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  
             first = ("POST", f"/api/maps/{cs.map_id}/cells/{p2['cells'][0]}/missing")
         else:
             first = ("GET", f"{base}/{p2['cells'][0]}.glb")
+        fetched = [(k, t) for k, t in enumerate(p2["transitions"], start=1) if t["kind"] != "held"]
         want = [first] + [
             ("GET", f"{base}/{t['from']}/upgrade/{t['to']}.glb") if t["kind"] == "upgrade"
             else ("POST", f"/api/maps/{cs.map_id}/cells/{t['to']}/missing") if t["kind"] == "missing"
-            else ("GET", f"{base}/{t['to']}.glb") for t in p2["transitions"]]
+            else ("GET", f"{base}/{t['to']}.glb") for _, t in fetched]
         fl = steps[f"mission flight {name}"]
         f, reqs = fl["flight"], fl["requests"]
         assert f["state"] == "done" and f["error"] is None, f
         assert [(q["method"], q["url"]) for q in reqs] == want, f"the {deltas} fly-through did not fetch the plan's routes"
         posts = [q["ahead"] for q in reqs if q["method"] == "POST"]
         if lookahead:
-            assert posts == [p2["initial_ahead"]] + [t["ahead"] for t in p2["transitions"]], "cells ahead not sent"
+            assert posts == [p2["initial_ahead"]] + [t["ahead"] for _, t in fetched], "cells ahead not sent"
         else:
             assert all(a == [] for a in posts), posts
         routes = [q["route"] for q in reqs if q["method"] == "POST"]
         if deltas == "planned":
-            assert routes == [p2["cells"][k + 1:] for k in range(len(p2["cells"]))], "the path's later cells not sent"
+            assert routes == [p2["cells"][k + 1:] for k in [0, *(k for k, _ in fetched)]], "the path's later cells not sent"
         else:
             assert all(r == [] for r in routes), routes
         assert all(q["status"] == 200 and q["encoding"] == "gzip" for q in reqs), deltas
-        assert [q["bodyBytes"] for q in reqs] == [p2["initial_bytes"]] + [t["bytes"] for t in p2["transitions"]], deltas
+        assert [q["bodyBytes"] for q in reqs] == [p2["initial_bytes"]] + [t["bytes"] for _, t in fetched], deltas
         assert f["bytesReceived"] == f["bytesPlanned"] == p2["total_bytes"], deltas
         assert all(e["missing"] == 0 for e in f["log"]), deltas
         held = {h["feature"]: h["lod"] for h in f["held"]}

@@ -673,6 +673,89 @@ def test_a_planned_flight_sends_the_paths_union_once_through_the_missing_route(c
     assert r.status_code == 422 and r.json()["error"]["code"] == "invalid_route"
 
 
+def test_a_buffered_planned_flight_downloads_only_when_its_buffer_runs_low(city, store):
+    """With ``refill_s`` the client downloads only when what it holds covers less than refill_s seconds
+    of the path ahead, and then fills it to lookahead_s: between downloads the cells are ``held``
+    (0 bytes, no request); every download is the missing route's answer for the route and the window's
+    new cells; the flight never enters a cell it lacks, receives the path's union once, in fewer files
+    than the same client downloading on every cell; refill_s = lookahead_s is that client minus its
+    empty downloads."""
+    c, m, _ = city
+    nav, meshes = store["nav"], store["meshes"]
+    chain = _chain(store)
+    path = _through(store, chain + chain[-2::-1])
+    url = f"/api/maps/{m['id']}/stream-plan"
+
+    def plan(**body):
+        r = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "planned", **body})
+        assert r.status_code == 200, r.text
+        return r.json()
+
+    every = plan()
+    times = [0.0] + [t["t_s"] for t in every["transitions"]]
+    visits = every["cells"]
+    lookahead = times[6] + 1e-3  # the first download covers the first seven visits
+    refill = times[2] + 1e-3
+    buffered = plan(lookahead_s=lookahead, refill_s=refill)
+    unbuffered = plan(lookahead_s=lookahead)
+    assert buffered["cells"] == visits and buffered["refill_s"] == refill
+    kinds = [t["kind"] for t in buffered["transitions"]]
+    assert set(kinds) == {"held", "missing"} and kinds.count("missing") >= 1
+    assert all(t["bytes"] == 0 and t["ahead"] == [] and t["url"] is None
+               for t in buffered["transitions"] if t["kind"] == "held")
+    # fly it: the held set before each visit's download, the buffer's invariant after it
+    first = _post_missing(c, m["id"], visits[0], set(), ahead=buffered["initial_ahead"], route=visits[1:])
+    assert buffered["initial_bytes"] == int(first.headers["content-length"])
+    assert buffered["initial_ahead"] == visits[1:7]
+    held = set(_decode(first.content))
+    sent = list(held)
+    covered = 6
+    for k, t in enumerate(buffered["transitions"], start=1):
+        low = covered < k or any(times[j] <= times[k] + refill for j in range(covered + 1, len(visits)))
+        assert (t["kind"] == "missing") == low, k
+        if t["kind"] == "missing":
+            window = [j for j in range(covered + 1, len(visits)) if times[j] <= times[k] + lookahead]
+            assert t["ahead"] == [visits[j] for j in window if j != k], k
+            r = _post_missing(c, m["id"], t["to"], held, ahead=t["ahead"], route=visits[k + 1:])
+            assert t["bytes"] == int(r.headers["content-length"]), k
+            got = _decode(r.content)
+            assert not (set(got) & held)
+            held |= set(got)
+            sent += list(got)
+            covered = max([covered, k, *window])
+        assert _covers(held, _content_set(nav, meshes, visits[k])), k
+        assert all(_covers(held, _content_set(nav, meshes, visits[j]))
+                   for j in range(k, len(visits)) if times[j] <= times[k] + refill), k
+    union = _finest(set().union(*(_content_set(nav, meshes, v) for v in visits)))
+    assert sorted(sent) == sorted((f, LEVELS[lv]) for f, lv in union.items())
+    downloads = 1 + kinds.count("missing")
+    assert downloads < 1 + len(unbuffered["transitions"])
+    assert buffered["total_bytes"] < unbuffered["total_bytes"]
+    assert buffered["strategies"]["path_union"] <= buffered["total_bytes"]
+    # refill at the lookahead: the same downloads, less the empty ones of cells already covered
+    same = plan(lookahead_s=lookahead, refill_s=lookahead)
+    assert {a["kind"] for a in same["transitions"]} == {"held", "missing"}
+    for a, b in zip(same["transitions"], unbuffered["transitions"], strict=True):
+        if a["kind"] == "held":
+            assert b["ahead"] == [] and b["bytes"] == sizes_of_empty(c, m["id"], b["to"], visits), b
+        else:
+            assert (a["bytes"], a["ahead"]) == (b["bytes"], b["ahead"])
+    assert same["initial_bytes"] == unbuffered["initial_bytes"]
+    for body, code in (({"refill_s": 1}, "invalid_refill"), ({"lookahead_s": 1, "refill_s": 2}, "invalid_refill"),
+                       ({"lookahead_s": 1, "refill_s": -1}, "validation_error")):
+        r = c.post(url, headers=ADMIN, json={"path": path.tolist(), "deltas": "planned", **body})
+        assert r.status_code == 422 and r.json()["error"]["code"] == code, body
+
+
+def sizes_of_empty(c, map_id: str, cell: int, visits: list[int]) -> int:
+    """The gzip size of the missing route's answer when nothing is missing (an empty GLB): a client holding
+    the whole path's content asks for ``cell``."""
+    held: set = set()
+    for v in dict.fromkeys(visits):
+        held |= set(_decode(_post_missing(c, map_id, v, held).content))
+    return int(_post_missing(c, map_id, cell, held).headers["content-length"])
+
+
 def test_stream_plan_outside_and_invalid(city, store):
     c, m, _ = city
     url = f"/api/maps/{m['id']}/stream-plan"

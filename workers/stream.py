@@ -24,6 +24,12 @@ change what the client downloads, by ``deltas``:
   (``tiles.cells.route_levels``; the missing route's ``route``), so no item is sent twice. Its bytes
   are the path's union up to per-file overhead.
 
+With ``refill_s`` (0 ≤ refill_s ≤ lookahead_s) the ``cached`` or ``planned`` client buffers like a
+video player: it downloads only when what it holds covers less than ``refill_s`` seconds of the path
+ahead (or not the cell it enters), and then fills the buffer to ``lookahead_s`` ahead in one download.
+A cell entered with nothing due is a ``held`` transition of 0 bytes (no request). Fewer, larger files
+save the per-file overhead: a planned client with a long buffer sends close to the path's union.
+
 Sizes come from a :class:`Sizes` source: :class:`IndexSizes` reads the served files' gzip sizes from
 the content index (LOD ``auto``), :class:`EncodedSizes` encodes the GLBs of any sets (a forced LOD,
 or the missing items of a held set) with the same encoder and gzip settings and caches the sizes.
@@ -329,7 +335,7 @@ def _union(a: CellSet, b: CellSet) -> CellSet:
 
 def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = "auto",
                 full_cells: bool = False, deltas: str = "exact", lookahead_s: float = 0.0,
-                since: SinceSizes | None = None) -> dict:
+                refill_s: float | None = None, since: SinceSizes | None = None) -> dict:
     """The stream plan of a split path (the wire form of ``schemas.stream.StreamPlan``).
 
     full_cells: every transition downloads the whole cell GLB of ``to`` (no deltas), the baseline.
@@ -340,6 +346,9 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     those that no earlier download covered: the rest are held already, so the missing route with
     that ``ahead`` answers exactly what the whole window lacks, and the lists add up to one entry per
     visit.
+    refill_s: with ``lookahead_s``, download only when the content held covers less than this many
+    seconds ahead (module doc); the transitions with nothing due are ``held``, 0 bytes. None: a
+    download on every cell entered (possibly empty), as without it.
     since: a client that holds an earlier version's content of every cell of the path (it flew or
     cached them before the current version was published): each cell, on its first entry (the first
     one before take-off), costs its ``?since=`` GLB (:class:`SinceSizes`: what that content lacks for
@@ -355,6 +364,10 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     if lookahead_s > 0 and (deltas not in ("cached", "planned") or full_cells):
         raise UnprocessableError("lookahead_s needs deltas: cached or planned (a client that keeps what it "
                                  "received)", code="invalid_lookahead", details={"deltas": deltas})
+    if refill_s is not None and not (np.isfinite(refill_s) and 0 <= refill_s <= lookahead_s and lookahead_s > 0):
+        raise UnprocessableError("refill_s needs lookahead_s > 0 and lies in [0, lookahead_s]: the buffer is "
+                                 "refilled when it covers less than refill_s seconds ahead", code="invalid_refill",
+                                 details={"refill_s": refill_s, "lookahead_s": lookahead_s})
     visits = split.visits
     t_in = [v.s_in / speed_mps for v in visits]
 
@@ -370,6 +383,13 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
             end += 1
         covered = max(covered, k, end - 1)
         return [visits[j].cell for j in range(start, end)]
+
+    def due(k: int) -> bool:
+        """With ``refill_s``: whether visit ``k`` must download (its cell, or a visit entered within
+        ``refill_s`` of it, is not covered yet)."""
+        if refill_s is None or covered < k:
+            return True
+        return covered + 1 < len(visits) and t_in[covered + 1] <= t_in[k] + refill_s
 
     transitions: list[dict[str, Any]] = []
     if since is not None:
@@ -387,7 +407,7 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
                 "mean_bandwidth_bps": round(total / duration, 3), "lod": lod, "deltas": deltas,
                 "speed_mps": float(speed_mps), "length_m": round(split.length_m, 6),
                 "outside_m": round(split.outside_m, 6), "skipped_points": split.skipped_points, "encoding": "gzip",
-                "lookahead_s": 0.0, "initial_ahead": [], "since_version": since.since}
+                "lookahead_s": 0.0, "refill_s": None, "initial_ahead": [], "since_version": since.since}
     held: CellSet | None = None
     initial_ahead: list[int] = []
     want: Sequence[CellSet] = []
@@ -412,6 +432,10 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
     for k, (a, b) in enumerate(zip(visits, visits[1:], strict=False), start=1):
         if held is not None:
             assert isinstance(sizes, EncodedSizes)
+            if not due(k):
+                transitions.append({"t_s": round(t_in[k], 6), "from": a.cell, "to": b.cell,
+                                    "bytes": 0, "kind": "held", "ahead": []})
+                continue
             # the cells still in the window are covered already (held covers every earlier window),
             # so the cell entered and the window's new cells give exactly what the whole window lacks
             start = max(covered, k) + 1
@@ -440,7 +464,8 @@ def plan_stream(split: PathSplit, sizes: Sizes, speed_mps: float, *, lod: str = 
             "deltas": deltas, "speed_mps": float(speed_mps),
             "length_m": round(split.length_m, 6), "outside_m": round(split.outside_m, 6),
             "skipped_points": split.skipped_points, "encoding": "gzip",
-            "lookahead_s": float(lookahead_s), "initial_ahead": initial_ahead}
+            "lookahead_s": float(lookahead_s), "initial_ahead": initial_ahead,
+            "refill_s": None if refill_s is None else float(refill_s)}
     return plan
 
 

@@ -38,7 +38,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     ``deltas: upgrade`` prices the upgrade GLBs instead (only what the cell before does not cover: a finer
     level held is kept); ``deltas: cached`` a client that keeps everything it received, each transition
     being the missing route's answer for what it holds then; with ``lookahead_s`` that answer also covers
-    the cells entered within that many seconds (``ahead``, ``initial_ahead``). Stretches of the path in no cell are skipped
+    the cells entered within that many seconds (``ahead``, ``initial_ahead``), and with ``refill_s`` the client
+    downloads only when its buffer covers less than that many seconds ahead (``held`` transitions between). Stretches of the path in no cell are skipped
     and reported (``outside_m``, ``skipped_points``); a path that meets no cell is 422 ``path_outside_cells``.
     With ``lod: auto`` each GLB's URL comes along (``initial_url``, each transition's ``url``): token URLs on
     the public tile base when the server signs tile URLs (``urls_expire_at``), else paths to fetch with a key.
@@ -65,7 +66,8 @@ def stream_plan(body: StreamPlanRequest, row: MapRow, state: StateDep) -> Stream
     sizes: Sizes
     encoded = content.auto_sizes() if body.lod == "auto" else content.forced_sizes(body.lod)
     sizes = IndexSizes(content.index) if body.lod == "auto" and body.deltas in ("exact", "upgrade") else encoded
-    raw = plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s)
+    raw = plan_stream(split, sizes, body.speed_mps, lod=body.lod, deltas=body.deltas, lookahead_s=body.lookahead_s,
+                      refill_s=body.refill_s)
     price_strategies(raw, split, encoded, LEVELS.index("fine" if body.lod == "auto" else body.lod))
     plan = StreamPlan.model_validate(plan_urls(state.tile_urls, row["id"], raw))
     plan.path_wgs84 = path_wgs84

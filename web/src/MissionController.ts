@@ -4,6 +4,7 @@ import { HeldSet } from './core/heldSet.js';
 import {
   DEFAULT_HEIGHT_M,
   arcLengths,
+  cellAt,
   downloadsDue,
   flightSchedule,
   missionPath,
@@ -33,7 +34,7 @@ export interface MissionHooks {
 /** One download of a fly-through, as it happened. */
 export interface FlightLogEntry {
   index: number;
-  path: string;
+  path: string | null;
   method: FlightDownload['method'];
   kind: FlightDownload['kind'];
   cell: number;
@@ -62,6 +63,8 @@ interface Flight {
   wallStart: number;
   t: number;
   due: number;
+  /** the cell the path is in at `t` (-1 before the first frame) */
+  cell: number;
   started: number;
   pumping: boolean;
   state: FlightView['state'];
@@ -186,7 +189,7 @@ export class MissionController {
           this.clicks = [];
           this.pathChanged();
         },
-        onPlan: (speed, lod, deltas, lookahead) => void this.runPlan(speed, lod, deltas, lookahead),
+        onPlan: (speed, lod, deltas, lookahead, refill) => void this.runPlan(speed, lod, deltas, lookahead, refill),
         onFly: (scale) => this.startFlight(scale),
         onStop: () => (this.flight?.state === 'flying' ? this.stopFlight() : this.endFlight()),
         onFollow: (on) => {
@@ -295,7 +298,7 @@ export class MissionController {
             t: f.t,
             durationS: f.plan.duration_s,
             timeScale: f.timeScale,
-            cell: f.due > 0 ? f.schedule[f.due - 1].cell : null,
+            cell: f.due > 0 ? f.cell : null,
             glbRequests: f.glbRequests,
             bytesReceived: f.bytesReceived,
             bytesPlanned: f.bytesPlanned,
@@ -365,7 +368,7 @@ export class MissionController {
     return p;
   }
 
-  private async runPlan(speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS = 0): Promise<void> {
+  private async runPlan(speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS = 0, refillS: number | null = null): Promise<void> {
     const map = this.map;
     const path = this.path();
     if (!map || path.length < 2) return;
@@ -376,7 +379,7 @@ export class MissionController {
     this.plan = null;
     this.render();
     try {
-      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }), ...((deltas === 'cached' || deltas === 'planned') && lookaheadS > 0 ? { lookahead_s: lookaheadS } : {}) }), this.cellsOf(map.id)]);
+      const [plan] = await Promise.all([this.api.streamPlan(map.id, { path, speed_mps: speedMps, lod, ...(deltas === 'exact' ? {} : { deltas }), ...((deltas === 'cached' || deltas === 'planned') && lookaheadS > 0 ? { lookahead_s: lookaheadS, ...(refillS !== null ? { refill_s: refillS } : {}) } : {}) }), this.cellsOf(map.id)]);
       if (seq !== this.planSeq || this.map?.id !== map.id) return;
       this.plan = { plan, path };
     } catch (err) {
@@ -416,6 +419,7 @@ export class MissionController {
       wallStart: performance.now(),
       t: 0,
       due: 0,
+      cell: -1,
       started: 0,
       pumping: false,
       state: 'flying',
@@ -490,10 +494,11 @@ export class MissionController {
     this.drone = at.point;
     this.layer.setDrone(at.point, at.direction, 2.4);
     const due = downloadsDue(f.schedule, f.t);
-    if (due !== f.due) {
-      f.due = due;
-      const cell = this.cells?.byId.get(f.schedule[due - 1].cell) ?? null;
-      this.layer.setCurrentCell(cell);
+    f.due = due;
+    const inCell = cellAt(f.plan, f.t);
+    if (inCell !== f.cell) {
+      f.cell = inCell;
+      this.layer.setCurrentCell(this.cells?.byId.get(inCell) ?? null);
     }
     if (f.started < f.due) void this.pump(f);
     if (this.follow && this.viewer) {
@@ -521,6 +526,17 @@ export class MissionController {
       while (this.flight === f && f.state === 'flying' && f.started < f.due) {
         const d = f.schedule[f.started];
         f.started += 1;
+        if (d.path === null) {
+          // held: nothing to download, the cell's items are held already; draw the cell's set
+          const features = (await this.lodOf(f.mapId, d.cell)).features.map((x) => x.feature);
+          if (this.flight !== f || !this.layer) return;
+          const change = f.held.mergeDelta([], features);
+          this.layer.showItems(change.shown, change.hidden);
+          this.layer.discard(change.discarded);
+          f.log.push({ index: d.index, path: null, method: null, kind: d.kind, cell: d.cell, t_s: d.t_s, plannedBytes: 0, transferBytes: 0, decodedBytes: 0, encoding: 'none', items: 0, added: 0, replaced: 0, dropped: change.dropped, restored: change.restored, missing: change.missing.length });
+          this.hooks.requestRender();
+          continue;
+        }
         const whole = d.kind === 'cell';
         const target = whole ? null : this.lodOf(f.mapId, d.cell);
         target?.catch(() => {});
@@ -601,9 +617,9 @@ export class MissionController {
             state: f.state,
             tS: f.t,
             durationS: f.plan.duration_s,
-            cell: f.due > 0 ? f.schedule[f.due - 1].cell : null,
+            cell: f.due > 0 ? f.cell : null,
             glbRequests: f.glbRequests,
-            glbsPlanned: f.schedule.length,
+            glbsPlanned: f.schedule.filter((d) => d.path !== null).length,
             bytesReceived: f.bytesReceived,
             bytesPlanned: f.bytesPlanned,
             encodings: [...f.encodings],

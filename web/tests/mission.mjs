@@ -148,18 +148,23 @@ export async function runMission(browser, h) {
   // 5. The other delta strategies on the same path, still asking for gzip.
   //    Then cached deltas with a 1 s lookahead: every download covers the cells entered within 1 s.
   //    Last, planned: each POST names the cells the path passes after it.
-  for (const [name, deltas, lookahead] of [['upgrade', 'upgrade', 0], ['cached', 'cached', 0], ['lookahead', 'cached', 1], ['planned', 'planned', 0]]) {
+  //    Then planned and buffering: a 2 s lookahead refilled below 0.5 s, no request while the buffer lasts.
+  for (const [name, deltas, lookahead, refill] of [['upgrade', 'upgrade', 0, null], ['cached', 'cached', 0, null], ['lookahead', 'cached', 1, null], ['planned', 'planned', 0, null], ['buffered', 'planned', 2, 0.5]]) {
     await page.selectOption('#mission-deltas', deltas);
     const disabled = await page.locator('#mission-lookahead').isDisabled();
     const keeps = deltas === 'cached' || deltas === 'planned';
     check(disabled === !keeps, `the lookahead input is ${disabled ? 'disabled' : 'enabled'} with ${deltas} deltas`);
-    if (keeps) await page.fill('#mission-lookahead', String(lookahead));
+    check((await page.locator('#mission-refill').isDisabled()) === !keeps, `the refill input follows the lookahead's with ${deltas} deltas`);
+    if (keeps) {
+      await page.fill('#mission-lookahead', String(lookahead));
+      await page.fill('#mission-refill', refill === null ? '' : String(refill));
+    }
     await page.click('#mission-plan');
-    const p = await h.waitInPage(page, `the ${name} stream plan`, ([d, a]) => {
+    const p = await h.waitInPage(page, `the ${name} stream plan`, ([d, a, r]) => {
       const s = window.navtiles.mission();
       if (s.error) return { error: s.error };
-      return s.plan && s.plan.deltas === d && (s.plan.lookahead_s ?? 0) === a && !s.planning ? s : null;
-    }, [deltas, lookahead], 60000);
+      return s.plan && s.plan.deltas === d && (s.plan.lookahead_s ?? 0) === a && (s.plan.refill_s ?? null) === r && !s.planning ? s : null;
+    }, [deltas, lookahead, refill], 60000);
     check(!p.error, `planning with ${name} deltas failed: ${p.error}`);
     const t = await rows(page, '#mission-totals');
     step(`mission plan ${name}`, { plan: p.plan, planPath: p.planPath, totals: t });

@@ -8,7 +8,7 @@ import { describe, it } from 'node:test';
 import { rng } from './helpers.mjs';
 
 const core = '../node_modules/.navtiles-test/core';
-const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, downloadsDue, cellGlbPath, deltaGlbPath, upgradeGlbPath, missingPath, unflyableReason, planTotals, wallSeconds, isAltitudeMode, isPathPreset, isStreamLod, isStreamDeltas, STREAM_LODS, STREAM_DELTAS } =
+const { missionPath, arcLengths, pathLength, pointAt, flightSchedule, cellAt, downloadsDue, cellGlbPath, deltaGlbPath, upgradeGlbPath, missingPath, unflyableReason, planTotals, wallSeconds, isAltitudeMode, isPathPreset, isStreamLod, isStreamDeltas, STREAM_LODS, STREAM_DELTAS } =
   await import(`${core}/mission.js`);
 const { HeldSet, glbFeatureLevels } = await import(`${core}/heldSet.js`);
 const { cumulativeBytes, bandwidthBins, binWidth, niceTicks, linearScale, chartLayout, formatSiBytes } = await import(`${core}/streamChart.js`);
@@ -148,6 +148,18 @@ describe('flightSchedule', () => {
     assert.deepEqual(s.map((d) => [d.method, d.path]), [['POST', '/api/maps/m/cells/4/missing'], ['POST', '/api/maps/m/cells/5/missing'], ['POST', '/api/maps/m/cells/9/missing'], ['POST', '/api/maps/m/cells/5/missing']]);
     assert.deepEqual(s.map((d) => d.route), [PLAN.cells.slice(1), PLAN.cells.slice(2), PLAN.cells.slice(3), []]);
     assert.ok(flightSchedule('m', PLAN).every((d) => d.route.length === 0));
+  });
+  it('buffered: held transitions are steps without a download', () => {
+    const plan = {
+      ...PLAN, deltas: 'planned', lookahead_s: 3, refill_s: 1, initial_ahead: [5, 9],
+      transitions: PLAN.transitions.map((t, i) => (i < 2 ? { ...t, kind: 'held', bytes: 0, ahead: [] } : { ...t, kind: 'missing', ahead: [] })),
+    };
+    const s = flightSchedule('m', plan);
+    assert.deepEqual(s.map((d) => [d.index, d.kind, d.method, d.path, d.cell]), [[0, 'missing', 'POST', '/api/maps/m/cells/4/missing', 4], [1, 'held', null, null, 5], [2, 'held', null, null, 9], [3, 'missing', 'POST', '/api/maps/m/cells/5/missing', 5]]);
+    assert.deepEqual(s.map((d) => d.route), [PLAN.cells.slice(1), [], [], []]);
+    assert.deepEqual(s.map((d) => d.ahead), [[5, 9], [], [], []]);
+    assert.deepEqual(s.map((d) => d.plannedBytes), [1000, 0, 0, 300]);
+    assert.deepEqual([0.2, 0.5, 1.3, 2.0].map((t) => cellAt(plan, t)), [4, 5, 9, 5]);
   });
   it('refuses an unknown transition kind and an empty plan; forced-LOD plans cannot be flown', () => {
     assert.throws(() => flightSchedule('m', { ...PLAN, transitions: [{ ...PLAN.transitions[0], kind: 'teleport' }] }), RangeError);

@@ -117,7 +117,10 @@ export function pointAt(path: readonly Vec3[], s: number, cum: readonly number[]
   return { point: [a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1]), a[2] + u * (b[2] - a[2])], direction: d, leg: k };
 }
 
-/** One GLB the fly-through downloads: before take-off (`t_s` 0) or on entering a cell. */
+/**
+ * One step of the fly-through: a GLB it downloads before take-off (`t_s` 0) or on entering a cell, or
+ * (`held`) a cell entered with its content already held, which downloads nothing.
+ */
 export interface FlightDownload {
   /** index in the schedule: 0 is the first cell, i ≥ 1 the plan's transition i - 1 */
   index: number;
@@ -127,15 +130,16 @@ export interface FlightDownload {
   from: number | null;
   /**
    * cell: the whole cell GLB; delta: the delta GLB from → cell; upgrade: the upgrade GLB from → cell;
-   * missing: the cell's items the client does not cover yet (POST with what it holds)
+   * missing: the cell's items the client does not cover yet (POST with what it holds); held: no
+   * download (a buffering plan's cell covered already)
    */
-  kind: 'cell' | 'delta' | 'upgrade' | 'missing';
-  /** GET for the tile routes, POST for the missing route */
-  method: 'GET' | 'POST';
+  kind: 'cell' | 'delta' | 'upgrade' | 'missing' | 'held';
+  /** GET for the tile routes, POST for the missing route, null for held */
+  method: 'GET' | 'POST' | null;
   /** bytes the plan counts for it (gzip, as served with Accept-Encoding: gzip) */
   plannedBytes: number;
-  /** the route, relative to the server */
-  path: string;
+  /** the route, relative to the server (null for held) */
+  path: string | null;
   /** for the missing route with a lookahead: the cells ahead it covers too (sent as `ahead`) */
   ahead: number[];
   /** for a planned plan's missing route: the cells the path passes later (sent as `route`) */
@@ -172,7 +176,10 @@ export function unflyableReason(plan: Pick<StreamPlan, 'lod'>): string | null {
     : `the tile routes serve each cell's own levels (LOD auto); a plan forced to ${plan.lod} prices sets that no route serves: plan with LOD auto to fly it`;
 }
 
-/** The downloads a plan implies, in order: 1 + the number of transitions. */
+/**
+ * The steps a plan implies, in order: the first download, then one per transition; a `held`
+ * transition (a buffering client entering a cell its buffer covers) is a step without a download.
+ */
 export function flightSchedule(
   mapId: string,
   plan: Pick<StreamPlan, 'cells' | 'initial_bytes' | 'transitions'> & Partial<Pick<StreamPlan, 'lookahead_s' | 'initial_ahead' | 'deltas'>>,
@@ -196,9 +203,20 @@ export function flightSchedule(
     else if (kind === 'upgrade') out.push({ ...base, kind, method: 'GET', path: upgradeGlbPath(mapId, t.from, t.to) });
     else if (kind === 'cell') out.push({ ...base, kind, method: 'GET', path: cellGlbPath(mapId, t.to) });
     else if (kind === 'missing') out.push({ ...base, kind, method: 'POST', path: missingPath(mapId, t.to) });
+    else if (kind === 'held') out.push({ ...base, kind, method: null, path: null, plannedBytes: 0, ahead: [], route: [] });
     else throw new RangeError(`transition ${i} is of an unknown kind ${JSON.stringify(kind)}`);
   });
   return out;
+}
+
+/** The cell the path is in at flight time `t` (s): the last transition's `to` entered by then, else the first cell. */
+export function cellAt(plan: Pick<StreamPlan, 'cells' | 'transitions'>, t: number): number {
+  let cell = plan.cells[0];
+  for (const tr of plan.transitions) {
+    if (tr.t_s > t) break;
+    cell = tr.to;
+  }
+  return cell;
 }
 
 /**

@@ -23,7 +23,7 @@ export type StreamLod = "auto" | "fine" | "medium" | "coarse";
 export type StreamStrategy = "stream" | "path_union" | "whole_map";
 export type TourLinkModel = "open" | "forest" | "open_shannon" | "forest_shannon";
 export type TourPlanner = "random" | "greedy" | "data_driven" | "optimized";
-export type TransitionKind = "delta" | "upgrade" | "missing" | "cell" | "since";
+export type TransitionKind = "delta" | "upgrade" | "missing" | "cell" | "since" | "held";
 export type Units = "m" | "ft" | "us-ft";
 export type VehicleKind = "fixed_wing" | "quadrotor";
 
@@ -914,9 +914,11 @@ export interface StreamPlan {
   encoding: "gzip";
   /** as requested */
   lookahead_s: number;
+  /** as requested */
+  refill_s: number | null;
   /** with lookahead_s: the cells entered within lookahead_s of take-off, which the first download covers too */
   initial_ahead: number[];
-  /** with lod auto, the first cell's GLB to GET (a token URL when the server signs tile URLs); null when the first download is no tile (a forced lod, or initial_ahead) */
+  /** with lod auto, the first cell's GLB to GET (a token URL when the server signs tile URLs); null when the first download is no tile (a forced lod, initial_ahead, or deltas planned: the missing route) */
   initial_url: string | null;
   /** when the token URLs stop being accepted (RFC 3339); null without token URLs */
   urls_expire_at: string | null;
@@ -946,6 +948,8 @@ export interface StreamPlanRequest {
   deltas?: StreamDeltas;
   /** with deltas: cached or planned, each download also covers the cells the path enters within this many seconds after it (the missing route's ahead), each feature at the finest level any of them wants; 0: only the cell entered */
   lookahead_s?: number;
+  /** with lookahead_s: a buffering client, which downloads only when what it holds covers less than this many seconds of the path ahead, and then fills it to lookahead_s ahead in one download; a cell entered with nothing due is a held transition (0 bytes, no request). At most lookahead_s (else 422 invalid_refill); null: a download on every cell entered */
+  refill_s?: number | null;
   /** price a client that holds this earlier version's content of every cell of the path (docs/updates.md): each cell's first entry costs its ?since= GLB (what that content lacks for the current version), re-entries nothing; deltas and lookahead_s do not apply. 404 version_not_found for a version the map lacks */
   since_version?: number | null;
 }
@@ -960,7 +964,7 @@ export interface StreamTransition {
   to: number;
   /** bytes sent for the transition (gzip) */
   bytes: number;
-  /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists); since: the ?since= GLB of ``to`` (since_version) */
+  /** delta: the delta GLB from → to; upgrade: the upgrade GLB from → to; missing: the items of ``to`` the client does not cover yet; cell: the whole cell GLB of ``to`` (the two cells are not neighbours, so no delta exists); since: the ?since= GLB of ``to`` (since_version); held: nothing to download, the buffer covers ``to`` (refill_s) */
   kind: TransitionKind;
   /** with lookahead_s: the cells entered within lookahead_s after ``to`` that no earlier download covered, which this one covers too (the missing route's ahead; the others are held already) */
   ahead: number[];

@@ -23,8 +23,11 @@ export interface MissionPanelHandlers {
   onPreset: (preset: PathPreset) => void;
   onUndo: () => void;
   onClear: () => void;
-  /** lookaheadS: seconds of the path ahead each cached download also covers (0: none) */
-  onPlan: (speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS: number) => void;
+  /**
+   * lookaheadS: seconds of the path ahead each cached download also covers (0: none); refillS: with a
+   * lookahead, download only when the buffer covers less than this many seconds (null: every cell)
+   */
+  onPlan: (speedMps: number, lod: StreamLod, deltas: StreamDeltas, lookaheadS: number, refillS: number | null) => void;
   onFly: (timeScale: number) => void;
   onStop: () => void;
   onFollow: (on: boolean) => void;
@@ -99,6 +102,7 @@ export class MissionPanel {
   private readonly lod: HTMLSelectElement;
   private readonly deltas: HTMLSelectElement;
   private readonly lookahead: HTMLInputElement;
+  private readonly refill: HTMLInputElement;
   private readonly flyNote: HTMLElement;
   private readonly scale: HTMLSelectElement;
   private shownPlan: StreamPlan | null = null;
@@ -146,8 +150,10 @@ export class MissionPanel {
     for (const d of STREAM_DELTAS) this.deltas.append(el('option', { value: d, text: deltaText[d] }));
     this.deltas.value = 'exact';
     this.lookahead = el('input', { id: 'mission-lookahead', type: 'number', min: 0, max: 3600, step: 0.5, value: 0, size: 4, disabled: true, title: 'with cached or planned deltas: each download also covers the cells entered within this many seconds' });
+    this.refill = el('input', { id: 'mission-refill', type: 'number', min: 0, max: 3600, step: 0.5, value: '', size: 4, disabled: true, placeholder: 'each cell', title: 'with a lookahead: download only when what is held covers less than this many seconds ahead, then fill it to the lookahead (empty: a download on every cell entered)' });
     this.deltas.addEventListener('change', () => {
       this.lookahead.disabled = this.deltas.value !== 'cached' && this.deltas.value !== 'planned';
+      this.refill.disabled = this.lookahead.disabled;
     });
     this.flyNote = el('p', { id: 'mission-fly-note', class: 'muted small', hidden: true });
     this.planButton = el('button', { id: 'mission-plan', type: 'button', text: 'Plan stream' });
@@ -162,7 +168,12 @@ export class MissionPanel {
         this.setError('The lookahead must be 0 to 3600 s.');
         return;
       }
-      if (isStreamLod(this.lod.value) && isStreamDeltas(this.deltas.value)) handlers.onPlan(v, this.lod.value, this.deltas.value, ahead);
+      const refill = ahead > 0 && this.refill.value.trim() !== '' ? Number(this.refill.value) : null;
+      if (refill !== null && !(refill >= 0 && refill <= ahead)) {
+        this.setError('The refill mark must be 0 s to the lookahead.');
+        return;
+      }
+      if (isStreamLod(this.lod.value) && isStreamDeltas(this.deltas.value)) handlers.onPlan(v, this.lod.value, this.deltas.value, ahead, refill);
     });
     this.error = el('p', { id: 'mission-error', class: 'error small', hidden: true });
     this.totals = el('dl', { id: 'mission-totals', class: 'info', hidden: true });
@@ -206,6 +217,7 @@ export class MissionPanel {
         this.lod,
         this.deltas,
         el('div', { class: 'control-line' }, el('label', { text: 'lookahead ' }), this.lookahead, ' s'),
+        el('div', { class: 'control-line' }, el('label', { text: 'refill below ' }), this.refill, ' s'),
         this.planButton,
       ),
       this.error,
@@ -276,6 +288,7 @@ export class MissionPanel {
       row('lod', 'LOD strategy', plan.lod, plan.lod),
       row('deltas', 'Deltas', plan.deltas ?? 'exact', plan.deltas ?? 'exact'),
       row('lookahead_s', 'Lookahead', `${plan.lookahead_s ?? 0} s`, plan.lookahead_s ?? 0),
+      row('refill_s', 'Refill below', plan.refill_s == null ? 'every cell' : `${plan.refill_s} s`, plan.refill_s ?? ''),
     );
   }
 
