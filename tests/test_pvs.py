@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -288,6 +290,50 @@ def test_warm_up_starts_the_pool_with_its_imports_before_the_first_map():
         assert os.getpid() not in started
     warm_up(LocalExecutor(1), ["workers.tiled.planes"])  # in-process: nothing to start
     warm_up(_PlainMapper(), ["workers.tiled.planes"])
+
+
+def _mmapped_by_4mb(_item: int = 0) -> int:
+    """Bytes glibc maps with mmap (mallinfo2's hblkhd) for a 4 MiB allocation held during the call."""
+    import ctypes
+
+    class Info(ctypes.Structure):
+        _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                    "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallinfo2.restype = Info
+    before = libc.mallinfo2().hblkhd
+    block = np.ones(4 << 20, np.uint8)
+    after = libc.mallinfo2().hblkhd
+    del block
+    return int(after - before)
+
+
+def test_dask_tasks_get_the_heap_back_that_a_nannys_trim_threshold_takes():
+    """A Dask nanny starts its worker with MALLOC_TRIM_THRESHOLD_ set, which turns glibc's dynamic mmap
+    threshold off: a 4 MiB array is then mmapped (and page-faulted in) on every allocation. The first
+    navtiles task in the worker restores heap allocation up to 32 MiB."""
+    import subprocess
+    import sys
+
+    from distributed import Client, LocalCluster
+
+    def tuned(**env: str) -> str:
+        code = "from workers.executor import tune_allocator; print(tune_allocator(), tune_allocator())"
+        return subprocess.run([sys.executable, "-c", code], env={"PATH": "/usr/bin:/bin", **env}, check=True,
+                              capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent).stdout.strip()
+
+    assert tuned() == "False False"  # glibc's own dynamic thresholds: nothing to do
+    assert tuned(MALLOC_TRIM_THRESHOLD_="65536") == "True True"
+    assert tuned(MALLOC_TRIM_THRESHOLD_="65536", MALLOC_MMAP_THRESHOLD_="1048576") == "False False"  # chosen: kept
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        env = client.run(lambda: __import__("os").environ.get("MALLOC_TRIM_THRESHOLD_"))
+        assert list(env.values()) == ["65536"], env  # what the nanny gave the worker
+        assert client.submit(_mmapped_by_4mb, pure=False).result() >= 4 << 20  # untuned: mapped
+        ex = DaskExecutor(client=client)
+        assert ex.map(_mmapped_by_4mb, [0, 1]) == [0, 0]  # through navtiles' tasks: from the heap
+        assert client.submit(_mmapped_by_4mb, pure=False).result() == 0  # and for the rest of the process
 
 
 def test_default_executor_follows_the_dask_variable(monkeypatch):

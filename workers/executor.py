@@ -21,10 +21,18 @@ the caller (e.g. 32 cells per item), so one item is worth a process hop. Two opt
   item runs); a scheduler that cannot be reached, or goes away, raises :class:`ClusterUnavailableError`
   (code ``dask_unreachable``).
 - :func:`default_executor`: Dask when ``NAVTILES_DASK_SCHEDULER`` is set, else a local pool.
+
+Every task on a Dask worker first calls :func:`tune_allocator` (once per process): a worker started by
+a Dask nanny runs with ``MALLOC_TRIM_THRESHOLD_=65536`` (distributed's ``nanny.pre-spawn-environ``),
+which also turns glibc's dynamic mmap threshold off, so every array above 128 kB is mapped,
+page-faulted in and unmapped again; the navigation stages' many mid-sized numpy arrays then run
+about 1.8× slower than in a local pool process.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import multiprocessing
 import os
 import signal
@@ -86,8 +94,43 @@ class _Bound:
         return self.fn(self.shared, item)
 
 
+#: glibc's mallopt parameters (malloc.h) and the values :func:`tune_allocator` sets: the dynamic mmap
+#: threshold's ceiling on 64-bit systems, and twice it for trimming, as glibc's dynamic rule keeps them
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_B = 32 << 20
+TRIM_THRESHOLD_B = 2 * MMAP_THRESHOLD_B
+_allocator: dict[str, bool] = {}
+
+
+def tune_allocator(environ: dict[str, str] | None = None) -> bool:
+    """In a process whose environment fixes glibc's trim threshold (``MALLOC_TRIM_THRESHOLD_``) but not its
+    mmap threshold, set the mmap threshold to 32 MiB and the trim threshold to 64 MiB, the values glibc's
+    dynamic rule settles at: allocations up to 32 MiB come from the heap again and freed memory above
+    64 MiB still goes back to the system. An explicit ``MALLOC_MMAP_THRESHOLD_`` is respected. Once per
+    process; returns whether the thresholds were set (False where nothing is to be done, or without glibc)."""
+    if "done" in _allocator:
+        return _allocator["done"]
+    env = os.environ if environ is None else environ
+    done = False
+    if "MALLOC_TRIM_THRESHOLD_" in env and "MALLOC_MMAP_THRESHOLD_" not in env:
+        name = ctypes.util.find_library("c")
+        mallopt = getattr(ctypes.CDLL(name), "mallopt", None) if name else None
+        if mallopt is not None:
+            done = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_B)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_B))
+    _allocator["done"] = done
+    return done
+
+
 def _call_shared(item: Any, fn: Callable[..., Any], shared: Any) -> Any:
+    """A Dask task with a shared input: ``fn(shared, item)``, the allocator tuned first."""
+    tune_allocator()
     return fn(shared, item)
+
+
+def _call(item: Any, fn: Callable[..., Any]) -> Any:
+    """A Dask task: ``fn(item)``, the allocator tuned first."""
+    tune_allocator()
+    return fn(item)
 
 
 def _ignore_stop_signals() -> None:
@@ -257,7 +300,7 @@ class DaskExecutor:
         futures: list[Any] = []
         try:
             if shared is _UNSET:
-                futures = self.client.map(fn, items, pure=False)
+                futures = self.client.map(_call, items, fn=fn, pure=False)
             else:
                 futures = self.client.map(_call_shared, items, fn=fn, shared=self._scatter(shared), pure=False)
             if progress is not None:
