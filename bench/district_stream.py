@@ -468,6 +468,20 @@ def _cluster(workers: int, map_dir: Path) -> Iterator[None]:
             cluster.stop()
 
 
+def district_setup(size: tuple[float, float], points: int | None, seed: int, range_m: float, piece_m: float,
+                   cache_dir: Path) -> tuple[DistrictParams, dict, Path]:
+    """The district of these options, its navigation parameters and its cached map directory (the
+    parameters' hash names it, so the same options find the same build)."""
+    district = DistrictParams(seed=seed, points=points or int(round(POINTS_PER_M2 * size[0] * size[1])), size_m=size)
+    nav: dict[str, dict] = dict(DISTRICT_NAV)
+    if range_m > 0:
+        nav["pvs"] = {**DISTRICT_NAV["pvs"], "range_m": range_m}
+    if piece_m > 0:
+        nav["content"] = {"piece_m": piece_m}
+    key = hashlib.sha256(json.dumps([repr(district), nav], sort_keys=True).encode()).hexdigest()[:12]
+    return district, nav, cache_dir / f"district-{size[0]:g}x{size[1]:g}-{key}"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", type=float, nargs=2, default=(1100.0, 250.0), metavar=("X_M", "Y_M"))
@@ -499,15 +513,9 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     size = (float(args.size[0]), float(args.size[1]))
-    points = args.points or int(round(POINTS_PER_M2 * size[0] * size[1]))
-    district = DistrictParams(seed=args.seed, points=points, size_m=size)
-    nav: dict[str, dict] = dict(DISTRICT_NAV)
-    if args.range_m > 0:
-        nav["pvs"] = {**DISTRICT_NAV["pvs"], "range_m": args.range_m}
-    if args.piece_m > 0:
-        nav["content"] = {"piece_m": args.piece_m}
-    key = hashlib.sha256(json.dumps([repr(district), nav], sort_keys=True).encode()).hexdigest()[:12]
-    map_dir = args.map_dir or args.cache_dir / f"district-{size[0]:g}x{size[1]:g}-{key}"
+    district, nav, cached = district_setup(size, args.points, args.seed, args.range_m, args.piece_m, args.cache_dir)
+    points = district.points
+    map_dir = args.map_dir or cached
     result: dict = {"bench": "district_stream", "speed_mps": args.speed, "lookahead_s": args.lookahead,
                     "district": {"size_m": list(size), "area_km2": size[0] * size[1] / 1e6, "points": points,
                                  "blocks": list(district.blocks()), "seed": args.seed},
