@@ -433,3 +433,40 @@ def test_local_ground_change_keeps_the_ground_and_shrinks_the_pvs_work(updated):
             assert np.array_equal(store["fine"][fid][0], base_store["fine"][fid][0])
     assert 0 < local["cells"]["pvs_recomputed"] < whole["cells"]["pvs_recomputed"]
     assert _hashes(root) == before
+
+
+def test_local_remesh_falls_back_to_the_whole_new_mesh_when_the_rest_cannot_be_triangulated(monkeypatch):
+    """A ground whose base mesh is a 10 m grid and whose new outline lost a 10 m corner square: the
+    local re-mesh keeps the base triangles away from the corner; when the rest's triangulation is
+    refused (a ring's vertex on another ring's edge, as on a real district), the LOD gets the whole
+    new mesh instead of failing the update."""
+    from types import SimpleNamespace
+
+    from schemas.errors import InputError
+    from workers.mapupdate import localmesh
+    from workers.meshes.model import FeatureMesh
+
+    def grid(cells: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        verts, faces = [], []
+        for i, j in cells:
+            k = len(verts)
+            verts += [(10.0 * i, 10.0 * j, 0.0), (10.0 * i + 10, 10.0 * j, 0.0), (10.0 * i + 10, 10.0 * j + 10, 0.0),
+                      (10.0 * i, 10.0 * j + 10, 0.0)]
+            faces += [(k, k + 1, k + 2), (k, k + 2, k + 3)]
+        return np.asarray(verts, np.float32), np.asarray(faces, np.int32)
+
+    everything = [(i, j) for i in range(4) for j in range(4)]
+    base = {"fine": grid(everything)}
+    nv, nf = grid([c for c in everything if c != (3, 3)])
+    new = {"fine": FeatureMesh(feature=0, lod="fine", vertices=nv, faces=nf, hausdorff_m=0.0, outline_error_m=0.0)}
+    plane = SimpleNamespace(normal=np.array([0.0, 0.0, 1.0]), offset=0.0,
+                            boundary=np.array([[0, 0, 0], [40, 0, 0], [40, 40, 0], [0, 40, 0]], np.float64))
+    out, kept = localmesh.local_remesh(plane, base, new, margin_m=2.0)
+    assert 0 < kept["fine"] < len(base["fine"][1]) and len(out["fine"].faces) > kept["fine"]
+
+    def refuse(_parts):
+        raise InputError("the outline has a vertex on another ring's edge", code="invalid_outline")
+
+    monkeypatch.setattr(localmesh, "triangulate", refuse)
+    out, kept = localmesh.local_remesh(plane, base, new, margin_m=2.0)
+    assert kept == {"fine": 0} and out["fine"] is new["fine"]

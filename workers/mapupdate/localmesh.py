@@ -10,8 +10,9 @@ with the pipeline's Steiner-free constrained Delaunay triangulation, mapped onto
 
 The seams between kept and new triangles are coplanar; they may hold T-junctions (a new triangle's
 edge can pass a kept triangle's vertex) and gaps of at most the 1 µm snapping. The result covers the
-new outline (its area is checked to 1e-4 relative); when it does not, or the base mesh is not on the
-new plane, the whole new mesh is used.
+new outline (its area is checked to 1e-4 relative); when it does not, when the rest cannot be
+triangulated (a vertex of one of its rings on another ring's edge), or when the base mesh is not on
+the new plane, the whole new mesh is used.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from schemas.errors import InputError
 from workers.meshes.model import FeatureMesh
 from workers.meshes.planar import _to_uv, _to_xyz, plane_frame
 from workers.meshes.simplify import _clean_polygon, polygons
@@ -41,7 +43,7 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
               margin_m: float) -> tuple[np.ndarray, np.ndarray, int] | None:
     """(vertices, faces, kept) of one LOD: the base triangles outside the changed part first (``kept``
     of them, their vertices as stored), then the triangulated rest; None when the base mesh is not on
-    the plane or the pieces do not cover the new outline."""
+    the plane, the rest cannot be triangulated or the pieces do not cover the new outline."""
     n, origin, u, v = frame
     bv = np.asarray(base[0])
     bf = np.asarray(base[1], np.int64)
@@ -64,7 +66,10 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
     kept_area = shapely.set_precision(shapely.union_all(btri[keep]), GRID_M)
     rest = shapely.set_precision(shapely.difference(outline_n, kept_area), GRID_M)
     parts = [q for q in (_clean_polygon(p) for p in polygons(rest) if p.area > _SLIVER_M2) if q is not None and q.is_valid]
-    ruv, rf = triangulate(parts) if parts else (np.zeros((0, 2)), np.zeros((0, 3), np.int32))
+    try:
+        ruv, rf = triangulate(parts) if parts else (np.zeros((0, 2)), np.zeros((0, 3), np.int32))
+    except InputError:  # the rest cannot be triangulated without a zero-area face: the whole new mesh
+        return None
     total = float(shapely.area(btri[keep]).sum()) + (float(shapely.area(_triangles(ruv, rf)).sum()) if len(rf) else 0.0)
     if abs(total - outline_n.area) > 1e-4 * max(outline_n.area, 1.0):
         return None
