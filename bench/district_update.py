@@ -2,8 +2,9 @@
 district, built into version 2, against the time of the district's full build.
 
 The base is the district ``bench/district_stream.py`` builds with the same ``--size``, ``--range`` and
-``--piece`` (found in its cache directory, built by running it when missing: by default its 1.1 km ×
-250 m district). Its files are hard-linked into a work directory (beside it, kept: a later run reuses
+``--piece`` (found in its cache directory, built by running it when missing: by default a 400 m ×
+250 m district, which ``make bench`` builds in minutes, with a 35 m visibility range and 25 m pieces;
+without a range every cell of a district sees far, so nearly every cell sees any change). Its files are hard-linked into a work directory (beside it, kept: a later run reuses
 it), where the content stage (every cell GLB, delta and upgrade) runs once on 2 local processes and is
 timed, so the full build's time is the district's map stages + navigation (from the base's
 ``bench_build.json``) + content.
@@ -18,6 +19,8 @@ or left alone, the content it encoded and what a client downloads to move from v
 refetching every cell.
 
     python bench/district_update.py [--size 1000 1000] [--range 35] [--piece 25] [--share 0.01] [--json]
+
+Goal (``update.goal_under_10pct``): the 1 % update builds in under 10 % of the full build's time.
 """
 
 from __future__ import annotations
@@ -93,10 +96,11 @@ def _edit(layout, centre: np.ndarray) -> tuple[object, dict]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--size", type=float, nargs=2, default=(1100.0, 250.0), metavar=("X_M", "Y_M"))
+    ap.add_argument("--size", type=float, nargs=2, default=(400.0, 250.0), metavar=("X_M", "Y_M"))
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--range", type=float, default=0.0, dest="range_m", help="as bench/district_stream.py's")
-    ap.add_argument("--piece", type=float, default=0.0, dest="piece_m", help="as bench/district_stream.py's")
+    ap.add_argument("--range", type=float, default=35.0, dest="range_m",
+                    help="as bench/district_stream.py's (an update is local only where a cell's view is)")
+    ap.add_argument("--piece", type=float, default=25.0, dest="piece_m", help="as bench/district_stream.py's")
     ap.add_argument("--cache-dir", type=Path, default=Path(tempfile.gettempdir()) / "navtiles-bench")
     ap.add_argument("--share", type=float, default=0.01, help="the re-survey's share of the site's area")
     ap.add_argument("--json", action="store_true")
