@@ -120,27 +120,13 @@ def make_diff(map_dir: Path, kinds: tuple[str, ...]) -> PlaneDiff:
                      region_xy=region)
 
 
-#: the map stages of the first base built in this test session (the cloud, planes, meshes and tiles of
-#: CITY depend on no navigation parameter), copied into every later base
-_MAP_STAGES: dict[str, Path] = {}
-
-
 def make_base(out: Path, nav: dict | None = None) -> Path:
-    """CITY built into ``out``: its map stages (built once per session, then copied), then its navigation
-    stages with ``nav`` (default NAV)."""
+    city = generate_city(CITY)
+    local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
+                                     source_format="npy"), "m")
+    save_cloud(local, out)
     params = PipelineParams(sigma_m=0.03, nav_params=NavParams.from_json(nav or NAV), processes=2)
-    stages = _MAP_STAGES.get("dir")
-    if stages is None:
-        city = generate_city(CITY)
-        local = prepare_cloud(PointCloud(xyz=np.asarray(city.xyz, np.float64), rgb=city.rgb, units="m",
-                                         source_format="npy"), "m")
-        save_cloud(local, out)
-        build_map(out, params=params)
-        stages = out.parent / f"{out.name}-map-stages"
-        shutil.copytree(out, stages, symlinks=True)
-        _MAP_STAGES["dir"] = stages
-    else:
-        shutil.copytree(stages, out, symlinks=True)
+    build_map(out, params=params)
     build_nav_stage(out, params=params)
     return out
 
