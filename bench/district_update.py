@@ -37,12 +37,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.district_stream import district_setup  # noqa: E402
-from bench.map_update import _bbox, _box_whole, _check  # noqa: E402
+from bench.map_update import _bbox, _box_whole, _check, map_truth  # noqa: E402
 from tiles.cells import load_cell_content  # noqa: E402
 from tiles.layout import MapLayout, version_dir  # noqa: E402
 from workers.celltiles import build_cell_tiles, has_cell_tiles, load_content_meshes  # noqa: E402
@@ -55,7 +54,7 @@ from workers.executor import LocalExecutor  # noqa: E402
 from workers.mapupdate.build import BuildParams, build_version  # noqa: E402
 from workers.mapupdate.diff import DiffParams, diff_scan  # noqa: E402
 from workers.navmap import NavParams, load_nav  # noqa: E402
-from workers.pipeline import load_cloud, load_planes  # noqa: E402
+from workers.pipeline import load_cloud  # noqa: E402
 
 #: in the work directory: the content stage's seconds, so a later run reuses the built content
 CONTENT_FILE = "bench_content.json"
@@ -142,16 +141,8 @@ def main() -> int:
     origin = np.asarray(meta.origin)
     layout = make_district_layout(dp)
     base_city = sample_layout(dp, np.random.default_rng(int(dp.seed)), copy.deepcopy(layout))  # type: ignore[arg-type]
-    planes = load_planes(root)
-    labels = np.load(MapLayout(root).planes / "labels.npy")
-    _, nn = cKDTree(np.asarray(base_city.xyz, np.float64) - origin).query(np.asarray(meta_xyz, np.float64), workers=2)
-    point_truth = base_city.labels[nn]
-    to_truth = {}
-    for p in planes.planes:
-        lab = point_truth[labels == p.id]
-        lab = lab[lab >= 0]
-        to_truth[int(p.id)] = int(np.bincount(lab).argmax()) if len(lab) else -1
-    del base_city, nn, point_truth, meta_xyz
+    to_truth = map_truth(root, meta_xyz, base_city, origin, workers=2)
+    del base_city, meta_xyz
     # the edit and its re-survey
     edited, done_edits = _edit(layout, np.array(size) / 2)
     wd = float(dp.wall_density)

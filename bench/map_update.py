@@ -122,6 +122,22 @@ def _box_whole(box: np.ndarray, others: list[np.ndarray], clear: float, site: np
     return np.concatenate([np.maximum(out[:2], site[:2]), np.minimum(out[2:], site[2:])])
 
 
+def map_truth(root: Path, xyz: np.ndarray, city, origin: np.ndarray, workers: int = 1) -> dict[int, int]:
+    """Map feature id -> truth plane of ``city`` (a survey of the same site, in the frame ``origin``
+    shifts to the map's): the majority truth label of the nearest survey points of the feature's
+    points ``xyz`` (the map's cloud), -1 for a feature none of whose points is labelled."""
+    planes = load_planes(root)
+    labels = np.load(MapLayout(root).planes / "labels.npy")
+    _, nn = cKDTree(np.asarray(city.xyz, np.float64) - origin).query(np.asarray(xyz, np.float64), workers=workers)
+    point_truth = city.labels[nn]
+    out = {}
+    for p in planes.planes:
+        lab = point_truth[labels == p.id]
+        lab = lab[lab >= 0]
+        out[int(p.id)] = int(np.bincount(lab).argmax()) if len(lab) else -1
+    return out
+
+
 def _expected(to_truth: dict[int, int], changes: dict) -> dict[int, str]:
     inv = {c: "removed" for c in changes["removed"]}
     inv.update({c["base"]: "reshaped" for c in changes["reshaped"]})
@@ -244,16 +260,7 @@ def main() -> int:
         out["full_content_s"] = round(content_s, 2)
         xyz, _rgb, meta = load_cloud(root)
         origin = np.asarray(meta.origin)
-        # map feature -> truth plane: the majority label of its points' nearest village points
-        planes = load_planes(root)
-        labels = np.load(MapLayout(root).planes / "labels.npy")
-        _, nn = cKDTree(np.asarray(city.xyz, np.float64) - origin).query(np.asarray(xyz, np.float64))
-        point_truth = city.labels[nn]
-        to_truth = {}
-        for p in planes.planes:
-            lab = point_truth[labels == p.id]
-            lab = lab[lab >= 0]
-            to_truth[int(p.id)] = int(np.bincount(lab).argmax()) if len(lab) else -1
+        to_truth = map_truth(root, xyz, city, origin)
         out["city"]["map_features"] = len(to_truth)
         out["city"]["cells"] = len(load_nav(root).cells)
         lxy = np.asarray(city.xyz, np.float64)[:, :2] - origin[:2]
