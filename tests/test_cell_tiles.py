@@ -494,3 +494,56 @@ def test_known_files_keys_every_clean_file_by_the_set_it_encodes(tmp_path):
             add(upgrade_set(sets[c], sets[j]), f"u{c}-{j}")
     assert {k: e.file for k, e in got.items()} == want
     assert len(want) > 20
+    # only some cells: exactly the keys of their own sets and of their pairs, each naming such a file
+    some = [4, 9]
+    names: dict[bytes, set[str]] = {}
+    for c in some:
+        for items, name in [(sets[c], f"c{c}")] + [(f(sets[c], sets[j]), f"{t}{c}-{j}")
+                                                  for j in neighbors[c]
+                                                  for f, t in ((delta_set, "d"), (upgrade_set, "u"))]:
+            if not np.isin(items[0], exclude).any():
+                names.setdefault(set_key(items), set()).add(name)
+    part = known_files(index, sets, neighbors, exclude, cells=some)
+    assert set(part) == set(names) and all(e.file in names[k] for k, e in part.items()) and len(part) > 3
+
+
+def test_a_later_version_links_the_pair_links_of_unchanged_cells_to_the_base(tmp_path):
+    """Content written with a base (a later version of the map): a kept cell whose neighbours all kept
+    their ids has its directory of delta and upgrade links as a relative link to the base's real
+    directory (a version after that links to the first, not through the middle one); every cell's
+    pairs still read their index's bytes, and a moved map directory keeps them readable."""
+    import os
+    import shutil
+
+    rng = np.random.default_rng(3)
+    sets = [_set(sorted(rng.choice(FEATURES, 6, replace=False).tolist()), rng.integers(0, 3, 6).tolist())
+            for _ in range(6)]
+    neighbors = [[1], [0, 2], [1, 3], [2, 4, 5], [3], [3]]
+    root = tmp_path / "map"
+    write_cell_content(root / "navtiles", ENCODER, sets, neighbors)
+    base = load_cell_content(root / "navtiles")
+    changed = list(sets)
+    changed[0] = _set(sorted(rng.choice(FEATURES, 6, replace=False).tolist()), rng.integers(0, 3, 6).tolist())
+    reuse = [None, 1, 2, 3, 4, 5]
+    write_cell_content(root / "v" / "2" / "navtiles", ENCODER, changed, neighbors, base=base, reuse=reuse)
+    second = load_cell_content(root / "v" / "2" / "navtiles")
+    write_cell_content(root / "v" / "3" / "navtiles", ENCODER, changed, neighbors, base=second,
+                       reuse=list(range(6)))
+    third = root / "v" / "3" / "navtiles" / "cells"
+    v2 = root / "v" / "2" / "navtiles" / "cells"
+    # cells 2-5 kept theirs with all their neighbours (cell 1 neighbours the changed cell 0)
+    assert [c for c in range(6) if (v2 / str(c)).is_symlink()] == [2, 3, 4, 5]
+    assert all((third / str(c)).is_symlink() for c in range(6))
+    for c in (2, 3, 4, 5):
+        assert not os.path.isabs(os.readlink(third / str(c)))
+        assert os.path.realpath(third / str(c)) == os.path.realpath(root / "navtiles" / "cells" / str(c))
+    assert os.path.realpath(third / "0") == os.path.realpath(v2 / "0")
+    shutil.move(root, tmp_path / "moved")
+    for version in ("v/2", "v/3"):
+        at = tmp_path / "moved" / version / "navtiles"
+        index = load_cell_content(at)
+        for kind, pairs in (("to", index.deltas), ("upgrade", index.upgrades)):
+            for (a, b), e in pairs.items():
+                assert (at / "cells" / str(a) / kind / f"{b}.glb.gz").read_bytes() == index.read(e, "gzip")
+        for c, e in enumerate(index.cells):
+            assert (at / "cells" / f"{c}.glb.gz").read_bytes() == index.read(e, "gzip")

@@ -161,6 +161,18 @@ def test_base_version_untouched_and_versions_complete(updated):
         assert json.loads((version_dir(root, v) / UPDATE_FILE).read_text()) == rep
         assert rep["from"] == 1 and rep["to"] == v and rep["cells"]["total"] == len(load_nav(version_dir(root, v)).cells)
         assert set(rep["timings_s"]) >= {"meshes", "tiles", "cells", "pvs", "lod", "content"}
+    # the pipeline stores every mesh's errors beside the meshes; a version carries the kept ones'
+    from workers.pipeline import MESH_ERRORS
+
+    base_err = json.loads((root / "meshes" / MESH_ERRORS).read_text())["features"]
+    store = load_meshes(root)
+    for lod in ("fine", "medium", "coarse"):
+        assert {int(f) for f, e in base_err.items() if lod in e} == set(store[lod])
+        assert all(len(e[lod]) == 3 and min(e[lod]) >= 0 for e in base_err.values() if lod in e)
+    for v, rep in reports.values():
+        err = json.loads((version_dir(root, v) / "meshes" / MESH_ERRORS).read_text())["features"]
+        kept = [f["id"] for f in rep["features"] if f["change"] == "kept"]
+        assert len(kept) > 10 and all(err[str(i)] == base_err[str(i)] for i in kept)
 
 
 @pytest.mark.slow
@@ -470,3 +482,56 @@ def test_local_remesh_falls_back_to_the_whole_new_mesh_when_the_rest_cannot_be_t
     monkeypatch.setattr(localmesh, "triangulate", refuse)
     out, kept = localmesh.local_remesh(plane, base, new, margin_m=2.0)
     assert kept == {"fine": 0} and out["fine"] is new["fine"]
+
+
+def test_local_remesh_ignores_outline_changes_the_region_does_not_reach():
+    """The new outline lost the 10 m square at one corner (inside the updated region) and, far from
+    it, had a corner vertex moved by 0.3 m (a whole ring simplified again moves vertices anywhere).
+    Without the region both places are re-triangulated; with it every base triangle away from the
+    region is kept bit for bit (the far corner too), and the result covers the base outline outside
+    the region and the new one inside it."""
+    from types import SimpleNamespace
+
+    import shapely
+
+    from workers.mapupdate import localmesh
+    from workers.meshes.model import FeatureMesh
+
+    def grid(cells: list[tuple[int, int]], nudge: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        verts, faces = [], []
+        for i, j in cells:
+            k = len(verts)
+            corner = (0.3, 0.0, 0.0) if nudge and (i, j) == (0, 0) else (10.0 * i, 10.0 * j, 0.0)
+            verts += [corner, (10.0 * i + 10, 10.0 * j, 0.0), (10.0 * i + 10, 10.0 * j + 10, 0.0),
+                      (10.0 * i, 10.0 * j + 10, 0.0)]
+            faces += [(k, k + 1, k + 2), (k, k + 2, k + 3)]
+        return np.asarray(verts, np.float32), np.asarray(faces, np.int32)
+
+    everything = [(i, j) for i in range(4) for j in range(4)]
+    base = {"fine": grid(everything)}
+    nv, nf = grid([c for c in everything if c != (3, 3)], nudge=True)
+    new = {"fine": FeatureMesh(feature=0, lod="fine", vertices=nv, faces=nf, hausdorff_m=0.0, outline_error_m=0.0)}
+    plane = SimpleNamespace(normal=np.array([0.0, 0.0, 1.0]), offset=0.0,
+                            boundary=np.array([[0, 0, 0], [40, 0, 0], [40, 40, 0], [0, 40, 0]], np.float64))
+    bv, bf = np.asarray(base["fine"][0], np.float64), base["fine"][1]
+    far = [0, 1]  # the two triangles of square (0, 0)
+
+    def kept_triangles(out) -> set[bytes]:
+        v, f = out["fine"].vertices, out["fine"].faces
+        return {np.asarray(v, np.float64)[t].tobytes() for t in f}
+
+    out, kept = localmesh.local_remesh(plane, base, new, margin_m=2.0)
+    assert not {bv[list(t)].tobytes() for t in bf[far]} & kept_triangles(out)
+
+    region = shapely.box(29.0, 29.0, 41.0, 41.0)
+    out, kept = localmesh.local_remesh(plane, base, new, margin_m=2.0, region=region)
+    assert {bv[list(t)].tobytes() for t in bf[far]} <= kept_triangles(out)
+    # every base triangle whose box keeps 2 m (the margin) from the region's is kept
+    lo, hi = bv[bf][:, :, :2].min(axis=1), bv[bf][:, :, :2].max(axis=1)
+    away = ~shapely.intersects(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]), region.buffer(2.0 + 1e-6))
+    assert kept["fine"] >= int(away.sum()) > 0
+    assert {bv[list(t)].tobytes() for t in bf[away]} <= kept_triangles(out)
+    tri = np.asarray(out["fine"].vertices, np.float64)[out["fine"].faces]
+    covered = shapely.union_all(shapely.polygons(tri[:, :, :2]))
+    want = shapely.box(0, 0, 40, 40).difference(shapely.box(30, 30, 40, 40))
+    assert abs(covered.area - want.area) < 1e-6 and covered.symmetric_difference(want).area < 1e-6

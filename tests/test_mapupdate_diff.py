@@ -158,6 +158,18 @@ def test_four_edits_and_a_survey_offset(base_map):
 
     assert covers(ground, gone) and not covers(old, gone)
     assert covers(old, added) and not covers(ground, added)
+    # and its outline is the base's but around the footprints that changed: elsewhere the scan's own
+    # outline of the ground, which wanders by its noise, changed nothing
+    def outline(p):
+        return shapely.Polygon(np.asarray(p.boundary)[:, :2], [np.asarray(h)[:, :2] for h in p.holes])
+
+    edited = (ed.edits["remove"]["building"], ed.edits["move_wall"]["building"])
+    feet = [shapely.Polygon(np.asarray(b["footprint"])[:, :2] - shift) for b in truth["buildings"] if b["id"] in edited]
+    cx, cy, w, h = ed.edits["add"]["rect"]
+    fo = np.asarray(truth["frame_origin"][:2]) - shift
+    feet.append(shapely.box(cx - w / 2 + fo[0], cy - h / 2 + fo[1], cx + w / 2 + fo[0], cy + h / 2 + fo[1]))
+    changed = outline(ground).symmetric_difference(outline(old))
+    assert changed.area > 100.0 and changed.difference(shapely.union_all(feet).buffer(2.5)).area < 0.01
     assert set(diff.timings_s) >= {"register", "match", "total"}
 
 

@@ -528,3 +528,28 @@ def test_a_level_whose_simplified_outline_cannot_be_triangulated_takes_the_finer
         if lod != failing and not (failing == "medium" and lod == "coarse"):
             assert np.array_equal(out[lod].faces, clean[lod].faces)
     assert out[failing].hausdorff_m == 0.0 if failing == "medium" else out[failing].hausdorff_m == clean["medium"].hausdorff_m
+
+
+def test_same_pieces_pairs_a_resurveyed_piece_with_its_base_piece_one_to_one():
+    """same_pieces: a piece sampled again (its hull's extents within the tolerance of the base's) is
+    that base piece; one moved by 1.5 m is not; two fresh pieces never share a base piece, the closer
+    one takes it."""
+    from workers.meshes.residual import same_pieces, support
+
+    rng = np.random.default_rng(11)
+
+    def blob(centre, n=200, half=(2.0, 1.5, 1.0)):
+        return np.asarray(centre) + rng.uniform(-1, 1, (n, 3)) * np.asarray(half)
+
+    base = [blob((0, 0, 1)), blob((10, 0, 1)), blob((20, 0, 1))]
+    fresh = [blob((0.1, 0, 1)), blob((11.5, 0, 1)), blob((20, 0.05, 1)), blob((20.3, 0, 1))]
+    got = same_pieces(base, fresh, within_m=1.0)
+    assert got == {0: 0, 2: 2}
+    d = [np.abs(support(base[i]) - support(fresh[j])).max() for j, i in got.items()]
+    assert max(d) <= 1.0
+    assert np.abs(support(base[2]) - support(fresh[3])).max() <= 1.0  # close enough, but the closer took it
+    assert same_pieces(base, fresh, within_m=0.0) == {} and same_pieces([], fresh, 1.0) == {}
+    # the support of a box is its extent along each direction
+    box = np.array([[x, y, z] for x in (0, 2) for y in (0, 3) for z in (0, 1)], float)
+    h = support(box)
+    assert h.shape == (26,) and np.allclose(h[:3], [2, 3, 1]) and np.allclose(h[13:16], [0, 0, 0])

@@ -268,6 +268,46 @@ def test_every_executor_takes_a_shared_input_and_reports_progress():
         assert two.map(abs, [-1, 2]) == [1, 2]  # the original protocol still holds
 
 
+_LOADS: list[int] = []  # in a pool process: one entry per unpickling of a _Counted
+
+
+def _counted(n: int) -> _Counted:
+    _LOADS.append(n)
+    return _Counted(n)
+
+
+class _Counted:
+    """A shared input that counts, in the process reading it, how often it was unpickled."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __reduce__(self):
+        return _counted, (self.n,)
+
+
+def _loads_here(shared: _Counted, item: int) -> tuple[int, int, int]:
+    import os
+
+    return os.getpid(), len(_LOADS), shared.n * item
+
+
+def test_a_local_pool_reads_a_shared_input_once_per_process(tmp_path, monkeypatch):
+    """The shared input of a local map is pickled once, into a file each pool process reads once (not
+    once per item); the file is gone when the map returns, and a second map reads its own input."""
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with LocalExecutor(2) as ex:
+        got = ex.map(_loads_here, list(range(40)), shared=_Counted(3))
+        assert [v for _p, _n, v in got] == [3 * x for x in range(40)]
+        assert all(n == 1 for _p, n, _v in got), got
+        assert list(tmp_path.iterdir()) == []
+        again = ex.map(_loads_here, list(range(40)), shared=_Counted(5), progress=lambda f: None)
+        assert [v for _p, _n, v in again] == [5 * x for x in range(40)]
+        assert all(n <= 2 for _p, n, _v in again) and list(tmp_path.iterdir()) == []
+
+
 def _pid(_item: int) -> tuple[int, bool]:
     import os
     import sys

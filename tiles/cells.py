@@ -55,7 +55,15 @@ from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import InputError
 from tiles.compress import GZIP_LEVEL, gzip_bytes
 from tiles.glb import generator_name, local_to_gltf
-from tiles.layout import CONTENT_FILES, CONTENT_INDEX, CONTENT_TO, CONTENT_UPGRADE, cell_link, pair_link
+from tiles.layout import (
+    CONTENT_CELLS,
+    CONTENT_FILES,
+    CONTENT_INDEX,
+    CONTENT_TO,
+    CONTENT_UPGRADE,
+    cell_link,
+    pair_link,
+)
 from tiles.layout import partial as partial_of
 from tiles.meshes import EncodedMesh, assemble_mesh_glb, encode_mesh
 
@@ -320,21 +328,29 @@ KnownFiles = Mapping[bytes, ContentEntry]
 
 
 def known_files(index: CellContentIndex, sets: Sequence[CellSet], neighbors: Sequence[Sequence[int]],
-                exclude: Sequence[int] = ()) -> dict[bytes, ContentEntry]:
+                exclude: Sequence[int] = (), cells: Sequence[int] | None = None) -> dict[bytes, ContentEntry]:
     """Every file of ``index`` (an earlier version's content; ``sets`` and ``neighbors`` its cells') by
     the key (:func:`set_key`) of the set it encodes: cells, deltas and upgrades, except those holding a
     feature of ``exclude`` (features whose meshes changed since). A set of a later version with the same
-    key and the same meshes encodes to the same bytes, so the entry can be reused as it is. (The sets
-    are small: plain Python sets here are several times faster than numpy's per-call costs.)"""
+    key and the same meshes encodes to the same bytes, so the entry can be reused as it is. ``cells``:
+    only the files of these cells and of their deltas and upgrades (where a later version's cells to
+    encode were; None: every cell). (The sets are small: plain Python sets here are several times
+    faster than numpy's per-call costs.)"""
     bad = {int(f) for f in exclude}
     nl = len(LEVELS)
-    level_of = [dict(zip(np.asarray(f).tolist(), np.asarray(lv).tolist(), strict=True)) for f, lv in sets]
+    which = range(len(sets)) if cells is None else sorted({int(c) for c in cells})
+    needed = set(which)
+    for c in which:
+        needed.update(neighbors[c])
+    level_of = {c: dict(zip(np.asarray(sets[c][0]).tolist(), np.asarray(sets[c][1]).tolist(), strict=True))
+                for c in sorted(needed)}
 
     def key(items: list[int]) -> bytes:
         return np.array(sorted(items), np.int64).tobytes()
 
     out: dict[bytes, ContentEntry] = {}
-    for c, own in enumerate(level_of):
+    for c in which:
+        own = level_of[c]
         if bad.isdisjoint(own):
             out.setdefault(key([f * nl + lv for f, lv in own.items()]), index.cells[c])
         for j in neighbors[c]:
@@ -448,7 +464,10 @@ def write_cell_content(
     per cell, the id of the cell of ``base`` whose set and meshes it has unchanged (None: changed).
     A cell whose own entry and whose neighbours' entries are all reusable (and whose pairs exist in
     ``base``) takes its cell, delta and upgrade entries from ``base`` without encoding; every file
-    ``base`` already holds is hard-linked from it (byte-identical), only new files are written.
+    ``base`` already holds is hard-linked from it (byte-identical), only new files are written. A kept
+    cell with its base id, whose neighbours all kept theirs (and are as many), links its directory of
+    delta and upgrade links to the base's (a relative link to its real directory) instead of linking
+    each of them again.
     known: with ``base``, its files by the set they encode (:func:`known_files`): any cell, delta or
     upgrade whose set is there is that file, hard-linked, not encoded again.
     """
@@ -497,6 +516,15 @@ def write_cell_content(
         raise InputError("reuse needs one entry per cell", code="invalid_parameter")
     kept = [c for c in range(n) if reusable(c)]
     held = set(kept)
+    # a kept cell with its base id whose neighbours all kept theirs, as many as in the base: its links
+    # of deltas and upgrades are the base's, so its link directory is the base's (one link to it)
+    base_links: set[int] = set()
+    if base is not None and reuse is not None and base.upgrades is not None:
+        base_pairs: dict[int, int] = {}
+        for a, _b in base.deltas:
+            base_pairs[a] = base_pairs.get(a, 0) + 1
+        base_links = {c for c in kept if reuse[c] == c and len(neighbors[c]) == base_pairs.get(c, 0)
+                      and all(reuse[j] == j for j in neighbors[c]) and (base.root / CONTENT_CELLS / str(c)).is_dir()}
     to_encode = [c for c in range(n) if c not in held]
     chunks = [to_encode[a:a + chunk_cells] for a in range(0, len(to_encode), chunk_cells)]
     per_round = 4
@@ -506,10 +534,16 @@ def write_cell_content(
         per_cell_entries[c] = entries
         k = len(neighbors[c])
         links = [(entries[0].file, cell_link(partial, c))]
-        links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
-                  for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
-        links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
-                  for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
+        if c in base_links:  # the base's directory of c's pair links (resolved: no chains of versions)
+            target = os.path.realpath(base.root / CONTENT_CELLS / str(c))  # type: ignore[union-attr]
+            at = partial / CONTENT_CELLS / str(c)
+            at.parent.mkdir(parents=True, exist_ok=True)
+            at.symlink_to(os.path.relpath(target, os.path.realpath(at.parent)))
+        else:
+            links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
+                      for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
+            links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
+                      for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
         for name, link in links:
             _link(partial / CONTENT_FILES / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
 

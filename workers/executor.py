@@ -7,7 +7,10 @@ the caller (e.g. 32 cells per item), so one item is worth a process hop. Two opt
 - ``shared``: one big input every item needs (a triangle scene, a mesh store); ``fn`` is then
   called as ``fn(shared, item)``. A Dask executor sends it once to every worker
   (``client.scatter(..., broadcast=True)``, keyed by its content hash, so the same input given to
-  several maps travels once), not once per task; a local pool pickles it with each item.
+  several maps travels once), not once per task; a local pool pickles it once per map into a
+  temporary file that each of its processes reads once (:class:`_FromFile`), not with every item
+  (a big district's mesh store and known files are some 100 MB: once per chunk of cells, that was
+  most of an update's content stage).
 - ``progress``: ``progress(fraction)`` is called as items finish (fraction of items done, in
   completion order), so a distributed stage reports progress without waiting in waves.
 
@@ -35,7 +38,10 @@ import ctypes
 import ctypes.util
 import multiprocessing
 import os
+import pickle
 import signal
+import tempfile
+import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -133,6 +139,31 @@ def _call(item: Any, fn: Callable[..., Any]) -> Any:
     return fn(item)
 
 
+#: in a pool process: the shared inputs it read (:class:`_FromFile`), by file, the last few
+_SHARED_HERE: OrderedDict[str, Any] = OrderedDict()
+_SHARED_KEEP = 2
+
+
+class _FromFile:
+    """``fn(shared, item)`` with ``shared`` read from the file ``path`` once per process (a local map's
+    shared input; the file name is unique to that map)."""
+
+    def __init__(self, fn: Callable[..., Any], path: str):
+        self.fn, self.path = fn, path
+
+    def __call__(self, item: Any) -> Any:
+        shared = _SHARED_HERE.get(self.path, _UNSET)
+        if shared is _UNSET:
+            with open(self.path, "rb") as f:
+                shared = pickle.load(f)
+            _SHARED_HERE[self.path] = shared
+            while len(_SHARED_HERE) > _SHARED_KEEP:
+                _SHARED_HERE.popitem(last=False)
+        else:
+            _SHARED_HERE.move_to_end(self.path)
+        return self.fn(shared, item)
+
+
 def _ignore_stop_signals() -> None:
     """Pool process initializer: leave SIGINT/SIGTERM to the parent (see the module docstring)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -193,26 +224,38 @@ class LocalExecutor:
     def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
             progress: Fraction | None = None) -> list[Any]:
         items = list(items)
-        call = fn if shared is _UNSET else _Bound(fn, shared)
         if self.processes == 1 or len(items) <= 1:
+            here = fn if shared is _UNSET else _Bound(fn, shared)
             out = []
             for i, item in enumerate(items):
-                out.append(call(item))
+                out.append(here(item))
                 if progress is not None:
                     progress((i + 1) / len(items))
             return out
         pool = self._ensure_pool()
-        if progress is None:
-            return list(pool.map(call, items))
-        futures = [pool.submit(call, item) for item in items]
+        path = None
+        if shared is _UNSET:
+            call: Callable[[Any], Any] = fn
+        else:  # once into a file, read once by each process
+            fd, path = tempfile.mkstemp(prefix=f"navtiles-shared-{uuid.uuid4().hex}-", suffix=".pkl")
+            with os.fdopen(fd, "wb") as out_file:
+                pickle.dump(shared, out_file, protocol=pickle.HIGHEST_PROTOCOL)
+            call = _FromFile(fn, path)
         try:
-            for done, _f in enumerate(as_completed(futures), 1):
-                progress(done / len(items))
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
-        return [f.result() for f in futures]
+            if progress is None:
+                return list(pool.map(call, items))
+            futures = [pool.submit(call, item) for item in items]
+            try:
+                for done, _f in enumerate(as_completed(futures), 1):
+                    progress(done / len(items))
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+            return [f.result() for f in futures]
+        finally:
+            if path is not None:
+                os.unlink(path)
 
     def close(self) -> None:
         if self._pool is not None:

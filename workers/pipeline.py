@@ -300,11 +300,18 @@ def triangles_of(meshes: dict[int, tuple[np.ndarray, np.ndarray]], dtype: type =
     return np.concatenate(tris), np.concatenate(feats)
 
 
+#: beside the meshes: every feature's geometric errors per LOD (:func:`save_meshes`)
+MESH_ERRORS = "errors.json"
+
+
 def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path, residual_ids: list[int] | None = None) -> None:
     """Every feature's mesh at each LOD in ``map_dir/meshes/meshes.npz`` (features as in workers.navmap:
     plane ids, ``-1 - i`` for residual piece i, or ``residual_ids[i]`` when given: a map version's
     pieces keep their ids, workers/mapupdate/build.py). Per LOD: ``{lod}_feature`` (M,), ``{lod}_voff`` and
-    ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local)."""
+    ``{lod}_foff`` (M + 1,) offsets into ``{lod}_vertices`` (float32) and ``{lod}_faces`` (int32, local).
+    Beside it, ``errors.json`` (:data:`MESH_ERRORS`): per feature and LOD its geometric errors
+    ``[hausdorff_m, outline_error_m, tolerance_m]`` (what a tileset needs besides the arrays, so a later
+    version of the map need not mesh its kept features again to know them)."""
     arrays: dict[str, Any] = {}  # np.savez(**arrays): numpy types its keyword allow_pickle as bool
     rids = [-1 - i for i in range(len(residual_pieces))] if residual_ids is None else [int(r) for r in residual_ids]
     items = [(fid, meshes[fid]) for fid in sorted(meshes)] + list(zip(rids, residual_pieces, strict=True))
@@ -320,6 +327,9 @@ def save_meshes(meshes: dict, residual_pieces: list, map_dir: Path, residual_ids
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir(parents=True)
     np.savez(partial / MESHES_FILE, **arrays)
+    errors = {str(fid): {lod: [float(m.hausdorff_m), float(m.outline_error_m), float(getattr(m, "tolerance_m", 0.0))]
+                         for lod, m in lods.items()} for fid, lods in sorted(items, key=lambda t: t[0])}
+    (partial / MESH_ERRORS).write_text(json.dumps({"features": errors}))
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
 

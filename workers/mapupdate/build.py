@@ -10,10 +10,13 @@ builds"):
   base plane keeps, per LOD, the base triangles outside its changed part and triangulates only the
   rest: workers/mapupdate/localmesh.py); kept features' arrays copied from the base's ``meshes.npz``; residual pieces of the base outside the updated region (the diff's
   ``region_xy`` dilated by ``margin_m``) kept with their ids, pieces inside rebuilt from the new
-  cloud's points on no plane with ids below every residual id any earlier version used.
+  cloud's points on no plane with ids below every residual id any earlier version used. A rebuilt
+  piece that is a base piece of the region again (its convex hull's extents along the 26-DOP
+  directions all within ``residual_match_m`` of that piece's: the same car or tree, re-surveyed)
+  keeps the base piece, its id and meshes.
 - ``tiles``: the tileset rewritten whole (it is cheap next to the navigation stages; the report
   times it). Kept features' geometric errors come from ``meshes/errors.json`` of the base (written
-  by every version), or are measured again for a base built by the pipeline.
+  with the meshes by every build), or are measured again for a map built before it was.
 - ``cells``: the free space decomposed again (cheap: a voxel pass) and matched to the base's cells
   box by box: a cell with the same kind and corners keeps its base id; new boxes take the ids freed
   by vanished ones (ascending), then ids after the base's last; if fewer boxes than before remain,
@@ -56,7 +59,14 @@ from shapely.geometry import Polygon
 from schemas.cells import LOD_LEVELS
 from schemas.errors import ConflictError, InputError
 from tiles.cells import SetEncoder, add_cell_metadata, known_files, load_cell_content, write_cell_content
-from tiles.layout import MESHES_DIR, POINTS_DIR, UPDATE_FILE, VERSIONS_DIR, MapLayout, version_dir
+from tiles.layout import (
+    CONTENT_DIR,
+    POINTS_DIR,
+    UPDATE_FILE,
+    VERSIONS_DIR,
+    MapLayout,
+    version_dir,
+)
 from tiles.layout import partial as partial_of
 from tiles.mesh_tileset import write_map_tileset
 from tiles.pieces import is_piece, plane_of
@@ -77,9 +87,11 @@ from workers.lod import l_max_cells
 from workers.mapupdate.localmesh import local_remesh
 from workers.meshes import MeshParams, feature_meshes, plane_meshes, residual_meshes
 from workers.meshes.metrics import nested_hausdorff
+from workers.meshes.residual import same_pieces
 from workers.navcells import Cell, decompose
 from workers.navmap import NavMap, NavParams, _ragged, cell_lod, load_nav, save_nav
 from workers.pipeline import (
+    MESH_ERRORS,
     load_cloud,
     load_meshes,
     root_transform,
@@ -89,8 +101,6 @@ from workers.pipeline import (
 )
 from workers.pvs import compute_pvs_result, in_range, update_pvs
 
-#: inside meshes/: every feature's geometric errors per LOD (what the tileset needs besides the arrays)
-MESH_ERRORS = "errors.json"
 STAGES = ("cloud", "meshes", "tiles", "cells", "pvs", "content")
 
 
@@ -105,7 +115,9 @@ class BuildParams:
     removed triangles find: :func:`workers.pvs.update_pvs`) or ``cells`` (sampled afresh, exactly as a
     full rebuild samples it, when its base PVS holds a changed triangle or one in the changed zone);
     resample_share: in the ``rays`` update, a kept cell more than this share of whose base PVS changed is
-    sampled afresh instead, and every cell is when more than this share of the map's triangles is new."""
+    sampled afresh instead, and every cell is when more than this share of the map's triangles is new;
+    residual_match_m: a residual piece rebuilt in the region whose extents are all within this of a
+    base piece's there is that piece, kept (0: every piece in the region is rebuilt)."""
 
     def __post_init__(self) -> None:
         if self.pvs_update not in ("rays", "cells"):
@@ -117,6 +129,7 @@ class BuildParams:
     local_remesh: bool = True
     pvs_update: str = "rays"
     resample_share: float = 0.5
+    residual_match_m: float = 1.0
     nav_params: Any = None
     mesh_params: MeshParams = field(default_factory=MeshParams)
     processes: int = 2
@@ -320,16 +333,27 @@ def _free_space(base_cells: list[Cell], cells: list[Cell], matched: np.ndarray) 
     return {"gained_m3": round(max(vn - both, 0.0), 3), "lost_m3": round(max(vg - both, 0.0), 3)}
 
 
+def _walk(root: Path, skip: set[str]) -> list[Path]:
+    """Every path below ``root``, but for its top-level entries named in ``skip`` (not entered)."""
+    out: list[Path] = []
+    for top in sorted(root.iterdir()):
+        if top.name in skip:
+            continue
+        out.append(top)
+        if top.is_dir() and not top.is_symlink():
+            out += list(top.rglob("*"))
+    return out
+
+
 def _link_identical(root: Path, base: Path) -> int:
     """Replace every regular file under ``root`` whose file of the same path under ``base`` has the same
-    bytes by a hard link to it; returns how many bytes that shares."""
+    bytes by a hard link to it; returns how many bytes that shares. The cell content is left alone: its
+    files are the base's already (hard links) where they are the same (:func:`write_cell_content`)."""
     shared = 0
-    for path in root.rglob("*"):
+    for path in _walk(root, skip={VERSIONS_DIR, CONTENT_DIR}):
         if path.is_symlink() or not path.is_file():
             continue
         rel = path.relative_to(root)
-        if rel.parts and rel.parts[0] == VERSIONS_DIR:
-            continue
         other = base / rel
         if other.is_symlink() or not other.is_file():
             continue
@@ -419,7 +443,8 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         for fid in sorted(rebuilt):
             if changes[fid].change == "reshaped" and fid in base_store["fine"]:
                 base_lods: dict[str, Any] = {lod: base_store[lod][fid] for lod in LOD_LEVELS if fid in base_store[lod]}
-                rebuilt[fid], local_kept[fid] = local_remesh(planes_by_id[fid], base_lods, rebuilt[fid], params.margin_m)
+                rebuilt[fid], local_kept[fid] = local_remesh(planes_by_id[fid], base_lods, rebuilt[fid], params.margin_m,
+                                                             region)
     meshes: dict[int, dict[str, Any]] = {}
     errors: dict[int, dict[str, list[float]]] = {}
     remeasured = []
@@ -465,16 +490,26 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     labels = np.asarray(diff.planes.labels)
     loose = xyz[labels < 0].astype(np.float64)
     inside = shapely.contains_xy(rebuild_zone, loose[:, 0], loose[:, 1]) if len(loose) else np.zeros(0, bool)
-    fresh = residual_meshes(loose[inside], params.mesh_params)
-    fresh_rids = [floor - 1 - i for i in range(len(fresh.pieces))]
-    for rid, piece in zip(fresh_rids, fresh.pieces, strict=True):
+    fresh = residual_meshes(loose[inside], params.mesh_params).pieces
+    # a rebuilt piece that is a base piece again keeps it (its id and meshes)
+    again = same_pieces([np.asarray(base_store["fine"][rid][0]) for rid in dropped_rids],
+                        [np.asarray(piece["fine"].vertices) for piece in fresh], params.residual_match_m)
+    for i in sorted(again.values()):
+        rid = dropped_rids[i]
+        errs = base_errors[rid] if base_errors is not None and rid in base_errors else _residual_errors(base_store, rid)
+        errors[rid] = errs
+        kept_pieces.append({lod: _Mesh(rid, lod, *base_store[lod][rid], errs[lod]) for lod in LOD_LEVELS})
+        kept_rids.append(rid)
+    dropped_rids = [rid for i, rid in enumerate(dropped_rids) if i not in set(again.values())]
+    fresh = [piece for j, piece in enumerate(fresh) if j not in again]
+    fresh_rids = [floor - 1 - i for i in range(len(fresh))]
+    for rid, piece in zip(fresh_rids, fresh, strict=True):
         errors[rid] = {lod: _errors_of(m) for lod, m in piece.items()}
-    pieces = kept_pieces + fresh.pieces
+    pieces = kept_pieces + fresh
     rids = kept_rids + fresh_rids
     order = sorted(range(len(rids)), key=lambda i: -rids[i])  # -1, -2, ... as the pipeline stores them
     pieces, rids = [pieces[i] for i in order], [rids[i] for i in order]
-    save_meshes(meshes, pieces, part, residual_ids=rids)
-    (part / MESHES_DIR / MESH_ERRORS).write_text(json.dumps({"features": {str(k): v for k, v in sorted(errors.items())}}))
+    save_meshes(meshes, pieces, part, residual_ids=rids)  # and their errors (meshes/errors.json)
     store = load_meshes(part)
     progress("meshes", 1.0)
     timings["meshes"] = time.perf_counter() - t0
@@ -624,7 +659,13 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             same = (b >= 0 and np.array_equal(sets[c][0], base_sets[b][0]) and np.array_equal(sets[c][1], base_sets[b][1])
                     and not np.isin(sets[c][0], dirty_arr).any())
             reuse.append(b if same else None)
-        files = known_files(base_index, base_sets, [c.neighbors for c in base_nav.cells], exclude=sorted(dirty))
+        # the base files the cells to encode may find again: of their base cells and those cells' pairs
+        # (a file found nowhere is encoded, and its bytes hard-linked when the base has them after all)
+        to_encode = {c for c in range(n) if reuse[c] is None}
+        to_encode |= {j for c in to_encode for j in cells[c].neighbors}
+        near = sorted({int(base_of[c]) for c in to_encode if base_of[c] >= 0})
+        files = known_files(base_index, base_sets, [c.neighbors for c in base_nav.cells], exclude=sorted(dirty),
+                            cells=near)
         totals = write_cell_content(MapLayout(part).content, encoder, sets, [c.neighbors for c in cells],
                                     progress=lambda f: progress("content", f),
                                     map_shared=partial(_map_shared, ex), base=base_index, reuse=reuse, known=files)

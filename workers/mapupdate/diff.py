@@ -33,10 +33,11 @@ map frame and matches them to the base version's (docs/updates.md, "Registration
   the scan plane is dropped (its points are not on a feature), as the base has it.
 
 The new version's planes: kept ones are the base's, field for field (so their meshes come out
-byte-identical); moved ones and reshaped ones lying wholly inside the region take the scan's geometry;
-a reshaped plane reaching beyond the region (the ground of a partial scan) keeps its equation and gets
-the outline (base outline outside the region) ∪ (scan outline inside it). Its cloud is the base's
-points outside the region and the registered scan points inside it.
+byte-identical); moved ones take the scan's geometry; a reshaped one keeps its equation and its
+outline, with the change applied: the base outline minus the parts it lost, plus the parts it gained,
+each the whole difference of the two outlines within 2 × ``outline_m`` of the parts that made it
+reshaped (so the noise along the rest of the outline, which did not count, changes nothing). The
+version's cloud is the base's points outside the region and the registered scan points inside it.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ import numpy as np
 import shapely
 from scipy import ndimage
 from scipy.spatial import cKDTree
+from scipy.stats import poisson
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
@@ -76,6 +78,8 @@ class DiffParams:
 
     sigma_m: the sensor's noise, for plane extraction (as the map build's ``BuildParams.sigma_m``).
     register: the registration's parameters.
+    evidence_p: a part of an outline missing from the other cloud counts only where that cloud's
+        density on the plane makes so few points there at most this likely (docs/updates.md).
     first_new_id: the first id a new feature may take; None: one above every id in the base's planes
         and in every ``update.json`` of the map.
     """
@@ -94,6 +98,7 @@ class DiffParams:
     move_overlap: float = 0.5
     present_m: float = 0.3
     present_fraction: float = 0.5
+    evidence_p: float = 0.01
     max_evidence_points: int = 2000
     first_new_id: int | None = None
 
@@ -218,21 +223,42 @@ def _ring3d(frame: _Frame, poly: Polygon) -> tuple[np.ndarray, list[np.ndarray]]
     return ext, holes
 
 
-def _unsupported(geom: BaseGeometry, frame: _Frame, own: np.ndarray, other: np.ndarray, fraction: float) -> float:
-    """2D area of the parts of ``geom`` where the points ``other`` (on the plane) number fewer than
-    ``fraction`` of the points ``own`` (on the plane): where one cloud has the surface and the other not."""
+def _unsupported(geom: BaseGeometry, frame: _Frame, own: np.ndarray, other: np.ndarray, fraction: float,
+                 other_density: float, evidence_p: float) -> tuple[float, list[BaseGeometry]]:
+    """(2D area, the parts) of the parts of ``geom`` where one cloud has the surface and the other not:
+    the points ``other`` (on the plane) number fewer than ``fraction`` of the points ``own`` (on the
+    plane), and so few that the other cloud's density on the plane (``other_density``, per 2D unit
+    area) puts at most ``evidence_p`` of its surveys that low (Poisson): a sparse cloud's gaps are not
+    evidence of a change."""
     if geom.is_empty:
-        return 0.0
+        return 0.0, []
     own2, other2 = frame.to2d(own), frame.to2d(other)
-    total = 0.0
+    total, parts = 0.0, []
     for g in getattr(geom, "geoms", [geom]):
         if g.area <= 0:
             continue
         n_own = int(shapely.contains_xy(g, own2[:, 0], own2[:, 1]).sum())
         n_other = int(shapely.contains_xy(g, other2[:, 0], other2[:, 1]).sum())
-        if n_own > 0 and n_other < fraction * n_own:
+        if n_own > 0 and n_other < fraction * n_own and poisson.cdf(n_other, other_density * g.area) <= evidence_p:
             total += g.area
-    return total
+            parts.append(g)
+    return total, parts
+
+
+def _density(geom: BaseGeometry, frame: _Frame, pts: np.ndarray) -> float:
+    """Points of ``pts`` (on the plane) inside ``geom`` per 2D unit area of it."""
+    if geom.is_empty or geom.area <= 0:
+        return 0.0
+    uv = frame.to2d(pts)
+    return float(shapely.contains_xy(geom, uv[:, 0], uv[:, 1]).sum()) / float(geom.area)
+
+
+def _edit(exact: BaseGeometry, counted: list[BaseGeometry], reach_m: float) -> BaseGeometry:
+    """The parts of ``exact`` (an outline's difference from the other) within ``reach_m`` of the
+    ``counted`` parts: a change's whole extent, not the noise along the rest of the outline."""
+    if not counted:
+        return Polygon()
+    return shapely.intersection(exact, shapely.union_all(counted).buffer(reach_m))
 
 
 def region_polygon(xy: np.ndarray, cell: float) -> Polygon:
@@ -331,6 +357,10 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     region = region_polygon(sxyz[:, :2], p.region_cell_m)
     inner = region.buffer(-p.region_margin_m)
     region_xy = np.asarray(region.exterior.coords)[:-1]
+    # the base's points over the region's box (every comparison below looks only there)
+    rlo, rhi = region_xy.min(axis=0) - 1.0, region_xy.max(axis=0) + 1.0
+    near = np.flatnonzero(((bxyz[:, :2] >= rlo) & (bxyz[:, :2] <= rhi)).all(axis=1))
+    nxyz, nlabels = bxyz[near], blabels[near]
 
     # base planes: their frame, outline, part inside
     frames = [_Frame.of(b.normal, b.offset) for b in base]
@@ -372,6 +402,7 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
                 partner[j], best_area[j] = k, inter
     change: dict[int, str] = {}
     moved_m: dict[int, float] = {}
+    edits: dict[int, tuple[BaseGeometry, BaseGeometry]] = {}  # reshaped: (area lost, area gained)
     sharing: dict[int, set[int]] = {}
     for k, js in joined.items():
         for j in js:
@@ -387,10 +418,17 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
         if extra > p.outline_area_m2:
             # only the parts the clouds bear out: the other cloud has (almost) no points on the plane there
             thr = 4.0 * p.sigma_m
-            on_b = bxyz[np.abs(bxyz @ bn[k] + bd[k]) <= thr]
+            on_b = nxyz[np.abs(nxyz @ bn[k] + bd[k]) <= thr]
             on_s = sxyz[np.abs(sxyz @ bn[k] + bd[k]) <= thr]
-            extra = (_unsupported(lost, frames[k], on_b, on_s, p.present_fraction)
-                     + _unsupported(gained, frames[k], on_s, on_b, p.present_fraction)) / frames[k].area_scale()
+            both = shapely.intersection(was, now)  # where both clouds have the surface: their densities
+            a_lost, lost_parts = _unsupported(lost, frames[k], on_b, on_s, p.present_fraction,
+                                              _density(both, frames[k], on_s), p.evidence_p)
+            a_gained, gained_parts = _unsupported(gained, frames[k], on_s, on_b, p.present_fraction,
+                                                  _density(both, frames[k], on_b), p.evidence_p)
+            extra = (a_lost + a_gained) / frames[k].area_scale()
+            if extra > p.outline_area_m2:
+                reach = 2.0 * p.outline_m
+                edits[k] = (_edit(was.difference(now), lost_parts, reach), _edit(now.difference(was), gained_parts, reach))
         change[k] = "reshaped" if extra > p.outline_area_m2 else "kept"
 
     # moved: base and scan planes left over, parallel, offset apart, outlines overlapping
@@ -425,14 +463,15 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     # removed: judged base planes left over whose points the scan no longer shows
     t = time.perf_counter()
     stree = cKDTree(sxyz)
-    btree = cKDTree(bxyz)
-    inside_b = shapely.contains_xy(region, bxyz[:, 0], bxyz[:, 1])
+    btree = cKDTree(nxyz)
+    inside_b = np.zeros(len(bxyz), bool)
+    inside_b[near] = shapely.contains_xy(region, nxyz[:, 0], nxyz[:, 1])
     for k in free_b:
         if k in moved_to:
             continue
-        own = np.flatnonzero(blabels == base[k].id)
-        own = own[shapely.contains_xy(inner, bxyz[own, 0], bxyz[own, 1])]
-        frac = _present(bxyz[own].astype(np.float64), stree, p.present_m, p.max_evidence_points)
+        own = np.flatnonzero(nlabels == base[k].id)
+        own = own[shapely.contains_xy(inner, nxyz[own, 0], nxyz[own, 1])]
+        frac = _present(nxyz[own].astype(np.float64), stree, p.present_m, p.max_evidence_points)
         change[k] = "removed" if len(own) >= 3 and frac < p.present_fraction else "kept"
     # new: scan planes left over on points the base did not have
     new_of: dict[int, int] = {}
@@ -498,27 +537,21 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
                              inliers=int(b.inliers), area=float(b.area), boundary=np.asarray(b.boundary, float),
                              holes=[np.asarray(h, float) for h in b.holes], rms=float(b.rms), point_indices=idx))
             continue
-        js = [moved_to[k]] if c == "moved" else joined[k]
-        whole = bin_[k].area >= 0.98 * bpoly[k].area
-        if c == "moved" or whole:
-            q = max((splanes[j] for j in js), key=lambda q: q.inliers)
-            fr = _Frame.of(q.normal, q.offset)
-            if len(js) > 1:
-                poly = _largest(shapely.union_all([fr.polygon(splanes[j].boundary, splanes[j].holes) for j in js]))
-                ring, holes = _ring3d(fr, poly)
-                area = poly.area / fr.area_scale()
-            else:
-                ring, holes, area = np.asarray(q.boundary, float), [np.asarray(h, float) for h in q.holes], float(q.area)
+        if c == "moved":
+            q = splanes[moved_to[k]]
             out.append(Plane(id=int(b.id), normal=np.asarray(q.normal, float), offset=float(q.offset),
-                             inliers=len(idx), area=area, boundary=ring, holes=holes, rms=float(q.rms), point_indices=idx))
-        else:
-            fr = frames[k]
-            scan_in = shapely.union_all([proj(k, j) for j in js]).intersection(bregion[k])
-            poly = _largest(shapely.union_all([bpoly[k].difference(bregion[k]), scan_in]).buffer(0))
-            ring, holes = _ring3d(fr, poly)
-            out.append(Plane(id=int(b.id), normal=np.asarray(b.normal, float), offset=float(b.offset),
-                             inliers=len(idx), area=poly.area / fr.area_scale(), boundary=ring, holes=holes,
-                             rms=float(b.rms), point_indices=idx))
+                             inliers=len(idx), area=float(q.area), boundary=np.asarray(q.boundary, float),
+                             holes=[np.asarray(h, float) for h in q.holes], rms=float(q.rms), point_indices=idx))
+            continue
+        # reshaped: the base plane and outline with the change the clouds bear out applied, so the
+        # outline stays the base's wherever the scan agrees with it
+        fr = frames[k]
+        lost_xy, gained_xy = edits[k]
+        poly = _largest(shapely.union(bpoly[k].difference(lost_xy), gained_xy).buffer(0))
+        ring, holes = _ring3d(fr, poly)
+        out.append(Plane(id=int(b.id), normal=np.asarray(b.normal, float), offset=float(b.offset),
+                         inliers=len(idx), area=poly.area / fr.area_scale(), boundary=ring, holes=holes,
+                         rms=float(b.rms), point_indices=idx))
     for j, fid in new_of.items():
         q = splanes[j]
         out.append(Plane(id=fid, normal=np.asarray(q.normal, float), offset=float(q.offset), inliers=len(members(fid)),

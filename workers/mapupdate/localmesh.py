@@ -13,6 +13,11 @@ edge can pass a kept triangle's vertex) and gaps of at most the 1 µm snapping. 
 new outline (its area is checked to 1e-4 relative); when it does not, when the rest cannot be
 triangulated (a vertex of one of its rings on another ring's edge), or when the base mesh is not on
 the new plane, the whole new mesh is used.
+
+Given the updated region (an XY polygon), only changes within reach of it count: outside it the scan
+saw nothing, so where the new outline differs from the base's there (the whole ring simplified again
+can move a vertex anywhere along it) the base triangles stay, and the new outline is taken only where
+the region's triangles, and the base triangles given up, lie.
 """
 
 from __future__ import annotations
@@ -39,11 +44,19 @@ def _triangles(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.asarray(shapely.polygons(np.asarray(uv, np.float64)[np.asarray(faces, np.int64)]))
 
 
+def _xy_hits(xyz: np.ndarray, faces: np.ndarray, region: Any) -> np.ndarray:
+    """Per face: whether its XY bounding box meets ``region`` (a wall's faces have no XY area)."""
+    t = xyz[faces][:, :, :2]
+    lo, hi = t.min(axis=1), t.max(axis=1)
+    return np.asarray(shapely.intersects(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]), region), bool)
+
+
 def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.ndarray, ...],
-              margin_m: float) -> tuple[np.ndarray, np.ndarray, int] | None:
+              margin_m: float, region: Any = None) -> tuple[np.ndarray, np.ndarray, int] | None:
     """(vertices, faces, kept) of one LOD: the base triangles outside the changed part first (``kept``
     of them, their vertices as stored), then the triangulated rest; None when the base mesh is not on
-    the plane, the rest cannot be triangulated or the pieces do not cover the new outline."""
+    the plane, the rest cannot be triangulated or the pieces do not cover the new outline. ``region``
+    (an XY polygon, already dilated as wanted): only the changes of triangles reaching it count."""
     n, origin, u, v = frame
     bv = np.asarray(base[0])
     bf = np.asarray(base[1], np.int64)
@@ -57,21 +70,33 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
     buv = _to_uv(b64, origin, u, v)
     nuv = _to_uv(np.asarray(new.vertices, np.float64), origin, u, v)
     btri = _triangles(buv, bf)
+    nf = np.asarray(new.faces, np.int64)
+    ntri = _triangles(nuv, nf)
     outline_b = shapely.set_precision(shapely.union_all(btri), GRID_M)
-    outline_n = shapely.set_precision(shapely.union_all(_triangles(nuv, new.faces)), GRID_M)
-    changed = shapely.symmetric_difference(outline_b, outline_n).buffer(-_OPEN_M).buffer(margin_m + _OPEN_M)
+    outline_n = shapely.set_precision(shapely.union_all(ntri), GRID_M)
+    moved = shapely.symmetric_difference(outline_b, outline_n)
+    zone = None
+    if region is not None:
+        nxyz = np.asarray(new.vertices, np.float64)
+        zone = shapely.union_all(np.concatenate([btri[_xy_hits(b64, bf, region)], ntri[_xy_hits(nxyz, nf, region)]]))
+        moved = shapely.intersection(moved, zone)
+    changed = moved.buffer(-_OPEN_M).buffer(margin_m + _OPEN_M)
     keep = ~shapely.intersects(btri, changed) if not changed.is_empty else np.ones(len(bf), bool)
     if not keep.any():
         return None
     kept_area = shapely.set_precision(shapely.union_all(btri[keep]), GRID_M)
-    rest = shapely.set_precision(shapely.difference(outline_n, kept_area), GRID_M)
+    target = outline_n
+    if zone is not None:  # the new outline where the region reaches and the base triangles given up lay
+        cover = shapely.union_all([zone, changed, *btri[~keep]])
+        target = shapely.set_precision(shapely.union(kept_area, shapely.intersection(outline_n, cover)), GRID_M)
+    rest = shapely.set_precision(shapely.difference(target, kept_area), GRID_M)
     parts = [q for q in (_clean_polygon(p) for p in polygons(rest) if p.area > _SLIVER_M2) if q is not None and q.is_valid]
     try:
         ruv, rf = triangulate(parts) if parts else (np.zeros((0, 2)), np.zeros((0, 3), np.int32))
     except InputError:  # the rest cannot be triangulated without a zero-area face: the whole new mesh
         return None
     total = float(shapely.area(btri[keep]).sum()) + (float(shapely.area(_triangles(ruv, rf)).sum()) if len(rf) else 0.0)
-    if abs(total - outline_n.area) > 1e-4 * max(outline_n.area, 1.0):
+    if abs(total - target.area) > 1e-4 * max(target.area, 1.0):
         return None
     kf = bf[keep]
     used, local = np.unique(kf, return_inverse=True)
@@ -81,15 +106,16 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
 
 
 def local_remesh(plane: Any, base: Mapping[str, tuple[np.ndarray, np.ndarray]], new: Mapping[str, Any],
-                 margin_m: float) -> tuple[dict[str, FeatureMesh], dict[str, int]]:
+                 margin_m: float, region: Any = None) -> tuple[dict[str, FeatureMesh], dict[str, int]]:
     """Per LOD of ``new`` (a feature's FeatureMeshes from ``workers.meshes.plane_meshes``): the
     locally re-meshed FeatureMesh (its errors are the new mesh's: both cover the same outline) when
-    :func:`local_lod` succeeds, else the new mesh; and how many base triangles each LOD kept."""
+    :func:`local_lod` succeeds, else the new mesh; and how many base triangles each LOD kept. ``region``:
+    as :func:`local_lod`'s."""
     frame = plane_frame(plane.normal, plane.offset, np.asarray(plane.boundary, np.float64).reshape(-1, 3))
     out: dict[str, FeatureMesh] = {}
     kept: dict[str, int] = {}
     for lod, mesh in new.items():
-        got = local_lod(base[lod], mesh, frame, margin_m) if lod in base else None
+        got = local_lod(base[lod], mesh, frame, margin_m, region) if lod in base else None
         if got is None:
             out[lod], kept[lod] = mesh, 0
             continue

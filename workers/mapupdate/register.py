@@ -102,6 +102,10 @@ def _scan_planes(planes: PlaneSet, xyz: np.ndarray, sensor: np.ndarray) -> ScanP
                       centroids=cen, spread=spread, labels=planes.labels, method="voxels")
 
 
+#: the map's points farther than this (m) beyond the ICP's reach from the posed scan are not read
+NEAR_MARGIN_M = 5.0
+
+
 def coarse_pose(map_planes: Sequence, scan_planes: PlaneSet, scan_xyz: np.ndarray,
                 params: RegisterParams = RegisterParams()) -> tuple[np.ndarray, int]:
     """((4, 4) pose from plane correspondences, how many were used); identity and 0 when the planes
@@ -125,11 +129,12 @@ def coarse_pose(map_planes: Sequence, scan_planes: PlaneSet, scan_xyz: np.ndarra
     return m, len(match)
 
 
-def _thin(xyz: np.ndarray, voxel: float) -> np.ndarray:
-    """Indices of one point per voxel (the first)."""
+def _thin(xyz: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
+    """Indices of one point per voxel (the first) of a grid from ``origin`` (default: the points' minimum)."""
     if voxel <= 0 or len(xyz) == 0:
         return np.arange(len(xyz))
-    key = np.floor((xyz - xyz.min(axis=0)) / voxel).astype(np.int64)
+    key = np.floor((xyz - (xyz.min(axis=0) if origin is None else np.asarray(origin, np.float64))) / voxel).astype(np.int64)
+    key -= key.min(axis=0)
     span = key.max(axis=0) + 1
     flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
     _, first = np.unique(flat, return_index=True)
@@ -155,9 +160,14 @@ def register_scan(map_planes: Sequence, map_xyz: np.ndarray, map_labels: np.ndar
     progress("register", 0.5)
 
     labels = np.asarray(map_labels)
-    on = np.flatnonzero(labels >= 0)
-    mxyz = np.asarray(map_xyz, dtype=np.float64)[on]
-    keep = _thin(mxyz, params.voxel_m)
+    all_xyz = np.asarray(map_xyz)
+    # the map's planar points over the scan's box once posed, widened by what ICP may still move it
+    moved0 = pts @ m0[:3, :3].T + m0[:3, 3]
+    reach = params.near_m + max(params.icp_distances_m, default=0.0) + NEAR_MARGIN_M
+    lo, hi = moved0[:, :2].min(axis=0) - reach, moved0[:, :2].max(axis=0) + reach
+    on = np.flatnonzero((labels >= 0) & ((all_xyz[:, :2] >= lo) & (all_xyz[:, :2] <= hi)).all(axis=1))
+    mxyz = all_xyz[on].astype(np.float64)
+    keep = _thin(mxyz, params.voxel_m, origin=all_xyz.min(axis=0) if len(all_xyz) else None)
     mxyz, mlab = mxyz[keep], labels[on][keep]
     by_id = {int(p.id): (np.asarray(p.normal, float), float(p.offset)) for p in map_planes}
     ids = np.array(sorted(by_id), dtype=np.int64)

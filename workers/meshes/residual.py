@@ -143,6 +143,34 @@ def residual_meshes(xyz_unlabelled: np.ndarray, params: MeshParams = MeshParams(
     return Residual(pieces=pieces, points=n, meshed_points=meshed, dropped_points=n - meshed)
 
 
+def support(vertices: np.ndarray) -> np.ndarray:
+    """(26,) the support function of a convex piece (the furthest extent of its vertices) along the
+    26-DOP directions: two pieces whose supports all differ by at most d are within about d of each
+    other (a convex body's Hausdorff distance is the largest difference of its support functions)."""
+    return (np.asarray(vertices, np.float64).reshape(-1, 3) @ _DOP26.T).max(axis=0)
+
+
+def same_pieces(base: Sequence[np.ndarray], fresh: Sequence[np.ndarray], within_m: float) -> dict[int, int]:
+    """{fresh index: base index}: the fresh pieces (vertices of each) that are base pieces again, their
+    supports (:func:`support`) all within ``within_m`` of each other's; one to one, closest first."""
+    if not len(base) or not len(fresh) or within_m <= 0:
+        return {}
+    hb = np.array([support(v) for v in base])
+    hf = np.array([support(v) for v in fresh])
+    pairs = []
+    for j, h in enumerate(hf):
+        d = np.abs(hb - h).max(axis=1)
+        for i in np.flatnonzero(d <= within_m).tolist():
+            pairs.append((float(d[i]), j, i))
+    out: dict[int, int] = {}
+    used: set[int] = set()
+    for _d, j, i in sorted(pairs):
+        if j not in out and i not in used:
+            out[j] = i
+            used.add(i)
+    return out
+
+
 def merge_meshes(meshes: Sequence[FeatureMesh]) -> FeatureMesh | None:
     """One mesh of several (same feature and LOD): vertices and faces concatenated, largest errors."""
     if not meshes:
