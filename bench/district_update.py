@@ -102,6 +102,10 @@ def main() -> int:
     ap.add_argument("--piece", type=float, default=25.0, dest="piece_m", help="as bench/district_stream.py's")
     ap.add_argument("--cache-dir", type=Path, default=Path(tempfile.gettempdir()) / "navtiles-bench")
     ap.add_argument("--share", type=float, default=0.01, help="the re-survey's share of the site's area")
+    ap.add_argument("--pvs-update", choices=("rays", "cells"), default=BuildParams.pvs_update,
+                    help="how kept cells' PVS follow the change (BuildParams.pvs_update)")
+    ap.add_argument("--resample-share", type=float, default=BuildParams.resample_share,
+                    help="BuildParams.resample_share")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     size = (float(args.size[0]), float(args.size[1]))
@@ -167,7 +171,9 @@ def main() -> int:
     t0 = time.perf_counter()
     diff = diff_scan(root, scan, np.asarray(city.rgb)[inside], DiffParams())
     diff_s = time.perf_counter() - t0
-    rep = build_version(root, 1, 2, diff, BuildParams(processes=2), timings={"diff": diff_s})
+    params = BuildParams(processes=2, pvs_update=args.pvs_update, resample_share=args.resample_share)
+    out["build_params"] = {"pvs_update": params.pvs_update, "resample_share": params.resample_share}
+    rep = build_version(root, 1, 2, diff, params, timings={"diff": diff_s})
     took = time.perf_counter() - t0
     out["load_after_update"] = _load()
     sub = EditedCity(type(city)(city.xyz[inside], city.rgb[inside], city.labels[inside], city.truth), changes,

@@ -305,11 +305,6 @@ def load_cell_content(root: Path) -> CellContentIndex:
                             quantized=bool(doc.get("quantized", False)))
 
 
-def _link(target: Path, link: Path) -> None:
-    link.parent.mkdir(parents=True, exist_ok=True)
-    link.symlink_to(os.path.relpath(target, link.parent))
-
-
 def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, int, bytes, int, int]:
     data = encoder.glb(items)
     gz = gzip_bytes(data)
@@ -488,6 +483,8 @@ def write_cell_content(
     partial = partial_of(out_dir)
     shutil.rmtree(partial, ignore_errors=True)
     (partial / CONTENT_FILES).mkdir(parents=True)
+    cell_link(partial, 0).parent.mkdir()
+    files_dir = str(partial / CONTENT_FILES)
     written: dict[str, tuple[int, int]] = {}
     encoded: dict[str, int] = {}  # name -> gzip bytes, of the files this call encoded
 
@@ -533,32 +530,39 @@ def write_cell_content(
     def place(c: int, entries: list[ContentEntry]) -> None:
         per_cell_entries[c] = entries
         k = len(neighbors[c])
-        links = [(entries[0].file, cell_link(partial, c))]
+        own = cell_link(partial, c)
+        os.symlink(f"{os.path.relpath(files_dir, own.parent)}/{entries[0].file}.glb.gz", f"{own}.gz")
         if c in base_links:  # the base's directory of c's pair links (resolved: no chains of versions)
             target = os.path.realpath(base.root / CONTENT_CELLS / str(c))  # type: ignore[union-attr]
-            at = partial / CONTENT_CELLS / str(c)
-            at.parent.mkdir(parents=True, exist_ok=True)
-            at.symlink_to(os.path.relpath(target, os.path.realpath(at.parent)))
-        else:
-            links += [(e.file, pair_link(partial, CONTENT_TO, c, j))
-                      for j, e in zip(neighbors[c], entries[1:1 + k], strict=True)]
-            links += [(e.file, pair_link(partial, CONTENT_UPGRADE, c, j))
-                      for j, e in zip(neighbors[c], entries[1 + k:], strict=True)]
-        for name, link in links:
-            _link(partial / CONTENT_FILES / f"{name}.glb.gz", link.with_name(link.name + ".gz"))
+            at = pair_link(partial, CONTENT_TO, c, 0).parent.parent
+            os.symlink(os.path.relpath(target, os.path.realpath(at.parent)), at)
+            return
+        if not k:
+            return
+        for kind, part in ((CONTENT_TO, entries[1:1 + k]), (CONTENT_UPGRADE, entries[1 + k:])):
+            # plain strings for the pair links (a district's version places some 10^5 of them)
+            at = pair_link(partial, kind, c, 0).parent
+            at.mkdir(parents=True, exist_ok=True)
+            rel = os.path.relpath(files_dir, at)
+            for j, e in zip(neighbors[c], part, strict=True):
+                os.symlink(f"{rel}/{e.file}.glb.gz", f"{at}/{j}.glb.gz")
+
+    base_files = None if base is None else str(base.root / CONTENT_FILES)
 
     def store(name: str, raw_bytes: int, gz: bytes | None, gz_bytes: int) -> None:
         if name in written:
             return
-        target = partial / CONTENT_FILES / f"{name}.glb.gz"
-        held = None if base is None else base.path(ContentEntry(name, 0, 0, 0), "gzip")
-        if held is not None and held.is_file():
-            os.link(held, target)
-        elif gz is not None:
-            target.write_bytes(gz)
+        target = f"{files_dir}/{name}.glb.gz"
+        try:
+            if base_files is None:
+                raise FileNotFoundError
+            os.link(f"{base_files}/{name}.glb.gz", target)
+        except FileNotFoundError:
+            if gz is None:
+                raise InputError(f"content file {name} is in neither version", code="invalid_cell_content") from None
+            with open(target, "wb") as f:
+                f.write(gz)
             encoded[name] = len(gz)
-        else:
-            raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
         written[name] = (raw_bytes, gz_bytes)
 
     shared = None
