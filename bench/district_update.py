@@ -54,7 +54,7 @@ from workers.executor import LocalExecutor  # noqa: E402
 from workers.mapupdate.build import BuildParams, build_version  # noqa: E402
 from workers.mapupdate.diff import DiffParams, diff_scan  # noqa: E402
 from workers.navmap import NavParams, load_nav  # noqa: E402
-from workers.pipeline import load_cloud  # noqa: E402
+from workers.pipeline import load_cloud, load_planes  # noqa: E402
 
 #: in the work directory: the content stage's seconds, so a later run reuses the built content
 CONTENT_FILE = "bench_content.json"
@@ -178,7 +178,7 @@ def main() -> int:
     out["load_after_update"] = _load()
     sub = EditedCity(type(city)(city.xyz[inside], city.rgb[inside], city.labels[inside], city.truth), changes,
                      done_edits, [], [])
-    out["check"] = _check(diff, to_truth, sub, scan.astype(np.float64))
+    out["check"] = _check(diff, to_truth, sub, scan.astype(np.float64), load_planes(root).planes)
     base_index = load_cell_content(MapLayout(root).content)
     index = load_cell_content(MapLayout(version_dir(root, 2)).content)
     delta = sum(index.cells[c].gzip_bytes for c in rep["cells_changed"])

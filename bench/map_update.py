@@ -145,10 +145,29 @@ def _expected(to_truth: dict[int, int], changes: dict) -> dict[int, str]:
     return {fid: inv.get(tid, "kept") for fid, tid in to_truth.items()}
 
 
-def _check(diff, to_truth: dict[int, int], edited, scan_local: np.ndarray) -> dict:
+def _unreached(diff, planes) -> set[int]:
+    """The base features (``planes``) whose outline's XY box does not meet the diff's region: a scan
+    cannot say they changed, so the truth for them is *kept* (a fragment of a changed truth plane far
+    from the re-survey, such as a patch of the ground)."""
+    import shapely
+
+    region = shapely.Polygon(np.asarray(diff.region_xy, np.float64))
+    out = set()
+    for p in planes:
+        b = np.asarray(p.boundary, np.float64)[:, :2]
+        if not region.intersects(shapely.box(*b.min(axis=0), *b.max(axis=0))):
+            out.add(int(p.id))
+    return out
+
+
+def _check(diff, to_truth: dict[int, int], edited, scan_local: np.ndarray, planes=()) -> dict:
     """What the diff found, and whether it is the truth: every base feature's change, and each new
-    feature one new truth plane (of the scan's labels, by the nearest scan point), all of them."""
+    feature one new truth plane (of the scan's labels, by the nearest scan point), all of them. The
+    base's ``planes`` given, those the scan's region does not reach are expected kept (:func:`_unreached`)."""
     want = _expected(to_truth, edited.changes)
+    for fid in _unreached(diff, planes):
+        if fid in want:
+            want[fid] = "kept"
     got = {int(c.id): c.change for c in diff.changes}
     wrong = sorted(f for f, w in want.items() if got.get(f, "kept") != w)
     new = [int(c.id) for c in diff.changes if c.change == "new"]
@@ -302,7 +321,7 @@ def main() -> int:
                 shutil.rmtree(version_dir(root, 90))
             sub = type(ed)(type(ed.city)(ed.city.xyz[inside], ed.city.rgb[inside], ed.city.labels[inside], ed.city.truth),
                            ed.changes, ed.edits, ed.base_planes, ed.edited_planes)
-            check = _check(diff, to_truth, sub, moved_scan.astype(np.float64))
+            check = _check(diff, to_truth, sub, moved_scan.astype(np.float64), load_planes(root).planes)
             changed = {int(c.id) for c in diff.changes if c.change in ("moved", "reshaped", "removed")}
             bound = _bound(root, changed)
             tri_bound = _triangle_bound(root, version_dir(root, 2 + k))

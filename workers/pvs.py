@@ -591,13 +591,15 @@ class _Sampler:
     cast, and the origins of the last rays that found something (the pool of adaptive rounds)."""
 
     def __init__(self, sc: Scene, lo: np.ndarray, hi: np.ndarray, params: PvsParams, rng: np.random.Generator,
-                 known: np.ndarray | None, eligible: np.ndarray | None = None, narrow: bool = True):
+                 known: np.ndarray | None, eligible: np.ndarray | None = None, narrow: bool = True,
+                 near: np.ndarray | None = None):
         T = len(sc.tri)
         if sc.tfront is None or sc.tnormal is None:
             sc.tfront = np.zeros(T, dtype=bool)
             sc.tfront[sc.parent[sc.front]] = True
             sc.tnormal = np.cross(sc.tri[:, 1] - sc.tri[:, 0], sc.tri[:, 2] - sc.tri[:, 0])
-        near = sc.within(lo, hi, params.range_m)
+        if near is None:  # (given: ``sc.within(lo, hi, params.range_m)``, already computed)
+            near = sc.within(lo, hi, params.range_m)
         if near is not None:
             eligible = near if eligible is None else eligible & near
             if narrow:  # only the units in range: the sampler's scene is their view (:meth:`Scene.view`)
@@ -614,11 +616,16 @@ class _Sampler:
         self.found = np.zeros(T, dtype=bool)
         if known is not None and len(known):
             self.found[known] = True
-        c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
         #: units the box can see (a one-sided unit only if the box reaches its front) and may take
-        self.alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
-        if near is not None:
-            self.alive &= near[sc.parent]
+        if near is None:
+            c_pos = np.where(sc.normal > 0, hi.astype(np.float32), lo.astype(np.float32))
+            self.alive = ~sc.front | (((c_pos - sc.v0) * sc.normal).sum(axis=1) > 0)
+        else:  # only the units in range are tested (a big map's scene holds millions)
+            units = np.flatnonzero(near[sc.parent])
+            normal = sc.normal[units]
+            c_pos = np.where(normal > 0, hi.astype(np.float32), lo.astype(np.float32))
+            self.alive = np.zeros(len(sc.parent), dtype=bool)
+            self.alive[units] = ~sc.front[units] | (((c_pos - sc.v0[units]) * normal).sum(axis=1) > 0)
         self.rays = 0
         self.pool = np.zeros((0, 3), dtype=np.float32)
 
@@ -1114,15 +1121,18 @@ def _update_task(shared: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
         # group of the holes the cell saw, as seen from the cell)
         eligible = want.copy()
         behind = np.zeros(len(sc.parent), dtype=bool)
+        near = sc.within(task.lo[j], task.hi[j], p.range_m)  # None: no range
         if len(mine):
             groups = hole_group[seen]
             hlo = np.array([holes64[seen[groups == g]].reshape(-1, 3).min(axis=0) for g in np.unique(groups)])
             hhi = np.array([holes64[seen[groups == g]].reshape(-1, 3).max(axis=0) for g in np.unique(groups)])
             free = np.ones(len(sc.tri), dtype=bool)
             free[known] = False
+            if near is not None:  # out of range nothing may join: only the units in range are tested
+                free &= near
             behind = in_shadow(task.lo[j], task.hi[j], hlo, hhi, centres, radii, free[sc.parent])
             eligible[sc.parent[behind]] = True
-        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known, eligible, narrow=False)
+        s = _Sampler(sc, task.lo[j], task.hi[j], p, rng, known, eligible, narrow=False, near=near)
         held = s.found.copy()
         new = s.target(np.flatnonzero((want & ~held)[sc.parent] & s.alive), p.initial_rays, False)
         if len(mine) and p.initial_rays:
