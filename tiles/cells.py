@@ -47,7 +47,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -235,9 +235,9 @@ class SetEncoder:
         return assemble_mesh_glb(parts, self.center_gltf, double_sided=self.double_sided, generator=self.generator)
 
 
-@dataclass(frozen=True)
-class ContentEntry:
-    """A content file: its name (hash), raw and gzip sizes and how many meshes it holds."""
+class ContentEntry(NamedTuple):
+    """A content file: its name (hash), raw and gzip sizes and how many meshes it holds. (A named tuple:
+    an index of a district holds a million of them.)"""
 
     file: str
     bytes: int
@@ -283,8 +283,10 @@ class CellContentIndex:
 
 
 def _entries(doc: Mapping[str, list]) -> list[ContentEntry]:
-    return [ContentEntry(file=f, bytes=int(b), gzip_bytes=int(g), features=int(n))
-            for f, b, g, n in zip(doc["file"], doc["bytes"], doc["gzip_bytes"], doc["features"], strict=True)]
+    cols = [doc["file"], doc["bytes"], doc["gzip_bytes"], doc["features"]]
+    if len({len(c) for c in cols}) != 1:
+        raise InputError("the content index's columns differ in length", code="invalid_cell_content")
+    return list(map(ContentEntry, *cols))  # the index's numbers are JSON integers already
 
 
 def load_cell_content(root: Path) -> CellContentIndex:
