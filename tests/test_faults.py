@@ -113,10 +113,11 @@ def _worker(data: Path) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _running(db_path: Path) -> tuple[str, str, str] | None:
+def _running(db_path: Path) -> tuple[str, str, str, str | None] | None:
+    """(kind, stage, state, lease owner) of the newest build job."""
     conn = sqlite3.connect(db_path, timeout=5)
     try:
-        row = conn.execute("SELECT kind, stage, state FROM jobs WHERE kind IN ('build_map', 'build_nav') "
+        row = conn.execute("SELECT kind, stage, state, lease_owner FROM jobs WHERE kind IN ('build_map', 'build_nav') "
                            "ORDER BY created_at DESC, id DESC LIMIT 1").fetchone()
     finally:
         conn.close()
@@ -140,6 +141,7 @@ def test_a_worker_killed_inside_each_stage_leaves_the_job_to_the_next_one_which_
 
     order = {s: i for i, s in enumerate(KILL_STAGES)}
     killed: list[tuple[str, str]] = []
+    dead: set[str | None] = set()  # lease owners killed: their job's row says running until it is taken again
     worker = _worker(data)
     try:
         for target in KILL_STAGES:
@@ -147,7 +149,7 @@ def test_a_worker_killed_inside_each_stage_leaves_the_job_to_the_next_one_which_
             while True:
                 assert time.monotonic() - t0 < 300, f"the job never reached {target}: {_running(settings.db_path)}"
                 row = _running(settings.db_path)
-                if row and row[2] == "running" and (row[0], row[1]) in order:
+                if row and row[2] == "running" and row[3] not in dead and (row[0], row[1]) in order:
                     at = order[(row[0], row[1])]
                     if at == order[target]:
                         time.sleep(0.1)  # well inside the stage
@@ -156,8 +158,9 @@ def test_a_worker_killed_inside_each_stage_leaves_the_job_to_the_next_one_which_
                         # what the kill hit: a short stage (tiles) can end within the 0.1 s, and its job
                         # with it; a job left running took the kill, anything else lost no attempt
                         hit = _running(settings.db_path)
-                        if hit is not None and hit[2] == "running":
+                        if hit is not None and hit[2] == "running" and hit[3] not in dead:
                             killed.append((hit[0], hit[1]))
+                            dead.add(hit[3])
                         worker = _worker(data)
                         break
                     if at > order[target]:

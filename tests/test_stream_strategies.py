@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from schemas.errors import InputError
-from workers.democity import CityParams, generate_city
 from workers.democity.district import DistrictParams, generate_district, make_district_layout
 
 
@@ -21,12 +25,24 @@ def _digest(city) -> str:
     return h.hexdigest()
 
 
+#: numpy's AVX-512 kernels of sin, cos and the like round some results differently in the last bit
+#: from its AVX2 ones: the digests below were taken with AVX2 dispatch, so they are checked with it
+_AVX2_ONLY = {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"} if platform.machine() in ("x86_64", "AMD64") else {}
+
+
 def test_the_village_is_byte_identical_to_before_the_district():
-    """The village's points, colours, labels and truth, hashed before the shared sampling was split out."""
-    assert _digest(generate_city(CityParams(points=100_000))) == \
-        "35063cbc851801fa50d9263adfb778e864b4604e6cd46ed19888464769f110bf"
-    assert _digest(generate_city(CityParams(points=200_000, seed=3, size_m=(300.0, 150.0), rotation_deg=20))) == \
-        "542861ea2b23fa11da06994b44c1933194d19a422199ae6725ba6647d18624af"
+    """The village's points, colours, labels and truth, hashed before the shared sampling was split out
+    (in a process whose numpy dispatches AVX2 kernels at most, as on the machine that took them)."""
+    code = ("import json; from tests.test_stream_strategies import _digest; "
+            "from workers.democity import CityParams, generate_city; "
+            "print(json.dumps([_digest(generate_city(CityParams(points=100_000))), "
+            "_digest(generate_city(CityParams(points=200_000, seed=3, size_m=(300.0, 150.0), rotation_deg=20)))]))")
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env={**os.environ, **_AVX2_ONLY},
+                         capture_output=True, text=True, check=True, timeout=600)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [
+        "35063cbc851801fa50d9263adfb778e864b4604e6cd46ed19888464769f110bf",
+        "542861ea2b23fa11da06994b44c1933194d19a422199ae6725ba6647d18624af"]
 
 
 def test_a_district_tiles_blocks_on_one_level_ground_deterministically():
