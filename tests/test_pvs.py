@@ -294,12 +294,24 @@ def _loads_here(shared: _Counted, item: int) -> tuple[int, int, int]:
 
 def test_a_local_pool_reads_a_shared_input_once_per_process(tmp_path, monkeypatch):
     """The shared input of a local map is pickled once, into a file each pool process reads once (not
-    once per item); the file is gone when the map returns, and a second map reads its own input."""
+    once per item); the file is gone when the map returns, and a second map reads its own input. A
+    file a killed process left behind is removed by the next map."""
+    import os
+    import subprocess
+    import sys
     import tempfile
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    # a file left by a process killed mid-map goes with the next map; a live process's stays
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    orphan = tmp_path / f"navtiles-shared-{int(gone.stdout)}-dead-x.pkl"
+    alive = tmp_path / f"navtiles-shared-{os.getppid()}-live-x.pkl"
+    orphan.write_bytes(b"x")
+    alive.write_bytes(b"x")
     with LocalExecutor(2) as ex:
         got = ex.map(_loads_here, list(range(40)), shared=_Counted(3))
+        assert not orphan.exists() and alive.exists()
+        alive.unlink()
         assert [v for _p, _n, v in got] == [3 * x for x in range(40)]
         assert all(n == 1 for _p, n, _v in got), got
         assert list(tmp_path.iterdir()) == []

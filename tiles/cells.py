@@ -555,17 +555,18 @@ def write_cell_content(
         if name in written:
             return
         target = f"{files_dir}/{name}.glb.gz"
-        try:
-            if base_files is None:
-                raise FileNotFoundError
-            os.link(f"{base_files}/{name}.glb.gz", target)
-        except FileNotFoundError:
-            if gz is None:
-                raise InputError(f"content file {name} is in neither version", code="invalid_cell_content") from None
-            with open(target, "wb") as f:
-                f.write(gz)
-            encoded[name] = len(gz)
         written[name] = (raw_bytes, gz_bytes)
+        if base_files is not None:
+            try:
+                os.link(f"{base_files}/{name}.glb.gz", target)  # one call, not a stat and a link
+                return
+            except FileNotFoundError:
+                pass
+        if gz is None:
+            raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
+        with open(target, "wb") as f:
+            f.write(gz)
+        encoded[name] = len(gz)
 
     shared = None
     if map_shared is not None:

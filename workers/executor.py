@@ -9,8 +9,9 @@ the caller (e.g. 32 cells per item), so one item is worth a process hop. Two opt
   (``client.scatter(..., broadcast=True)``, keyed by its content hash, so the same input given to
   several maps travels once), not once per task; a local pool pickles it once per map into a
   temporary file that each of its processes reads once (:class:`_FromFile`), not with every item
-  (a big district's mesh store and known files are some 100 MB: once per chunk of cells, that was
-  most of an update's content stage).
+  (on the square-kilometre district an update's mesh store and known files pickle to 28.5 and
+  144 MB: sent with every chunk of cells, that was most of its content stage). The file is removed
+  when the map returns; one left by a process that was killed is removed by the next local map.
 - ``progress``: ``progress(fraction)`` is called as items finish (fraction of items done, in
   completion order), so a distributed stage reports progress without waiting in waves.
 
@@ -144,6 +145,28 @@ _SHARED_HERE: OrderedDict[str, Any] = OrderedDict()
 _SHARED_KEEP = 2
 
 
+_SHARED_PREFIX = "navtiles-shared-"
+
+
+def _remove_orphans() -> None:
+    """Remove the shared-input files (``navtiles-shared-{pid}-...``) of processes that are gone."""
+    import glob
+
+    for path in glob.glob(os.path.join(tempfile.gettempdir(), f"{_SHARED_PREFIX}*.pkl")):
+        pid = os.path.basename(path)[len(_SHARED_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            try:
+                os.unlink(path)
+            except FileNotFoundError:
+                pass
+        except PermissionError:  # alive, another user's
+            pass
+
+
 class _FromFile:
     """``fn(shared, item)`` with ``shared`` read from the file ``path`` once per process (a local map's
     shared input; the file name is unique to that map)."""
@@ -237,7 +260,8 @@ class LocalExecutor:
         if shared is _UNSET:
             call: Callable[[Any], Any] = fn
         else:  # once into a file, read once by each process
-            fd, path = tempfile.mkstemp(prefix=f"navtiles-shared-{uuid.uuid4().hex}-", suffix=".pkl")
+            _remove_orphans()
+            fd, path = tempfile.mkstemp(prefix=f"{_SHARED_PREFIX}{os.getpid()}-{uuid.uuid4().hex}-", suffix=".pkl")
             with os.fdopen(fd, "wb") as out_file:
                 pickle.dump(shared, out_file, protocol=pickle.HIGHEST_PROTOCOL)
             call = _FromFile(fn, path)

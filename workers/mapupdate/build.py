@@ -474,6 +474,13 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     if prev.is_file():
         floor = min(floor, int(json.loads(prev.read_text()).get("ids", {}).get("residual_min", 0)))
     kept_pieces, kept_rids, dropped_rids = [], [], []
+
+    def keep_piece(rid: int) -> None:
+        errs = base_errors[rid] if base_errors is not None and rid in base_errors else _residual_errors(base_store, rid)
+        errors[rid] = errs
+        kept_pieces.append({lod: _Mesh(rid, lod, *base_store[lod][rid], errs[lod]) for lod in LOD_LEVELS})
+        kept_rids.append(rid)
+
     zone_geoms = [region]
     for rid in base_rids:
         v = np.asarray(base_store["fine"][rid][0], np.float64)
@@ -482,10 +489,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             dropped_rids.append(rid)
             zone_geoms.append(box)
         else:
-            errs = base_errors[rid] if base_errors is not None and rid in base_errors else _residual_errors(base_store, rid)
-            errors[rid] = errs
-            kept_pieces.append({lod: _Mesh(rid, lod, *base_store[lod][rid], errs[lod]) for lod in LOD_LEVELS})
-            kept_rids.append(rid)
+            keep_piece(rid)
     rebuild_zone = shapely.unary_union(zone_geoms)
     labels = np.asarray(diff.planes.labels)
     loose = xyz[labels < 0].astype(np.float64)
@@ -494,13 +498,10 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     # a rebuilt piece that is a base piece again keeps it (its id and meshes)
     again = same_pieces([np.asarray(base_store["fine"][rid][0]) for rid in dropped_rids],
                         [np.asarray(piece["fine"].vertices) for piece in fresh], params.residual_match_m)
-    for i in sorted(again.values()):
-        rid = dropped_rids[i]
-        errs = base_errors[rid] if base_errors is not None and rid in base_errors else _residual_errors(base_store, rid)
-        errors[rid] = errs
-        kept_pieces.append({lod: _Mesh(rid, lod, *base_store[lod][rid], errs[lod]) for lod in LOD_LEVELS})
-        kept_rids.append(rid)
-    dropped_rids = [rid for i, rid in enumerate(dropped_rids) if i not in set(again.values())]
+    found = set(again.values())
+    for i in sorted(found):
+        keep_piece(dropped_rids[i])
+    dropped_rids = [rid for i, rid in enumerate(dropped_rids) if i not in found]
     fresh = [piece for j, piece in enumerate(fresh) if j not in again]
     fresh_rids = [floor - 1 - i for i in range(len(fresh))]
     for rid, piece in zip(fresh_rids, fresh, strict=True):
