@@ -7,7 +7,9 @@ The base is the district ``bench/district_stream.py`` builds with the same ``--s
 without a range every cell of a district sees far, so nearly every cell sees any change). Its files are hard-linked into a work directory (beside it, kept: a later run reuses
 it), where the content stage (every cell GLB, delta and upgrade) runs once on 2 local processes and is
 timed, so the full build's time is the district's map stages + navigation (from the base's
-``bench_build.json``) + content.
+``bench_build.json``) + content. A base cached before builds stored the decomposition's voxel marks
+(``nav/marks.npz``) gets them from decomposing its own triangles and cloud again, checked to give its
+cells (``marks_backfill``: the time it took, not counted in the update).
 
 The edit: the flat-roofed front-row building nearest the district's centre has its street facade moved
 1 m outwards (as ``workers/democity/edits.py``'s ``move_wall``). The re-survey is a fresh sample of the
@@ -43,7 +45,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.district_stream import district_setup  # noqa: E402
 from bench.map_update import _bbox, _box_whole, _check, map_truth  # noqa: E402
 from tiles.cells import load_cell_content  # noqa: E402
-from tiles.layout import MapLayout, version_dir  # noqa: E402
+from tiles.layout import (  # noqa: E402
+    NAV_MARKS,  # noqa: E402
+    MapLayout,
+    version_dir,
+)
 from workers.celltiles import build_cell_tiles, has_cell_tiles, load_content_meshes  # noqa: E402
 from workers.democity.city import sample_layout  # noqa: E402
 from workers.democity.district import make_district_layout  # noqa: E402
@@ -53,8 +59,9 @@ from workers.democity.model import FRAME_ORIGIN  # noqa: E402
 from workers.executor import LocalExecutor  # noqa: E402
 from workers.mapupdate.build import BuildParams, build_version  # noqa: E402
 from workers.mapupdate.diff import DiffParams, diff_scan  # noqa: E402
+from workers.navcells import decompose_grid  # noqa: E402
 from workers.navmap import NavParams, load_nav  # noqa: E402
-from workers.pipeline import load_cloud, load_planes  # noqa: E402
+from workers.pipeline import load_cloud, load_planes, triangles_of  # noqa: E402
 
 #: in the work directory: the content stage's seconds, so a later run reuses the built content
 CONTENT_FILE = "bench_content.json"
@@ -76,6 +83,31 @@ def _work_copy(src: Path, root: Path) -> None:
         data = tileset.read_bytes()
         tileset.unlink()
         tileset.write_bytes(data)
+
+
+def _backfill_marks(root: Path, params: NavParams) -> dict | None:
+    """A base built before the decomposition's voxel marks were stored gets them (``nav/marks.npz``) from
+    decomposing its own triangles and cloud again, as its build would have written them; the cells must
+    come out as the base's. Returns the time it took (not part of the update), or None when they are there."""
+    path = MapLayout(root).nav / NAV_MARKS
+    if path.is_file():
+        return None
+    t0 = time.perf_counter()
+    tri, _ids = triangles_of(load_content_meshes(root)["fine"], np.int64)
+    xyz, _rgb, _meta = load_cloud(root)
+    dec = decompose_grid(tri, np.asarray(xyz), params.cells)
+    decompose_s = time.perf_counter() - t0
+    cells = load_nav(root).cells
+    if len(cells) != len(dec.cells) or any(a.kind != b.kind or a.neighbors != b.neighbors or not np.array_equal(a.min, b.min)
+                                           or not np.array_equal(a.max, b.max) for a, b in zip(cells, dec.cells, strict=True)):
+        raise SystemExit("the base's cells are not its decomposition's: rebuild the district (delete its cache)")
+    t1 = time.perf_counter()
+    assert dec.marks is not None
+    data = dec.marks.to_bytes()
+    save_s = time.perf_counter() - t1
+    path.unlink(missing_ok=True)  # a hard link of the cache's file is never written through
+    path.write_bytes(data)
+    return {"decompose_s": round(decompose_s, 1), "marks_save_s": round(save_s, 2), "marks_bytes": len(data)}
 
 
 def _edit(layout, centre: np.ndarray) -> tuple[object, dict]:
@@ -125,6 +157,7 @@ def main() -> int:
     shutil.rmtree(root / "versions", ignore_errors=True)
     nav_json = json.loads((root / "nav" / "cells.json").read_text())
     nav_params = NavParams.from_json(nav_json.get("params"))
+    out["marks_backfill"] = _backfill_marks(root, nav_params)
     done = work / CONTENT_FILE
     if has_cell_tiles(root) and done.is_file():
         content_s = float(json.loads(done.read_text())["content_s"])

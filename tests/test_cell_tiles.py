@@ -17,6 +17,7 @@ from server.conditional import negotiate
 from tiles.cells import (
     LEVELS,
     SetEncoder,
+    content_name,
     covers,
     delta_set,
     load_cell_content,
@@ -538,6 +539,14 @@ def test_a_later_version_links_the_pair_links_of_unchanged_cells_to_the_base(tmp
         assert not os.path.isabs(os.readlink(third / str(c)))
         assert os.path.realpath(third / str(c)) == os.path.realpath(root / "navtiles" / "cells" / str(c))
     assert os.path.realpath(third / "0") == os.path.realpath(v2 / "0")
+    # a later version stores only the files new to it; the others stay in the versions before it
+    own = {v: {p.name.removesuffix(".glb.gz") for p in (root / v / "navtiles" / "content").iterdir()}
+           for v in ("v/2", "v/3")}
+    base_files = {p.name.removesuffix(".glb.gz") for p in (root / "navtiles" / "content").iterdir()}
+    assert own["v/3"] == set() and own["v/2"] and not own["v/2"] & base_files
+    assert len(own["v/2"]) == second.totals["files_encoded"]
+    assert json.loads((root / "v" / "3" / "navtiles" / "index.json").read_text())["file_roots"] == [
+        "../../2/navtiles", "../../../navtiles"]
     shutil.move(root, tmp_path / "moved")
     for version in ("v/2", "v/3"):
         at = tmp_path / "moved" / version / "navtiles"
@@ -546,4 +555,7 @@ def test_a_later_version_links_the_pair_links_of_unchanged_cells_to_the_base(tmp
             for (a, b), e in pairs.items():
                 assert (at / "cells" / str(a) / kind / f"{b}.glb.gz").read_bytes() == index.read(e, "gzip")
         for c, e in enumerate(index.cells):
-            assert (at / "cells" / f"{c}.glb.gz").read_bytes() == index.read(e, "gzip")
+            data = index.read(e, "gzip")
+            assert (at / "cells" / f"{c}.glb.gz").read_bytes() == data
+            assert content_name(gzip.decompress(data)) == e.file and len(data) == e.gzip_bytes
+            assert index.path(e).is_file() and index.read(e) == gzip.decompress(data)

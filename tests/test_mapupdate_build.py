@@ -5,6 +5,7 @@ building added (its planes extracted from the edited village's cloud)."""
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import shutil
 from pathlib import Path
@@ -21,7 +22,8 @@ from workers.io.formats import PointCloud
 from workers.mapupdate.build import BuildParams, _triangle_keys, _twins, build_version, stable_ids, versions
 from workers.mapupdate.diff import FeatureChange, PlaneDiff
 from workers.mapupdate.register import Registration
-from workers.navmap import NavParams, build_nav, load_nav
+from workers.navcells import Marks
+from workers.navmap import NavParams, build_nav, load_marks, load_nav
 from workers.pipeline import BuildParams as PipelineParams
 from workers.pipeline import build_map, build_nav_stage, load_cloud, load_meshes, save_cloud, triangles_of
 from workers.planes import PlaneParams, PlaneSet, extract_planes
@@ -267,6 +269,12 @@ def test_equals_a_full_rebuild_of_the_same_meshes(updated):
             still = twin_of[base_nav.pvs(int(matched[r]))]  # a kept cell keeps every base PVS triangle still there
             assert set(still[still >= 0].tolist()) <= set(nav.pvs(ids[r]).tolist())
     assert recomputed == rep["cells"]["pvs_recomputed"]
+    # the cells were cut from the base's voxel marks, marked again only where the map changed: the
+    # version's marks are the full rebuild's
+    mine, theirs = load_marks(vd), Marks.load(io.BytesIO(full.marks))
+    assert mine.key == theirs.key and np.array_equal(mine.surf, theirs.surf)
+    assert np.array_equal(mine.surf_f, theirs.surf_f)
+    assert 0 < rep["cells"]["columns_marked"] < 0.5 * rep["cells"]["columns"], rep["cells"]
     assert sym and max(sym) <= 0.3 and np.mean(sym) <= 0.1, (np.mean(sym), max(sym))
     assert revealed > 1000 and found >= 0.85 * revealed, (found, revealed)
 

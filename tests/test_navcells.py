@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -274,3 +277,51 @@ def test_a_lattice_with_no_free_voxel_gives_no_boxes_and_an_indoor_scan_builds_a
     build_map(tmp_path, params=BuildParams())
     report = build_nav_stage(tmp_path, params=BuildParams())
     assert report["cells"] > 0 and report["kinds"] == {"ground": 0, "aerial": report["cells"]}
+
+
+def _same_cells(a, b) -> None:
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert (x.kind, x.neighbors) == (y.kind, y.neighbors)
+        assert np.array_equal(x.min, y.min) and np.array_equal(x.max, y.max)
+
+
+def test_a_decomposition_from_earlier_marks_is_the_full_one(small_city_nav_input):
+    """A local change (a building added, points moved away, triangles dropped) decomposed from the
+    earlier map's marks and the XY boxes of what changed gives the cells and marks of decomposing the
+    changed map from scratch; marks of another lattice (the map grown beyond its bounds) are not used."""
+    from workers.navcells import Marks
+
+    tri, xyz = small_city_nav_input
+    params = CellParams(voxel_m=1.0, clearance_m=1.0)
+    base = decompose_grid(tri, xyz, params)
+    assert base.marks is not None and base.marks.surf.any() and base.marks.surf_f.any()
+    rng = np.random.default_rng(5)
+    new_box = _box((40.0, 30.0, 0.0), (47.0, 38.0, 9.0))
+    cut = (tri[:, :, 0].min(axis=1) > 60) & (tri[:, :, 0].max(axis=1) < 70) & (tri[:, :, 1].max(axis=1) < 40)
+    assert cut.sum() > 10
+    gone = (xyz[:, 0] > 10) & (xyz[:, 0] < 20) & (xyz[:, 1] > 50) & (xyz[:, 1] < 62)
+    assert gone.sum() > 100
+    moved = xyz[gone] + np.array([2.5, 0, 0])  # within the map's bounds: the same lattice
+    extra = rng.uniform([12, 52, 0], [18, 60, 6], size=(400, 3))
+    tri2 = np.concatenate([tri[~cut], new_box])
+    xyz2 = np.concatenate([xyz[~gone], moved, extra])
+    boxes = np.array([[40.0, 30.0, 47.0, 38.0],
+                      [*tri[cut][:, :, :2].reshape(-1, 2).min(axis=0), *tri[cut][:, :, :2].reshape(-1, 2).max(axis=0)],
+                      [10.0, 50.0, 22.5, 62.0]])
+    full = decompose_grid(tri2, xyz2, params)
+    assert full.marks.key == base.marks.key  # the same lattice: the marks are reused below
+    # through a file, as an update reads the base's marks
+    path = Path(tempfile.mkdtemp()) / "marks.npz"
+    base.marks.save(path)
+    again = decompose_grid(tri2, xyz2, params, reuse=(Marks.load(path), boxes))
+    _same_cells(again.cells, full.cells)
+    assert np.array_equal(again.marks.surf, full.marks.surf) and np.array_equal(again.marks.surf_f, full.marks.surf_f)
+    assert not np.array_equal(full.marks.surf, base.marks.surf)
+    # boxes that miss the change give other marks: the reuse is real
+    wrong = decompose_grid(tri2, xyz2, params, reuse=(base.marks, boxes[:1]))
+    assert not np.array_equal(wrong.marks.surf, full.marks.surf)
+    # a map grown beyond its bounds has another lattice: every column is marked again
+    tall = np.concatenate([tri2, _box((5.0, 5.0, 0.0), (8.0, 8.0, 80.0))])
+    _same_cells(decompose_grid(tall, xyz2, params, reuse=(base.marks, boxes[:1])).cells,
+                decompose_grid(tall, xyz2, params).cells)

@@ -24,11 +24,14 @@ Files are content-addressed: a file's name is a hash of its bytes, so it never c
 and identical content (e.g. every empty delta) is one file. Layout written by
 :func:`write_cell_content` (into a ``.partial`` directory renamed when complete)::
 
-    index.json                         cell id → file, (from, to) → file (deltas and upgrades), sizes
+    index.json                         cell id → file, (from, to) → file (deltas and upgrades), sizes;
+                                       in a later version of a map, ``file_roots``: the content
+                                       directories of the versions before it (relative paths), which
+                                       hold every file of the index that its own content/ does not
     content/<hash>.glb.gz              the GLB in its gzip coding, byte-identical to tiles.compress.gzip_bytes
                                        (the hash is of the GLB; only the gzip coding is stored, which
                                        is what clients ask for: :meth:`CellContentIndex.read` decodes)
-    cells/<id>.glb.gz                  symbolic links into content/, mirroring the URL paths
+    cells/<id>.glb.gz                  symbolic links into content/ (or a file root's), mirroring the URL paths
     cells/<from>/to/<to>.glb.gz        (so a static file server such as nginx, with gzip_static always
     cells/<from>/upgrade/<to>.glb.gz   and gunzip, can serve them directly)
 
@@ -258,6 +261,9 @@ class CellContentIndex:
     upgrades: dict[tuple[int, int], ContentEntry] | None = None
     #: the meshes are KHR_mesh_quantization (False for content written before it was an option)
     quantized: bool = False
+    #: the content roots of earlier versions of the map holding the files that ``root`` does not (a
+    #: later version stores only the files new to it), searched in order after ``root``
+    file_roots: list[Path] = field(default_factory=list)
 
     @property
     def key(self) -> str:
@@ -266,9 +272,35 @@ class CellContentIndex:
 
     def path(self, entry: ContentEntry, encoding: str = "gzip") -> Path:
         """The file of ``entry`` in ``encoding`` (gzip: always there; identity: only in content
-        written before only the gzip coding was stored)."""
+        written before only the gzip coding was stored), in ``root`` or else the first of
+        ``file_roots`` that holds it."""
         suffix = {"identity": ".glb", "gzip": ".glb.gz"}[encoding]
-        return self.root / CONTENT_FILES / f"{entry.file}{suffix}"
+        own = self.root / CONTENT_FILES / f"{entry.file}{suffix}"
+        if self.file_roots and not own.exists():
+            k = self.find(entry.file, suffix)
+            if k is not None:
+                return self.roots[k] / CONTENT_FILES / f"{entry.file}{suffix}"
+        return own
+
+    @property
+    def roots(self) -> list[Path]:
+        """``root``, then ``file_roots``: where the files of the entries are."""
+        return [self.root, *self.file_roots]
+
+    def find(self, name: str, suffix: str = ".glb.gz") -> int | None:
+        """The index in :attr:`roots` of the first root holding the file ``name``, None when none does."""
+        for k, r in enumerate(self.roots):
+            if os.path.exists(f"{r}/{CONTENT_FILES}/{name}{suffix}"):
+                return k
+        return None
+
+    def holder(self, name: str) -> int:
+        """The index in :attr:`roots` of the root holding ``name``, a file of this index's entries
+        (without a look at the disk when the content has no other roots)."""
+        if not self.file_roots:
+            return 0
+        k = self.find(name)
+        return 0 if k is None else k
 
     def read(self, entry: ContentEntry, encoding: str = "identity") -> bytes:
         """The bytes of ``entry`` in ``encoding`` (identity: the GLB; gzip: as stored)."""
@@ -304,7 +336,8 @@ def load_cell_content(root: Path) -> CellContentIndex:
     return CellContentIndex(root=root, cells=cells, deltas=pairs(doc["deltas"]), center=doc.get("center", []),
                             totals=doc.get("totals", {}),
                             upgrades=pairs(doc["upgrades"]) if "upgrades" in doc else None,
-                            quantized=bool(doc.get("quantized", False)))
+                            quantized=bool(doc.get("quantized", False)),
+                            file_roots=[Path(os.path.normpath(root / r)) for r in doc.get("file_roots", [])])
 
 
 def _encode(encoder: SetEncoder, items: CellSet) -> tuple[str, int, bytes, int, int]:
@@ -460,13 +493,14 @@ def write_cell_content(
     base, reuse: the content of an earlier version of the map (same encoder centre and coding) and,
     per cell, the id of the cell of ``base`` whose set and meshes it has unchanged (None: changed).
     A cell whose own entry and whose neighbours' entries are all reusable (and whose pairs exist in
-    ``base``) takes its cell, delta and upgrade entries from ``base`` without encoding; every file
-    ``base`` already holds is hard-linked from it (byte-identical), only new files are written. A kept
+    ``base``) takes its cell, delta and upgrade entries from ``base`` without encoding. A file ``base``
+    already holds (in its root or one of its ``file_roots``) stays there: the new index names those
+    roots (``file_roots``) and the links point into them, so only new files are written. A kept
     cell with its base id, whose neighbours all kept theirs (and are as many), links its directory of
     delta and upgrade links to the base's (a relative link to its real directory) instead of linking
     each of them again.
     known: with ``base``, its files by the set they encode (:func:`known_files`): any cell, delta or
-    upgrade whose set is there is that file, hard-linked, not encoded again.
+    upgrade whose set is there is that file, where it is, not encoded again.
     """
     out_dir = Path(out_dir)
     if len(sets) != len(neighbors):
@@ -489,6 +523,18 @@ def write_cell_content(
     files_dir = str(partial / CONTENT_FILES)
     written: dict[str, tuple[int, int]] = {}
     encoded: dict[str, int] = {}  # name -> gzip bytes, of the files this call encoded
+    # the files of earlier versions stay where they are: roots[k] (k >= 0) holds a file where[name] == k,
+    # the new content's own files (-1) are in files_dir; links name them relative to their directory
+    roots = [] if base is None else base.roots
+    where: dict[str, int] = {}
+    real_out = os.path.join(os.path.realpath(out_dir.parent), out_dir.name)
+    real_part = os.path.realpath(partial)
+    real_cells = os.path.join(real_part, CONTENT_CELLS)
+    real_pairs = os.path.join(real_cells, "0", CONTENT_TO)
+    root_files = [os.path.join(os.path.realpath(r), CONTENT_FILES) for r in roots]
+    own_files = os.path.join(real_part, CONTENT_FILES)
+    to_files = {d: [os.path.relpath(f, d) for f in root_files] + [os.path.relpath(own_files, d)]
+                for d in (real_cells, real_pairs)}  # the last (index -1): the own files
 
     def report(value: float) -> None:
         if progress is not None:
@@ -533,7 +579,8 @@ def write_cell_content(
         per_cell_entries[c] = entries
         k = len(neighbors[c])
         own = cell_link(partial, c)
-        os.symlink(f"{os.path.relpath(files_dir, own.parent)}/{entries[0].file}.glb.gz", f"{own}.gz")
+        name = entries[0].file
+        os.symlink(f"{to_files[real_cells][where[name]]}/{name}.glb.gz", f"{own}.gz")
         if c in base_links:  # the base's directory of c's pair links (resolved: no chains of versions)
             target = os.path.realpath(base.root / CONTENT_CELLS / str(c))  # type: ignore[union-attr]
             at = pair_link(partial, CONTENT_TO, c, 0).parent.parent
@@ -545,27 +592,25 @@ def write_cell_content(
             # plain strings for the pair links (a district's version places some 10^5 of them)
             at = pair_link(partial, kind, c, 0).parent
             at.mkdir(parents=True, exist_ok=True)
-            rel = os.path.relpath(files_dir, at)
+            rel = to_files[real_pairs]  # every pair directory is as deep as cells/0/to
             for j, e in zip(neighbors[c], part, strict=True):
-                os.symlink(f"{rel}/{e.file}.glb.gz", f"{at}/{j}.glb.gz")
+                os.symlink(f"{rel[where[e.file]]}/{e.file}.glb.gz", f"{at}/{j}.glb.gz")
 
-    base_files = None if base is None else str(base.root / CONTENT_FILES)
-
-    def store(name: str, raw_bytes: int, gz: bytes | None, gz_bytes: int) -> None:
+    def store(name: str, raw_bytes: int, gz: bytes | None, gz_bytes: int, held_by: int | None = None) -> None:
+        """Note the file ``name``; write it when no root holds it (``held_by``: the root that does, known)."""
         if name in written:
             return
-        target = f"{files_dir}/{name}.glb.gz"
         written[name] = (raw_bytes, gz_bytes)
-        if base_files is not None:
-            try:
-                os.link(f"{base_files}/{name}.glb.gz", target)  # one call, not a stat and a link
-                return
-            except FileNotFoundError:
-                pass
+        if held_by is None and base is not None:
+            held_by = base.find(name)
+        if held_by is not None:
+            where[name] = held_by
+            return
         if gz is None:
             raise InputError(f"content file {name} is in neither version", code="invalid_cell_content")
-        with open(target, "wb") as f:
+        with open(f"{files_dir}/{name}.glb.gz", "wb") as f:
             f.write(gz)
+        where[name] = -1
         encoded[name] = len(gz)
 
     shared = None
@@ -595,7 +640,8 @@ def write_cell_content(
             entries += [base.deltas[(b, reuse[j])] for j in neighbors[c]]  # type: ignore[union-attr,index]
             entries += [base.upgrades[(b, reuse[j])] for j in neighbors[c]]  # type: ignore[union-attr,index]
             for e in entries:
-                store(e.file, e.bytes, None, e.gzip_bytes)
+                if e.file not in written:
+                    store(e.file, e.bytes, None, e.gzip_bytes, base.holder(e.file))  # type: ignore[union-attr]
             place(c, entries)
         for r in range(0, len(chunks), per_round):
             batch = chunks[r:r + per_round]
@@ -636,6 +682,7 @@ def write_cell_content(
             "version": INDEX_VERSION, "generator": encoder.generator, "levels": list(LEVELS),
             "center": [float(v) for v in encoder.center], "gzip_level": GZIP_LEVEL, "totals": totals,
             "quantized": encoder.quantize,
+            **({"file_roots": [os.path.relpath(os.path.realpath(r), real_out) for r in roots]} if roots else {}),
             "cells": columns(cells),
             "deltas": {"from": [a for a, _, _ in deltas], "to": [b for _, b, _ in deltas],
                        **columns([e for _, _, e in deltas])},

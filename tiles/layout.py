@@ -49,6 +49,8 @@ NAV_PVS = "pvs.npz"
 NAV_LOD = "lod.npz"
 #: with pieces (tiles/pieces.py): the content mesh store the cell content is encoded from
 NAV_PIECES = "pieces.npz"
+#: the voxel marks the cells were cut from (workers.navcells.Marks), for a later version's cells
+NAV_MARKS = "marks.npz"
 #: the cell content (tiles/cells.py writes it)
 CONTENT_DIR = "navtiles"
 CONTENT_INDEX = "index.json"

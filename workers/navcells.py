@@ -28,14 +28,22 @@ The algorithm (documented with its parameters in docs/navcells.md):
    sky above the grid is cut into ``sky_cell_m`` tiles.
 5. **Neighbours.** Two cells are neighbours when they share a face with positive area.
 
+A later decomposition of the same map after a local change can start from the earlier one's
+:class:`Marks` (``decompose_grid(..., reuse=(marks, changed_xy))``): where the caller says the
+geometry may have changed (XY boxes) the voxel columns are marked again from the triangles and points
+there, everywhere else the stored marks stand; the result is the same as marking every column again.
+
 All coordinates are map-local metres; boxes are stored as float ``min``/``max`` corners on the
 voxel lattice (``origin + integer · voxel_m``; ground cells' z on the fine lattice). Deterministic for a given input.
 """
 
 from __future__ import annotations
 
+import io
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -130,6 +138,82 @@ class Decomposition:
     ground_z: np.ndarray
     ceiling_z: float
     cells: list[Cell]
+    #: the marks the occupancy was dilated from (what a later decomposition of the map can reuse)
+    marks: Marks | None = None
+    #: with earlier marks: how many voxel columns were marked again (None: every column was)
+    columns_marked: int | None = None
+
+
+@dataclass
+class Marks:
+    """The voxel marks of a decomposition, before dilation: ``surf`` (nx, ny, nz) on the coarse lattice
+    and ``surf_f`` (nx, ny, nzf) on the ground slab's fine one, which starts ``ext0`` coarse layers up
+    with ``sub`` fine layers per coarse one; ``key`` names the lattice (origin, shape and the
+    parameters the marks depend on)."""
+
+    key: dict
+    surf: np.ndarray
+    surf_f: np.ndarray
+    ext0: int
+    sub: int
+
+    def to_bytes(self) -> bytes:
+        """The marks as a compressed npz of packed bits (a few MB for a square kilometre)."""
+        out = io.BytesIO()
+        np.savez_compressed(out, key=np.array(json.dumps(self.key)), ext0=self.ext0, sub=self.sub,
+                            surf=np.packbits(self.surf, axis=None), surf_shape=self.surf.shape,
+                            surf_f=np.packbits(self.surf_f, axis=None), surf_f_shape=self.surf_f.shape)
+        return out.getvalue()
+
+    def save(self, path: Path) -> None:
+        Path(path).write_bytes(self.to_bytes())
+
+    @staticmethod
+    def load(path: Path | io.BytesIO) -> Marks:
+        with np.load(path) as z:
+            def bits(name: str) -> np.ndarray:
+                shape = tuple(int(v) for v in z[f"{name}_shape"])
+                return np.unpackbits(z[name], count=int(np.prod(shape))).astype(bool).reshape(shape)
+            return Marks(key=json.loads(str(z["key"])), surf=bits("surf"), surf_f=bits("surf_f"),
+                         ext0=int(z["ext0"]), sub=int(z["sub"]))
+
+
+def _marks_key(origin: np.ndarray, shape: tuple[int, int, int], p: CellParams) -> dict:
+    return {"origin": [float(v) for v in origin], "shape": [int(v) for v in shape], "voxel_m": float(p.voxel_m),
+            "min_points_per_voxel": int(p.min_points_per_voxel), "ground_voxel_z_m": float(p.ground_voxel_z_m)}
+
+
+def changed_columns(boxes: np.ndarray, grid: Grid) -> np.ndarray:
+    """(nx, ny) bool: the voxel columns within one column of any XY box (B, 4) ``xmin, ymin, xmax, ymax``
+    (map metres): the columns a triangle or point inside a box may mark."""
+    nx, ny = grid.shape[:2]
+    out = np.zeros((nx + 1, ny + 1), np.int64)
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    if len(b):
+        v = float(np.broadcast_to(np.asarray(grid.voxel, np.float64), (3,))[0])
+        i0 = np.clip(np.floor((b[:, 0] - grid.origin[0]) / v).astype(np.int64) - 1, 0, nx)
+        j0 = np.clip(np.floor((b[:, 1] - grid.origin[1]) / v).astype(np.int64) - 1, 0, ny)
+        i1 = np.clip(np.floor((b[:, 2] - grid.origin[0]) / v).astype(np.int64) + 2, 0, nx)
+        j1 = np.clip(np.floor((b[:, 3] - grid.origin[1]) / v).astype(np.int64) + 2, 0, ny)
+        ok = (i1 > i0) & (j1 > j0)
+        i0, j0, i1, j1 = i0[ok], j0[ok], i1[ok], j1[ok]
+        np.add.at(out, (i0, j0), 1)
+        np.add.at(out, (i1, j0), -1)
+        np.add.at(out, (i0, j1), -1)
+        np.add.at(out, (i1, j1), 1)
+    return np.asarray(out.cumsum(axis=0).cumsum(axis=1)[:nx, :ny] > 0)
+
+
+def _in_columns(cols: np.ndarray, i0: np.ndarray, j0: np.ndarray, i1: np.ndarray, j1: np.ndarray) -> np.ndarray:
+    """Per box of columns [i0, i1] × [j0, j1] (inclusive, clipped here): whether it holds a ``cols`` column."""
+    nx, ny = cols.shape
+    sat = np.zeros((nx + 1, ny + 1), np.int64)
+    sat[1:, 1:] = cols.astype(np.int64).cumsum(axis=0).cumsum(axis=1)
+    a0, b0 = np.clip(i0, 0, nx), np.clip(j0, 0, ny)
+    a1, b1 = np.clip(i1 + 1, 0, nx), np.clip(j1 + 1, 0, ny)
+    ok = (a1 > a0) & (b1 > b0)
+    total = sat[a1, b1] - sat[a0, b1] - sat[a1, b0] + sat[a0, b0]
+    return np.asarray(ok & (total > 0))
 
 
 def _check(p: CellParams) -> None:
@@ -483,20 +567,47 @@ def _fine_ground(surf_f: np.ndarray, oz: float, vz: float, max_run_m: float) -> 
     return np.where(has, oz + (m0 + 0.5 * run) * vz, np.nan)
 
 
+def _point_bounds(points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(min, max) of ``points`` (N >= 1, 3) when every point is finite (as float64), else None."""
+    if points is None:
+        return None
+    raw = np.asarray(points)
+    if raw.ndim != 2 or raw.shape[1] != 3 or not len(raw):
+        return None
+    lo, hi = raw.min(axis=0).astype(np.float64), raw.max(axis=0).astype(np.float64)
+    return (lo, hi) if np.isfinite(lo).all() and np.isfinite(hi).all() else None
+
+
 def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
-                   params: CellParams = CellParams()) -> Decomposition:
+                   params: CellParams = CellParams(),
+                   reuse: tuple[Marks, np.ndarray] | None = None) -> Decomposition:
     """The cells with the voxel fields they were cut from (see the module docstring).
 
     triangles: (T, 3, 3) map-local metres or None; points: (N, 3) or None. At least one must hold
     geometry (it defines the map's footprint).
+    reuse: (marks of an earlier decomposition of this map, (B, 4) XY boxes ``xmin, ymin, xmax, ymax``
+    holding every triangle and point that is not in the earlier one's input). Columns away from the
+    boxes keep the marks; the result is the one without ``reuse``. Marks of another lattice (the
+    change moved the map's bounds, the ground slab or the parameters) are not used.
     """
     _check(params)
     tri = _triangles(triangles)
-    pts = _points(points)
-    if not len(tri) and not len(pts):
+    bounds = _point_bounds(points) if reuse is not None else None
+    pmin: np.ndarray | None
+    pmax: np.ndarray | None
+    if bounds is not None:  # every point is finite: only those near the change are read below
+        raw = np.asarray(points)
+        pts = np.zeros((0, 3))
+        pmin, pmax = bounds
+    else:
+        raw = None
+        pts = _points(points)
+        pmin, pmax = (pts.min(axis=0), pts.max(axis=0)) if len(pts) else (None, None)
+    if not len(tri) and pmin is None:
         raise InputError("no geometry to cut cells from: give triangles or points", code="no_geometry")
     v = params.voxel_m
-    allp = np.concatenate([tri.reshape(-1, 3), pts])
+    ends = [tri.reshape(-1, 3)] + ([] if pmin is None or pmax is None else [pmin[None], pmax[None]])
+    allp = np.concatenate(ends)
     gmin, gmax = allp.min(axis=0), allp.max(axis=0)
     k_dil = math.ceil(params.clearance_m / v - tol.snap)
     origin = np.floor(gmin / v) * v
@@ -510,16 +621,47 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
             f"the map needs {nx}×{ny}×{nz} voxels of {v} m, more than {_MAX_VOXELS}: use a larger voxel_m",
             code="too_many_voxels", details={"shape": [nx, ny, nz], "voxel_m": v})
     grid = Grid(origin=origin, voxel=v, shape=(nx, ny, nz))
-    surf = np.zeros((nx, ny, nz), dtype=bool)
-    idx = rasterize_triangles(tri, grid)
+    key = _marks_key(origin, grid.shape, params)
+    marks = None
+    if reuse is not None and reuse[0].key == key:
+        marks = reuse[0]
+    elif raw is not None:  # the marks are of another lattice: mark everything (all points read)
+        return decompose_grid(triangles, points, params)
+    cols = None if marks is None else changed_columns(reuse[1], grid)  # type: ignore[index]
+    if cols is not None:
+        # the triangles that may mark a changed column, and the points in (or next to) one
+        tlo = np.floor((tri[:, :, :2].min(axis=1) - origin[:2]) / v).astype(np.int64) - 1
+        thi = np.floor((tri[:, :, :2].max(axis=1) - origin[:2]) / v).astype(np.int64) + 1
+        tri_near = _in_columns(cols, tlo[:, 0], tlo[:, 1], thi[:, 0], thi[:, 1])
+        ci, cj = np.flatnonzero(cols.any(axis=1)), np.flatnonzero(cols.any(axis=0))
+        if len(ci) and raw is not None:
+            x0, x1 = origin[0] + (ci[0] - 1) * v, origin[0] + (ci[-1] + 2) * v
+            y0, y1 = origin[1] + (cj[0] - 1) * v, origin[1] + (cj[-1] + 2) * v
+            near = (raw[:, 0] >= x0) & (raw[:, 0] <= x1) & (raw[:, 1] >= y0) & (raw[:, 1] <= y1)
+            pts = np.asarray(raw[near], np.float64)
+    surf = np.zeros((nx, ny, nz), dtype=bool) if marks is None else marks.surf.copy()
+    if cols is not None:
+        surf[cols] = False
+        idx = rasterize_triangles(tri[tri_near], grid)
+        idx = idx[cols[idx[:, 0], idx[:, 1]]]
+    else:
+        idx = rasterize_triangles(tri, grid)
     surf[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    counts = None
+    dense_grid = None  # (nx, ny, nz): the voxels holding enough points, where the points were read
+    counted = np.zeros(0, np.int64)  # the same as ascending flat indices, when only some columns were
     if len(pts):
         pi = np.floor((pts - origin) / v).astype(np.int64)
         ok = ((pi >= 0) & (pi < np.asarray(grid.shape))).all(axis=1)
+        if cols is not None:
+            ok[ok] = cols[pi[ok, 0], pi[ok, 1]]
         flat = np.ravel_multi_index(pi[ok].T, grid.shape)
-        counts = np.bincount(flat, minlength=nx * ny * nz).reshape(grid.shape)
-        surf |= counts >= params.min_points_per_voxel
+        if cols is None:
+            dense_grid = np.bincount(flat, minlength=nx * ny * nz).reshape(grid.shape) >= params.min_points_per_voxel
+            surf |= dense_grid
+        else:
+            u, per_voxel = np.unique(flat, return_counts=True)
+            counted = u[per_voxel >= params.min_points_per_voxel]
+            surf.reshape(-1)[counted] = True
     # a first ground surface from the coarse marks: where the fine ground slab goes
     has = surf.any(axis=2)
     low = np.where(has, origin[2] + (np.argmax(surf, axis=2) + 0.5) * v, np.inf)
@@ -556,16 +698,30 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     zlo, zhi = oz_f - v, oz_f + (ext1 - ext0 + 1) * v
     tz = tri[:, :, 2]
     sel = (tz.min(axis=1) <= zhi) & (tz.max(axis=1) >= zlo)
-    surf_f = np.zeros((nx, ny, nzf), dtype=bool)
-    fi = rasterize_triangles(tri[sel], fgrid)
+    if marks is not None and (marks.ext0, marks.sub, marks.surf_f.shape) != (ext0, sub, (nx, ny, nzf)):
+        # the ground slab moved: its marks are of another lattice
+        return decompose_grid(triangles, points, params)
+    surf_f = np.zeros((nx, ny, nzf), dtype=bool) if marks is None else marks.surf_f.copy()
+    if cols is not None:
+        surf_f[cols] = False
+        fi = rasterize_triangles(tri[sel & tri_near], fgrid)
+        fi = fi[cols[fi[:, 0], fi[:, 1]]]
+    else:
+        fi = rasterize_triangles(tri[sel], fgrid)
     surf_f[fi[:, 0], fi[:, 1], fi[:, 2]] = True
-    if counts is not None:
+    if dense_grid is not None or len(counted):
         # a fine voxel holding a point is marked when its coarse voxel holds enough points
         q = (pts - fgrid.origin) / np.array([v, v, vz])
         qi = np.floor(q).astype(np.int64)
         ok = ((qi >= 0) & (qi < np.asarray(fgrid.shape))).all(axis=1)
         qi = qi[ok]
-        dense = counts[qi[:, 0], qi[:, 1], ext0 + qi[:, 2] // sub] >= params.min_points_per_voxel
+        if dense_grid is not None:
+            dense = dense_grid[qi[:, 0], qi[:, 1], ext0 + qi[:, 2] // sub]
+        else:
+            qi = qi[cols[qi[:, 0], qi[:, 1]]]  # type: ignore[index]
+            coarse_at = np.ravel_multi_index((qi[:, 0], qi[:, 1], ext0 + qi[:, 2] // sub), grid.shape)
+            at = np.minimum(np.searchsorted(counted, coarse_at), len(counted) - 1)
+            dense = counted[at] == coarse_at
         qi = qi[dense]
         surf_f[qi[:, 0], qi[:, 1], qi[:, 2]] = True
     # the ground surface: the middle of the lowest fine run of marks (coarse where the slab has none)
@@ -662,7 +818,9 @@ def decompose_grid(triangles: np.ndarray | None, points: np.ndarray | None,
     mins, maxs = world(all_lo), world(all_hi)
     cells = [Cell(id=i, kind=KINDS[int(labs[i]) - 1], min=mins[i], max=maxs[i], neighbors=nbrs[i])  # type: ignore[arg-type]
              for i in range(len(all_lo))]
-    return Decomposition(grid=grid, occupied=occ, kind=kind, ground_z=ground_z, ceiling_z=ceiling_z, cells=cells)
+    return Decomposition(grid=grid, occupied=occ, kind=kind, ground_z=ground_z, ceiling_z=ceiling_z, cells=cells,
+                         marks=Marks(key=key, surf=surf, surf_f=surf_f, ext0=ext0, sub=sub),
+                         columns_marked=None if cols is None else int(cols.sum()))
 
 
 def decompose(triangles: np.ndarray | None, points: np.ndarray | None,

@@ -46,12 +46,12 @@ import numpy as np
 
 from schemas.cells import LOD_LEVELS, LodLevel
 from schemas.errors import ConflictError, InputError
-from tiles.layout import NAV_CELLS, NAV_LOD, NAV_PIECES, NAV_PVS, NAV_TRIANGLES, MapLayout
+from tiles.layout import NAV_CELLS, NAV_LOD, NAV_MARKS, NAV_PIECES, NAV_PVS, NAV_TRIANGLES, MapLayout
 from tiles.layout import partial as partial_of
 from workers.base import Progress, no_progress
 from workers.executor import Executor, default_executor, parallelism, warm_up
 from workers.lod import LodParams, l_max, l_max_cells, quantize
-from workers.navcells import Cell, CellParams, decompose
+from workers.navcells import Cell, CellParams, Marks, decompose_grid
 from workers.pvs import PvsParams, compute_pvs_result
 
 LEVELS: tuple[LodLevel, ...] = LOD_LEVELS  # finest first; index = level code
@@ -134,6 +134,9 @@ class NavMap:
     #: with pieces: per triangle its content id (int64) and the face of its feature's fine mesh
     item: np.ndarray | None = None
     face: np.ndarray | None = None
+    #: the decomposition's voxel marks (``workers.navcells.Marks.to_bytes``), saved beside the cells for a
+    #: later version's decomposition; not read back by :func:`load_nav` (see :func:`load_marks`)
+    marks: bytes | None = None
 
     @property
     def key(self) -> np.ndarray:
@@ -203,7 +206,10 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
         warm_up(ex, ["workers.pvs", "workers.navmap"])  # the workers start while the cells are decomposed
         progress("cells", 0.0)
         t0 = time.perf_counter()
-        cells = decompose(tri, points, params.cells)
+        dec = decompose_grid(tri, points, params.cells)
+        cells = dec.cells
+        marks = None if dec.marks is None else dec.marks.to_bytes()
+        del dec
         stats["cells_s"] = time.perf_counter() - t0
         progress("cells", 1.0)
         progress("pvs", 0.0)
@@ -230,6 +236,7 @@ def build_nav(tri: np.ndarray, feature: np.ndarray, points: np.ndarray | None, p
         lod_level=np.concatenate([x[2] for x in lods]) if lods else np.zeros(0, np.uint8),
         params=params.to_json(), stats={k: round(v, 3) if isinstance(v, float) else v for k, v in stats.items()},
         item=None if item is None else key, face=None if face is None else np.asarray(face, np.int32),
+        marks=marks,
     )
 
 
@@ -254,6 +261,8 @@ def save_nav(nav: NavMap, map_dir: Path, pieces: dict | None = None) -> None:
                      face=np.zeros(len(nav.tri), np.int32) if nav.face is None else nav.face)
         if pieces is not None:
             save_store(pieces, partial / NAV_PIECES)
+        if nav.marks is not None:
+            (partial / NAV_MARKS).write_bytes(nav.marks)
         np.savez(partial / NAV_PVS, offsets=nav.pvs_offsets, triangles=nav.pvs_triangles)
         np.savez(partial / NAV_LOD, offsets=nav.lod_offsets, feature=nav.lod_feature, l_max=nav.lod_l_max,
                  lod=nav.lod_level)
@@ -262,6 +271,13 @@ def save_nav(nav: NavMap, map_dir: Path, pieces: dict | None = None) -> None:
         raise
     shutil.rmtree(final, ignore_errors=True)
     partial.rename(final)
+
+
+def load_marks(map_dir: Path) -> Marks | None:
+    """The voxel marks the map's cells were cut from (``nav/marks.npz``), None for a map built before
+    they were stored."""
+    path = MapLayout(map_dir).nav / NAV_MARKS
+    return Marks.load(path) if path.is_file() else None
 
 
 def has_nav(map_dir: Path) -> bool:

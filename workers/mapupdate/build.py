@@ -17,8 +17,9 @@ builds"):
 - ``tiles``: the tileset rewritten whole (it is cheap next to the navigation stages; the report
   times it). Kept features' geometric errors come from ``meshes/errors.json`` of the base (written
   with the meshes by every build), or are measured again for a map built before it was.
-- ``cells``: the free space decomposed again (cheap: a voxel pass) and matched to the base's cells
-  box by box: a cell with the same kind and corners keeps its base id; new boxes take the ids freed
+- ``cells``: the free space decomposed again and matched to the base's cells box by box (the voxel
+  marks are the base's, ``nav/marks.npz``, but in the columns where the navigation triangles or the
+  points changed, which are marked again: the same cells as marking every column): a cell with the same kind and corners keeps its base id; new boxes take the ids freed
   by vanished ones (ascending), then ids after the base's last; if fewer boxes than before remain,
   the cells with the highest ids move into the freed ids below the new count (ids stay ``0..C-1``).
 - ``pvs``/``lod``: a base triangle is *changed* (a hole) when its feature is removed, or its feature
@@ -35,8 +36,9 @@ builds"):
   PVS and LOD rows bit for bit.
 - ``content``: every base file is known by the set it encodes (:func:`tiles.cells.known_files`, sets
   holding a feature whose meshes changed excepted); a cell, delta or upgrade whose set is known is
-  that file, hard-linked, and only the others are encoded (the encoder keeps the base's centre, so
-  unchanged content is byte-identical).
+  that file, left where it is (the new index's ``file_roots`` name the versions holding such files), and
+  only the others are encoded and stored (the encoder keeps the base's centre, so unchanged content is
+  byte-identical).
 - finally every other file identical to the base's file of the same path is replaced by a hard link,
   and ``update.json`` (the change report) is written.
 """
@@ -88,8 +90,8 @@ from workers.mapupdate.localmesh import local_remesh
 from workers.meshes import MeshParams, feature_meshes, plane_meshes, residual_meshes
 from workers.meshes.metrics import nested_hausdorff
 from workers.meshes.residual import same_pieces
-from workers.navcells import Cell, decompose
-from workers.navmap import NavMap, NavParams, _ragged, cell_lod, load_nav, save_nav
+from workers.navcells import Cell, decompose_grid
+from workers.navmap import NavMap, NavParams, _ragged, cell_lod, load_marks, load_nav, save_nav
 from workers.pipeline import (
     MESH_ERRORS,
     load_cloud,
@@ -117,7 +119,9 @@ class BuildParams:
     resample_share: in the ``rays`` update, a kept cell more than this share of whose base PVS changed is
     sampled afresh instead, and every cell is when more than this share of the map's triangles is new;
     residual_match_m: a residual piece rebuilt in the region whose extents are all within this of a
-    base piece's there is that piece, kept (0: every piece in the region is rebuilt)."""
+    base piece's there is that piece, kept (0: every piece in the region is rebuilt); reuse_marks: the
+    decomposition starts from the base's voxel marks (``nav/marks.npz``) and marks again only the columns
+    where triangles or points changed (the same cells as marking all), else it marks every column."""
 
     def __post_init__(self) -> None:
         if self.pvs_update not in ("rays", "cells"):
@@ -130,6 +134,7 @@ class BuildParams:
     pvs_update: str = "rays"
     resample_share: float = 0.5
     residual_match_m: float = 1.0
+    reuse_marks: bool = True
     nav_params: Any = None
     mesh_params: MeshParams = field(default_factory=MeshParams)
     processes: int = 2
@@ -271,6 +276,23 @@ def keep_unchanged_pieces(base_store: Any, store: Any) -> int:
     return n
 
 
+def changed_fine_boxes(base_store: Any, store: Any) -> np.ndarray:
+    """(B, 4) XY boxes ``xmin, ymin, xmax, ymax`` of the fine triangles of every content id whose fine
+    mesh differs between the two content stores (both versions' triangles), or that only one has: where
+    the navigation triangles of the two versions differ."""
+    a, b = base_store.get(LOD_LEVELS[0], {}), store.get(LOD_LEVELS[0], {})
+    out = [np.zeros((0, 4))]
+    for i in set(a) | set(b):
+        x, y = a.get(i), b.get(i)
+        if x is not None and y is not None and np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]):
+            continue
+        for m in (x, y):
+            if m is not None and len(m[1]):
+                t = np.asarray(m[0], np.float64)[np.asarray(m[1], np.int64)]
+                out.append(_xy_boxes(t))
+    return np.concatenate(out)
+
+
 def changed_items(base_store: Any, store: Any, features: set[int]) -> set[int]:
     """The content ids of ``features`` (changed features: planes, residual pieces) whose meshes differ
     between the two content stores at some level, or that only one of them has. A piece of a changed
@@ -347,8 +369,8 @@ def _walk(root: Path, skip: set[str]) -> list[Path]:
 
 def _link_identical(root: Path, base: Path) -> int:
     """Replace every regular file under ``root`` whose file of the same path under ``base`` has the same
-    bytes by a hard link to it; returns how many bytes that shares. The cell content is left alone: its
-    files are the base's already (hard links) where they are the same (:func:`write_cell_content`)."""
+    bytes by a hard link to it; returns how many bytes that shares. The cell content is left alone: the
+    files it shares with the base are the base's already (:func:`write_cell_content`)."""
     shared = 0
     for path in _walk(root, skip={VERSIONS_DIR, CONTENT_DIR}):
         if path.is_symlink() or not path.is_file():
@@ -536,11 +558,23 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
     piece_m = nav_params.content.piece_m
     sources: dict | None = {} if piece_m > 0 else None
     cstore = content_store(store, piece_m, sources)
+    base_cstore = load_content_meshes(src)
     if piece_m > 0 and MapLayout(src).nav_pieces.is_file():
-        keep_unchanged_pieces(load_content_meshes(src), cstore)
+        keep_unchanged_pieces(base_cstore, cstore)
     tri, feature, item, face = nav_triangles(cstore, sources)
     key = feature if item is None else item  # what the LOD rows and the content name
-    dec = decompose(tri, xyz, nav_params.cells)
+    # the base's voxel marks stand where neither its triangles nor its points changed
+    base_marks = load_marks(src) if params.reuse_marks else None
+    marks_reuse = None
+    if base_marks is not None:
+        marks_reuse = (base_marks, np.concatenate([changed_fine_boxes(base_cstore, cstore),
+                                                   np.array([region.bounds], np.float64)]))
+    dec_grid = decompose_grid(tri, xyz, nav_params.cells, reuse=marks_reuse)
+    dec = dec_grid.cells
+    marks = None if dec_grid.marks is None else dec_grid.marks.to_bytes()
+    columns = (int(dec_grid.grid.shape[0] * dec_grid.grid.shape[1]),
+               dec_grid.columns_marked)  # (all, marked again; None: all)
+    del dec_grid
     ids, matched = stable_ids(base_nav.cells, dec)
     n = len(dec)
     cells = [Cell(id=0, kind="ground", min=np.zeros(3), max=np.zeros(3)) for _ in range(n)]
@@ -596,9 +630,14 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         # target in range keeps its base PVS exactly, without a ray
         t = np.asarray(tri, np.float64)[targets]
         tlo, thi = t.min(axis=1), t.max(axis=1)
-        g = nav_params.pvs.guard_m
-        updated = [c for c in updated if len(holes_seen[c])
-                   or in_range(tlo, thi, cells[c].min - g, cells[c].max + g, nav_params.pvs.range_m).any()]
+        g, r_m = nav_params.pvs.guard_m, nav_params.pvs.range_m
+        # a cell out of range of the targets' bounding box is out of range of each of them
+        clo = np.array([cells[c].min for c in updated]).reshape(-1, 3) - g
+        chi = np.array([cells[c].max for c in updated]).reshape(-1, 3) + g
+        near_all = (in_range(clo, chi, tlo.min(axis=0), thi.max(axis=0), r_m) if len(tlo)
+                    else np.zeros(len(updated), bool))
+        updated = [c for c, close in zip(updated, near_all.tolist(), strict=True) if len(holes_seen[c])
+                   or (close and in_range(tlo, thi, cells[c].min - g, cells[c].max + g, r_m).any())]
     with default_executor(params.processes) as ex:
         res = compute_pvs_result([cells[c] for c in recomputed], tri, nav_params.pvs, ex,
                                  progress=lambda f: progress("pvs", 0.4 * f), stream_index=rank_of[recomputed].tolist())
@@ -637,7 +676,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
             params=nav_params.to_json(),
             stats={"rays": int(res.rays.sum() + upd.rays.sum()), "pvs_recomputed": [int(c) for c in recomputed],
                    "pvs_updated": [int(c) for c in updated]},
-            item=item, face=face,
+            item=item, face=face, marks=marks,
         )
         save_nav(nav, part, pieces=cstore if piece_m > 0 else None)
         timings["lod"] = time.perf_counter() - t1
@@ -647,7 +686,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         t0 = time.perf_counter()
         progress("content", 0.0)
         base_index = load_cell_content(MapLayout(src).content)
-        base_content = load_content_meshes(src)
+        base_content = base_cstore
         base_encoder = SetEncoder(base_content, center=np.asarray(base_index.center), quantize=base_index.quantized)
         encoder = SetEncoder(cstore, center=np.asarray(base_index.center), quantize=base_index.quantized)
         base_sets = content_sets(cell_sets(base_nav), base_encoder)
@@ -661,7 +700,7 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
                     and not np.isin(sets[c][0], dirty_arr).any())
             reuse.append(b if same else None)
         # the base files the cells to encode may find again: of their base cells and those cells' pairs
-        # (a file found nowhere is encoded, and its bytes hard-linked when the base has them after all)
+        # (a file found nowhere is encoded, and taken from the base when the base has it after all)
         to_encode = {c for c in range(n) if reuse[c] is None}
         to_encode |= {j for c in to_encode for j in cells[c].neighbors}
         near = sorted({int(base_of[c]) for c in to_encode if base_of[c] >= 0})
@@ -692,7 +731,8 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
         "cells_changed": cells_changed,
         "cells": {"total": n, "changed": len(cells_changed), "added": max(n - n_base, 0),
                   "removed": max(n_base - n, 0), "kept_boxes": int((matched >= 0).sum()),
-                  "pvs_recomputed": int(len(recomputed)), "pvs_updated": len(updated)},
+                  "pvs_recomputed": int(len(recomputed)), "pvs_updated": len(updated),
+                  "columns": columns[0], "columns_marked": columns[0] if columns[1] is None else columns[1]},
         "totals": totals_ch,
         "free_space": free_space,
         "residual": {"kept": len(kept_rids), "removed": len(dropped_rids), "new": len(fresh_rids)},

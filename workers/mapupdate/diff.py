@@ -22,8 +22,11 @@ map frame and matches them to the base version's (docs/updates.md, "Registration
 - **Moved**: of the planes left, a base and a scan plane with normals within ``angle_deg``, offsets
   differing by more than ``offset_m`` and at most :attr:`DiffParams.move_max_m`, the scan plane's points
   lying more than ``offset_m`` off the base plane on average, outlines (the scan's projected onto the base
-  plane) overlapping by :attr:`DiffParams.move_overlap` of the smaller; ``moved_m`` is that mean distance of
-  the scan plane's points from the base plane.
+  plane) overlapping by :attr:`DiffParams.move_overlap` of the smaller, and the old place left: fewer than
+  ``present_fraction`` of the base plane's map points inside the region have a scan point within
+  ``present_m`` or half the move, whichever is less (a wall the scan still shows, but did not extract as a
+  plane, has not moved onto a plane parallel to it); ``moved_m`` is that mean distance of the scan plane's
+  points from the base plane.
 - **Removed**: a judged base plane left without a partner, when fewer than
   :attr:`DiffParams.present_fraction` of its map points inside the region have a scan point within
   :attr:`DiffParams.present_m` (evidence that it is gone). With more, the scan still shows it: kept.
@@ -434,6 +437,13 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
     # moved: base and scan planes left over, parallel, offset apart, outlines overlapping
     free_s = [j for j in range(len(splanes)) if j not in sharing]
     free_b = [k for k in range(len(base)) if judged[k] and k not in joined]
+    stree = cKDTree(sxyz)
+
+    def own_points(k: int) -> np.ndarray:
+        """The base plane's points in the region's interior."""
+        own = np.flatnonzero(nlabels == base[k].id)
+        return own[shapely.contains_xy(inner, nxyz[own, 0], nxyz[own, 1])]
+
     pairs = []
     for k in free_b:
         for j in free_s:
@@ -441,7 +451,15 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
                 continue
             # the scan plane's points themselves off the base plane (descriptors of slightly turned planes
             # differ by more than their points do, far from the origin)
-            if not p.offset_m < abs(float(np.mean(sxyz[splanes[j].point_indices] @ bn[k] + bd[k]))):
+            shift = abs(float(np.mean(sxyz[splanes[j].point_indices] @ bn[k] + bd[k])))
+            if not p.offset_m < shift:
+                continue
+            # a plane that moved left its old place: the scan has (almost) no points there, within half
+            # the move (a wall the scan holds but did not extract as a plane has not moved to a plane
+            # parallel to it)
+            own = own_points(k)
+            if len(own) >= 3 and _present(nxyz[own].astype(np.float64), stree, min(p.present_m, shift / 2),
+                                          p.max_evidence_points) >= p.present_fraction:
                 continue
             sp = proj(k, j).intersection(bregion[k])
             inter = sp.intersection(bin_[k]).area
@@ -462,15 +480,13 @@ def diff_scan(map_dir: Path, scan_xyz: np.ndarray, scan_rgb: np.ndarray | None,
 
     # removed: judged base planes left over whose points the scan no longer shows
     t = time.perf_counter()
-    stree = cKDTree(sxyz)
     btree = cKDTree(nxyz)
     inside_b = np.zeros(len(bxyz), bool)
     inside_b[near] = shapely.contains_xy(region, nxyz[:, 0], nxyz[:, 1])
     for k in free_b:
         if k in moved_to:
             continue
-        own = np.flatnonzero(nlabels == base[k].id)
-        own = own[shapely.contains_xy(inner, nxyz[own, 0], nxyz[own, 1])]
+        own = own_points(k)
         frac = _present(nxyz[own].astype(np.float64), stree, p.present_m, p.max_evidence_points)
         change[k] = "removed" if len(own) >= 3 and frac < p.present_fraction else "kept"
     # new: scan planes left over on points the base did not have

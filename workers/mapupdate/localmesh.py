@@ -72,37 +72,83 @@ def local_lod(base: tuple[np.ndarray, np.ndarray], new: Any, frame: tuple[np.nda
     btri = _triangles(buv, bf)
     nf = np.asarray(new.faces, np.int64)
     ntri = _triangles(nuv, nf)
+    if region is not None:
+        return _local_in_region(b64, bf, btri, np.asarray(new.vertices, np.float64), nf, ntri, frame, margin_m, region)
     outline_b = shapely.set_precision(shapely.union_all(btri), GRID_M)
     outline_n = shapely.set_precision(shapely.union_all(ntri), GRID_M)
     moved = shapely.symmetric_difference(outline_b, outline_n)
-    zone = None
-    if region is not None:
-        nxyz = np.asarray(new.vertices, np.float64)
-        zone = shapely.union_all(np.concatenate([btri[_xy_hits(b64, bf, region)], ntri[_xy_hits(nxyz, nf, region)]]))
-        moved = shapely.intersection(moved, zone)
     changed = moved.buffer(-_OPEN_M).buffer(margin_m + _OPEN_M)
     keep = ~shapely.intersects(btri, changed) if not changed.is_empty else np.ones(len(bf), bool)
     if not keep.any():
         return None
     kept_area = shapely.set_precision(shapely.union_all(btri[keep]), GRID_M)
     target = outline_n
-    if zone is not None:  # the new outline where the region reaches and the base triangles given up lay
-        cover = shapely.union_all([zone, changed, *btri[~keep]])
-        target = shapely.set_precision(shapely.union(kept_area, shapely.intersection(outline_n, cover)), GRID_M)
     rest = shapely.set_precision(shapely.difference(target, kept_area), GRID_M)
-    parts = [q for q in (_clean_polygon(p) for p in polygons(rest) if p.area > _SLIVER_M2) if q is not None and q.is_valid]
-    try:
-        ruv, rf = triangulate(parts) if parts else (np.zeros((0, 2)), np.zeros((0, 3), np.int32))
-    except InputError:  # the rest cannot be triangulated without a zero-area face: the whole new mesh
+    got = _triangulate_rest(rest)
+    if got is None:
         return None
+    ruv, rf = got
     total = float(shapely.area(btri[keep]).sum()) + (float(shapely.area(_triangles(ruv, rf)).sum()) if len(rf) else 0.0)
     if abs(total - target.area) > 1e-4 * max(target.area, 1.0):
         return None
+    return _assemble(b64, bf, keep, ruv, rf, frame)
+
+
+def _triangulate_rest(rest: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    parts = [q for q in (_clean_polygon(p) for p in polygons(rest) if p.area > _SLIVER_M2) if q is not None and q.is_valid]
+    try:
+        return triangulate(parts) if parts else (np.zeros((0, 2)), np.zeros((0, 3), np.int32))
+    except InputError:  # the rest cannot be triangulated without a zero-area face: the whole new mesh
+        return None
+
+
+def _assemble(b64: np.ndarray, bf: np.ndarray, keep: np.ndarray, ruv: np.ndarray, rf: np.ndarray,
+              frame: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, int]:
+    _n, origin, u, v = frame
     kf = bf[keep]
     used, local = np.unique(kf, return_inverse=True)
     verts = np.concatenate([b64[used], _to_xyz(ruv, origin, u, v)]) if len(rf) else b64[used]
     faces = np.concatenate([local.reshape(-1, 3), np.asarray(rf, np.int64) + len(used)])
     return verts, faces.astype(np.int32), int(keep.sum())
+
+
+def _local_in_region(b64: np.ndarray, bf: np.ndarray, btri: np.ndarray, nxyz: np.ndarray, nf: np.ndarray,
+                     ntri: np.ndarray, frame: tuple[np.ndarray, ...], margin_m: float,
+                     region: Any) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """:func:`local_lod` given a region: every set it takes apart is cut to the triangles that reach the
+    zone (the triangles meeting the region) and what was given up around it, so a plane far larger than
+    the change (the ground of a district) is not united whole. The outlines inside the zone are the
+    unions of the triangles meeting it, cut to it; the rest is the new outline there minus the kept
+    triangles meeting it; the check is that the rest's triangles cover the rest (the kept ones are the
+    base's triangulation: they do not overlap)."""
+    zone = shapely.union_all(np.concatenate([btri[_xy_hits(b64, bf, region)], ntri[_xy_hits(nxyz, nf, region)]]))
+    shapely.prepare(zone)
+    near_b = shapely.intersects(btri, zone)
+    near_n = shapely.intersects(ntri, zone)
+    outline_b = shapely.set_precision(shapely.union_all(btri[near_b]), GRID_M)
+    outline_n = shapely.set_precision(shapely.union_all(ntri[near_n]), GRID_M)
+    moved = shapely.intersection(shapely.symmetric_difference(outline_b, outline_n), zone)
+    changed = moved.buffer(-_OPEN_M).buffer(margin_m + _OPEN_M)
+    keep = ~shapely.intersects(btri, changed) if not changed.is_empty else np.ones(len(bf), bool)
+    if not keep.any():
+        return None
+    # the new outline where the region reaches and the base triangles given up lay
+    cover = shapely.union_all([zone, changed, *btri[~keep]])
+    shapely.prepare(cover)
+    around = shapely.intersects(ntri, cover)
+    new_there = shapely.intersection(shapely.set_precision(shapely.union_all(ntri[around]), GRID_M), cover)
+    touching = keep & shapely.intersects(btri, cover)
+    kept_there = shapely.set_precision(shapely.union_all(btri[touching]), GRID_M)
+    rest = shapely.set_precision(shapely.difference(shapely.set_precision(new_there, GRID_M), kept_there), GRID_M)
+    got = _triangulate_rest(rest)
+    if got is None:
+        return None
+    ruv, rf = got
+    covered = float(shapely.area(_triangles(ruv, rf)).sum()) if len(rf) else 0.0
+    whole = float(shapely.area(btri[keep]).sum()) + covered
+    if abs(covered - rest.area) > 1e-4 * max(whole, 1.0):
+        return None
+    return _assemble(b64, bf, keep, ruv, rf, frame)
 
 
 def local_remesh(plane: Any, base: Mapping[str, tuple[np.ndarray, np.ndarray]], new: Mapping[str, Any],
