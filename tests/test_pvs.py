@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
+import dask
 import numpy as np
 import pytest
 
@@ -258,14 +260,27 @@ def test_every_executor_takes_a_shared_input_and_reports_progress():
 
     want = [3 * x + 1 for x in range(7)]
     with LocalExecutor(2) as two, LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                               dashboard_address=None) as cluster, Client(cluster) as client:
-        for ex in (LocalExecutor(1), two, _PlainMapper(), DaskExecutor(client=client)):
+                                               dashboard_address=None) as cluster, Client(cluster) as client, \
+            DaskExecutor(cluster.scheduler_address) as by_address:
+        for ex in (LocalExecutor(1), two, _PlainMapper(), DaskExecutor(client=client), by_address):
             seen: list[float] = []
-            assert map_items(ex, _scaled, list(range(7)), shared=(3, 1), progress=seen.append) == want, ex
+            got: list[tuple[int, int, int]] = []
+            here = threading.get_ident()
+            out = map_items(ex, _scaled, list(range(7)), shared=(3, 1), progress=seen.append,
+                            each=lambda i, v, got=got: got.append((i, v, threading.get_ident())))
+            assert out == want, ex
             assert seen == sorted(seen) and seen[-1] == 1.0, (ex, seen)
+            # each result once, with its index, in the caller's thread
+            assert sorted(got) == [(i, w, here) for i, w in enumerate(want)], (ex, got)
             if not isinstance(ex, _PlainMapper):
                 assert len(seen) == 7, (ex, seen)
         assert two.map(abs, [-1, 2]) == [1, 2]  # the original protocol still holds
+        # a client of its own fetches results from the workers, unless Dask's configuration says not to
+        assert by_address.client.direct_to_workers is True
+        with dask.config.set({"distributed.client.direct-to-workers": False}), \
+                DaskExecutor(cluster.scheduler_address) as own:
+            assert own.client.direct_to_workers is False
+            assert map_items(own, _scaled, list(range(7)), shared=(3, 1)) == want
 
 
 _LOADS: list[int] = []  # in a pool process: one entry per unpickling of a _Counted

@@ -348,8 +348,12 @@ def test_serve_with_two_processes_runs_the_job_workers_once(tmp_path):
                 r = httpx.get(f"{base}/tiles/{MAP_ID}/cells/{i % 5}.glb", headers={**ADMIN, "Accept-Encoding": "gzip"})
                 assert r.status_code == 200 and r.headers["content-encoding"] == "gzip"
             path = small_cloud(tmp_path / "cloud.npy", n=20_000)
-            with open(path, "rb") as f:
-                r = c.post("/api/maps", files={"file": (path.name, f)}, data={"name": "cloud", "sigma_m": "0.03"})
+            try:
+                with open(path, "rb") as f:
+                    r = c.post("/api/maps", files={"file": (path.name, f)}, data={"name": "cloud", "sigma_m": "0.03"})
+            except httpx.TransportError as exc:  # the server's own account of it, not only the client's
+                proc.terminate()
+                pytest.fail(f"upload failed: {exc!r}; log: {proc.communicate(timeout=20)[1][-4000:]}")
             if r.status_code != 202:
                 proc.terminate()
                 pytest.fail(f"upload answered {r.status_code} {r.text}; log: {proc.communicate(timeout=20)[1][-4000:]}")

@@ -459,10 +459,12 @@ def _encode_work(encoder: SetEncoder, work: list, known: KnownFiles | None = Non
 
 
 Mapper = Callable[[Callable[[Any], Any], list], list]
-#: ``map_shared(fn, items, shared, progress)``: ``[fn(shared, item) for item in items]`` in order, with
-#: ``shared`` sent once per worker and ``progress(fraction)`` as items finish (e.g.
-#: ``workers.executor.map_items`` on an executor)
-SharedMapper = Callable[[Callable[[Any, Any], Any], list, Any, Callable[[float], None]], list]
+#: ``map_shared(fn, items, shared, progress, each)``: ``[fn(shared, item) for item in items]`` in order,
+#: with ``shared`` sent once per worker, ``progress(fraction)`` as items finish and ``each(index,
+#: result)`` called in the caller's thread as each result arrives (e.g. ``workers.executor.map_items``
+#: on an executor)
+SharedMapper = Callable[[Callable[[Any, Any], Any], list, Any, Callable[[float], None],
+                         Callable[[int, Any], None]], list]
 
 
 def write_cell_content(
@@ -619,16 +621,29 @@ def write_cell_content(
         shared = (mesh_token(encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize),
                   encoder.meshes, encoder.center, encoder.double_sided, encoder.quantize, known)
 
-    def encode_batch(batch: Sequence[Sequence[int]], r: int) -> list:
+    def take(ids: Sequence[int], results: list) -> None:
+        """Store and link one encoded chunk's files (in any order: the files are named by content)."""
+        for c, per_cell in zip(ids, results, strict=True):
+            entries = []
+            for name, raw_bytes, gz, gz_bytes, count in per_cell:
+                store(name, raw_bytes, gz, gz_bytes)
+                entries.append(ContentEntry(name, raw_bytes, gz_bytes, count))
+            place(c, entries)
+
+    def encode_batch(batch: Sequence[Sequence[int]], r: int) -> None:
         if map_shared is None:
             assert mapper is not None  # set above when map_shared is not
-            return mapper(encode_chunk, [job(ids) for ids in batch])
+            for ids, results in zip(batch, mapper(encode_chunk, [job(ids) for ids in batch]), strict=True):
+                take(ids, results)
+            return
         done = r * chunk_cells
 
         def step(f: float) -> None:
             report(0.98 * min(n, done + f * sum(len(ids) for ids in batch)) / max(n, 1))
 
-        return map_shared(encode_cells, [job(ids)[4] for ids in batch], shared, step)
+        # each chunk is written as it arrives, while the executor encodes the others
+        map_shared(encode_cells, [job(ids)[4] for ids in batch], shared, step,
+                   lambda i, results: take(batch[i], results))
     cells: list[ContentEntry] = []
     deltas: list[tuple[int, int, ContentEntry]] = []
     upgrades: list[tuple[int, int, ContentEntry]] = []
@@ -644,14 +659,7 @@ def write_cell_content(
                     store(e.file, e.bytes, None, e.gzip_bytes, base.holder(e.file))  # type: ignore[union-attr]
             place(c, entries)
         for r in range(0, len(chunks), per_round):
-            batch = chunks[r:r + per_round]
-            for ids, results in zip(batch, encode_batch(batch, r), strict=True):
-                for c, per_cell in zip(ids, results, strict=True):
-                    entries = []
-                    for name, raw_bytes, gz, gz_bytes, count in per_cell:
-                        store(name, raw_bytes, gz, gz_bytes)
-                        entries.append(ContentEntry(name, raw_bytes, gz_bytes, count))
-                    place(c, entries)
+            encode_batch(chunks[r:r + per_round], r)
             report(0.98 * min(len(to_encode), (r + per_round) * chunk_cells) / max(len(to_encode), 1))
         for c in range(n):
             entries = per_cell_entries[c]

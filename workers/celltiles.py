@@ -101,8 +101,8 @@ def has_cell_tiles(map_dir: Path) -> bool:
 
 
 def _map_shared(executor: Executor, fn: Callable, items: list, shared: object,
-                progress: Callable[[float], None]) -> list:
-    return map_items(executor, fn, items, shared=shared, progress=progress)
+                progress: Callable[[float], None], each: Callable[[int, object], None] | None = None) -> list:
+    return map_items(executor, fn, items, shared=shared, progress=progress, each=each)
 
 
 def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,

@@ -14,6 +14,8 @@ the caller (e.g. 32 cells per item), so one item is worth a process hop. Two opt
   when the map returns; one left by a process that was killed is removed by the next local map.
 - ``progress``: ``progress(fraction)`` is called as items finish (fraction of items done, in
   completion order), so a distributed stage reports progress without waiting in waves.
+- ``each``: ``each(index, result)`` is called in the caller's thread as each item's result arrives
+  (completion order), so the caller can write results while later items still run.
 
 - :class:`LocalExecutor`: a ``concurrent.futures`` process pool (``spawn`` start method, so
   libraries with their own thread pools are never forked); ``processes=1`` runs in this process.
@@ -56,6 +58,8 @@ DASK_TIMEOUT_ENV = "NAVTILES_DASK_TIMEOUT_S"
 DASK_TIMEOUT_S = 10.0
 
 Fraction = Callable[[float], None]
+#: ``each(index, result)``: one item's result, as it arrives
+Each = Callable[[int, Any], None]
 
 
 class ClusterUnavailableError(NavtilesError, status=503, code="dask_unreachable"):
@@ -73,22 +77,28 @@ _UNSET: Any = object()
 
 
 def map_items(ex: Any, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
-              progress: Fraction | None = None) -> list[Any]:
-    """``ex.map(fn, items, shared=..., progress=...)`` on any executor: one whose ``map`` takes only
-    ``(fn, items)`` (a plain mapper) gets ``fn`` bound to ``shared`` and progress after the whole map."""
+              progress: Fraction | None = None, each: Each | None = None) -> list[Any]:
+    """``ex.map(fn, items, shared=..., progress=..., each=...)`` on any executor: one whose ``map``
+    takes only ``(fn, items)`` (a plain mapper) gets ``fn`` bound to ``shared``, and progress and
+    ``each`` (in order) after the whole map."""
     items = list(items)
     if getattr(ex, "takes_shared", False):
         kw: dict[str, Any] = {"progress": progress}
         if shared is not _UNSET:
             kw["shared"] = shared
+        if each is not None:
+            kw["each"] = each
         return ex.map(fn, items, **kw)
     if shared is not _UNSET:
-        out = ex.map(_Bound(fn, shared), items)
+        out = list(ex.map(_Bound(fn, shared), items))
     else:
-        out = ex.map(fn, items)
+        out = list(ex.map(fn, items))
+    if each is not None:
+        for i, value in enumerate(out):
+            each(i, value)
     if progress is not None:
         progress(1.0)
-    return list(out)
+    return out
 
 
 class _Bound:
@@ -245,13 +255,15 @@ class LocalExecutor:
                 pool.submit(_import_all, list(modules))
 
     def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
-            progress: Fraction | None = None) -> list[Any]:
+            progress: Fraction | None = None, each: Each | None = None) -> list[Any]:
         items = list(items)
         if self.processes == 1 or len(items) <= 1:
             here = fn if shared is _UNSET else _Bound(fn, shared)
             out = []
             for i, item in enumerate(items):
                 out.append(here(item))
+                if each is not None:
+                    each(i, out[-1])
                 if progress is not None:
                     progress((i + 1) / len(items))
             return out
@@ -266,12 +278,16 @@ class LocalExecutor:
                 pickle.dump(shared, out_file, protocol=pickle.HIGHEST_PROTOCOL)
             call = _FromFile(fn, path)
         try:
-            if progress is None:
+            if progress is None and each is None:
                 return list(pool.map(call, items))
             futures = [pool.submit(call, item) for item in items]
+            index = {f: i for i, f in enumerate(futures)}
             try:
-                for done, _f in enumerate(as_completed(futures), 1):
-                    progress(done / len(items))
+                for done, f in enumerate(as_completed(futures), 1):
+                    if each is not None:
+                        each(index[f], f.result())
+                    if progress is not None:
+                        progress(done / len(items))
             except BaseException:
                 for f in futures:
                     f.cancel()
@@ -330,7 +346,8 @@ class DaskExecutor:
         self._shared: OrderedDict[str, Any] = OrderedDict()
         if client is None:
             try:
-                client = Client(address, timeout=timeout_s, set_as_default=False)
+                client = Client(address, timeout=timeout_s, set_as_default=False,
+                                direct_to_workers=_direct_to_workers())
             except (OSError, TimeoutError) as exc:
                 raise _unreachable(self.address, exc) from exc
         self.client = client
@@ -358,7 +375,7 @@ class DaskExecutor:
         return fut
 
     def map(self, fn: Callable[..., Any], items: Iterable[Any], *, shared: Any = _UNSET,
-            progress: Fraction | None = None) -> list[Any]:
+            progress: Fraction | None = None, each: Each | None = None) -> list[Any]:
         from distributed import as_completed as dask_completed
 
         items = list(items)
@@ -370,10 +387,18 @@ class DaskExecutor:
                 futures = self.client.map(_call, items, fn=fn, pure=False)
             else:
                 futures = self.client.map(_call_shared, items, fn=fn, shared=self._scatter(shared), pure=False)
-            if progress is not None:
-                for done, _f in enumerate(dask_completed(futures, loop=self.client.loop), 1):
-                    progress(done / len(items))
-            return list(self.client.gather(futures))
+            # results come back as tasks finish (batches of those done at once), so their transfer
+            # overlaps the tasks still running instead of following the last one
+            results: dict[Any, Any] = {}
+            index = {f.key: i for i, f in enumerate(futures)}
+            for batch in dask_completed(futures, loop=self.client.loop).batches():
+                for f, value in zip(batch, self.client.gather(batch), strict=True):
+                    results[f.key] = value
+                    if each is not None:
+                        each(index[f.key], value)
+                    if progress is not None:
+                        progress(len(results) / len(items))
+            return [results[f.key] for f in futures]
         except NavtilesError:
             raise
         except Exception as exc:
@@ -397,6 +422,18 @@ class DaskExecutor:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _direct_to_workers() -> bool:
+    """Whether a client fetches results from the workers directly: Dask's
+    ``distributed.client.direct-to-workers`` when it is set (e.g.
+    ``DASK_DISTRIBUTED__CLIENT__DIRECT_TO_WORKERS=False`` where the workers cannot be reached from the
+    navtiles worker), else True. Through the scheduler every result crosses the network twice and the
+    scheduler's process serialises it on the way (the content stage's GLBs are most of a build's bytes)."""
+    import dask
+
+    value = dask.config.get("distributed.client.direct-to-workers", None)
+    return True if value is None else bool(value)
 
 
 def _lost_scheduler(exc: BaseException) -> bool:
