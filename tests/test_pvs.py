@@ -149,6 +149,25 @@ def test_pvs_recall_against_a_dense_reference(city_cells):
         assert r["pvs"] >= 0.5 * r["visible"]
 
 
+def test_coherence_candidates_are_the_neighbours_fresh_ids_the_cell_lacks():
+    """The coherence pass's candidates through a scratch mask equal ``setdiff1d`` of the neighbours'
+    fresh ids and the cell's set, cell for cell (sorted, unique, int32), on seeded random sets with
+    overlaps, duplicates across neighbours, empty neighbours and cells without neighbours."""
+    from workers.pvs import _candidates
+
+    rng = np.random.default_rng(11)
+    n_tri, n = 3000, 60
+    pvs = [np.unique(rng.integers(0, n_tri, rng.integers(0, 900))).astype(np.int32) for _ in range(n)]
+    fresh = [p[rng.random(len(p)) < 0.5] if i % 7 else np.zeros(0, np.int32) for i, p in enumerate(pvs)]
+    nbrs = [sorted(set(rng.integers(0, n, rng.integers(0, 8)).tolist()) - {i}) for i in range(n)]
+    got = _candidates(fresh, pvs, nbrs, n_tri)
+    assert sum(len(g) for g in got) > 1000
+    for i in range(n):
+        near = [fresh[j] for j in nbrs[i] if len(fresh[j])]
+        want = np.setdiff1d(np.concatenate(near), pvs[i]) if near else np.zeros(0, np.int32)
+        assert got[i].dtype == np.int32 and np.array_equal(got[i], want), i
+
+
 def test_dilation_adds_the_smallest_vertex_neighbours_within_its_area_budget():
     """A strip of unit squares (2 triangles of 0.5 m² each) and a big triangle sharing a vertex:
     dilating triangle 0 adds vertex neighbours only, smallest first, never beyond the budget."""

@@ -871,6 +871,30 @@ def chunk_size(n: int, chunk_cells: int, workers: int, per_worker: int = 4) -> i
     return max(1, min(chunk_cells, math.ceil(n / max(1, per_worker * workers))))
 
 
+def _candidates(fresh: Sequence[np.ndarray], pvs: Sequence[np.ndarray], nbrs: Sequence[Sequence[int]],
+                n_tri: int) -> list[np.ndarray]:
+    """Per cell i, the sorted ids that its neighbours found last pass (``fresh``) and ``pvs[i]`` lacks:
+    ``np.setdiff1d`` of their union and ``pvs[i]``, through one scratch mask over the triangles (no
+    sort of the neighbours' ids, which mostly are in ``pvs[i]`` already; the coherence pass's serial
+    step in the caller, between two maps)."""
+    mark = np.zeros(n_tri, bool)
+    out = []
+    for i, near_ids in enumerate(nbrs):
+        near = [fresh[j] for j in near_ids if len(fresh[j])]
+        if not near:
+            out.append(np.zeros(0, np.int32))
+            continue
+        ids = np.concatenate(near)
+        mark[ids] = True
+        mark[pvs[i]] = False  # marked now: exactly the candidates
+        new = ids[mark[ids]]  # the candidates, with repeats
+        # sorted and unique: a scan of the mask when that is cheaper than sorting them
+        found = np.flatnonzero(mark) if 16 * len(new) >= n_tri else np.unique(new)
+        mark[ids] = False
+        out.append(found.astype(np.int32, copy=False))
+    return out
+
+
 def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsParams = PvsParams(),
                        executor: Executor | None = None, *, one_sided: np.ndarray | None = None,
                        progress: Callable[[float], None] | None = None,
@@ -914,10 +938,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
         found_by_pass = [int(sum(len(p) for p in pvs))]
         fresh = pvs
         for pass_no in range(1, params.coherence_passes + 1):
-            cand = []
-            for i in range(n):
-                near = [fresh[j] for j in nbrs[i] if len(fresh[j])]
-                cand.append(np.setdiff1d(np.concatenate(near), pvs[i]) if near else np.zeros(0, np.int32))
+            cand = _candidates(fresh, pvs, nbrs, len(tri))
             work = [i for i in range(n) if len(cand[i])]
             if not work:
                 break
@@ -932,8 +953,8 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             for c, r in zip(wchunks, res, strict=True):
                 for i, ids, k in zip(c, r[0], r[1], strict=True):
                     rays[i] += k
-                    if len(ids):
-                        pvs[i] = np.union1d(pvs[i], ids).astype(np.int32)
+                    if len(ids):  # sorted, unique and beyond pvs[i] (_Sampler.beyond): a merge
+                        pvs[i] = np.insert(pvs[i], np.searchsorted(pvs[i], ids), ids).astype(np.int32, copy=False)
                         fresh[i] = ids
                         added += len(ids)
             found_by_pass.append(added)
