@@ -179,7 +179,7 @@ def main() -> int:
         if args.work is None:
             shutil.rmtree(work, ignore_errors=True)
     biggest = max(rows, key=lambda r: r["points"])
-    ratios = [v for r in rows for k, v in r.get("throughput_ratio_tiled_over_inmem", {}).items() if k != "ingest"]
+    ratios = [v for r in rows for v in r.get("throughput_ratio_tiled_over_inmem", {}).values()]  # every stage
     summary = {
         "bench": "tiled_build", "rows": rows,
         "goal_peak_gb_50m": 4.0,
