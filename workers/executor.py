@@ -67,8 +67,8 @@ class ClusterUnavailableError(NavtilesError, status=503, code="dask_unreachable"
 
 
 class Executor(Protocol):
-    """Anything with an order-preserving ``map``. The executors here also take the ``shared`` and
-    ``progress`` keywords (module docstring); :func:`map_items` passes them to any executor."""
+    """Anything with an order-preserving ``map``. The executors here also take the ``shared``,
+    ``progress`` and ``each`` keywords (module docstring); :func:`map_items` passes them to any executor."""
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]: ...
 
@@ -389,16 +389,18 @@ class DaskExecutor:
                 futures = self.client.map(_call_shared, items, fn=fn, shared=self._scatter(shared), pure=False)
             # results come back as tasks finish (batches of those done at once), so their transfer
             # overlaps the tasks still running instead of following the last one
-            results: dict[Any, Any] = {}
+            out: list[Any] = [None] * len(items)
             index = {f.key: i for i, f in enumerate(futures)}
+            done = 0
             for batch in dask_completed(futures, loop=self.client.loop).batches():
                 for f, value in zip(batch, self.client.gather(batch), strict=True):
-                    results[f.key] = value
+                    out[index[f.key]] = value
+                    done += 1
                     if each is not None:
                         each(index[f.key], value)
                     if progress is not None:
-                        progress(len(results) / len(items))
-            return [results[f.key] for f in futures]
+                        progress(done / len(items))
+            return out
         except NavtilesError:
             raise
         except Exception as exc:
