@@ -199,16 +199,20 @@ def build_city_map(client: TestClient, tmp: Path) -> dict:
     return m
 
 
+def _built_city_data(tmp_path_factory, name: str, nav_params: dict) -> tuple[Path, str]:
+    tmp = tmp_path_factory.mktemp(name)
+    settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
+                        nav_params=nav_params)
+    with TestClient(create_app(settings)) as c:
+        m = build_city_map(c, tmp)
+    return settings.data_dir, m["id"]
+
+
 @pytest.fixture(scope="session")
 def nav_city_data(tmp_path_factory) -> tuple[Path, str]:
     """A data directory holding one ready map with cells and cell tiles (the seeded 100 m x 80 m demo city,
     FAST_NAV_PARAMS), for the bootstrap key BOOTSTRAP; copy it before changing it. Returns (dir, map_id)."""
-    tmp = tmp_path_factory.mktemp("nav-city")
-    settings = Settings(data_dir=tmp / "data", bootstrap_key=BOOTSTRAP, workers=1, job_poll_s=0.05, nav=True,
-                        nav_params=FAST_NAV_PARAMS)
-    with TestClient(create_app(settings)) as c:
-        m = build_city_map(c, tmp)
-    return settings.data_dir, m["id"]
+    return _built_city_data(tmp_path_factory, "nav-city", FAST_NAV_PARAMS)
 
 
 class LiveServer:
@@ -403,12 +407,12 @@ def navtiles_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callab
     ``start(name, demo=False, key=None, env={...})`` checks the browser prerequisites, runs
     ``navtiles serve [--demo]`` on a free loopback port with a fresh data directory, the bootstrap key
     ``nt_<name>_e2e_<random>`` (``key=""``: none, the demo's own) and the environment ``env`` (settings as
-    NAVTILES_* variables), and returns once /api/health answers ok (and, with ``--demo``, the login URL
+    NAVTILES_* variables), the data directory a copy of ``data_from`` if given, and returns once /api/health answers ok (and, with ``--demo``, the login URL
     is printed)."""
     started: list[Server] = []
 
     def start(name: str, *, demo: bool = False, key: str | None = None, env: dict[str, str] | None = None,
-              health_timeout_s: float = 120) -> Server:
+              health_timeout_s: float = 120, data_from: Path | None = None) -> Server:
         require_browser()
         exe = navtiles_exe()
         port = free_port()
@@ -418,6 +422,8 @@ def navtiles_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Callab
         if key:
             full_env["NAVTILES_BOOTSTRAP_KEY"] = key
         data_dir = tmp_path_factory.mktemp(f"navtiles-{name}-e2e")
+        if data_from is not None:
+            shutil.copytree(data_from, data_dir, dirs_exist_ok=True)
         proc = subprocess.Popen(
             [exe, "serve", *(["--demo"] if demo else []), "--host", "127.0.0.1", "--port", str(port),
              "--data-dir", str(data_dir)],

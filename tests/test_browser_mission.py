@@ -1,8 +1,8 @@
 """The viewer's mission planning end to end: a path clicked on the map, its stream plan, a fly-through.
 
-The server, map and e2e runner are those of tests/test_browser_cells.py (its ``cells_server`` fixture: `navtiles
-serve` with the navigation stages on, a seeded 100 m x 80 m demo city uploaded through the API);
-this module waits for the map's build_nav job to succeed, then `web/tests/e2e.mjs --scenario
+The e2e runner is that of tests/test_browser_cells.py; the server is `navtiles serve` with the navigation
+stages on over a copy of conftest's ``nav_city_data`` (the seeded 100 m x 80 m demo city, built with its
+cells); this module waits for the map's build_nav job to have succeeded, then `web/tests/e2e.mjs --scenario
 mission` (steps in `web/tests/mission.mjs`) drives headless Chromium: four clicks across the map
 canvas make an aerial path, the Mission panel plans it, and the drone flies it twice at 10x real
 time, once with the browser's own Accept-Encoding and once asking for gzip (the coding the plan
@@ -18,15 +18,27 @@ from __future__ import annotations
 import json
 import struct
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import httpx
 import pytest
 
-from tests.conftest import assert_screenshots, run_core_tests
-from tests.test_browser_cells import NAV_TIMEOUT_S, CellsServer, _run_cells_e2e, cells_server  # noqa: F401
+from tests.conftest import BOOTSTRAP, FAST_NAV_PARAMS, Server, assert_screenshots, run_core_tests
+from tests.test_browser_cells import NAV_TIMEOUT_S, CellsServer, _run_cells_e2e
 
 E2E_TIMEOUT_S = 300
 SPEED_MPS = 20.0
+
+
+@pytest.fixture(scope="module")
+def mission_server(navtiles_server: Callable[..., Server], nav_city_data: tuple[Path, str]) -> CellsServer:
+    """`navtiles serve` with the nav stages on, over a copy of the built small demo city."""
+    data, map_id = nav_city_data
+    server = navtiles_server("mission", health_timeout_s=60, key=BOOTSTRAP, data_from=data, env={
+        "NAVTILES_NAV": "true", "NAVTILES_NAV_PARAMS": json.dumps(FAST_NAV_PARAMS), "NAVTILES_WORKERS": "1"})
+    assert server.key is not None and server.data_dir is not None
+    return CellsServer(server=server, key=server.key, map_id=map_id, data_dir=server.data_dir)
 
 
 def _glb_levels(data: bytes) -> list[tuple[int, str]]:
@@ -67,8 +79,8 @@ def test_mission_core_units() -> None:
 
 @pytest.mark.browser
 @pytest.mark.slow
-def test_mission_path_plan_and_fly_through(cells_server: CellsServer) -> None:  # noqa: F811
-    cs = cells_server
+def test_mission_path_plan_and_fly_through(mission_server: CellsServer) -> None:
+    cs = mission_server
     m = _wait_for_cells(cs)
     summary, steps, context = _run_cells_e2e(cs, "mission", E2E_TIMEOUT_S)
     assert summary["httpErrors"] == [], f"{summary['httpErrors']}{context}"

@@ -1,8 +1,8 @@
 """The viewer's routes end to end: a start and a goal clicked on the map, one route, the four objectives
 compared, the visibility query painted, and a route planned to see an event of the Ops tab.
 
-A real server (`navtiles serve --demo`, the seeded demo city with the fast navigation parameters of the
-tests) gets an acoustic sensor registered and one report posted at the centre of one of its cells
+A real server (`navtiles serve` over a copy of conftest's ``nav_city_data``: the seeded 100 m x 80 m demo
+city built with the fast navigation parameters of the tests) gets an acoustic sensor registered and one report posted at the centre of one of its cells
 (a point in free space, so that cell sees it). `web/tests/e2e.mjs --scenario routes` (steps in
 `web/tests/routes.mjs`) drives headless Chromium: it clicks the start and the goal on the map canvas
 (aerial vehicle, 8 m above the clicked surfaces), plans the shortest route, compares the four objectives,
@@ -17,11 +17,13 @@ import json
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
+from pathlib import Path
 
 import httpx
 import pytest
 
 from tests.conftest import (
+    BOOTSTRAP,
     FAST_NAV_PARAMS,
     Server,
     assert_page_clean,
@@ -30,8 +32,6 @@ from tests.conftest import (
     run_e2e,
 )
 
-DEMO_POINTS = 100_000
-DEMO_SEED = 7
 NAV_TIMEOUT_S = 600
 E2E_TIMEOUT_S = 360
 VIEW = ("--width", "1100", "--height", "720")
@@ -65,11 +65,11 @@ def test_routes_core_units() -> None:
 
 @pytest.mark.browser
 @pytest.mark.slow
-def test_routes_plan_compare_visibility_and_see_event(navtiles_server: Callable[..., Server]) -> None:
-    server = navtiles_server("routes", demo=True, env={
-        "NAVTILES_DEMO_POINTS": str(DEMO_POINTS), "NAVTILES_DEMO_SEED": str(DEMO_SEED), "NAVTILES_DEMO_SENSORS": "0",
+def test_routes_plan_compare_visibility_and_see_event(navtiles_server: Callable[..., Server],
+                                                     nav_city_data: tuple[Path, str]) -> None:
+    data, map_id = nav_city_data
+    server = navtiles_server("routes", key=BOOTSTRAP, data_from=data, env={
         "NAVTILES_NAV": "true", "NAVTILES_NAV_PARAMS": json.dumps(FAST_NAV_PARAMS), "NAVTILES_WORKERS": "1"})
-    map_id = server.first_map(120)["id"]
     _wait_for_cells(server, map_id)
     cells = server.get(f"/api/maps/{map_id}/cells")["cells"]
     # the event: at the centre of the largest aerial cell (free space: that cell sees it)
