@@ -97,7 +97,9 @@ def test_a_full_disk_gives_507_keeps_what_was_acknowledged_and_leaves_a_sound_da
 
 # --------------------------------------------------------------------------------------- killed workers
 
-NAV_PARAMS = FAST_NAV_PARAMS
+#: coarse cells and few rays: a killed job runs again from its first stage, so each kill repeats the work before it
+NAV_PARAMS = {"cells": {**FAST_NAV_PARAMS["cells"], "voxel_m": 2.0},
+              "pvs": {**FAST_NAV_PARAMS["pvs"], "uniform_rays": 256, "adaptive_rays": 1}}
 #: every stage of the two jobs of an upload, in order (workers/pipeline.py STAGES, NAV_STAGES)
 KILL_STAGES = (("build_map", "planes"), ("build_map", "meshes"), ("build_map", "tiles"),
                ("build_nav", "cells"), ("build_nav", "pvs"), ("build_nav", "content"))
