@@ -5,7 +5,8 @@ written into one LAS file village by village (never more than one village's poin
 chunk by chunk into the map's cloud, then built (planes, meshes, tiles; no navigation) tile by tile
 and, up to ``--inmem-max`` points, in memory. Reported per build and stage: wall seconds and the peak
 RSS of the process tree (this process and its pool workers, sampled from /proc every 0.1 s), and on
-maps built both ways the tiled / in-memory throughput ratio per stage.
+maps built both ways the tiled / in-memory throughput ratio per stage. The pools' fork server is
+started first, as the server and ``navtiles worker`` start it when they start (its start is reported).
 
 Goals (docs/scaling.md): the 50 M-point tiled build peaks at 4 GB or less; on maps that fit in memory
 each stage's throughput is within 20 % of the in-memory build's (ratio ≥ 0.8).
@@ -145,6 +146,18 @@ def run_build(las: Path, work: Path, tiled: bool, processes: int) -> dict:
             "stage_timings_s": result.timings}
 
 
+def start_pools() -> float:
+    """Start the local pools' fork server, as ``navtiles serve`` and ``navtiles worker`` do when they
+    start, and wait until a pool runs on it; returns the seconds that took (paid once per process)."""
+    from workers.executor import LocalExecutor, start_pool_server
+
+    t0 = time.perf_counter()
+    start_pool_server()
+    with LocalExecutor(2) as ex:
+        ex.map(abs, [1, 2])
+    return round(time.perf_counter() - t0, 2)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", default="1,2", help="millions of points, comma-separated (default 1,2)")
@@ -157,6 +170,7 @@ def main() -> int:
     work = Path(args.work or tempfile.mkdtemp(prefix="navtiles-tiled-"))
     work.mkdir(parents=True, exist_ok=True)
     rows = []
+    pool_server_s = start_pools()
     try:
         for m in sizes:
             n = int(round(m * 1e6))
@@ -181,7 +195,7 @@ def main() -> int:
     biggest = max(rows, key=lambda r: r["points"])
     ratios = [v for r in rows for v in r.get("throughput_ratio_tiled_over_inmem", {}).values()]  # every stage
     summary = {
-        "bench": "tiled_build", "rows": rows,
+        "bench": "tiled_build", "rows": rows, "pool_server_start_s": pool_server_s,
         "goal_peak_gb_50m": 4.0,
         "peak_gb_largest": biggest["tiled"]["peak_total_gb"], "largest_points": biggest["points"],
         "goal_peak_met": biggest["points"] < 50_000_000 or biggest["tiled"]["peak_total_gb"] <= 4.0,

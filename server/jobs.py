@@ -440,6 +440,10 @@ class WorkerPool:
         self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
+        if self.runners:
+            from workers.executor import start_pool_server
+
+            start_pool_server()  # the builds' process pools start from it
         for runner in self.runners:
             t = threading.Thread(target=self._loop, args=(runner,), name=runner.owner, daemon=True)
             t.start()

@@ -108,10 +108,43 @@ def test_many_buildings_cross_a_border(city, builds):
     assert len(crossing) >= 15
 
 
+@pytest.mark.parametrize(("size", "points", "tiles"), [
+    ((300.0, 200.0), 2_000_000, (2, 2)),     # min_tiles: a map of one tile's points spreads over 4
+    ((190.0, 126.0), 1_000_000, (2, 2)),
+    ((600.0, 400.0), 10_000_000, (3, 2)),    # ceil(10 M / 2 M) = 5 tiles at least
+    ((2000.0, 100.0), 8_000_000, (9, 1)),    # a strip: one row of cores of the mean area
+    ((50.0, 40.0), 500_000, (1, 1)),         # cores of 30 m at least
+    ((1000.0, 1000.0), 400_000_000, (15, 14)),
+])
+def test_the_grid_cuts_equal_cores_as_square_as_the_bounds_allow(size, points, tiles):
+    params = TileParams()
+    grid = make_grid((10.0, -5.0, 0.0), (10.0 + size[0], -5.0 + size[1], 30.0), points, params)
+    assert (grid.nx, grid.ny) == tiles
+    want = max(-(-points // params.tile_points), params.min_tiles)
+    fits = (size[0] // params.min_edge_m) * (size[1] // params.min_edge_m)
+    assert grid.tiles >= min(want, max(fits, 1))
+    assert grid.edge_x == pytest.approx(size[0] / grid.nx) and grid.edge_y == pytest.approx(size[1] / grid.ny)
+    assert min(grid.edge_x, grid.edge_y) >= params.min_edge_m or grid.tiles == 1
+    # every point of the bounds is in exactly one core: the last row and column reach the far edges
+    rng = np.random.default_rng(4)
+    x = 10.0 + rng.random(10_000) * size[0]
+    y = -5.0 + rng.random(10_000) * size[1]
+    ix, iy = grid.cell(x, y)
+    for k in range(grid.tiles):
+        x_lo, y_lo, x_hi, y_hi = grid.core(k)
+        inside = (x >= x_lo) & (x < x_hi) & (y >= y_lo) & (y < y_hi)
+        assert np.array_equal(inside, (iy * grid.nx + ix) == k), k
+    # equal cores: a uniform lattice of points splits evenly (within one lattice row or column)
+    gx, gy = np.meshgrid(10.0 + (np.arange(600) + 0.5) / 600 * size[0], -5.0 + (np.arange(600) + 0.5) / 600 * size[1])
+    counts = np.bincount(np.ravel(grid.cell(gx.ravel(), gy.ravel())[1] * grid.nx + grid.cell(gx.ravel(), gy.ravel())[0]),
+                         minlength=grid.tiles)
+    assert counts.max() <= 1.1 * counts.mean() and counts.min() >= 0.9 * counts.mean()
+
+
 def _crossing_walls(truth, meta, grid) -> list[dict]:
     """The truth's walls (≥ 4 m²) whose outline crosses a tile border, in the map-local frame."""
-    xs = [grid.x0 + i * grid.edge for i in range(1, grid.nx)]
-    ys = [grid.y0 + j * grid.edge for j in range(1, grid.ny)]
+    xs = [grid.x0 + i * grid.edge_x for i in range(1, grid.nx)]
+    ys = [grid.y0 + j * grid.edge_y for j in range(1, grid.ny)]
     out = []
     for tp in truth["planes"]:
         if tp["kind"] != "wall" or tp["area"] < 4.0:

@@ -220,6 +220,41 @@ def warm_up(ex: Any, modules: Sequence[str]) -> None:
         warm(modules)
 
 
+#: what every pool process of a build needs, imported once by the fork server (:func:`pool_context`)
+POOL_PRELOAD = ("numpy", "workers.pvs", "workers.navmap", "workers.celltiles", "workers.tiled.planes",
+                "workers.tiled.build")
+
+
+def pool_context() -> multiprocessing.context.BaseContext:
+    """The start method of the local pools: a fork server, which imports :data:`POOL_PRELOAD` once in
+    a fresh single-threaded process and forks every pool process from it, so a pool starts in a fraction
+    of a second instead of each process importing the pipeline again. The fork server starts at the first
+    pool and lives as long as this process; like spawned processes, its children hold nothing of this
+    process's state (threads, open files, the database). Spawn where there is no fork server."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    if not _preload_set:
+        ctx.set_forkserver_preload(list(POOL_PRELOAD))
+        _preload_set.append(True)
+    return ctx
+
+
+_preload_set: list[bool] = []
+
+
+def start_pool_server() -> None:
+    """Start the local pools' fork server now (:func:`pool_context`), without waiting for its imports:
+    a long-running process (``navtiles serve``, ``navtiles worker``) calls this at start, so that its first
+    build's pool starts as fast as the later ones. A no-op where the pools are spawned, or when
+    ``NAVTILES_DASK_SCHEDULER`` sends the work to a cluster."""
+    if os.environ.get(DASK_ENV) or pool_context().get_start_method() != "forkserver":
+        return
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+
+
 class LocalExecutor:
     """A process pool of ``processes`` workers (1 = run in this process, no pool).
 
@@ -242,8 +277,7 @@ class LocalExecutor:
 
     def _ensure_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.processes,
-                                             mp_context=multiprocessing.get_context("spawn"),
+            self._pool = ProcessPoolExecutor(max_workers=self.processes, mp_context=pool_context(),
                                              initializer=_ignore_stop_signals)
         return self._pool
 

@@ -25,9 +25,13 @@ import numpy as np
 class TileParams:
     """How a map is cut into tiles for the tiled build.
 
-    tile_points: the points a tile's core should hold on average; the core edge follows from the
-        map's mean density over its XY bounds (``sqrt(area · tile_points / N)``), unless ``tile_m``.
-    tile_m: the core edge in metres (None: from ``tile_points``).
+    tile_points: the most points a tile's core should hold on average. The map's XY bounds are cut
+        into ``nx × ny`` equal cores, at least ``ceil(N / tile_points)`` and ``min_tiles`` of them, as
+        near square as the bounds allow (unless ``tile_m``).
+    min_tiles: the fewest tiles of a map whose cores can be ``min_edge_m`` wide (so that a map of one
+        tile's points still spreads over a pool's workers; the tiling, and so the build, does not
+        depend on how many workers there are).
+    tile_m: the core edge in metres (None: from ``tile_points``); the last row and column hold the rest.
     margin_m: the band around a core whose points its tile also sees (planes near a border are found
         whole in the tile holding them; structures up to this size are seen whole for the small-object
         filter). At least the largest vehicle or street furniture (``PlaneParams.min_object_m2``).
@@ -38,6 +42,7 @@ class TileParams:
     """
 
     tile_points: int = 2_000_000
+    min_tiles: int = 4
     tile_m: float | None = None
     margin_m: float = 6.0
     min_edge_m: float = 30.0
@@ -47,11 +52,12 @@ class TileParams:
 
 @dataclass(frozen=True)
 class Grid:
-    """Tiles ``k = iy * nx + ix`` with cores ``[x0 + ix·edge, x0 + (ix+1)·edge) × [y0 + iy·edge, ...)``."""
+    """Tiles ``k = iy * nx + ix`` with cores ``[x0 + ix·edge_x, x0 + (ix+1)·edge_x) × [y0 + iy·edge_y, ...)``."""
 
     x0: float
     y0: float
-    edge: float
+    edge_x: float
+    edge_y: float
     nx: int
     ny: int
     margin: float
@@ -63,10 +69,10 @@ class Grid:
     def core(self, k: int) -> tuple[float, float, float, float]:
         """(x_lo, y_lo, x_hi, y_hi) of tile k's core (the last column/row extends to infinity)."""
         ix, iy = k % self.nx, k // self.nx
-        x_hi = math.inf if ix == self.nx - 1 else self.x0 + (ix + 1) * self.edge
-        y_hi = math.inf if iy == self.ny - 1 else self.y0 + (iy + 1) * self.edge
-        x_lo = -math.inf if ix == 0 else self.x0 + ix * self.edge
-        y_lo = -math.inf if iy == 0 else self.y0 + iy * self.edge
+        x_hi = math.inf if ix == self.nx - 1 else self.x0 + (ix + 1) * self.edge_x
+        y_hi = math.inf if iy == self.ny - 1 else self.y0 + (iy + 1) * self.edge_y
+        x_lo = -math.inf if ix == 0 else self.x0 + ix * self.edge_x
+        y_lo = -math.inf if iy == 0 else self.y0 + iy * self.edge_y
         return x_lo, y_lo, x_hi, y_hi
 
     def view(self, k: int) -> tuple[float, float, float, float]:
@@ -83,9 +89,25 @@ class Grid:
 
     def cell(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(ix, iy) int64 of the cores holding points (x, y)."""
-        ix = np.clip(np.floor((x - self.x0) / self.edge), 0, self.nx - 1).astype(np.int64)
-        iy = np.clip(np.floor((y - self.y0) / self.edge), 0, self.ny - 1).astype(np.int64)
+        ix = np.clip(np.floor((x - self.x0) / self.edge_x), 0, self.nx - 1).astype(np.int64)
+        iy = np.clip(np.floor((y - self.y0) / self.edge_y), 0, self.ny - 1).astype(np.int64)
         return ix, iy
+
+
+def _split(wx: float, wy: float, want: int, min_edge: float) -> tuple[int, int]:
+    """(nx, ny): at least ``want`` equal cores over wx × wy, as near square as they come, none
+    narrower than ``min_edge`` (fewer cores if the bounds cannot hold ``want`` of them)."""
+    nx_max, ny_max = max(1, math.floor(wx / min_edge)), max(1, math.floor(wy / min_edge))
+    edge = math.sqrt(wx * wy / want)
+    nx = min(nx_max, max(1, round(wx / edge)))
+    ny = min(ny_max, max(1, round(wy / edge)))
+    while nx * ny < want and (nx < nx_max or ny < ny_max):
+        # one more row or column across the longer of the cores' sides
+        if (wx / nx >= wy / ny and nx < nx_max) or ny >= ny_max:
+            nx += 1
+        else:
+            ny += 1
+    return nx, ny
 
 
 def make_grid(bounds_min: tuple[float, ...], bounds_max: tuple[float, ...], points: int, params: TileParams) -> Grid:
@@ -95,11 +117,11 @@ def make_grid(bounds_min: tuple[float, ...], bounds_max: tuple[float, ...], poin
     wy = max(float(bounds_max[1]) - y0, 1e-6)
     if params.tile_m is not None:
         edge = float(params.tile_m)
-    else:
-        edge = max(params.min_edge_m, math.sqrt(wx * wy * params.tile_points / max(points, 1)))
-    nx = max(1, math.ceil(wx / edge))
-    ny = max(1, math.ceil(wy / edge))
-    return Grid(x0, y0, edge, nx, ny, float(params.margin_m))
+        return Grid(x0, y0, edge, edge, max(1, math.ceil(wx / edge)), max(1, math.ceil(wy / edge)),
+                    float(params.margin_m))
+    want = max(math.ceil(points / max(params.tile_points, 1)), params.min_tiles, 1)
+    nx, ny = _split(wx, wy, want, params.min_edge_m)
+    return Grid(x0, y0, wx / nx, wy / ny, nx, ny, float(params.margin_m))
 
 
 def _header(f) -> tuple[tuple[int, ...], bool, np.dtype]:
@@ -155,10 +177,10 @@ def spill(xyz_path: Path, rgb_path: Path | None, grid: Grid, out: Path, chunk: i
                 ok = (jx >= 0) & (jx < grid.nx) & (jy >= 0) & (jy < grid.ny)
                 # within the margin of the neighbour's core along each axis that moved
                 if dx:
-                    edge_x = grid.x0 + (ix + (dx > 0)) * grid.edge
+                    edge_x = grid.x0 + (ix + (dx > 0)) * grid.edge_x
                     ok &= np.abs(x - edge_x) <= grid.margin
                 if dy:
-                    edge_y = grid.y0 + (iy + (dy > 0)) * grid.edge
+                    edge_y = grid.y0 + (iy + (dy > 0)) * grid.edge_y
                     ok &= np.abs(y - edge_y) <= grid.margin
                 sel = np.flatnonzero(ok)
                 tile_parts.append(jx[sel] + jy[sel] * grid.nx)
