@@ -54,6 +54,13 @@ services:
   dask-worker:
     image: navtiles:latest
     command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nworkers", "2", "--nthreads", "1"]
+    environment:
+      # workers.executor.DASK_WORKER_ENV: fewer wake-ups of the worker's own threads, which take the
+      # GIL from the task running (the profiler's stack samples, the event loop's tick, the monitors)
+      DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED: "False"
+      DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL: "500ms"
+      DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL: "1s"
+      DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL: "2s"
     depends_on:
       - dask-scheduler
     restart: unless-stopped

@@ -1,6 +1,7 @@
 """The navigation build on a real Dask cluster against the local one, and a scaling model from per-task costs.
 
-Starts its own `dask scheduler` and `dask worker` processes (1 thread each) on free loopback ports, and on
+Starts its own `dask scheduler` and `dask worker` processes (1 thread each, with navtiles' recommended worker
+environment ``workers.executor.DASK_WORKER_ENV``: Dask's statistical profiler off) on free loopback ports, and on
 the seeded 100 m x 80 m demo city (built once with ``build_map``) measures, each ``--repeats`` times (medians
 reported, with the load average at the time):
 
@@ -37,6 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from workers.executor import DASK_WORKER_ENV  # noqa: E402
+
 #: the navigation parameters of the measured builds (tests/test_dask_cluster.py's: FAST_NAV_PARAMS on 2 m voxels)
 NAV = {"cells": {"voxel_m": 2.0, "clearance_m": 2.0, "max_aerial_cell_m": [24.0, 24.0, 24.0],
                  "max_ground_cell_m": [24.0, 24.0, 3.0]},
@@ -64,7 +67,7 @@ class Cluster:
     def __init__(self, tmp: Path):
         self.tmp = tmp
         self.address = f"tcp://127.0.0.1:{_free_port()}"
-        self.env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+        self.env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", **DASK_WORKER_ENV}
         self.log = open(tmp / "dask.log", "ab")  # noqa: SIM115 - closed in stop()
         self.procs: list[subprocess.Popen] = []
         self.workers: list[subprocess.Popen] = []
@@ -331,29 +334,29 @@ def main() -> None:
                           "load": loads}
             out["nav"]["dask_over_local"] = round(out["nav"]["local_wall_s"] / out["nav"]["dask_wall_s"], 3)
 
-            # PVS throughput: 2 Dask workers, then 1; and the same work in 2 and 1 plain processes
+            # PVS throughput on 2 Dask workers and on 1, and the same work in 2 and in 1 plain
+            # processes, run after one another in each repeat (a machine whose speed drifts moves both)
             r2, r1, p2, p1 = [], [], [], []
-            with DaskExecutor(cluster.address) as ex:
-                pvs_rate(ex, cells[:64], tri, pparams)  # warm: imports, numba, the scene
-                for _ in range(args.repeats):
+            for rep in range(args.repeats):
+                with DaskExecutor(cluster.address) as ex:
+                    pvs_rate(ex, cells[:64], tri, pparams)  # warm: imports, numba, the scene
                     r2.append(pvs_rate(ex, cells, tri, pparams))
-                out["scatter"] = scatter_cost(cluster.address, tri)
-                out["task_s"] = round(task_overhead(cluster.address), 6)
-            cluster.drop_worker()
-            with DaskExecutor(cluster.address) as ex:
-                pvs_rate(ex, cells[:64], tri, pparams)
-                for _ in range(args.repeats):
+                if rep == 0:
+                    out["scatter"] = scatter_cost(cluster.address, tri)
+                    out["task_s"] = round(task_overhead(cluster.address), 6)
+                cluster.drop_worker()
+                with DaskExecutor(cluster.address) as ex:
+                    pvs_rate(ex, cells[:64], tri, pparams)
                     r1.append(pvs_rate(ex, cells, tri, pparams))
+                cluster.add_worker()
+                with LocalExecutor(2) as ex:
+                    pvs_rate(ex, cells[:64], tri, pparams)
+                    p2.append(pvs_rate(ex, cells, tri, pparams))
+                ex1 = LocalExecutor(1)
+                pvs_rate(ex1, cells[:64], tri, pparams)
+                p1.append(pvs_rate(ex1, cells, tri, pparams))
         finally:
             cluster.stop()
-        with LocalExecutor(2) as ex:
-            pvs_rate(ex, cells[:64], tri, pparams)
-            for _ in range(args.repeats):
-                p2.append(pvs_rate(ex, cells, tri, pparams))
-        ex1 = LocalExecutor(1)
-        pvs_rate(ex1, cells[:64], tri, pparams)
-        for _ in range(args.repeats):
-            p1.append(pvs_rate(ex1, cells, tri, pparams))
         m = statistics.median
         out["pvs_cells_per_s"] = {"dask_1": round(m(r1), 2), "dask_2": round(m(r2), 2),
                                   "local_1": round(m(p1), 2), "local_2": round(m(p2), 2),

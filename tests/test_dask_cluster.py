@@ -23,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import FAST_NAV_PARAMS, ROOT, free_port
+from workers.executor import DASK_WORKER_ENV
 
 #: FAST_NAV_PARAMS on 2 m voxels and a quarter of the uniform rays: about 500 cells on the demo city
 NAV = {"cells": {**FAST_NAV_PARAMS["cells"], "voxel_m": 2.0, "clearance_m": 2.0, "max_aerial_cell_m": [24.0, 24.0, 24.0],
@@ -59,7 +60,7 @@ class Cluster:
     def __init__(self, tmp: Path, workers: int = 2):
         self.port = free_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", **DASK_WORKER_ENV}
         self.procs: list[subprocess.Popen] = []
         self.log = tmp / "dask.log"
         self._out = open(self.log, "ab")  # noqa: SIM115 - closed in stop()

@@ -87,6 +87,10 @@ def test_the_settings_compose_sets_are_the_ones_the_code_reads():
         ours = {k for k in env if k.startswith("NAVTILES_")}
         assert ours <= known, (name, ours - known)
         assert REQUIRED.get(name, set()) <= ours, (name, REQUIRED[name] - ours)
+    # the Dask workers run with the environment navtiles recommends for them
+    from workers.executor import DASK_WORKER_ENV
+
+    assert DASK_WORKER_ENV.items() <= services["dask-worker"]["environment"].items()
     # the API signs with the secret nginx checks with; both must be given (no default)
     api, tiles = services["api"]["environment"], services["tiles"]["environment"]
     assert api["NAVTILES_TILE_URL_SECRET"] == tiles["NAVTILES_TILE_URL_SECRET"]

@@ -53,6 +53,16 @@ from typing import Any, Protocol
 from schemas.errors import InputError, NavtilesError
 
 DASK_ENV = "NAVTILES_DASK_SCHEDULER"
+#: the environment navtiles recommends for its Dask workers (docker-compose.yml's ``dask-worker``).
+#: A worker's own threads take the GIL from the task's thread at every wake-up: the statistical
+#: profiler every 10 ms (walking the task's stack), the event loop's tick every 20 ms, the memory
+#: monitor every 100 ms. With the profiler off, 2 workers computed 15 % more PVS cells per second
+#: here, and 5 % more again with the tick at 500 ms, the memory monitor at 1 s (a memory limit is
+#: still enforced, within a second) and the system monitor at 2 s (docs/scaling.md)
+DASK_WORKER_ENV = {"DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
+                   "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "500ms",
+                   "DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL": "1s",
+                   "DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL": "2s"}
 #: seconds a DaskExecutor waits for its scheduler before giving up (``NAVTILES_DASK_TIMEOUT_S``)
 DASK_TIMEOUT_ENV = "NAVTILES_DASK_TIMEOUT_S"
 DASK_TIMEOUT_S = 10.0
