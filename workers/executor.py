@@ -17,8 +17,10 @@ the caller (e.g. 32 cells per item), so one item is worth a process hop. Two opt
 - ``each``: ``each(index, result)`` is called in the caller's thread as each item's result arrives
   (completion order), so the caller can write results while later items still run.
 
-- :class:`LocalExecutor`: a ``concurrent.futures`` process pool (``spawn`` start method, so
-  libraries with their own thread pools are never forked); ``processes=1`` runs in this process.
+- :class:`LocalExecutor`: a ``concurrent.futures`` process pool; ``processes=1`` runs in this process.
+  Its processes fork from a fork server (:func:`pool_context`): a fresh single-threaded process that
+  imported the pipeline once, so libraries with their own thread pools are never forked while running
+  and a pool starts without importing everything again.
   Its processes ignore SIGINT and SIGTERM: a Ctrl-C or a stop sent to the whole process group reaches
   the parent, which stops its work in order (the pool ends with it), instead of killing the pool
   under a running stage.
