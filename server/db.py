@@ -136,6 +136,30 @@ def _split_sql(sql: str) -> list[str]:
 _WAL_INDEX_HEADER = 48
 
 
+#: what :class:`ChangeWatch` opened of the -shm files in this process: never closed. sqlite locks the
+#: -shm file with POSIX advisory locks, which belong to the process and are all released when the
+#: process closes *any* descriptor of that file (https://sqlite.org/howtocorrupt.html, section 2.2).
+#: Closing ours (or the descriptor an mmap keeps) would drop the shared lock of this process's sqlite
+#: connections: another process's next connection could then take the file for the first one and
+#: truncate it, and reading the mapped header would kill this process with SIGBUS.
+_SHM_KEPT: list[object] = []
+_SHM_MAPS: dict[tuple[str, int], mmap.mmap | None] = {}
+
+
+def _shm_header(shm: Path) -> mmap.mmap | None:
+    """The WAL-index header of ``shm`` mapped read-only (None if the file is shorter), from a
+    descriptor this process keeps open; one map per file."""
+    key = (str(shm.resolve()), os.stat(shm).st_ino)
+    if key in _SHM_MAPS:
+        return _SHM_MAPS[key]
+    f = open(shm, "rb")  # noqa: SIM115 - kept open for the life of the process (above)
+    _SHM_KEPT.append(f)
+    if os.fstat(f.fileno()).st_ino != key[1] or f.seek(0, 2) < _WAL_INDEX_HEADER:
+        return None  # replaced in between, or too short: PRAGMA data_version instead
+    _SHM_MAPS[key] = mmap.mmap(f.fileno(), _WAL_INDEX_HEADER, access=mmap.ACCESS_READ)
+    return _SHM_MAPS[key]
+
+
 class ChangeWatch:
     """Whether any connection, in any process, committed to the database since the last look.
 
@@ -153,9 +177,7 @@ class ChangeWatch:
         mode = conn.execute("PRAGMA journal_mode").fetchone()[0]
         shm = Path(f"{path}-shm")
         if mode.lower() == "wal" and shm.is_file():
-            with open(shm, "rb") as f:
-                if f.seek(0, 2) >= _WAL_INDEX_HEADER:
-                    self._map = mmap.mmap(f.fileno(), _WAL_INDEX_HEADER, access=mmap.ACCESS_READ)
+            self._map = _shm_header(shm)
 
     @property
     def shared_memory(self) -> bool:

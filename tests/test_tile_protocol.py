@@ -272,3 +272,42 @@ def test_the_change_watch_sees_every_commit_from_this_and_other_processes(tmp_pa
     first = watch2.token()
     conn.execute("INSERT INTO t VALUES (1)")
     assert watch2.token() != first
+
+
+#: a process that may take an exclusive POSIX lock on the -shm file's DMS byte, which sqlite's unix VFS
+#: holds shared while any connection of a process is open (offset 128: UNIX_SHM_BASE 120 + 8 locks)
+_DMS_FREE = ("import fcntl, sys\nf = open(sys.argv[1], 'r+b')\ntry:\n    fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB, 1, 128)\n"
+             "except OSError:\n    sys.exit(1)\nsys.exit(0)\n")
+
+
+def test_a_change_watch_leaves_this_processes_sqlite_locks_in_place(tmp_path):
+    """Opening and closing a descriptor of the -shm file releases every POSIX lock this process holds on
+    it, the shared locks of its sqlite connections too; another process's first connection would then
+    truncate the file under the watch's map (SIGBUS). The watch keeps its descriptors open."""
+    import gc
+
+    db = Database(tmp_path / "navtiles.db")
+    db.migrate()
+    shm = f"{db.path}-shm"
+
+    def dms_free() -> bool:
+        return subprocess.run([sys.executable, "-c", _DMS_FREE, shm]).returncode == 0
+
+    reader = db.open()
+    reader.execute("SELECT 1 FROM maps").fetchall()
+    assert not dms_free()  # the open connection holds it
+    for _ in range(3):  # watches made and dropped, as apps are
+        watch = ChangeWatch(reader, db.path)
+        assert watch.shared_memory
+        watch.token()
+        del watch
+        gc.collect()
+    assert not dms_free(), "the watch released this process's sqlite locks on the -shm file"
+    watch = ChangeWatch(reader, db.path)  # and it still sees commits
+    before = watch.token()
+    with db.transaction() as conn:
+        conn.execute("INSERT INTO maps (id, name, state, created_at, source_format, source_bytes, units, unit_scale, "
+                     "origin, bounds, points, cells, params) VALUES ('map_1', 'x', 'ready', '', 'npy', 0, 'm', 1.0, "
+                     "'[0, 0, 0]', '{}', 0, 0, '{}')")
+    assert watch.token() != before
+    reader.close()
