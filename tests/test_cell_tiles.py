@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 
 import numpy as np
 import pytest
@@ -229,6 +230,29 @@ def test_write_cell_content_layout(tmp_path):
     assert len(load_cell_content(tmp_path / "navtiles").cells) == 2
     with pytest.raises(InputError):
         write_cell_content(tmp_path / "bad", ENCODER, sets[:2], [[1], [5]])
+
+
+def test_the_chunks_cells_are_encoded_in_do_not_change_the_content(tmp_path):
+    """Chunks of any sizes (a shrinking plan, and one that covers too few cells: the rest is one more
+    chunk) write the same index and files as the default chunks; progress still rises to 1."""
+    rng = np.random.default_rng(4)
+    sets = [_set(sorted(rng.choice(FEATURES, 5, replace=False).tolist()), rng.integers(0, 3, 5).tolist())
+            for _ in range(9)]
+    neighbors = [[j for j in (c - 1, c + 1) if 0 <= j < 9] for c in range(9)]
+
+    def files(root):
+        return {p.relative_to(root).as_posix(): (os.readlink(p) if p.is_symlink() else p.read_bytes())
+                for p in sorted(root.rglob("*")) if p.is_file() or p.is_symlink()}
+
+    write_cell_content(tmp_path / "a", ENCODER, sets, neighbors, chunk_cells=4)
+    plans = {"b": lambda n: [4, 2, 1, 1, 1], "c": lambda n: [2]}
+    for name, plan in plans.items():
+        seen = []
+        write_cell_content(tmp_path / name, ENCODER, sets, neighbors, chunk_cells=4, chunk_sizes=plan,
+                           progress=seen.append)
+        assert seen[0] == 0.0 and seen[-1] == 1.0 and seen == sorted(seen)
+        assert files(tmp_path / name) == files(tmp_path / "a")
+    assert len(files(tmp_path / "a")) > 9
 
 
 def test_codings_round_trip():

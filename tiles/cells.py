@@ -44,6 +44,7 @@ from __future__ import annotations
 import gzip
 import hashlib
 import json
+import math
 import os
 import shutil
 from collections.abc import Callable, Mapping, Sequence
@@ -477,6 +478,7 @@ def write_cell_content(
     mapper: Mapper | None = None,
     map_shared: SharedMapper | None = None,
     chunk_cells: int = 64,
+    chunk_sizes: Callable[[int], Sequence[int]] | None = None,
     base: CellContentIndex | None = None,
     reuse: Sequence[int | None] | None = None,
     known: KnownFiles | None = None,
@@ -488,6 +490,9 @@ def write_cell_content(
     (e.g. ``workers.executor.LocalExecutor(2).map``: processes); default: two threads here.
     map_shared: instead of ``mapper``, a :data:`SharedMapper` (the mesh store then travels once per
     worker, not with every chunk, and each worker keeps its encoded meshes between chunks).
+    chunk_sizes: ``chunk_sizes(n)``, the sizes of the consecutive chunks the ``n`` cells to encode are cut
+    into (summing to ``n``; e.g. ``workers.executor.guided_sizes``, shrinking at the end so the workers
+    finish together); default: chunks of ``chunk_cells``. The files do not depend on the chunks.
     The directory is written as ``out_dir.partial`` and renamed over ``out_dir`` when complete.
     Writes the upgrade deltas (:func:`upgrade_set`) beside the deltas, for the same pairs.
     Returns the totals stored in the index (counts, unique files, bytes).
@@ -573,7 +578,13 @@ def write_cell_content(
         base_links = {c for c in kept if reuse[c] == c and len(neighbors[c]) == base_pairs.get(c, 0)
                       and all(reuse[j] == j for j in neighbors[c]) and (base.root / CONTENT_CELLS / str(c)).is_dir()}
     to_encode = [c for c in range(n) if c not in held]
-    chunks = [to_encode[a:a + chunk_cells] for a in range(0, len(to_encode), chunk_cells)]
+    sizes = ([chunk_cells] * math.ceil(len(to_encode) / chunk_cells) if chunk_sizes is None
+             else [max(1, int(k)) for k in chunk_sizes(len(to_encode))])
+    if sum(sizes) < len(to_encode):  # the rest in one more chunk
+        sizes.append(len(to_encode) - sum(sizes))
+    ends = np.cumsum([0, *sizes]).tolist()
+    chunks = [to_encode[a:b] for a, b in zip(ends[:-1], ends[1:], strict=True) if a < len(to_encode)]
+    before = np.cumsum([0, *[len(ids) for ids in chunks]]).tolist()  # cells in the chunks before each
     per_round = 4
     per_cell_entries: dict[int, list[ContentEntry]] = {}
 
@@ -636,7 +647,7 @@ def write_cell_content(
             for ids, results in zip(batch, mapper(encode_chunk, [job(ids) for ids in batch]), strict=True):
                 take(ids, results)
             return
-        done = r * chunk_cells
+        done = before[r]
 
         def step(f: float) -> None:
             report(0.98 * min(n, done + f * sum(len(ids) for ids in batch)) / max(n, 1))
@@ -660,7 +671,7 @@ def write_cell_content(
             place(c, entries)
         for r in range(0, len(chunks), per_round):
             encode_batch(chunks[r:r + per_round], r)
-            report(0.98 * min(len(to_encode), (r + per_round) * chunk_cells) / max(len(to_encode), 1))
+            report(0.98 * before[min(r + per_round, len(chunks))] / max(len(to_encode), 1))
         for c in range(n):
             entries = per_cell_entries[c]
             k = len(neighbors[c])

@@ -20,8 +20,11 @@ import numpy as np
 from tiles.cells import LEVELS, CellSet, SetEncoder, add_cell_metadata, load_cell_content, write_cell_content
 from tiles.layout import CONTENT_DIR, MapLayout
 from tiles.pieces import cut_store, plane_of
-from workers.executor import Executor, map_items
+from workers.executor import Executor, guided_sizes, map_items, parallelism
 from workers.navmap import NavMap
+
+#: most cells one content task encodes (fewer at the end of the stage: ``workers.executor.guided_sizes``)
+CHUNK_CELLS = 64
 
 
 def content_store(meshes: dict, piece_m: float = 0.0, sources: dict | None = None) -> dict:
@@ -116,9 +119,11 @@ def build_cell_tiles(map_dir: Path, nav: NavMap, meshes: dict,
     quantize: the meshes as KHR_mesh_quantization (``NavParams.content.quantize``).
     """
     encoder = SetEncoder(meshes, quantize=quantize)
+    workers = 2 if executor is None else parallelism(executor)
     totals = write_cell_content(content_dir(map_dir), encoder, content_sets(cell_sets(nav), encoder),
                                 [c.neighbors for c in nav.cells],
-                                progress=progress, map_shared=None if executor is None else partial(_map_shared, executor))
+                                progress=progress, map_shared=None if executor is None else partial(_map_shared, executor),
+                                chunk_cells=CHUNK_CELLS, chunk_sizes=lambda n: guided_sizes(n, CHUNK_CELLS, workers))
     tileset = MapLayout(map_dir).tileset
     if tileset.is_file():
         add_cell_metadata(tileset, [c.to_json() for c in nav.cells], load_cell_content(content_dir(map_dir)).cells)

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 import multiprocessing
 import os
 import pickle
@@ -493,6 +494,30 @@ def _lost_scheduler(exc: BaseException) -> bool:
     except ImportError:  # pragma: no cover
         CommClosedError = OSError  # type: ignore[misc,assignment]  # noqa: N806
     return isinstance(exc, CommClosedError | CancelledError)
+
+
+def guided_sizes(n: int, most: int, workers: int, per_worker: int = 4) -> list[int]:
+    """Sizes of the consecutive chunks ``n`` items are cut into for ``workers`` workers (summing to ``n``).
+
+    Full chunks of ``min(most, ceil(n / (per_worker * workers)))`` items (at least ``per_worker``
+    tasks per worker, so a lost worker's share is small) while ``2 * workers`` of them remain, then
+    guided self-scheduling: each chunk ``ceil(remaining / (2 * workers))`` items, and no fewer than an
+    eighth of a full chunk, so a map's last tasks are small and its workers finish together instead of
+    one idling while another runs a full chunk (a map is a barrier: the stage's next step needs all of
+    it). One worker: full chunks only.
+    """
+    if n <= 0:
+        return []
+    full = max(1, min(most, math.ceil(n / max(1, per_worker * workers))))
+    least = math.ceil(full / 8)
+    sizes: list[int] = []
+    left = n
+    while left > 0:
+        size = full if workers <= 1 or left >= 2 * workers * full else max(least, math.ceil(left / (2 * workers)))
+        size = min(size, left)
+        sizes.append(size)
+        left -= size
+    return sizes
 
 
 def parallelism(ex: Any) -> int:

@@ -44,7 +44,7 @@ from scipy import sparse
 
 from schemas.errors import InputError
 from tiles.tolerance import tol
-from workers.executor import Executor, default_executor, map_items, parallelism
+from workers.executor import Executor, default_executor, guided_sizes, map_items, parallelism
 
 _INVALID = np.uint32(0xFFFFFFFF)
 _SCENES: dict[str, Scene] = {}
@@ -865,10 +865,17 @@ def _map_tasks(ex: Executor, shared: tuple[np.ndarray, np.ndarray], tasks: list[
 
 
 def chunk_size(n: int, chunk_cells: int, workers: int, per_worker: int = 4) -> int:
-    """Cells per task: at most ``chunk_cells``, and small enough that ``n`` cells make at least
+    """Cells per full task: at most ``chunk_cells``, and small enough that ``n`` cells make at least
     ``per_worker`` tasks per worker (so every worker stays busy to the end and a lost worker's share is
     small). The PVS does not depend on it (each cell has its own random stream)."""
     return max(1, min(chunk_cells, math.ceil(n / max(1, per_worker * workers))))
+
+
+def chunks_of(n: int, chunk_cells: int, workers: int) -> list[np.ndarray]:
+    """The positions ``0..n-1`` cut into consecutive tasks: full ones of :func:`chunk_size` cells, then
+    shrinking ones (``workers.executor.guided_sizes``), so the workers end a map together."""
+    ends = np.cumsum([0, *guided_sizes(n, chunk_cells, workers)])
+    return [np.arange(a, b) for a, b in zip(ends[:-1].tolist(), ends[1:].tolist(), strict=True)]
 
 
 def _candidates(fresh: Sequence[np.ndarray], pvs: Sequence[np.ndarray], nbrs: Sequence[Sequence[int]],
@@ -923,8 +930,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
     with _executing(executor) as ex:
         given = np.asarray(triangles) if finish is not None else tri
         shared: tuple = (given, front) if finish is None else (given, front, finish, finish_shared)
-        size = chunk_size(n, params.chunk_cells, parallelism(ex))
-        chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
+        chunks = chunks_of(n, params.chunk_cells, parallelism(ex))
         res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], streams[c], None, None, params, 0, fused, cell_lo[c], cell_hi[c])
                                       for c in chunks], progress, 0.0, 0.85)
         pvs = [ids for r in res for ids in r[0]]
@@ -942,8 +948,7 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
             work = [i for i in range(n) if len(cand[i])]
             if not work:
                 break
-            size = chunk_size(len(work), params.chunk_cells, parallelism(ex))
-            wchunks = [np.array(work[s:s + size]) for s in range(0, len(work), size)]
+            wchunks = [np.asarray(work)[c] for c in chunks_of(len(work), params.chunk_cells, parallelism(ex))]
             base = 0.85 + 0.15 * (pass_no - 1) / params.coherence_passes
             res = _map_tasks(ex, shared, [_Task(lo[c], hi[c], streams[c], [cand[i] for i in c], [pvs[i] for i in c], params,
                                                 pass_no) for c in wchunks],
@@ -964,9 +969,8 @@ def compute_pvs_result(cells: Sequence[Any], triangles: np.ndarray, params: PvsP
         finished = None
         finish_s = 0.0
         if params.dilate_budget > 0 or finish is not None:  # one map: the dilation, then finish
-            size = chunk_size(n, params.chunk_cells * 4, parallelism(ex))
-            items = [(pvs[a:a + size], lo[a:a + size], hi[a:a + size], cell_lo[a:a + size], cell_hi[a:a + size], params)
-                     for a in range(0, n, size)]
+            spans = [(int(c[0]), int(c[-1]) + 1) for c in chunks_of(n, params.chunk_cells * 4, parallelism(ex))]
+            items = [(pvs[a:b], lo[a:b], hi[a:b], cell_lo[a:b], cell_hi[a:b], params) for a, b in spans]
             parts = map_items(ex, _close_chunk, items, shared=shared)
             pvs = [g for part in parts for g in part[0]]
             dilated = [d for part in parts for d in part[1]]
@@ -1215,8 +1219,7 @@ def update_pvs(cells: Sequence[Any], triangles: np.ndarray, known: Sequence[np.n
     with _executing(executor) as ex:
         groups = np.arange(len(hole_tri)) if hole_group is None else np.asarray(hole_group, np.int64).reshape(len(hole_tri))
         shared = (tri, front, np.asarray(targets, np.int64), hole_tri, groups)
-        size = chunk_size(n, params.chunk_cells, parallelism(ex))
-        chunks = [np.arange(s, min(s + size, n)) for s in range(0, n, size)]
+        chunks = chunks_of(n, params.chunk_cells, parallelism(ex))
         tasks = [_UpdateTask(lo[c], hi[c], streams[c], [np.asarray(known[i], np.int64) for i in c.tolist()],
                              [np.asarray(hole_ids[i], np.int64) for i in c.tolist()], params) for c in chunks]
         res = map_items(ex, _update_task, tasks, shared=shared, progress=progress)

@@ -75,6 +75,7 @@ from tiles.pieces import is_piece, plane_of
 from tiles.tileset import write_point_tileset
 from workers.base import Progress, no_progress
 from workers.celltiles import (
+    CHUNK_CELLS,
     _map_shared,
     cell_sets,
     content_sets,
@@ -82,7 +83,7 @@ from workers.celltiles import (
     load_content_meshes,
     nav_triangles,
 )
-from workers.executor import default_executor
+from workers.executor import default_executor, guided_sizes, parallelism
 from workers.geo import Georef
 from workers.ingest import LocalCloud
 from workers.lod import l_max_cells
@@ -708,7 +709,9 @@ def _build(map_dir: Path, src: Path, part: Path, base: int, version: int, diff: 
                             cells=near)
         totals = write_cell_content(MapLayout(part).content, encoder, sets, [c.neighbors for c in cells],
                                     progress=lambda f: progress("content", f),
-                                    map_shared=partial(_map_shared, ex), base=base_index, reuse=reuse, known=files)
+                                    map_shared=partial(_map_shared, ex), base=base_index, reuse=reuse, known=files,
+                                    chunk_cells=CHUNK_CELLS,
+                                    chunk_sizes=lambda k: guided_sizes(k, CHUNK_CELLS, parallelism(ex)))
     index = load_cell_content(MapLayout(part).content)
     add_cell_metadata(MapLayout(part).tileset, [c.to_json() for c in cells], index.cells)
     progress("content", 1.0)
