@@ -5,8 +5,11 @@ written into one LAS file village by village (never more than one village's poin
 chunk by chunk into the map's cloud, then built (planes, meshes, tiles; no navigation) tile by tile
 and, up to ``--inmem-max`` points, in memory. Reported per build and stage: wall seconds and the peak
 RSS of the process tree (this process and its pool workers, sampled from /proc every 0.1 s), and on
-maps built both ways the tiled / in-memory throughput ratio per stage. The pools' fork server is
-started first, as the server and ``navtiles worker`` start it when they start (its start is reported).
+maps built both ways the tiled / in-memory throughput ratio per stage. ``--repeats`` builds of each
+kind run in turn (tiled, in memory, tiled, ...), so a drift in the machine's speed moves both; each
+stage's wall time is the median of its runs (every run is listed) and the peak the largest. The pools'
+fork server is started first, as the server and ``navtiles worker`` start it when they start (its
+start is reported).
 
 Goals (docs/scaling.md): the 50 M-point tiled build peaks at 4 GB or less; on maps that fit in memory
 each stage's throughput is within 20 % of the in-memory build's (ratio ≥ 0.8).
@@ -21,6 +24,7 @@ import json
 import math
 import os
 import shutil
+import statistics
 import sys
 import tempfile
 import threading
@@ -146,6 +150,18 @@ def run_build(las: Path, work: Path, tiled: bool, processes: int) -> dict:
             "stage_timings_s": result.timings}
 
 
+def merge_runs(runs: list[dict]) -> dict:
+    """One build's figures from its repeated runs: per stage the median wall time (and every run's),
+    the largest peak; the counts of the first run (every run builds the same map)."""
+    wall = {k: round(statistics.median(r["wall_s"][k] for r in runs), 2) for k in runs[0]["wall_s"]}
+    peaks = {k: max(r["peak_gb"].get(k, 0.0) for r in runs) for k in runs[0]["peak_gb"]}
+    return {**runs[0], "wall_s": wall, "total_s": round(sum(wall.values()), 1), "peak_gb": peaks,
+            "peak_total_gb": max(r["peak_total_gb"] for r in runs),
+            "runs_wall_s": {k: [r["wall_s"][k] for r in runs] for k in wall},
+            "same_in_every_run": all((r["planes"], r["points_on_planes"], r["tiles"]) ==
+                                     (runs[0]["planes"], runs[0]["points_on_planes"], runs[0]["tiles"]) for r in runs)}
+
+
 def start_pools() -> float:
     """Start the local pools' fork server, as ``navtiles serve`` and ``navtiles worker`` do when they
     start, and wait until a pool runs on it; returns the seconds that took (paid once per process)."""
@@ -163,6 +179,7 @@ def main() -> int:
     ap.add_argument("--points", default="1,2", help="millions of points, comma-separated (default 1,2)")
     ap.add_argument("--inmem-max", type=float, default=10.0, help="largest map (M points) also built in memory")
     ap.add_argument("--processes", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="builds of each kind per map, in turn (medians reported)")
     ap.add_argument("--work", default=None, help="scratch folder (default: a temporary one)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -176,9 +193,15 @@ def main() -> int:
             n = int(round(m * 1e6))
             las = work / f"map_{n}.las"
             gen = write_map(las, n)
-            row = {"points": n, **gen, "tiled": run_build(las, work, True, args.processes)}
-            if m <= args.inmem_max:
-                row["in_memory"] = run_build(las, work, False, args.processes)
+            both = m <= args.inmem_max
+            tiled_runs, inmem_runs = [], []
+            for _ in range(max(1, args.repeats) if both else 1):
+                tiled_runs.append(run_build(las, work, True, args.processes))
+                if both:
+                    inmem_runs.append(run_build(las, work, False, args.processes))
+            row = {"points": n, **gen, "tiled": merge_runs(tiled_runs)}
+            if both:
+                row["in_memory"] = merge_runs(inmem_runs)
                 ratios = {}
                 for stage in STAGES:
                     a, b = row["tiled"]["wall_s"].get(stage), row["in_memory"]["wall_s"].get(stage)
@@ -195,7 +218,7 @@ def main() -> int:
     biggest = max(rows, key=lambda r: r["points"])
     ratios = [v for r in rows for v in r.get("throughput_ratio_tiled_over_inmem", {}).values()]  # every stage
     summary = {
-        "bench": "tiled_build", "rows": rows, "pool_server_start_s": pool_server_s,
+        "bench": "tiled_build", "rows": rows, "repeats": args.repeats, "pool_server_start_s": pool_server_s,
         "goal_peak_gb_50m": 4.0,
         "peak_gb_largest": biggest["tiled"]["peak_total_gb"], "largest_points": biggest["points"],
         "goal_peak_met": biggest["points"] < 50_000_000 or biggest["tiled"]["peak_total_gb"] <= 4.0,
