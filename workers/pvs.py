@@ -71,7 +71,7 @@ class PvsParams:
     dilate_budget: after sampling, triangles sharing a vertex with the cell's PVS join it, smallest
         first, while their total area stays within this share of the sampled PVS area (0: none).
     chunk_cells: most cells per executor item (fewer when that keeps every worker busy:
-        :func:`chunk_size`); ray_threads: Embree threads per worker (0 = all cores).
+        :func:`chunks_of`); ray_threads: Embree threads per worker (0 = all cores).
     seed: seeds every cell's random stream.
     range_m: visibility range: only triangles whose bounding box comes within this distance of the
         (guarded) cell box may join its PVS, and only their units are aimed at (0: no limit). A
@@ -864,16 +864,11 @@ def _map_tasks(ex: Executor, shared: tuple[np.ndarray, np.ndarray], tasks: list[
     return map_items(ex, _run_task, tasks, shared=shared, progress=report)
 
 
-def chunk_size(n: int, chunk_cells: int, workers: int, per_worker: int = 4) -> int:
-    """Cells per full task: at most ``chunk_cells``, and small enough that ``n`` cells make at least
-    ``per_worker`` tasks per worker (so every worker stays busy to the end and a lost worker's share is
-    small). The PVS does not depend on it (each cell has its own random stream)."""
-    return max(1, min(chunk_cells, math.ceil(n / max(1, per_worker * workers))))
-
-
 def chunks_of(n: int, chunk_cells: int, workers: int) -> list[np.ndarray]:
-    """The positions ``0..n-1`` cut into consecutive tasks: full ones of :func:`chunk_size` cells, then
-    shrinking ones (``workers.executor.guided_sizes``), so the workers end a map together."""
+    """The positions ``0..n-1`` cut into consecutive tasks (``workers.executor.guided_sizes``): full ones
+    of at most ``chunk_cells`` cells, fewer when that leaves under four tasks per worker (so a lost
+    worker's share is small), then shrinking ones, so the workers end a map together. The PVS does not
+    depend on them (each cell has its own random stream)."""
     ends = np.cumsum([0, *guided_sizes(n, chunk_cells, workers)])
     return [np.arange(a, b) for a, b in zip(ends[:-1].tolist(), ends[1:].tolist(), strict=True)]
 
